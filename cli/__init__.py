@@ -1,0 +1,1 @@
+"""Command line of setsynth (installed as ``setsynth.cli``): parses and delegates."""

@@ -1,0 +1,60 @@
+"""Summaries of setsynth HDF5 files (``setsynth inspect``)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .errors import StoreError
+
+
+def summarize(path) -> tuple[dict, str]:
+    """(summary dict, human-readable text) for a families file."""
+    import h5py
+    path = Path(path)
+    try:
+        f = h5py.File(path, "r")
+    except (OSError, ValueError) as exc:
+        raise StoreError(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0]})") from None
+    with f:
+        schema = f.attrs.get("schema")
+        if schema == "setsynth.families":
+            return _families(path, f)
+        raise StoreError(f"{path}: @schema is {schema!r}: not a setsynth families file")
+
+
+def _families(path, f):
+    try:
+        out = {"file": str(path), "schema": "setsynth.families", "schema_version": int(f.attrs["schema_version"]),
+               "setsynth_version": str(f.attrs["setsynth_version"]), "scenario_sha256": str(f.attrs["scenario_sha256"]),
+               "created": str(f.attrs["created"]), "corridors": {}}
+        lines = [f"{path}: setsynth families (schema {out['schema_version']}, setsynth {out['setsynth_version']}, "
+                 f"created {out['created']})"]
+        for name, g in f["corridors"].items():
+            chains = {}
+            for k in sorted(g["chain"], key=int):
+                c = g["chain"][k]
+                link = g["chain"].get(k, getlink=True)
+                target = getattr(link, "path", None)
+                sets = c["sets"]
+                facets = [int(sets[s].attrs["n_facets"]) for s in sorted(sets)]
+                vols = [float(sets[s].attrs["volume"]) for s in sorted(sets)]
+                ca = {a: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v))
+                      for a, v in c["certificates"].attrs.items() if a not in ("residuals", "description")}
+                chains[k] = {"n_sets": len(facets), "facets_min": min(facets), "facets_max": max(facets),
+                             "volume_T0": vols[0], "volume_TN": vols[-1], "certificates": ca,
+                             "shares": target}
+            first = chains["1"]
+            out["corridors"][name] = {"stop_reason": str(g.attrs["stop_reason"]),
+                                      "entrance_depth": float(g.attrs["entrance_depth"]), "chain": chains}
+            cert = first["certificates"]
+            ok = all(cert[k] for k in ("rpi", "inside_Xc", "one_step", "nested", "ellipsoid_inside"))
+            lines.append(f"  {name}: {first['n_sets']} sets (T_0..T_{first['n_sets'] - 1}), stop {g.attrs['stop_reason']}, "
+                         f"facets {first['facets_min']}-{first['facets_max']}, volume T_0 {first['volume_T0']:.4g} "
+                         f"T_N {first['volume_TN']:.4g}, certificates {'pass' if ok else 'FAIL'} "
+                         f"(max residual {cert['max_residual']:.2g}, exact {'yes' if cert['exact'] else 'no'}), "
+                         f"chain positions {len(chains)} (shared family)")
+        return out, "\n".join(lines)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise StoreError(f"{path}: corrupt families file ({type(exc).__name__}: {exc})") from None
