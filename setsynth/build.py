@@ -225,11 +225,14 @@ def build(scenario, output=None, *, force: bool = False, exact: bool = False, pr
         from .certify.exact import certify_exact
         for ci, cf in enumerate(corridors.values()):
             te = time.perf_counter()
+            if progress:
+                progress(f"{cf.name}: exact re-check (cdd GMP)")
             ok, resid = certify_exact(family_data(sc, cf.Xc, cf.F, cf.exit, cf.sets, cf.ellipsoids))
             cf.timings["exact"] = time.perf_counter() - te
             if not ok:
-                raise CertificateError(f"corridor {cf.name}: exact certificate failed ({resid})")
+                raise CertificateError(f"corridor {cf.name}: exact certificate failed (worst residuals {resid})")
             cf.certificate.exact = True
+            cf.certificate.details.update({f"exact_{k}": v for k, v in resid.items()})
     if progress:
         print(file=sys.stderr)
     fams = Families(sc, corridors, path, False, {"total": time.perf_counter() - t})

@@ -4,8 +4,10 @@ Every conversion tries, in order:
 
 1. ``qhull``      — scipy.spatial (Qhull), floating point; the result is checked
                     against the input before it is accepted;
-2. ``cdd-float``  — pycddlib in floating point (raises "numerical inconsistency"
-                    on the robust one-step recursion within a few steps: expected);
+2. ``cdd-float``  — pycddlib in floating point, vertex enumeration only, and
+                    accepted only after LPs confirm no vertex and no facet was lost
+                    (it raises "numerical inconsistency" on this problem family, or
+                    silently loses facets: both expected, both refused);
 3. ``cdd-exact``  — pycddlib over GMP rationals, the input floats converted exactly.
 
 The path taken (the method that produced the result, and why earlier ones were
@@ -28,6 +30,9 @@ from ..tolerance import Tolerance, get_tolerance
 from .lp import chebyshev_center
 
 METHODS = ("qhull", "cdd-float", "cdd-exact")
+# Hulls skip cddlib's float mode: on this problem family it drops facets silently (the result
+# still contains every point, so no cheap check sees it), which would enlarge a set.
+HULL_METHODS = ("qhull", "cdd-exact")
 
 
 @dataclass
@@ -61,8 +66,11 @@ def _hv_qhull(P: Polytope, tol: Tolerance):
     c, r = chebyshev_center(P)
     if not r > tol.atol:
         raise EmptySetError(f"polytope is empty or not full-dimensional (Chebyshev radius {r:.3g})")
-    hs = HalfspaceIntersection(np.hstack([P.A, -P.b[:, None]]), c)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hs = HalfspaceIntersection(np.hstack([P.A, -P.b[:, None]]), c)
     V = hs.intersections
+    if not np.all(np.isfinite(V)):
+        raise UnboundedSetError("polytope is unbounded (a vertex at infinity)")
     # irredundant rows = vertices of the dual hull of the points a_i / (b_i - a_i·c)
     keep = ConvexHull(P.A / (P.b - P.A @ c)[:, None]).vertices
     return V, np.sort(keep)
@@ -118,6 +126,8 @@ def vertices_and_facets(P: Polytope, tol: Tolerance | None = None) -> tuple[np.n
                 V, keep = _cdd_hv(P, exact=(method == "cdd-exact"))
             V = V[cluster_rows(V, tol.merge * max(1.0, np.abs(V).max()))]
             _check_vertices(P, V, keep, tol)
+            if method == "cdd-float":
+                _verify_complete(P, V, keep, tol)
             rec.method = method
             return V, keep, rec
         except (EmptySetError, UnboundedSetError):
@@ -138,6 +148,26 @@ def _check_vertices(P: Polytope, V: np.ndarray, keep: np.ndarray, tol: Tolerance
         raise NumericalError(f"vertex violates a constraint by {worst:.3g}")
     if len(keep) < P.dim + 1:
         raise NumericalError(f"only {len(keep)} facets kept for a {P.dim}-D polytope")
+
+
+def _verify_complete(P: Polytope, V: np.ndarray, keep: np.ndarray, tol: Tolerance):
+    """Refuse a float result that drops a vertex or a facet (cddlib in float mode can, silently).
+
+    Every removed row must be implied by the kept ones, and P must lie inside conv(V): both by LPs.
+    """
+    from .lp import _HighsLP
+    scale = max(1.0, np.abs(P.b).max())
+    lp = _HighsLP(P.A[keep], P.b[keep])
+    for i in np.setdiff1d(np.arange(P.n_facets), keep):
+        st, val, _ = lp.maximize(P.A[i])
+        if st != "optimal" or val > P.b[i] + tol.merge * scale:
+            raise NumericalError(f"row {i} was dropped but is not redundant")
+    eq = np.unique(np.round(ConvexHull(V).equations, 12), axis=0)
+    full = _HighsLP(P.A, P.b)
+    for g in eq:
+        st, val, _ = full.maximize(g[:-1])
+        if st != "optimal" or val + g[-1] > tol.merge * scale:
+            raise NumericalError("vertex enumeration missed a vertex")
 
 
 # ----------------------------------------------------------------------------- V -> H
@@ -183,7 +213,7 @@ def hull(V, tol: Tolerance | None = None) -> tuple[Polytope, Conversion]:
     if len(V) <= V.shape[1] or np.linalg.matrix_rank(V[1:] - V[0], tol=tol.merge * scale) < V.shape[1]:
         raise EmptySetError("points do not span a full-dimensional hull")
     rec = Conversion("v->h")
-    for method in METHODS:
+    for method in HULL_METHODS:
         try:
             if method == "qhull":
                 A, b, Vh = _vh_qhull(V, tol)

@@ -57,7 +57,7 @@ class Zonotope:
     def vertices(self) -> np.ndarray:
         """All ``2^k`` sign combinations ``c + G s`` (a superset of the vertices; k small)."""
         k = self._G.shape[1]
-        signs = np.array(list(itertools.product((-1.0, 1.0), repeat=k))).reshape(-1, k)
+        signs = np.array(list(itertools.product((-1.0, 1.0), repeat=k)), dtype=float).reshape(2 ** k, k)
         return self._c + signs @ self._G.T
 
     def __repr__(self) -> str:
