@@ -79,74 +79,56 @@ def max_rpi(AK, constraints: Polytope, W: Zonotope, *, max_iter: int = 200,
     raise GeometryError(f"maximal RPI set: no finite determination within {max_iter} steps")
 
 
-def zonotope_halfspaces(Z: Zonotope, tol: Tolerance | None = None) -> Polytope:
-    """Exact H-representation of a full-dimensional zonotope.
-
-    Facet normals are orthogonal to (n − 1)-subsets of generators; offsets are
-    the support function. Generators that are zero or parallel are merged first.
-    """
-    tol = get_tolerance(tol)
-    G = Z.generators
-    n = Z.dim
-    norms = np.linalg.norm(G, axis=0)
-    G = G[:, norms > tol.ztol * max(1.0, norms.max(initial=0.0))]
-    # merge parallel generators (sum of absolute contributions along the common direction)
-    units, merged = [], []
-    for g in G.T:
-        u = g / np.linalg.norm(g)
-        for k, v in enumerate(units):
-            if abs(abs(u @ v) - 1.0) < tol.merge:
-                merged[k] += abs(g @ v)
-                break
-        else:
-            units.append(u)
-            merged.append(np.linalg.norm(g))
-    G = np.array([u * s for u, s in zip(units, merged)]).T
-    if G.shape[1] < n or np.linalg.matrix_rank(G) < n:
-        raise EmptySetError("zonotope is not full-dimensional")
-    idx = np.array(list(itertools.combinations(range(G.shape[1]), n - 1)))
-    S = np.transpose(G[:, idx], (1, 2, 0))          # (k, n-1, n): rows are generators
-    _, sv, vt = np.linalg.svd(S)                    # batched; null vector = last row of vt
-    ok = sv[:, -1] > tol.merge * sv[:, 0]
-    V = vt[ok, -1, :]
-    N = np.vstack([V, -V])
-    return Polytope(N, Z.support(N))
+def contractive_set(AK, lam: float, tol: Tolerance | None = None) -> Polytope:
+    """A λ-contractive polytope Ω for A_K (``A_K Ω ⊆ λ Ω``): the maximal invariant set of
+    ``A_K / λ`` in the unit box (finite determination needs ``λ > ρ(A_K)``)."""
+    n = AK.shape[0]
+    O, _ = max_rpi(np.asarray(AK) / lam, Polytope.symmetric_box(np.ones(n)), Zonotope(np.zeros(n), np.zeros((n, 0))),
+                   tol=tol)
+    return O
 
 
-def min_rpi(AK, W: Zonotope, *, epsilon: float = 1e-2, max_terms: int = 200,
+def min_rpi(AK, W: Zonotope, *, epsilon: float = 5e-2, max_terms: int = 400,
             tol: Tolerance | None = None, log=None) -> tuple[Polytope, dict]:
-    """Outer ε-approximation of the minimal RPI set (Raković et al., 2005).
+    """Outer ε-approximation of the minimal RPI set ``F_∞ = ⊕_{i>=0} A_Kⁱ W``.
 
-    Picks the smallest s with ``A_K^s W ⊆ α W`` for an α such that
-    ``α (1 − α)⁻¹ F_s ⊆ B_∞(ε)`` (Theorem 2 / Algorithm 1 of the paper, in the
-    ∞-norm), and returns ``(1 − α)⁻¹ F_s`` with ``F_s = ⊕_{i<s} A_Kⁱ W``.
+    In the spirit of Raković et al. (2005), with a λ-contractive polytope Ω
+    in place of W so that a flat W (``B_d D`` with fewer disturbances than
+    states, as here) is allowed:
+
+    ``P = F_s ⊕ ε Ω``  with the smallest s such that ``A_K^s W ⊆ ε (1 − λ) Ω``.
+
+    P is RPI: ``A_K P ⊕ W = F_s ⊕ A_K^s W ⊕ ε A_K Ω ⊆ F_s ⊕ ε(1 − λ)Ω ⊕ ελΩ = P``,
+    and ``F_∞ ⊆ P ⊆ F_∞ ⊕ εΩ``.
 
     Returns
     -------
     P : Polytope
         Minimal H-representation (centred at the origin).
     info : dict
-        ``{"s": s, "alpha": α}``.
+        ``{"s": s, "lambda": λ, "epsilon": ε}``.
     """
+    from ..geometry import minkowski_sum, support as h
     tol = get_tolerance(tol)
     AK = np.asarray(AK, dtype=float)
     n = AK.shape[0]
     if not epsilon > 0:
         raise GeometryError(f"min_rpi epsilon must be > 0, got {epsilon}")
-    Wh = zonotope_halfspaces(W, tol)
-    gens = [W.generators]
+    rho = float(max(abs(np.linalg.eigvals(AK))))
+    if not rho < 1:
+        raise GeometryError(f"min_rpi needs a Schur-stable A_K (spectral radius {rho:.4g})")
+    lam = 0.5 * (1.0 + rho)
+    Omega = contractive_set(AK, lam, tol)
     M = np.eye(n)
-    E = np.vstack([np.eye(n), -np.eye(n)])
-    for s in range(1, max_terms + 1):
-        M = M @ AK
-        Fs = Zonotope(np.zeros(n), np.hstack(gens))
+    for s in range(0, max_terms + 1):
         AsW = W.linear_image(M)
-        # α(s) = max_i h_W(A^sᵀ f_i) / g_i  over the facets (f_i, g_i) of W
-        alpha = float(np.max(AsW.support(Wh.A) / Wh.b))
-        # M(s) = max_j h_{F_s}(±e_j): the ∞-norm size of F_s
-        size = float(np.max(Fs.support(E)))
-        if alpha < 1.0 and alpha / (1.0 - alpha) * size <= epsilon:
-            Z = Zonotope(np.zeros(n), Fs.generators / (1.0 - alpha))
-            return minimal(zonotope_halfspaces(Z, tol), tol, log), {"s": s, "alpha": alpha}
-        gens.append(AsW.generators)
+        if np.all(AsW.support(Omega.A) <= epsilon * (1.0 - lam) * Omega.b):
+            P = Polytope(Omega.A, epsilon * Omega.b)
+            gens = [W.linear_image(np.linalg.matrix_power(AK, i)).generators for i in range(s)]
+            G = np.hstack(gens) if gens else np.zeros((n, 0))
+            for g in G.T:
+                if np.linalg.norm(g) > tol.ztol:
+                    P = minkowski_sum(P, Zonotope(np.zeros(n), g[:, None]), tol, log)
+            return minimal(P, tol, log), {"s": s, "lambda": lam, "epsilon": epsilon}
+        M = M @ AK
     raise GeometryError(f"minimal RPI approximation: no s <= {max_terms} reaches epsilon={epsilon}")

@@ -1,0 +1,232 @@
+"""`setsynth build`: the reference families, their certificates, the cache, and bad input."""
+import json
+import os
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+import independent
+from conftest import DATA
+from setsynth.build import build, family_data
+from setsynth.certify import certify_family
+from setsynth.errors import ScenarioError
+from setsynth.sets import Ellipsoid, Polytope
+
+
+def test_reference_families_certified_and_cover_entrances(reference):
+    for name, cf in reference.corridors.items():
+        c = cf.certificate
+        assert c.passed and c.max_residual < 1e-6, (name, c.details)
+        assert cf.family.stop_reason == "covered"
+        N = len(cf.sets) - 1
+        assert cf.family.index_of(cf.entrance) == N           # covered at the last set, not before
+        assert cf.family.index_of(cf.exit) == 0
+    # our counts (the paper reports 20 and 25; METHOD §4 expects about 21 for C1)
+    assert len(reference["C1"].sets) - 1 == 21
+    assert len(reference["C2"].sets) - 1 == 20
+
+
+@pytest.mark.parametrize("corridor", ["C1", "C2"])
+def test_independent_sampling_oracle(reference, corridor):
+    fam = independent.load(reference.path, corridor)
+    worst = independent.check(fam, k=40)
+    assert all(v <= 1e-7 for v in worst.values()), worst
+
+
+def test_families_file_layout(reference):
+    with h5py.File(reference.path, "r") as f:
+        assert f.attrs["schema"] == "setsynth.families" and f.attrs["schema_version"] == 1
+        for key in ("setsynth_version", "scenario_sha256", "created"):
+            assert key in f.attrs
+        assert "paper-fig3" in f["scenario"][()].decode()
+        for k in ("model/A", "model/B", "model/Bd", "model/X/A", "model/U/b", "model/D/A"):
+            assert k in f
+        g = f["corridors/C1"]
+        for a in ("entrance", "exit", "R_in", "R_fin", "stop_reason"):
+            assert a in g.attrs
+        assert g.attrs["stop_reason"] in ("covered", "saturated", "max_sets")
+        assert {"region", "Xc", "chain", "coordination"} <= set(g)
+        assert sorted(g["chain"], key=int) == ["1", "2", "3", "4", "5"]
+        assert g["chain"].get("3", getlink=True).path == "/corridors/C1/chain/1"
+        k1 = g["chain/1"]
+        assert k1["F"].shape == (2, 4)
+        names = sorted(k1["sets"])
+        assert names[0] == "00" and names[-1] == "21"
+        assert {"n_facets", "chebyshev_radius"} <= set(k1["sets/00"].attrs)
+        assert k1["ellipsoids/center"].shape == (22, 4) and k1["ellipsoids/shape"].shape == (22, 4, 4)
+        cert = k1["certificates"].attrs
+        for a in ("rpi", "inside_Xc", "one_step", "nested", "ellipsoid_inside", "max_residual", "exact"):
+            assert a in cert
+        assert g["coordination"].attrs["gap"] > g["coordination"].attrs["alpha_min"]
+
+
+# ------------------------------------------------------------------ the certificates can fail
+def _data(reference, name="C1"):
+    cf = reference[name]
+    return cf, family_data(reference.scenario, cf.Xc, cf.F, cf.exit, cf.sets, cf.ellipsoids)
+
+
+def test_certificate_rejects_an_inflated_set(reference):
+    cf, d = _data(reference)
+    H, h = d.sets[8]
+    d.sets[8] = (H, h + 0.05)                 # T_8 grown outwards: some vertex can no longer make it
+    c = certify_family(d)
+    assert not c.one_step and "one_step" in c.failures
+
+
+def test_certificate_rejects_a_non_invariant_terminal_set(reference):
+    cf, d = _data(reference)
+    H, h = d.sets[0]
+    d.sets[0] = (H, h + 0.2)
+    assert not certify_family(d).rpi
+
+
+def test_certificate_rejects_a_broken_nesting_and_a_fat_ellipsoid(reference):
+    cf, d = _data(reference)
+    H, h = d.sets[3]
+    d.sets[3] = (H, h - 0.3)                  # T_3 shrunk: T_2 no longer inside
+    c = certify_family(d)
+    assert not c.nested
+    cf, d = _data(reference)
+    d.shapes = d.shapes * 1.1
+    assert not certify_family(d).ellipsoid_inside
+
+
+# ------------------------------------------------------------------ API, cache
+def test_python_api_and_cache(tmp_path):
+    t = time.perf_counter()
+    a = build(DATA / "corridor_c1.yaml", progress=None)
+    assert not a.cache_hit and a.path.parent == tmp_path / "cache"
+    t = time.perf_counter()
+    b = build(DATA / "corridor_c1.yaml", progress=None)
+    assert b.cache_hit and b.path == a.path
+    assert isinstance(b["C1"].sets[0], Polytope) and isinstance(b["C1"].ellipsoids[0], Ellipsoid)
+    assert len(b["C1"].sets) == len(a["C1"].sets)
+    for Ta, Tb in zip(a["C1"].sets, b["C1"].sets):
+        assert np.array_equal(Ta.A, Tb.A) and np.array_equal(Ta.b, Tb.b)
+    c = build(DATA / "corridor_c1.yaml", force=True, progress=None)
+    assert not c.cache_hit
+
+
+@pytest.mark.parametrize("damage", ["garbage", "foreign", "truncated", "tampered"])
+def test_corrupt_cache_is_rebuilt(tmp_path, damage):
+    a = build(DATA / "corridor_c1.yaml", progress=None)
+    if damage == "garbage":
+        a.path.write_bytes(b"not hdf5 at all")
+    elif damage == "foreign":
+        with h5py.File(a.path, "w") as f:
+            f.attrs["schema"] = "somebody.else"
+    elif damage == "truncated":
+        data = a.path.read_bytes()
+        a.path.write_bytes(data[: len(data) // 2])
+    else:
+        with h5py.File(a.path, "a") as f:
+            f["corridors/C1/chain/1/certificates"].attrs["one_step"] = False
+    b = build(DATA / "corridor_c1.yaml", progress=None)
+    assert not b.cache_hit and b["C1"].certificate.passed
+    assert build(DATA / "corridor_c1.yaml", progress=None).cache_hit
+
+
+def test_exact_recheck_on_a_short_corridor(tmp_path):
+    text = (DATA / "corridor_c1.yaml").read_text().replace("entrance: [-4.3, -21.5, 0, 0]", "entrance: [-4.3, -6, 0, 0]")
+    p = tmp_path / "short.yaml"
+    p.write_text(text)
+    fams = build(p, tmp_path / "short.h5", exact=True, progress=None)
+    c = fams["C1"].certificate
+    assert c.exact and c.details["exact_one_step"] <= 1e-9 and c.details["exact_nested"] <= 1e-9
+    with h5py.File(tmp_path / "short.h5", "r") as f:
+        assert bool(f["corridors/C1/chain/1/certificates"].attrs["exact"])
+
+
+def test_rotated_corridor_builds_certified_and_minimal(tmp_path):
+    fams = build(DATA / "corridor_rot45.yaml", tmp_path / "r.h5", progress=None)
+    cf = fams["R45"]
+    assert cf.certificate.passed and cf.family.stop_reason == "covered"
+    from scipy.optimize import linprog
+    T = cf.sets[-1]
+    assert T.n_facets > 100                       # facet growth is real in the rotated case ...
+    rng = np.random.default_rng(0)
+    for i in rng.choice(T.n_facets, 25, replace=False):   # ... and every stored row is a facet
+        rest = np.delete(np.arange(T.n_facets), i)
+        r = linprog(-T.A[i], A_ub=T.A[rest], b_ub=T.b[rest], bounds=(None, None), method="highs")
+        assert -r.fun > T.b[i] + 1e-9
+
+
+def test_min_rpi_terminal(tmp_path):
+    text = (DATA / "corridor_c1.yaml").read_text().replace("kind: max_rpi", "kind: min_rpi, epsilon: 0.05")
+    text = text.replace("entrance: [-4.3, -21.5, 0, 0]", "entrance: [-4.3, -8, 0, 0]")
+    p = tmp_path / "minrpi.yaml"
+    p.write_text(text)
+    fams = build(p, tmp_path / "m.h5", progress=None)
+    cf = fams["C1"]
+    assert cf.certificate.passed and cf.terminal_info["kind"] == "min_rpi"
+    ref = build(DATA / "corridor_c1.yaml", tmp_path / "ref.h5", progress=None)
+    from setsynth.geometry import volume
+    assert volume(cf.sets[0]) < volume(ref["C1"].sets[0])   # the minimal RPI set is the smaller one
+
+
+def test_disturbance_too_large_is_a_scenario_error(tmp_path):
+    p = tmp_path / "gusty.yaml"
+    p.write_text((DATA / "corridor_c1.yaml").read_text().replace("box: [0.05, 0.05]", "box: [0.6, 0.6]"))
+    with pytest.raises(ScenarioError, match=r"disturbance.box: .*terminal set .* is empty"):
+        build(p, tmp_path / "x.h5", progress=None)
+    assert list(tmp_path.glob("*.h5")) == [] and list(tmp_path.glob(".*tmp")) == []
+
+
+# ------------------------------------------------------------------ command line
+def cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "setsynth.cli.main", *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd, env={**os.environ})
+
+
+def test_cli_build_then_cache_hit_and_inspect(tmp_path):
+    out = tmp_path / "c1.h5"
+    r = cli("build", DATA / "corridor_c1.yaml", "-o", out)
+    assert r.returncode == 0, r.stderr
+    assert "built" in r.stdout and "C1: 21 sets (covered)" in r.stdout
+    r = cli("build", DATA / "corridor_c1.yaml", "-o", out)
+    assert r.returncode == 0 and "cache hit" in r.stdout
+    r = cli("inspect", out, "--json")
+    s = json.loads(r.stdout)
+    assert s["corridors"]["C1"]["chain"]["1"]["n_sets"] == 22
+    assert s["corridors"]["C1"]["chain"]["1"]["certificates"]["one_step"] is True
+    r = cli("inspect", out)
+    assert "certificates pass" in r.stdout
+
+
+BAD_CLI = [
+    ("unknown: 1\n", "unknown key"),
+    ((DATA / "corridor_c1.yaml").read_text().replace("Ts: 0.5", "Ts: -1"), "model.Ts"),
+    ("model: {kind: double_integrator, dim: 2, Ts: 0.5}\n", "constraints: missing required key"),
+    (": : :\n", "invalid YAML"),
+]
+
+
+@pytest.mark.parametrize("text, match", BAD_CLI)
+def test_cli_bad_input_exit_2_one_line_no_file(tmp_path, text, match):
+    p = tmp_path / "bad.yaml"
+    p.write_text(text)
+    out = tmp_path / "out.h5"
+    r = cli("build", p, "-o", out)
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and str(p) in r.stderr and match in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists() and [q.name for q in tmp_path.iterdir()] == ["bad.yaml"]
+
+
+def test_cli_inspect_foreign_file_exit_2(tmp_path):
+    p = tmp_path / "foreign.h5"
+    with h5py.File(p, "w") as f:
+        f["x"] = 1
+    r = cli("inspect", p)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "not a setsynth" in r.stderr
+    r = cli("inspect", tmp_path / "missing.h5")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+
+
+def test_cli_missing_scenario_exit_2(tmp_path):
+    r = cli("build", tmp_path / "nope.yaml")
+    assert r.returncode == 2 and "cannot read file" in r.stderr and r.stderr.count("\n") == 1
