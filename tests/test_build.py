@@ -202,7 +202,7 @@ BAD_CLI = [
     ("unknown: 1\n", "unknown key"),
     ((DATA / "corridor_c1.yaml").read_text().replace("Ts: 0.5", "Ts: -1"), "model.Ts"),
     ("model: {kind: double_integrator, dim: 2, Ts: 0.5}\n", "constraints: missing required key"),
-    (": : :\n", "invalid YAML"),
+    ("a: [1, 2\n", "invalid YAML"),
 ]
 
 
