@@ -28,7 +28,7 @@ def main():
 def build(scenario, output, force, exact):
     """Compute, certify and store every corridor family of SCENARIO.yaml."""
     import time
-    from setsynth.build import build as do_build
+    from setsynth.pipeline import build as do_build
     t = time.perf_counter()
     try:
         fams = do_build(scenario, output, force=force, exact=exact)

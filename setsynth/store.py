@@ -49,8 +49,8 @@ def _hrep(group, name, P, desc, units=None):
 
 
 def write_families(path, fams) -> None:
-    """Write a :class:`~setsynth.build.Families` (atomically)."""
-    from .build import disturbance_set, input_set, state_box
+    """Write a :class:`~setsynth.pipeline.Families` (atomically)."""
+    from .pipeline import disturbance_set, input_set, state_box
     from .geometry import chebyshev_center, volume
     from .sets import Polytope
     sc = fams.scenario
@@ -129,7 +129,7 @@ def read_families(path, expect_sha: str | None = None):
         Unreadable, corrupt, foreign or (with ``expect_sha``) stale file.
     """
     import h5py
-    from .build import CorridorFamilies, Families
+    from .pipeline import CorridorFamilies, Families
     from .certify import Certificate
     from .scenario import validate
     from .sets import Ellipsoid, Polytope

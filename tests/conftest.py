@@ -15,6 +15,6 @@ def _isolated_cache(tmp_path, monkeypatch):
 @pytest.fixture(scope="session")
 def reference(tmp_path_factory):
     """The reference scenario built once per test session."""
-    from setsynth.build import build
+    from setsynth.pipeline import build
     out = tmp_path_factory.mktemp("ref") / "paper_fig3.h5"
     return build(DATA / "paper_fig3.yaml", out, progress=None)

@@ -11,7 +11,7 @@ import pytest
 
 import independent
 from conftest import DATA
-from setsynth.build import build, family_data
+from setsynth.pipeline import build, family_data
 from setsynth.certify import certify_family
 from setsynth.errors import ScenarioError
 from setsynth.sets import Ellipsoid, Polytope

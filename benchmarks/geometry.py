@@ -1,0 +1,128 @@
+"""Per-step time of the robust one-step recursion and of the inscribed ellipsoid, against naive baselines.
+
+    python benchmarks/geometry.py [--steps 60] [--rot-steps 30]
+
+Ours: setsynth.synthesis.one_step_set (Qhull first, fallback chain, minimal H-form).
+Baseline 1 (as a plain pycddlib pipeline would do it, e.g. pycvxset's): every conversion by cddlib in
+float mode, redundancy removal by cddlib's canonicalisation; run until it raises or the step limit.
+Baseline 2: the inscribed ellipsoid as a fresh cvxpy problem per set (no DPP re-use).
+Both run in the same process on the same sets, so machine noise hits both alike.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from setsynth.pipeline import disturbance_set, input_set, intersection, lift_positions, polygon_polytope, state_box
+from setsynth.geometry import inscribed_ellipsoid, preimage, pontryagin_diff
+from setsynth.scenario import load_scenario
+from setsynth.sets import Polytope
+from setsynth.synthesis import lqr_gain, max_rpi, one_step_set
+from setsynth.pipeline import translate
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+
+
+def corridor_problem(path, rot_len=None):
+    sc = load_scenario(path)
+    cor = sc.corridors[0]
+    m = sc.model
+    Xc = intersection(state_box(sc), lift_positions(polygon_polytope(cor.region), m.n))
+    F = lqr_gain(m.A, m.B, sc.terminal.Q, sc.terminal.R)
+    E = np.vstack([np.eye(m.m), -np.eye(m.m)])
+    Z = Polytope(np.vstack([Xc.A, E @ F]), np.r_[Xc.b - Xc.A @ cor.exit, np.tile(sc.constraints.input_box, 2)])
+    O, _ = max_rpi(m.A + m.B @ F, Z, disturbance_set(sc))
+    return sc, Xc, translate(O, cor.exit)
+
+
+def ours(sc, Xc, T0, steps):
+    T, times, facets = T0, [], []
+    for _ in range(steps):
+        t = time.perf_counter()
+        T = one_step_set(T, sc.model.A, sc.model.B, input_set(sc), disturbance_set(sc), Xc)
+        times.append(time.perf_counter() - t)
+        facets.append(T.n_facets)
+    return times, facets
+
+
+def naive_cdd(sc, Xc, T0, steps, budget=60.0):
+    import cdd
+    A, B = sc.model.A, sc.model.B
+    VU = input_set(sc).linear_image(-B).vertices()
+    W = disturbance_set(sc)
+    H, h = T0.A, T0.b
+    times, facets, failure = [], [], None
+    for j in range(steps):
+        t = time.perf_counter()
+        try:
+            Tt = pontryagin_diff(Polytope(H, h), W)
+            mat = cdd.matrix_from_array(np.hstack([Tt.b[:, None], -Tt.A]).tolist(), rep_type=cdd.RepType.INEQUALITY)
+            G = np.array(cdd.copy_generators(cdd.polyhedron_from_matrix(mat)).array)
+            V = G[:, 1:]
+            S = (V[:, None, :] + VU[None]).reshape(-1, V.shape[1])
+            gm = cdd.matrix_from_array(np.hstack([np.ones((len(S), 1)), S]).tolist(), rep_type=cdd.RepType.GENERATOR)
+            Hs = np.array(cdd.copy_inequalities(cdd.polyhedron_from_matrix(gm)).array)
+            P = intersection(preimage(Polytope(-Hs[:, 1:], Hs[:, 0]), A), Xc)
+            m2 = cdd.matrix_from_array(np.hstack([P.b[:, None], -P.A]).tolist(), rep_type=cdd.RepType.INEQUALITY)
+            cdd.matrix_canonicalize(m2)
+            R = np.array(m2.array)
+            H, h = -R[:, 1:], R[:, 0]
+        except (RuntimeError, ValueError, IndexError) as exc:
+            failure = f"step {j + 1}: {type(exc).__name__}: {str(exc).splitlines()[0][:70]}"
+            break
+        times.append(time.perf_counter() - t)
+        facets.append(len(h))
+        if sum(times) > budget:
+            failure = f"step {j + 1}: time budget of {budget:.0f} s used up"
+            break
+    return times, facets, failure
+
+
+def naive_mvie(P):
+    import cvxpy as cp
+    n = P.dim
+    L = cp.Variable((n, n), PSD=True)
+    c = cp.Variable(n)
+    cp.Problem(cp.Maximize(cp.log_det(L)), [cp.norm(P.A @ L, 2, axis=1) + P.A @ c <= P.b]).solve(solver="CLARABEL")
+    return L.value, c.value
+
+
+def ms(xs):
+    return f"median {1e3 * statistics.median(xs):7.1f} ms, max {1e3 * max(xs):7.1f} ms" if xs else "no step"
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=60)
+    ap.add_argument("--rot-steps", type=int, default=30)
+    a = ap.parse_args()
+    for label, path, steps in (("C1 (axis-aligned)", DATA / "corridor_c1.yaml", a.steps),
+                               ("R45 (45 degrees)", DATA / "corridor_rot45.yaml", a.rot_steps)):
+        sc, Xc, T0 = corridor_problem(path)
+        t_ours, f_ours = ours(sc, Xc, T0, steps)
+        t_cdd, f_cdd, fail = naive_cdd(sc, Xc, T0, steps)
+        print(f"{label}: recursion, {steps} steps", flush=True)
+        print(f"  setsynth     : {len(t_ours)} steps, {ms(t_ours)}, total {sum(t_ours):.2f} s, facets {f_ours[0]}..{max(f_ours)}")
+        diverged = next((j + 1 for j, (x, y) in enumerate(zip(f_ours, f_cdd)) if x != y), None)
+        print(f"  plain cddlib : {len(t_cdd)} steps, {ms(t_cdd)}, total {sum(t_cdd):.2f} s"
+              + (f", stopped at {fail}" if fail else "")
+              + (f", facet count differs from ours from step {diverged}" if diverged else ""))
+    sc, Xc, T0 = corridor_problem(DATA / "corridor_c1.yaml")
+    sets = [T0]
+    for _ in range(20):
+        sets.append(one_step_set(sets[-1], sc.model.A, sc.model.B, input_set(sc), disturbance_set(sc), Xc))
+    t1, t2 = [], []
+    for P in sets:
+        t = time.perf_counter(); inscribed_ellipsoid(P); t1.append(time.perf_counter() - t)
+        t = time.perf_counter(); naive_mvie(P); t2.append(time.perf_counter() - t)
+    print(f"inscribed ellipsoid, {len(sets)} sets of C1:")
+    print(f"  setsynth (DPP, re-used) : {ms(t1[1:])} (first, with compilation: {1e3 * t1[0]:.0f} ms)")
+    print(f"  fresh cvxpy per set     : {ms(t2)}")
+
+
+if __name__ == "__main__":
+    main()
