@@ -45,11 +45,21 @@ class CorridorFamilies:
 
 
 @dataclass
+class GridTerminal:
+    """The grid command governor's terminal pair: u = K (x − x̄), x − x̄ ∈ Ξ_0 (RPI)."""
+
+    K: np.ndarray
+    Xi0: Polytope
+    vertices: np.ndarray
+
+
+@dataclass
 class Families:
     """The result of :func:`build`: per-corridor families, and where they are stored."""
 
     scenario: Scenario
     corridors: dict             # name -> CorridorFamilies
+    grid: GridTerminal | None = None
     path: Path | None = None
     cache_hit: bool = False
     timings: dict = field(default_factory=dict)
@@ -161,6 +171,21 @@ def family_data(sc: Scenario, Xc: Polytope, F, exit_, sets, ells) -> FamilyData:
                       shapes=np.array([E.shape for E in ells]))
 
 
+def build_grid(sc: Scenario, tol: Tolerance | None = None) -> GridTerminal:
+    """Ξ_0 = max RPI set of A + BK inside |p| <= position_box, the velocity box and K z ∈ U."""
+    from .geometry import vertices
+    m = sc.model
+    K = lqr_gain(m.A, m.B, sc.grid.Q, sc.grid.R)
+    box = Polytope.symmetric_box(np.r_[sc.grid.position_box, sc.constraints.velocity_box])
+    E = np.vstack([np.eye(m.m), -np.eye(m.m)])
+    Z = Polytope(np.vstack([box.A, E @ K]), np.r_[box.b, np.tile(sc.constraints.input_box, 2)])
+    try:
+        O, _ = max_rpi(m.A + m.B @ K, Z, disturbance_set(sc), tol=tol)
+    except EmptySetError as exc:
+        raise ScenarioError(f"grid terminal set is empty: {exc}", file=sc.source, key="grid.position_box") from None
+    return GridTerminal(K, O, vertices(O, tol))
+
+
 # ------------------------------------------------------------------ cache and entry point
 def cache_dir() -> Path:
     return Path(os.environ.get("SETSYNTH_CACHE") or Path.home() / ".cache" / "setsynth")
@@ -235,6 +260,6 @@ def build(scenario, output=None, *, force: bool = False, exact: bool = False, pr
             cf.certificate.details.update({f"exact_{k}": v for k, v in resid.items()})
     if progress:
         print(file=sys.stderr)
-    fams = Families(sc, corridors, path, False, {"total": time.perf_counter() - t})
+    fams = Families(sc, corridors, build_grid(sc, tol), path, False, {"total": time.perf_counter() - t})
     write_families(path, fams)
     return fams

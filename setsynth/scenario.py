@@ -18,7 +18,7 @@ import numpy as np
 from .errors import ScenarioError
 
 TOP_KEYS = {"name", "model", "constraints", "disturbance", "terminal", "corridors", "obstacles", "team",
-            "coordination", "perception", "simulation"}
+            "coordination", "perception", "simulation", "grid"}
 REQUIRED_TOP = {"model", "constraints", "disturbance", "terminal", "corridors"}
 
 
@@ -63,6 +63,15 @@ class Terminal:
 
 
 @dataclass(frozen=True)
+class Grid:
+    """The grid command governor's terminal pair: gain K (LQR of Q, R) and Ξ_0 (max RPI of A+BK
+    inside |p| <= position_box, the velocity box and K z ∈ U)."""
+    Q: np.ndarray
+    R: np.ndarray
+    position_box: np.ndarray
+
+
+@dataclass(frozen=True)
 class Corridor:
     name: str
     entrance: np.ndarray
@@ -93,6 +102,7 @@ class Scenario:
     corridors: tuple
     obstacles: tuple
     team: Team | None
+    grid: Grid
     alpha_min: float
     alpha_max: float
     comm_radius: float
@@ -183,6 +193,7 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
     if "obstacles" in doc and not isinstance(doc["obstacles"], list):
         ctx.fail(doc, "obstacles", "obstacles", "must be a list of polygons")
     team = _team(ctx, doc["team"], model, cons) if doc.get("team") is not None else None
+    grid = _grid(ctx, doc.get("grid") or {}, model)
     coord = doc.get("coordination") or {}
     _keys(ctx, coord, "coordination", {"alpha_min", "alpha_max", "comm_radius"}, set())
     amin = _pos(ctx, coord, "alpha_min", "coordination.alpha_min", default=0.5)
@@ -220,8 +231,11 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
         data["team"] = {"levels": [list(lv) for lv in team.levels],
                         "start": {int(k): v.tolist() for k, v in team.start.items()},
                         "goal": team.goal.tolist(), "spacing": team.spacing}
-    return Scenario(name, model, cons, dist, term, corridors, obstacles, team, amin, amax, comm, R, steps, seed,
-                    source=file, data=data)
+    data["grid"] = {"Q": np.diag(grid.Q).tolist() if _isdiag(grid.Q) else grid.Q.tolist(),
+                    "R": np.diag(grid.R).tolist() if _isdiag(grid.R) else grid.R.tolist(),
+                    "position_box": grid.position_box.tolist()}
+    return Scenario(name, model, cons, dist, term, corridors, obstacles, team, grid, amin, amax, comm, R, steps,
+                    seed, source=file, data=data)
 
 
 def _isdiag(M):
@@ -350,12 +364,12 @@ def _disturbance(ctx, node, model):
     return Disturbance(Bd, box)
 
 
-def _weight(ctx, node, key, size):
+def _weight(ctx, node, key, size, section="terminal"):
     v = node[key]
-    arr = _array(ctx, node, key, f"terminal.{key}", (size,) if _all_num(v) and np.ndim(v) == 1 else (size, size))
+    arr = _array(ctx, node, key, f"{section}.{key}", (size,) if _all_num(v) and np.ndim(v) == 1 else (size, size))
     M = np.diag(arr) if arr.ndim == 1 else arr
     if not np.allclose(M, M.T) or np.min(np.linalg.eigvalsh(0.5 * (M + M.T))) <= 0:
-        ctx.fail(node, key, f"terminal.{key}", "must be symmetric positive definite (or positive diagonal)")
+        ctx.fail(node, key, f"{section}.{key}", "must be symmetric positive definite (or positive diagonal)")
     return M
 
 
@@ -368,6 +382,15 @@ def _terminal(ctx, node, model):
     R = _weight(ctx, node, "R", model.m) if "R" in node else 10 * np.eye(model.m)
     eps = _pos(ctx, node, "epsilon", "terminal.epsilon", default=0.05)
     return Terminal(kind, Q, R, eps)
+
+
+def _grid(ctx, node, model):
+    _keys(ctx, node, "grid", {"Q", "R", "position_box"}, set())
+    Q = _weight(ctx, node, "Q", model.n, "grid") if "Q" in node else np.eye(model.n)
+    R = _weight(ctx, node, "R", model.m, "grid") if "R" in node else np.eye(model.m)
+    pb = (_array(ctx, node, "position_box", "grid.position_box", (model.dim,), positive=True)
+          if "position_box" in node else np.full(model.dim, 0.6))
+    return Grid(Q, R, pb)
 
 
 def _polygon(ctx, parent, idx, path, dim, holder=None):

@@ -73,6 +73,12 @@ def write_families(path, fams) -> None:
         ed = np.eye(len(sc.disturbance.box))
         _hrep(mg, "D", Polytope(np.vstack([ed, -ed]), np.tile(sc.disturbance.box, 2)), "disturbance set D",
               "m/s^2")
+        gg = f.create_group("grid")
+        gg.attrs["description"] = ("grid command governor: u = K (x − x̄), x − x̄ ∈ Xi0 (robust positively "
+                                   "invariant for A + BK), x̄ an equilibrium (zero velocity)")
+        gg.create_dataset("K", data=fams.grid.K)
+        xi = _hrep(gg, "Xi0", fams.grid.Xi0, "grid terminal set Ξ_0 (deviation coordinates)", units)
+        xi.create_dataset("vertices", data=fams.grid.vertices)
         cg = f.create_group("corridors")
         for name, cf in fams.corridors.items():
             g = cg.create_group(name)
@@ -186,7 +192,10 @@ def read_families(path, expect_sha: str | None = None):
                     float(g.attrs["R_fin"]), Polytope(g["region/A"][()], g["region/b"][()]),
                     Polytope(g["Xc/A"][()], g["Xc/b"][()]), k1["F"][()], fam, ells, cert, coord, n_chain,
                     json.loads(g.attrs.get("terminal", "{}")), json.loads(g.attrs.get("timings_s", "{}")))
-            return Families(sc, corridors, path, False)
+            from .pipeline import GridTerminal
+            gg = _req(f, "grid", path)
+            grid = GridTerminal(gg["K"][()], Polytope(gg["Xi0/A"][()], gg["Xi0/b"][()]), gg["Xi0/vertices"][()])
+            return Families(sc, corridors, grid, path, False)
         except StoreError:
             raise
         except (KeyError, ValueError, TypeError, OSError, json.JSONDecodeError) as exc:

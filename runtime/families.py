@@ -1,0 +1,105 @@
+"""Read a families file into plain arrays for the runtime (h5py and numpy only)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class CorridorData:
+    name: str
+    index: int
+    entrance: np.ndarray
+    exit: np.ndarray
+    R_in: float
+    R_fin: float
+    region: tuple               # (A, b) position space
+    F: np.ndarray
+    sets: list                  # [(H_j, h_j)]
+    tightened: list             # [(H_j, h_j − h_{B_dD}(H_j))]
+    centers: np.ndarray
+    shape_inv: np.ndarray       # P_j⁻¹
+    axis: np.ndarray
+    walls: list                 # obstacle indices touching the region
+
+    def index_of(self, x, tol: float = 1e-9) -> int:
+        """``min {j : x ∈ T_j}``, −1 outside every set."""
+        for j, (H, h) in enumerate(self.sets):
+            if np.all(H @ x <= h + tol):
+                return j
+        return -1
+
+
+@dataclass
+class GridData:
+    K: np.ndarray
+    Xi0: tuple
+    vertices: np.ndarray
+
+
+def load_runtime_families(path, scenario):
+    """Return (corridors: list[CorridorData], grid: GridData, sha256 of the file)."""
+    import hashlib
+
+    import h5py
+    from setsynth.errors import StoreError
+    path = str(path)
+    try:
+        f = h5py.File(path, "r")
+    except (OSError, ValueError) as exc:
+        raise StoreError(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0]})") from None
+    Bd, dbox = scenario.disturbance.Bd, scenario.disturbance.box
+    with f:
+        if f.attrs.get("schema") != "setsynth.families":
+            raise StoreError(f"{path}: @schema is {f.attrs.get('schema')!r}: not a setsynth families file")
+        if f.attrs.get("scenario_sha256") != scenario.sha256():
+            raise StoreError(f"{path}: built for another scenario (@scenario_sha256 differs)")
+        try:
+            out = []
+            for ci, c in enumerate(scenario.corridors):
+                g = f[f"corridors/{c.name}"]
+                k1 = g["chain/1"]
+                sets = [(k1["sets"][n]["A"][()], k1["sets"][n]["b"][()]) for n in sorted(k1["sets"])]
+                tight = [(H, h - np.abs(H @ Bd) @ dbox) for H, h in sets]
+                shapes = k1["ellipsoids/shape"][()]
+                reg = (g["region/A"][()], g["region/b"][()])
+                walls = [k for k, ob in enumerate(scenario.obstacles) if _poly_dist(ob, reg) <= 0.1]
+                out.append(CorridorData(c.name, ci, g.attrs["entrance"], g.attrs["exit"], float(g.attrs["R_in"]),
+                                        float(g.attrs["R_fin"]), reg, k1["F"][()], sets, tight,
+                                        k1["ellipsoids/center"][()], np.linalg.inv(shapes),
+                                        np.array(g["coordination"].attrs["axis"]), walls))
+            gg = f["grid"]
+            grid = GridData(gg["K"][()], (gg["Xi0/A"][()], gg["Xi0/b"][()]), gg["Xi0/vertices"][()])
+        except KeyError as exc:
+            raise StoreError(f"{path}: incomplete families file (missing {exc})") from None
+    with open(path, "rb") as fh:
+        sha = hashlib.sha256(fh.read()).hexdigest()
+    return out, grid, sha
+
+
+def _poly_dist(vertices, region) -> float:
+    """Distance between an obstacle polygon (vertices) and a region {A p <= b} (0 if they touch)."""
+    from scipy.optimize import linprog
+    V = np.asarray(vertices)
+    A, b = region
+    k = len(V)
+    # min ‖q − p‖_inf  with q ∈ conv(V), p ∈ region:  variables (λ (k), p (2), s)
+    c = np.r_[np.zeros(k + 2), 1.0]
+    rows, rhs = [], []
+    for sgn in (1, -1):
+        for d in range(2):
+            r = np.zeros(k + 3)
+            r[:k] = sgn * V[:, d]
+            r[k + d] = -sgn
+            r[-1] = -1
+            rows.append(r)
+            rhs.append(0.0)
+    for a, bb in zip(A, b):
+        r = np.zeros(k + 3)
+        r[k:k + 2] = a
+        rows.append(r)
+        rhs.append(bb)
+    res = linprog(c, A_ub=np.array(rows), b_ub=np.array(rhs), A_eq=np.r_[np.ones(k), 0, 0, 0][None, :], b_eq=[1.0],
+                  bounds=[(0, None)] * k + [(None, None)] * 3, method="highs")
+    return float(res.fun) if res.status == 0 else np.inf

@@ -1,0 +1,121 @@
+"""The simulator: true plants, disturbances, message delivery, logging. Agents only see messages."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .agent import Agent, Team
+from .families import load_runtime_families
+from .metrics import compute_metrics
+
+MODES = {"grid": 0, "approach": 1, "platoon": 2, "done": 3}
+
+
+@dataclass
+class RunResult:
+    """Logged arrays (rows: time, UAV) and metrics recomputed from them."""
+
+    scenario: object
+    seed: int
+    time: np.ndarray
+    state: np.ndarray           # (T, L, n)
+    input: np.ndarray           # (T-1, L, m)
+    mode: np.ndarray            # (T, L) int8
+    set_index: np.ndarray       # (T, L) int16
+    level: np.ndarray           # (T, L) int8
+    chain: np.ndarray           # (T, L) int8
+    corridor: np.ndarray        # (T, L) int8, −1 outside approach/platoon
+    events: list                # (t_seconds, uav, kind, corridor name)
+    solve_times: np.ndarray     # (T-1, L) seconds
+    families_sha256: str = ""
+    metrics: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.metrics.get("safe") and self.metrics.get("goal_reached") and self.metrics.get("complete"))
+
+    def write(self, path):
+        from .runfile import write_run
+        write_run(path, self)
+
+
+def disturbances(rng, kind, steps, L, box):
+    """d(t) for every UAV: uniform in the box, or a random vertex of it every step."""
+    if kind == "uniform":
+        return rng.uniform(-box, box, size=(steps, L, box.size))
+    if kind == "vertex":
+        return rng.choice([-1.0, 1.0], size=(steps, L, box.size)) * box
+    raise ValueError(f"unknown disturbance kind {kind!r} (uniform or vertex)")
+
+
+def simulate(scenario, families, *, seed: int | None = None, steps: int | None = None,
+             disturbance: str = "uniform", progress=None) -> RunResult:
+    """Fly the mission. ``families`` is a families file path (or a Families from ``setsynth.build``)."""
+    sc = scenario
+    if sc.team is None:
+        from setsynth.errors import ScenarioError
+        raise ScenarioError("a mission needs a team section", file=sc.source, key="team")
+    path = getattr(families, "path", families)
+    corridors, grid, sha = load_runtime_families(path, sc)
+    team = Team(sc, corridors, grid)
+    seed = sc.seed if seed is None else int(seed)
+    steps = sc.steps if steps is None else int(steps)
+    ids = sorted(sc.team.start)
+    L, n, m = len(ids), sc.model.n, sc.model.m
+    x = np.array([sc.team.start[i] for i in ids])
+    agents = {i: Agent(i, team, x[k]) for k, i in enumerate(ids)}
+    rng = np.random.default_rng(seed)
+    D = disturbances(rng, disturbance, steps, L, sc.disturbance.box)
+    A, B, Bd = sc.model.A, sc.model.B, sc.disturbance.Bd
+    S, U = [x.copy()], []
+    modes, jidx, lev, chn, cor, st = [], [], [], [], [], []
+    last = {}                                        # messages of the previous step
+    events = []
+    nlog = {i: 0 for i in ids}
+
+    def snapshot():
+        modes.append([MODES[agents[i].mode] for i in ids])
+        jidx.append([agents[i].j if agents[i].mode == "platoon" else -1 for i in ids])
+        lev.append([agents[i].level for i in ids])
+        chn.append([agents[i].chain for i in ids])
+        cor.append([agents[i].corridor for i in ids])
+
+    snapshot()
+    done_at = None
+    for t in range(steps):
+        order = sorted(ids, key=lambda i: (0, agents[i].corridor, agents[i].chain) if agents[i].mode == "platoon"
+                       else (1, agents[i].level, i))
+        u = np.zeros((L, m))
+        times = np.zeros(L)
+        now = []
+        for i in order:
+            k = ids.index(i)
+            pi = x[k, : sc.model.dim]
+            inbox = [msg for msg in list(last.values()) + now
+                     if msg.sender != i and np.linalg.norm(msg.x[: sc.model.dim] - pi) <= sc.comm_radius]
+            t0 = time.perf_counter()
+            u[k], out = agents[i].step(x[k], inbox)
+            times[k] = time.perf_counter() - t0
+            now.append(out)
+            for ev in agents[i].log[nlog[i]:]:
+                events.append((ev[0] * sc.model.Ts, i, ev[1], corridors[ev[2]].name if ev[2] >= 0 else ""))
+            nlog[i] = len(agents[i].log)
+        last = {msg.sender: msg for msg in now}
+        x = x @ A.T + u @ B.T + D[t] @ Bd.T
+        S.append(x.copy())
+        U.append(u)
+        st.append(times)
+        snapshot()
+        if progress and t % 20 == 0:
+            progress(f"step {t}/{steps}")
+        complete = all(len(agents[i].crossed) == len(corridors) and agents[i].mode in ("grid", "done") for i in ids)
+        if complete and any(agents[i].mode == "done" for i in ids):
+            done_at = t + 1
+            break
+    res = RunResult(sc, seed, np.arange(len(S)) * sc.model.Ts, np.array(S), np.array(U), np.array(modes, np.int8),
+                    np.array(jidx, np.int16), np.array(lev, np.int8), np.array(chn, np.int8),
+                    np.array(cor, np.int8), events, np.array(st), sha)
+    res.metrics = compute_metrics(res, corridors)
+    return res
