@@ -62,6 +62,7 @@ class Agent:
         self.t = 0
         self.log = []                # events of this agent: (t, kind, corridor)
         self._my_exit = None
+        self._depart_to = None
 
     # ------------------------------------------------------------------ helpers
     def _next_corridor(self):
@@ -79,12 +80,13 @@ class Agent:
                 self._apply(ev, msg.sender)
 
     def _apply(self, ev, sender):
+        who = ev[3] if len(ev) > 3 else sender
         if ev[0] == "detect":
             self.detected.add(ev[1])
         elif ev[0] == "aggregate":
-            self.aggregated.setdefault(ev[1], {})[sender] = ev[2]
+            self.aggregated.setdefault(ev[1], {})[who] = ev[2]
         elif ev[0] == "disaggregate":
-            self.exited.setdefault(ev[1], {})[sender] = ev[2]
+            self.exited.setdefault(ev[1], {})[who] = ev[2]
 
     def _walls_near(self, c, p):
         cor = self.T.corridors[c]
@@ -198,7 +200,8 @@ class Agent:
             return tgt
         pm = self.view.get(self.pre)
         if pm is None or pm.mode not in ("grid", "done") or pm.pbar is None:
-            return self.pbar.copy()
+            c = self._next_corridor()          # no formation to keep: fly the route
+            return T.corridors[c].entrance[:d] if c >= 0 else T.goal[:d]
         self.heading = pm.heading
         right = np.array([self.heading[1], -self.heading[0]])
         pre_lat = topology(self._order(), T.sizes)[self.pre][2]
@@ -238,6 +241,8 @@ class Agent:
             self.detected.add(nxt)
             events.append(("detect", nxt))
             self.log.append((self.t, "detect", nxt))
+        if self.mode == "depart" and np.linalg.norm(x[:d] - self._depart_to) <= 0.5:
+            self.mode = "grid"
         if self.mode == "grid" and nxt >= 0 and nxt in self.detected:
             self.mode, self.corridor = "approach", nxt
         if self.mode == "approach":
@@ -261,9 +266,7 @@ class Agent:
                     self.crossed.add(c)
                     self.level, self.pre, self.lateral, self.neighbours = topology(self._order(), T.sizes)[self.id]
                     self.pbar, self.chain, self.j, self.corridor = pb, 0, -1, -1
-                    nxt = self._next_corridor()
-                    self.mode = "approach" if nxt >= 0 and nxt in self.detected else "grid"
-                    self.corridor = nxt if self.mode == "approach" else -1
+                    self.mode, self._depart_to = "depart", cor.departure
         if self.mode == "grid" and self.level == 1 and self._next_corridor() < 0 \
                 and np.linalg.norm(x - T.goal) <= 1.0:
             self.mode = "done"
@@ -271,8 +274,14 @@ class Agent:
         if self.mode == "platoon":
             u, planned, status = self._platoon(x)
         else:
-            target = self._queue_target(x) if self.mode == "approach" else \
-                (T.goal[:d] if self.mode == "done" else self._grid_target(x))
+            if self.mode == "approach":
+                target = self._queue_target(x)
+            elif self.mode == "depart":
+                target = self._depart_to
+            elif self.mode == "done":
+                target = T.goal[:d]
+            else:
+                target = self._grid_target(x)
             sep = self._cg_separation(x)
             pbar, status = T.cg.solve(x, self.pbar, target, self._free_options(x), sep)
             self.pbar = pbar
@@ -280,9 +289,11 @@ class Agent:
             planned = T.model.PA @ x + T.model.PB @ u
         if status in ("fallback", "infeasible"):
             self.log.append((self.t, status, self.corridor))
+        known = tuple([("detect", c) for c in sorted(self.detected)]
+                      + [("aggregate", c, k) + (u,) for c, a in self.aggregated.items() for u, k in a.items()]
+                      + [("disaggregate", c, k) + (u,) for c, a in self.exited.items() for u, k in a.items()])
         out = Message(self.id, self.t, x.copy(), self.mode, self.corridor, self.chain, self.j, self.level,
-                      self.heading.copy(), planned, None if self.mode == "platoon" else self.pbar.copy(),
-                      tuple(events))
+                      self.heading.copy(), planned, None if self.mode == "platoon" else self.pbar.copy(), known)
         self.t += 1
         return u, out
 

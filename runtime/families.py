@@ -22,6 +22,8 @@ class CorridorData:
     shape_inv: np.ndarray       # P_j⁻¹
     axis: np.ndarray
     walls: list                 # obstacle indices touching the region
+    departure: np.ndarray = None  # where a UAV leaving the exit goes first: clear of the region
+
 
     def index_of(self, x, tol: float = 1e-9) -> int:
         """``min {j : x ∈ T_j}``, −1 outside every set."""
@@ -69,6 +71,7 @@ def load_runtime_families(path, scenario):
                                         float(g.attrs["R_fin"]), reg, k1["F"][()], sets, tight,
                                         k1["ellipsoids/center"][()], np.linalg.inv(shapes),
                                         np.array(g["coordination"].attrs["axis"]), walls))
+                out[-1].departure = _departure(out[-1], scenario)
             gg = f["grid"]
             grid = GridData(gg["K"][()], (gg["Xi0/A"][()], gg["Xi0/b"][()]), gg["Xi0/vertices"][()])
         except KeyError as exc:
@@ -76,6 +79,17 @@ def load_runtime_families(path, scenario):
     with open(path, "rb") as fh:
         sha = hashlib.sha256(fh.read()).hexdigest()
     return out, grid, sha
+
+
+def _departure(c, scenario) -> np.ndarray:
+    """The exit position moved along the corridor axis past the end of the region, by the grid's
+    moving-terminal-set diameter plus α_min, so that a UAV waiting there leaves the exit free."""
+    d = scenario.model.dim
+    A, b = c.region
+    p = c.exit[:d]
+    s = A @ c.axis
+    t = np.min((b - A @ p)[s > 1e-12] / s[s > 1e-12])
+    return p + (t + 2.0 + scenario.alpha_min) * c.axis
 
 
 def _poly_dist(vertices, region) -> float:

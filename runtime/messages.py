@@ -25,7 +25,10 @@ class Message:
                           step, else None (then receivers use its whole one-step reachable set)
     pbar : ndarray        grid/approach: the equilibrium x̄ of its moving terminal set x̄ ⊕ Ξ_0
                           (the new one if it has stepped this step); None in the platoon
-    events : tuple        ("detect", c) | ("aggregate", c, chain) | ("disaggregate", c, order)
+    events : tuple        ("detect", c) | ("aggregate", c, chain) | ("disaggregate", c, order):
+                          everything the sender knows of the team's topology changes (its own and
+                          what it heard), re-sent every step so that UAVs out of range when a
+                          change happened learn it later (gossip)
     """
 
     sender: int

@@ -50,7 +50,7 @@ def compute_metrics(run, corridors=None) -> dict:
     names = {c.name for c in sc.corridors}
     ids = sorted(sc.team.start)
     every_crossed = all(crossed.get(i, set()) == names and aggregated.get(i, set()) == names for i in ids)
-    in_grid = bool(np.all(np.isin(run.mode[-1], (0, 3))))
+    in_grid = bool(np.all(np.isin(run.mode[-1], (0, 3))))   # grid or done
     st = run.solve_times.ravel() if run.solve_times.size else np.zeros(1)
     tol = 1e-9
     m = {

@@ -10,7 +10,7 @@ from .agent import Agent, Team
 from .families import load_runtime_families
 from .metrics import compute_metrics
 
-MODES = {"grid": 0, "approach": 1, "platoon": 2, "done": 3}
+MODES = {"grid": 0, "approach": 1, "platoon": 2, "done": 3, "depart": 4}
 
 
 @dataclass
