@@ -224,7 +224,9 @@ class Agent:
         rank = sum(1 for uid, msg in self.view.items()
                    if msg.mode == "approach" and msg.corridor == self.corridor
                    and (np.linalg.norm(msg.x[:d] - xin), uid) < (mine, self.id))
-        return xin - rank * T.queue_spacing * cor.axis
+        # the front-runner flies to x_in; the others queue behind it, one free slot back, so that
+        # the way in stays open for the front-runner
+        return xin - (rank + 1 if rank else 0) * T.queue_spacing * cor.axis
 
     # ------------------------------------------------------------------ the verb
     def step(self, x, inbox):
