@@ -46,14 +46,41 @@ def build(scenario, output, force, exact):
 
 @main.command()
 @click.argument("scenario", type=str)
-@click.option("--families", type=str, default=None)
-@click.option("-o", "--output", type=str, default=None)
-@click.option("--seed", type=int, default=None)
-@click.option("--steps", type=int, default=None)
-@click.option("--plot", type=str, default=None)
-def run(scenario, families, output, seed, steps, plot):
-    """Simulate the mission of SCENARIO.yaml (not implemented yet)."""
-    _fail("run is not implemented yet (the online runtime issue fills it in)", 3)
+@click.option("--families", type=str, default=None, help="Families file (default: build or reuse the cache).")
+@click.option("-o", "--output", type=str, default=None, help="Run file to write (default: <scenario>.run.h5).")
+@click.option("--seed", type=int, default=None, help="Disturbance realisation (default: simulation.seed).")
+@click.option("--steps", type=int, default=None, help="Step limit (default: simulation.steps).")
+@click.option("--disturbance", type=click.Choice(["uniform", "vertex"]), default="uniform")
+@click.option("--plot", type=str, default=None, help="Write the mission figure (PNG) here.")
+def run(scenario, families, output, seed, steps, disturbance, plot):
+    """Simulate the mission of SCENARIO.yaml: exit 0 safe and complete, 1 failed, 2 bad input."""
+    from pathlib import Path
+    from setsynth.pipeline import build as do_build
+    from setsynth.scenario import load_scenario
+    from setsynth.runtime import simulate
+    try:
+        sc = load_scenario(scenario)
+        if sc.team is None:
+            raise ScenarioError("a mission needs a team section", file=scenario, key="team")
+        if steps is not None and steps < 1:
+            raise ScenarioError(f"--steps must be >= 1, got {steps}", file=scenario)
+        fams = families if families is not None else do_build(sc)
+        out = output or str(Path(scenario).with_suffix("").name + ".run.h5")
+        r = simulate(sc, fams, seed=seed, steps=steps, disturbance=disturbance, output=out, plot=plot)
+    except (ScenarioError, StoreError) as exc:
+        _fail(exc, 2)
+    except (CertificateError, NumericalError) as exc:
+        _fail(f"{scenario}: {exc}", 1)
+    except ImportError as exc:
+        _fail(f"--plot needs matplotlib (pip install 'setsynth[plot]'): {exc}", 2)
+    m = r.metrics
+    state = "safe and complete" if r.ok else "FAILED (" + ", ".join(
+        k for k, ok in (("unsafe", m["safe"]), ("goal not reached", m["goal_reached"]),
+                        ("incomplete", m["complete"])) if not ok) + ")"
+    click.echo(f"{out}: {state}; min distance {m['min_pairwise_distance']:.3f} m (alpha_min "
+               f"{sc.alpha_min}), mission time {m['mission_time']:.1f} s, fallbacks {m['fallbacks']}, "
+               f"infeasible {m['infeasible_solves']}, goal error {m['goal_error']:.3f}, seed {r.seed}")
+    sys.exit(0 if r.ok else 1)
 
 
 @main.command()

@@ -1,10 +1,46 @@
 """Online runtime of setsynth (installed as ``setsynth.runtime``).
 
-Not implemented yet: the grid DMPC, DRHC-LF crossing and topology switching
-are the subject of the online-runtime issue. This package must stay light:
-it imports neither cvxpy nor pycddlib.
+A light runtime: it reads a families file (h5py), never computes a set, and imports neither cvxpy
+nor pycddlib. Each UAV is an :class:`~setsynth.runtime.agent.Agent` with one verb,
+``u, outbox = agent.step(measurement, inbox)``; the simulator owns the plants and the disturbance.
+
+>>> from setsynth.runtime import simulate                       # doctest: +SKIP
+>>> run = simulate("data/paper_fig3.yaml", seed=0)              # doctest: +SKIP
+>>> run.metrics["min_pairwise_distance"], run.ok                # doctest: +SKIP
 """
+from __future__ import annotations
 
 
-def simulate(*args, **kwargs):
-    raise NotImplementedError("setsynth.runtime.simulate is not implemented yet (online runtime issue)")
+def simulate(scenario, families=None, *, seed=None, steps=None, disturbance="uniform", output=None, plot=None,
+             progress=None):
+    """Fly the mission of a scenario; return a :class:`~setsynth.runtime.simulate.RunResult`.
+
+    Parameters
+    ----------
+    scenario : str, Path or Scenario
+    families : str or Path or Families, optional
+        A families file. Without it the families are built or taken from the cache
+        (``setsynth.build``; that step needs the offline engine).
+    seed : int, optional
+        Disturbance realisation (default: the scenario's ``simulation.seed``).
+    disturbance : "uniform" | "vertex"
+    output : str or Path, optional
+        Write the run file there.
+    plot : str or Path, optional
+        Write the figure there (needs matplotlib).
+    """
+    from setsynth.scenario import Scenario, load_scenario
+    from .simulate import simulate as _simulate
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    if families is None:
+        from setsynth.pipeline import build
+        families = build(sc)
+    run = _simulate(sc, families, seed=seed, steps=steps, disturbance=disturbance, progress=progress)
+    if output is not None:
+        run.write(output)
+    if plot is not None:
+        from .families import load_runtime_families
+        from .plot import plot_run
+        corridors, _, _ = load_runtime_families(getattr(families, "path", families), sc)
+        plot_run(run, corridors, plot)
+    return run

@@ -120,9 +120,13 @@ class Agent:
                 options.append((np.vstack([E, A]), np.concatenate([ga, b - ext - T.margin])))
         return options
 
+    def _fresh(self):
+        """Messages of this step or the last: the UAVs in range now (older ones are out of range)."""
+        return {uid: msg for uid, msg in self.view.items() if msg.t >= self.t - 1}
+
     def _others(self, x):
         p = x[: self.T.model.dim]
-        for uid, msg in self.view.items():
+        for uid, msg in self._fresh().items():
             if np.linalg.norm(msg.x[: self.T.model.dim] - p) <= self.T.comm:
                 yield uid, msg
 
@@ -221,7 +225,7 @@ class Agent:
         d = T.model.dim
         xin = cor.entrance[:d]
         mine = np.linalg.norm(x[:d] - xin)
-        rank = sum(1 for uid, msg in self.view.items()
+        rank = sum(1 for uid, msg in self._fresh().items()
                    if msg.mode == "approach" and msg.corridor == self.corridor
                    and (np.linalg.norm(msg.x[:d] - xin), uid) < (mine, self.id))
         # the front-runner flies to x_in; the others queue behind it, one free slot back, so that

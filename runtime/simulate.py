@@ -31,6 +31,7 @@ class RunResult:
     solve_times: np.ndarray     # (T-1, L) seconds
     families_sha256: str = ""
     metrics: dict = field(default_factory=dict)
+    disturbance: str = "uniform"
 
     @property
     def ok(self) -> bool:
@@ -117,5 +118,6 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     res = RunResult(sc, seed, np.arange(len(S)) * sc.model.Ts, np.array(S), np.array(U), np.array(modes, np.int8),
                     np.array(jidx, np.int16), np.array(lev, np.int8), np.array(chn, np.int8),
                     np.array(cor, np.int8), events, np.array(st), sha)
+    res.disturbance = disturbance
     res.metrics = compute_metrics(res, corridors)
     return res

@@ -21,7 +21,36 @@ def summarize(path) -> tuple[dict, str]:
         schema = f.attrs.get("schema")
         if schema == "setsynth.families":
             return _families(path, f)
-        raise StoreError(f"{path}: @schema is {schema!r}: not a setsynth families file")
+        if schema == "setsynth.run":
+            return _run(path, f)
+        raise StoreError(f"{path}: @schema is {schema!r}: not a setsynth families or run file")
+
+
+def _run(path, f):
+    try:
+        m = {k: (bool(v) if isinstance(v, (bool, np.bool_)) else (float(v) if np.isscalar(v) and not isinstance(v, str)
+                                                                  else str(v)))
+             for k, v in f["metrics"].attrs.items() if k != "description"}
+        ev = f["events"][()]
+        kinds = {}
+        for k in ev["kind"]:
+            kinds[k.decode()] = kinds.get(k.decode(), 0) + 1
+        T, L = f["uav/state"].shape[:2]
+        out = {"file": str(path), "schema": "setsynth.run", "seed": int(f.attrs["seed"]),
+               "scenario_sha256": str(f.attrs["scenario_sha256"]), "families_sha256": str(f.attrs["families_sha256"]),
+               "created": str(f.attrs["created"]), "steps": T - 1, "uavs": L, "metrics": m, "events": kinds}
+        text = (f"{path}: setsynth run (seed {out['seed']}, {L} UAVs, {T - 1} steps, created {out['created']})\n"
+                f"  safe {m.get('safe')}, goal reached {m.get('goal_reached')}, complete {m.get('complete')}\n"
+                f"  min pairwise distance {m['min_pairwise_distance']:.3f} m, mission time {m['mission_time']:.1f} s, "
+                f"fallbacks {int(m['fallbacks'])}, infeasible {int(m['infeasible_solves'])}\n"
+                f"  max input violation {m['max_input_violation']:.2g}, max state violation "
+                f"{m['max_state_violation']:.2g}, obstacle penetration {m['obstacle_penetration']:.2g} m\n"
+                f"  solve time per UAV per step p50 {1e6 * m['solve_time_p50']:.0f} us, p99 "
+                f"{1e6 * m['solve_time_p99']:.0f} us\n"
+                f"  events: " + ", ".join(f"{k} {v}" for k, v in sorted(kinds.items())))
+        return out, text
+    except (KeyError, ValueError, TypeError) as exc:
+        raise StoreError(f"{path}: corrupt run file ({type(exc).__name__}: {exc})") from None
 
 
 def _families(path, f):
