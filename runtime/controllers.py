@@ -103,6 +103,9 @@ class CommandGovernor:
 class OneStep:
     def __init__(self, model: Model, corridor):
         self.m, self.c = model, corridor
+        # per-set constants of (30)-(32), computed once at load time, not in the loop
+        corridor.HB = [H @ model.B for H, _ in corridor.tightened]
+        corridor.BPB = [2 * model.B.T @ P @ model.B for P in corridor.shape_inv]
 
     def next_position(self, x):
         return self.m.PA @ x, self.m.PB
@@ -115,15 +118,14 @@ class OneStep:
             u = c.F @ (x - c.exit)
             return np.clip(u, -m.u_box, m.u_box), "terminal"
         H, h = c.tightened[j - 1]
-        G = np.vstack([H @ m.B, m.Ubox[0]])
-        g = np.concatenate([h - H @ (m.A @ x), m.Ubox[1]])
+        G, g = c.HB[j - 1], h - H @ (m.A @ x)
         Pinv = c.shape_inv[j - 1]
-        Q = 2 * m.B.T @ Pinv @ m.B
+        Q = c.BPB[j - 1]
         q = 2 * m.B.T @ Pinv @ (m.A @ x - c.centers[j - 1])
-        u = qp2(Q, q, np.vstack([G, sep[0]]), np.concatenate([g, sep[1]]))
+        u = qp2(Q, q, np.vstack([G, sep[0]]), np.concatenate([g, sep[1]]), box=m.u_box)
         if u is not None:
             return u, "ok"
-        u = lp2(axis @ m.PB, G, g)
+        u = lp2(axis @ m.PB, G, g, box=m.u_box)
         if u is not None:
             return u, "fallback"
         return np.clip(c.F @ (x - c.exit), -m.u_box, m.u_box), "infeasible"
