@@ -33,6 +33,8 @@ class Team:
         self.goal = sc.team.goal
         self.queue_spacing = 2 * self.cg.radius + sc.alpha_min + 0.2
         self.margin = 1e-6
+        from .dmpc import FollowerDMPC
+        self.dmpc = {N: FollowerDMPC(self.model, self.cg, N) for N in range(1, len(self.sizes))}
 
 
 def closest_point(poly: np.ndarray, p: np.ndarray):
@@ -63,6 +65,7 @@ class Agent:
         self.log = []                # events of this agent: (t, kind, corridor)
         self._my_exit = None
         self._depart_to = None
+        self._slots = None
 
     # ------------------------------------------------------------------ helpers
     def _next_corridor(self):
@@ -192,9 +195,22 @@ class Agent:
         return separation_rows(m, lin, ns, rs)
 
     # ------------------------------------------------------------------ targets
+    def _assumed(self, x, preds, horizon=4):
+        """The assumed trajectory (16) sent to the followers: positions of the plan (predicted
+        states ``preds``), continued under the terminal law ``u = K (x − x̄)``."""
+        T = self.T
+        cg = T.cg
+        out = [T.model.P @ z for z in preds]
+        z = preds[-1] if len(preds) else x
+        while len(out) < horizon:
+            z = cg.AK @ (z - cg.S @ self.pbar) + cg.S @ self.pbar
+            out.append(T.model.P @ z)
+        return np.array(out)
+
     def _grid_target(self, x):
         T = self.T
         d = T.model.dim
+        self._slots = None
         if self.level == 1:
             c = self._next_corridor()
             tgt = T.corridors[c].entrance[:d] if c >= 0 else T.goal[:d]
@@ -209,7 +225,10 @@ class Agent:
         self.heading = pm.heading
         right = np.array([self.heading[1], -self.heading[0]])
         pre_lat = topology(self._order(), T.sizes)[self.pre][2]
-        return pm.pbar + T.spacing * ((self.lateral - pre_lat) * right - self.heading)
+        offset = T.spacing * ((self.lateral - pre_lat) * right - self.heading)
+        if pm.assumed is not None and pm.t == self.t and len(pm.assumed) >= self.level - 1:
+            self._slots = pm.assumed[: self.level - 1] + offset      # (16): the predecessor's plan
+        return pm.pbar + offset
 
     def _order(self):
         last = max(self.crossed) if self.crossed else None
@@ -277,8 +296,10 @@ class Agent:
                 and np.linalg.norm(x - T.goal) <= 1.0:
             self.mode = "done"
         # --- control
+        status = "ok"
         if self.mode == "platoon":
             u, planned, status = self._platoon(x)
+            assumed = None
         else:
             if self.mode == "approach":
                 target = self._queue_target(x)
@@ -289,17 +310,30 @@ class Agent:
             else:
                 target = self._grid_target(x)
             sep = self._cg_separation(x)
-            pbar, status = T.cg.solve(x, self.pbar, target, self._free_options(x), sep)
-            self.pbar = pbar
-            u = T.cg.control(x, pbar)
-            planned = T.model.PA @ x + T.model.PB @ u
+            options = self._free_options(x)
+            u = None
+            if self.mode == "grid" and self.level > 1 and self._slots is not None:
+                sol = T.dmpc[self.level - 1].solve(x, self.pbar, self._slots, options, sep)
+                if sol is None:
+                    self.log.append((self.t, "fallback_dmpc", -1))
+                else:
+                    u, self.pbar, preds = sol
+                    planned = T.model.P @ preds[0]
+                    assumed = self._assumed(x, preds)
+            if u is None:
+                pbar, status = T.cg.solve(x, self.pbar, target, options, sep)
+                self.pbar = pbar
+                u = T.cg.control(x, pbar)
+                planned = T.model.PA @ x + T.model.PB @ u
+                assumed = self._assumed(x, [])
         if status in ("fallback", "infeasible"):
             self.log.append((self.t, status, self.corridor))
         known = tuple([("detect", c) for c in sorted(self.detected)]
                       + [("aggregate", c, k) + (u,) for c, a in self.aggregated.items() for u, k in a.items()]
                       + [("disaggregate", c, k) + (u,) for c, a in self.exited.items() for u, k in a.items()])
         out = Message(self.id, self.t, x.copy(), self.mode, self.corridor, self.chain, self.j, self.level,
-                      self.heading.copy(), planned, None if self.mode == "platoon" else self.pbar.copy(), known)
+                      self.heading.copy(), planned, None if self.mode == "platoon" else self.pbar.copy(), known,
+                      assumed)
         self.t += 1
         return u, out
 

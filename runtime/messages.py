@@ -29,6 +29,8 @@ class Message:
                           everything the sender knows of the team's topology changes (its own and
                           what it heard), re-sent every step so that UAVs out of range when a
                           change happened learn it later (gossip)
+    assumed : ndarray     (k, dim) its assumed future positions (16): its plan over its horizon,
+                          then its terminal law; None in the platoon
     """
 
     sender: int
@@ -43,3 +45,4 @@ class Message:
     planned: np.ndarray | None = None
     pbar: np.ndarray | None = None
     events: tuple = field(default_factory=tuple)
+    assumed: np.ndarray | None = None
