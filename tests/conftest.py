@@ -18,3 +18,10 @@ def reference(tmp_path_factory):
     from setsynth.pipeline import build
     out = tmp_path_factory.mktemp("ref") / "paper_fig3.h5"
     return build(DATA / "paper_fig3.yaml", out, progress=None)
+
+# property tests: reproducible in CI (same examples every run), random locally
+from hypothesis import settings as _hs  # noqa: E402
+
+_hs.register_profile("ci", derandomize=True, deadline=None)
+if os.environ.get("CI"):
+    _hs.load_profile("ci")

@@ -8,14 +8,20 @@ from setsynth import geometry as g
 from setsynth.errors import EmptySetError, GeometryError, NumericalError
 from setsynth.geometry import conversion
 from setsynth.sets import Ellipsoid, Polytope, Zonotope
+from setsynth.tolerance import Tolerance
 
 
 def box(lo, hi):
     return Polytope.box(lo, hi)
 
 
-def same_set(P, Q, tol=1e-7):
-    return g.contains_polytope(P, Q) and g.contains_polytope(Q, P)
+# Operations through vertices merge points closer than Tolerance.merge (1e-7), so a result may
+# differ from the exact set by that much: set laws are checked at that documented level.
+LAW = Tolerance().with_(atol=Tolerance().merge)
+
+
+def same_set(P, Q, tol=None):
+    return g.contains_polytope(P, Q, tol) and g.contains_polytope(Q, P, tol)
 
 
 # ------------------------------------------------------------------ hand-derived
@@ -194,7 +200,7 @@ def polytopes(draw, n=2):
 @settings(max_examples=25, deadline=None)
 @given(polytopes())
 def test_law_sum_with_origin(P):
-    assert same_set(g.minkowski_sum(P, Zonotope([0.0, 0.0], np.zeros((2, 0)))), P)
+    assert same_set(g.minkowski_sum(P, Zonotope([0.0, 0.0], np.zeros((2, 0)))), P, LAW)
 
 
 @settings(max_examples=25, deadline=None)
@@ -204,14 +210,14 @@ def test_law_erosion_then_dilation_inside(P, wx, wy):
     E = g.pontryagin_diff(P, W)
     if not g.is_full_dimensional(E):
         return
-    assert g.contains_polytope(P, g.minkowski_sum(g.minimal(E), W))
+    assert g.contains_polytope(P, g.minkowski_sum(g.minimal(E), W), LAW)
 
 
 @settings(max_examples=25, deadline=None)
 @given(polytopes(), st.lists(st.floats(-2, 2), min_size=4, max_size=4))
 def test_law_preimage_of_image(P, m):
     M = np.array(m).reshape(2, 2) + 3 * np.eye(2)
-    assert same_set(g.preimage(g.affine_image(P, M), M), P)
+    assert same_set(g.preimage(g.affine_image(P, M), M), P, LAW)
 
 
 @settings(max_examples=25, deadline=None)
@@ -219,7 +225,7 @@ def test_law_preimage_of_image(P, m):
 def test_law_containment_transitive(P, a, b):
     Q = g.minkowski_sum(P, Zonotope.box([a, a]))
     R = g.minkowski_sum(Q, Zonotope.box([b, b]))
-    assert g.contains_polytope(Q, P) and g.contains_polytope(R, Q) and g.contains_polytope(R, P)
+    assert g.contains_polytope(Q, P, LAW) and g.contains_polytope(R, Q, LAW) and g.contains_polytope(R, P, LAW)
 
 
 @settings(max_examples=15, deadline=None)
