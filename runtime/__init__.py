@@ -11,9 +11,9 @@ nor pycddlib. Each UAV is an :class:`~setsynth.runtime.agent.Agent` with one ver
 from __future__ import annotations
 
 
-def simulate(scenario, families=None, *, seed=None, steps=None, disturbance="uniform", output=None, plot=None,
-             progress=None):
-    """Fly the mission of a scenario; return a :class:`~setsynth.runtime.simulate.RunResult`.
+def simulate(scenario, families=None, *, seed=None, steps=None, disturbance="uniform", drop=0.0, delay=0,
+             output=None, plot=None, progress=None):
+    """Fly the mission of a scenario; return a :class:`~setsynth.runtime.simulator.RunResult`.
 
     Parameters
     ----------
@@ -23,19 +23,21 @@ def simulate(scenario, families=None, *, seed=None, steps=None, disturbance="uni
         (``setsynth.build``; that step needs the offline engine).
     seed : int, optional
         Disturbance realisation (default: the scenario's ``simulation.seed``).
-    disturbance : "uniform" | "vertex"
+    disturbance : "uniform" | "vertex" | "worst"
+    drop, delay : message loss probability, message delay in steps (fault injection)
     output : str or Path, optional
         Write the run file there.
     plot : str or Path, optional
         Write the figure there (needs matplotlib).
     """
     from setsynth.scenario import Scenario, load_scenario
-    from .simulate import simulate as _simulate
+    from .simulator import simulate as _simulate
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if families is None:
         from setsynth.pipeline import build
         families = build(sc)
-    run = _simulate(sc, families, seed=seed, steps=steps, disturbance=disturbance, progress=progress)
+    run = _simulate(sc, families, seed=seed, steps=steps, disturbance=disturbance, drop=drop, delay=delay,
+                    progress=progress)
     if output is not None:
         run.write(output)
     if plot is not None:

@@ -22,7 +22,8 @@ class Team:
         self.sc, self.corridors = sc, corridors
         m = sc.model
         self.model = Model(m.A, m.B, sc.disturbance.Bd, sc.constraints.input_box, sc.disturbance.box, m.dim,
-                           sc.constraints.arena_lower, sc.constraints.arena_upper)
+                           sc.constraints.arena_lower, sc.constraints.arena_upper, sc.constraints.velocity_box,
+                           m.Ts)
         self.cg = CommandGovernor(self.model, grid.K, grid.Xi0, grid.vertices)
         self.onestep = [OneStep(self.model, c) for c in corridors]
         self.sizes = [len(l) for l in sc.team.levels]
@@ -123,22 +124,65 @@ class Agent:
                 options.append((np.vstack([E, A]), np.concatenate([ga, b - ext - T.margin])))
         return options
 
+    MAX_AGE = 30        # steps: older information is dropped (its sender is taken to be out of range)
+
+    def _age(self, msg) -> int:
+        """0: sent this step (the sender has already acted); 1: last step (the normal case); more
+        when messages were lost or delayed."""
+        return self.t - msg.t
+
     def _fresh(self):
-        """Messages of this step or the last: the UAVs in range now (older ones are out of range)."""
-        return {uid: msg for uid, msg in self.view.items() if msg.t >= self.t - 1}
+        return {uid: msg for uid, msg in self.view.items() if self._age(msg) <= self.MAX_AGE}
 
     def _others(self, x):
         p = x[: self.T.model.dim]
         for uid, msg in self._fresh().items():
-            if np.linalg.norm(msg.x[: self.T.model.dim] - p) <= self.T.comm:
+            reach = self.T.comm + self._age(msg) * float(np.max(self.T.model.velocity_box)) * self.T.model.Ts
+            if np.linalg.norm(msg.x[: self.T.model.dim] - p) <= reach:
                 yield uid, msg
 
     def _next_of(self, msg):
-        """(centre, reach support) of another UAV's next position, from its message."""
+        """(centre, reach support) of another UAV's position at t+1, from its message of age a:
+        its nominal plan if it has acted this step, otherwise its state of step t−a propagated
+        a+1 steps under any admissible input and disturbance (a sound over-approximation)."""
         m = self.T.model
-        if msg.planned is not None and msg.t == self.t:
+        a = self._age(msg)
+        if msg.planned is not None and a == 0:
             return msg.planned, m.dist_reach
-        return m.PA @ msg.x, (lambda n: m.input_reach(n) + m.dist_reach(n))
+        k = a + 1 if a >= 1 else 1
+        c = m.P @ np.linalg.matrix_power(m.A, k) @ msg.x
+        Ms = [m.P @ np.linalg.matrix_power(m.A, i) for i in range(k)]
+        return c, (lambda n: sum(float(np.abs(n @ M @ m.B) @ m.u_box + np.abs(n @ M @ m.Bd) @ m.d_box)
+                                 for M in Ms))
+
+    def _rank(self, mode, corridor, chain, level, uid):
+        """The public step order (the simulator's, and any real deployment's): platoon members by
+        chain position, then everyone else by level and id."""
+        return (0, corridor, chain, 0) if mode == "platoon" else (1, level, uid, 0)
+
+    def _moves(self, msg) -> int:
+        """How many times the sender may have moved its x̄ since the message: once per step that
+        has passed, plus once more if it acts before this UAV in the current step."""
+        a = self._age(msg)
+        if a == 0:
+            return 0
+        before = self._rank(msg.mode, msg.corridor, msg.chain, msg.level, msg.sender) < \
+            self._rank(self.mode, self.corridor, self.chain, self.level, self.id)
+        return a if before else a - 1
+
+    def _disk(self, msg) -> float:
+        """Radius around the sender's x̄ that holds all its positions until t+1: ρ, plus ρ for every
+        move of x̄ it may have made since the message (|Δp̄| <= ρ per move, by (13))."""
+        return self.T.cg.radius * (1 + self._moves(msg))
+
+    def _clear(self, pbar) -> bool:
+        """Would a moving set at ``pbar`` meet the governors' separation rows against every grid UAV
+        in range? LF-Dis waits for that (otherwise both governors could be stuck holding)."""
+        for uid, msg in self._fresh().items():
+            if msg.pbar is not None and \
+                    np.linalg.norm(pbar - msg.pbar) < self.T.cg.radius + self._disk(msg) + self.T.alpha_min:
+                return False
+        return True
 
     def _cg_separation(self, x):
         """Rows on p̄ keeping this UAV's moving terminal set clear of every UAV in range.
@@ -156,7 +200,7 @@ class Agent:
                 v = self.pbar - msg.pbar
                 n = v / np.linalg.norm(v) if np.linalg.norm(v) > 1e-9 else np.array([1.0, 0.0])
                 ns.append(n)
-                rs.append(n @ msg.pbar + 2 * rho + T.alpha_min)
+                rs.append(n @ msg.pbar + rho + self._disk(msg) + T.alpha_min)
             else:
                 c, reach = self._next_of(msg)
                 v = self.pbar - c
@@ -182,7 +226,7 @@ class Agent:
                 v = p - msg.pbar
                 n = v / np.linalg.norm(v) if np.linalg.norm(v) > 1e-9 else np.array([1.0, 0.0])
                 ns.append(n)
-                rs.append(n @ msg.pbar + rho + m.dist_reach(-n) + T.alpha_min)
+                rs.append(n @ msg.pbar + self._disk(msg) + m.dist_reach(-n) + T.alpha_min)
                 continue
             c, reach = self._next_of(msg)
             if pre is not None and uid == pre[0]:
@@ -192,10 +236,13 @@ class Agent:
                 n = v / np.linalg.norm(v) if np.linalg.norm(v) > 1e-9 else np.array([1.0, 0.0])
             ns.append(n)
             rs.append(n @ c + reach(n) + m.dist_reach(-n) + T.alpha_min)
-        return separation_rows(m, lin, ns, rs)
+        G, g = separation_rows(m, lin, ns, rs)
+        axis = T.corridors[self.corridor].axis
+        behind = np.array([n @ axis > 0 for n in ns], dtype=bool)   # the other UAV is behind this one
+        return G, g, behind
 
     # ------------------------------------------------------------------ targets
-    def _assumed(self, x, preds, horizon=4):
+    def _assumed(self, x, preds, horizon=12):
         """The assumed trajectory (16) sent to the followers: positions of the plan (predicted
         states ``preds``), continued under the terminal law ``u = K (x − x̄)``."""
         T = self.T
@@ -226,8 +273,9 @@ class Agent:
         right = np.array([self.heading[1], -self.heading[0]])
         pre_lat = topology(self._order(), T.sizes)[self.pre][2]
         offset = T.spacing * ((self.lateral - pre_lat) * right - self.heading)
-        if pm.assumed is not None and pm.t == self.t and len(pm.assumed) >= self.level - 1:
-            self._slots = pm.assumed[: self.level - 1] + offset      # (16): the predecessor's plan
+        shift = self._age(pm)                   # (16): the predecessor's plan, shifted by its age
+        if pm.assumed is not None and len(pm.assumed) >= shift + self.level - 1:
+            self._slots = pm.assumed[shift: shift + self.level - 1] + offset
         return pm.pbar + offset
 
     def _order(self):
@@ -244,7 +292,7 @@ class Agent:
         d = T.model.dim
         xin = cor.entrance[:d]
         mine = np.linalg.norm(x[:d] - xin)
-        rank = sum(1 for uid, msg in self._fresh().items()
+        rank = sum(1 for uid, msg in self._fresh().items() if self._age(msg) <= 2
                    if msg.mode == "approach" and msg.corridor == self.corridor
                    and (np.linalg.norm(msg.x[:d] - xin), uid) < (mine, self.id))
         # the front-runner flies to x_in; the others queue behind it, one free slot back, so that
@@ -282,7 +330,7 @@ class Agent:
             cor = T.corridors[self.corridor]
             if np.linalg.norm(x - cor.exit) <= cor.R_fin:
                 pb = T.cg.entry_point(x)
-                if pb is not None:
+                if pb is not None and self._clear(pb):
                     c = self.corridor
                     self._my_exit = len(self.exited.get(c, {}))
                     self.exited.setdefault(c, {})[self.id] = self._my_exit

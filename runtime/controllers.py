@@ -14,11 +14,23 @@ import numpy as np
 from .qp import lp2, qp2
 
 
+def maximin(G, g, S, r, box):
+    """``argmax_u min_i (r_i − S_i u)`` s.t. ``G u <= g``, ``|u| <= box`` (an LP in (u, s)), or None."""
+    from scipy.optimize import linprog
+    m = G.shape[1]
+    A = np.vstack([np.hstack([G, np.zeros((len(g), 1))]), np.hstack([S, np.ones((len(r), 1))])])
+    b = np.concatenate([g, r])
+    res = linprog(np.r_[np.zeros(m), -1.0], A_ub=A, b_ub=b,
+                  bounds=[(-v, v) for v in box] + [(None, None)], method="highs")
+    return res.x[:m] if res.status == 0 else None
+
+
 class Model:
     """Plant data shared by the controllers (read-only)."""
 
-    def __init__(self, A, B, Bd, u_box, d_box, dim, arena_lo, arena_hi):
+    def __init__(self, A, B, Bd, u_box, d_box, dim, arena_lo, arena_hi, velocity_box=None, Ts=1.0):
         self.A, self.B, self.Bd = A, B, Bd
+        self.velocity_box, self.Ts = velocity_box, Ts
         self.u_box, self.d_box, self.dim = u_box, d_box, dim
         self.P = np.eye(dim, A.shape[0])               # position selector
         self.PB, self.PBd, self.PA = self.P @ B, self.P @ Bd, self.P @ A
@@ -125,6 +137,13 @@ class OneStep:
         u = qp2(Q, q, np.vstack([G, sep[0]]), np.concatenate([g, sep[1]]), box=m.u_box)
         if u is not None:
             return u, "ok"
+        # METHOD §3 fallback. Separation cannot be met together with the set constraint: take the
+        # set-feasible move with the largest worst-case separation slack (max s s.t. the set rows,
+        # sep_i(u) + s <= 0, |u| <= U); with no separation row, the move furthest behind.
+        if len(sep[1]):
+            u = maximin(G, g, sep[0], sep[1], m.u_box)
+            if u is not None:
+                return u, "fallback"
         u = lp2(axis @ m.PB, G, g, box=m.u_box)
         if u is not None:
             return u, "fallback"

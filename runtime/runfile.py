@@ -6,7 +6,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from .simulate import MODES
+from .simulator import MODES
 
 SCHEMA = "setsynth.run"
 

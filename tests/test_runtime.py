@@ -14,7 +14,7 @@ from setsynth.scenario import load_scenario
 
 
 def test_runtime_is_light():
-    code = ("import sys; import setsynth.runtime, setsynth.runtime.simulate, setsynth.runtime.agent, "
+    code = ("import sys; import setsynth.runtime, setsynth.runtime.simulator, setsynth.runtime.agent, "
             "setsynth.runtime.runfile, setsynth.runtime.families; "
             "bad = [m for m in ('cvxpy', 'cdd', 'clarabel', 'setsynth.geometry', 'setsynth.synthesis') "
             "if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)")

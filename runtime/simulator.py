@@ -32,6 +32,8 @@ class RunResult:
     families_sha256: str = ""
     metrics: dict = field(default_factory=dict)
     disturbance: str = "uniform"
+    drop: float = 0.0
+    delay: int = 0
 
     @property
     def ok(self) -> bool:
@@ -42,18 +44,48 @@ class RunResult:
         write_run(path, self)
 
 
+DISTURBANCES = ("uniform", "vertex", "worst")
+
+
 def disturbances(rng, kind, steps, L, box):
-    """d(t) for every UAV: uniform in the box, or a random vertex of it every step."""
+    """d(t) for every UAV: uniform in the box, or a random vertex of it every step ("worst" is
+    chosen online from the states, see :func:`worst_disturbance`; this returns zeros for it)."""
     if kind == "uniform":
         return rng.uniform(-box, box, size=(steps, L, box.size))
     if kind == "vertex":
         return rng.choice([-1.0, 1.0], size=(steps, L, box.size)) * box
-    raise ValueError(f"unknown disturbance kind {kind!r} (uniform or vertex)")
+    if kind == "worst":
+        return np.zeros((steps, L, box.size))
+    raise ValueError(f"unknown disturbance kind {kind!r} ({', '.join(DISTURBANCES)})")
+
+
+def worst_disturbance(x, sc):
+    """A cheap adversary, one step ahead: every UAV gets the vertex of D that pushes its next
+    position towards its nearest other UAV (shrinking the minimum pairwise distance)."""
+    d = sc.model.dim
+    P = x[:, :d]
+    PBd = sc.disturbance.Bd[:d]
+    D = np.zeros((len(x), len(sc.disturbance.box)))
+    for k in range(len(x)):
+        dist = np.linalg.norm(P - P[k], axis=1)
+        dist[k] = np.inf
+        w = P[int(np.argmin(dist))] - P[k]
+        D[k] = np.sign(PBd.T @ w) * sc.disturbance.box
+    return D
 
 
 def simulate(scenario, families, *, seed: int | None = None, steps: int | None = None,
-             disturbance: str = "uniform", progress=None) -> RunResult:
-    """Fly the mission. ``families`` is a families file path (or a Families from ``setsynth.build``)."""
+             disturbance: str = "uniform", drop: float = 0.0, delay: int = 0, progress=None) -> RunResult:
+    """Fly the mission. ``families`` is a families file path (or a Families from ``setsynth.build``).
+
+    Fault injection in the message layer: every (message, receiver) delivery is lost with
+    probability ``drop``; with ``delay`` = K every message arrives K steps late (and no message
+    reaches a later agent within its own step). The faults are drawn from their own seeded stream.
+    """
+    if not 0.0 <= drop < 1.0:
+        raise ValueError(f"drop must be in [0, 1), got {drop}")
+    if delay < 0:
+        raise ValueError(f"delay must be >= 0, got {delay}")
     sc = scenario
     if sc.team is None:
         from setsynth.errors import ScenarioError
@@ -69,10 +101,11 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     agents = {i: Agent(i, team, x[k]) for k, i in enumerate(ids)}
     rng = np.random.default_rng(seed)
     D = disturbances(rng, disturbance, steps, L, sc.disturbance.box)
+    faults = np.random.default_rng([seed, 1])
+    pending = {}                                     # delivery step -> messages
     A, B, Bd = sc.model.A, sc.model.B, sc.disturbance.Bd
     S, U = [x.copy()], []
     modes, jidx, lev, chn, cor, st = [], [], [], [], [], []
-    last = {}                                        # messages of the previous step
     events = []
     nlog = {i: 0 for i in ids}
 
@@ -94,8 +127,10 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         for i in order:
             k = ids.index(i)
             pi = x[k, : sc.model.dim]
-            inbox = [msg for msg in list(last.values()) + now
-                     if msg.sender != i and np.linalg.norm(msg.x[: sc.model.dim] - pi) <= sc.comm_radius]
+            arriving = pending.get(t, []) + (now if delay == 0 else [])
+            inbox = [msg for msg in arriving
+                     if msg.sender != i and np.linalg.norm(msg.x[: sc.model.dim] - pi) <= sc.comm_radius
+                     and not (drop > 0 and faults.random() < drop)]
             t0 = time.perf_counter()
             u[k], out = agents[i].step(x[k], inbox)
             times[k] = time.perf_counter() - t0
@@ -103,7 +138,10 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
             for ev in agents[i].log[nlog[i]:]:
                 events.append((ev[0] * sc.model.Ts, i, ev[1], corridors[ev[2]].name if ev[2] >= 0 else ""))
             nlog[i] = len(agents[i].log)
-        last = {msg.sender: msg for msg in now}
+        pending.setdefault(t + 1 + delay, []).extend(now)
+        pending.pop(t, None)
+        if disturbance == "worst":
+            D[t] = worst_disturbance(x, sc)
         x = x @ A.T + u @ B.T + D[t] @ Bd.T
         S.append(x.copy())
         U.append(u)
@@ -118,6 +156,6 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     res = RunResult(sc, seed, np.arange(len(S)) * sc.model.Ts, np.array(S), np.array(U), np.array(modes, np.int8),
                     np.array(jidx, np.int16), np.array(lev, np.int8), np.array(chn, np.int8),
                     np.array(cor, np.int8), events, np.array(st), sha)
-    res.disturbance = disturbance
+    res.disturbance, res.drop, res.delay = disturbance, drop, delay
     res.metrics = compute_metrics(res, corridors)
     return res
