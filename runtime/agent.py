@@ -314,8 +314,8 @@ class Agent:
             self.detected.add(nxt)
             events.append(("detect", nxt))
             self.log.append((self.t, "detect", nxt))
-        if self.mode == "depart" and np.linalg.norm(x[:d] - self._depart_to) <= 0.5:
-            self.mode = "grid"
+        if self.mode == "depart" and self._dep_axis @ (x[:d] - self._depart_to) >= -1.0:
+            self.mode = "grid"          # past the departure line (not a point: several UAVs leave)
         if self.mode == "grid" and nxt >= 0 and nxt in self.detected:
             self.mode, self.corridor = "approach", nxt
         if self.mode == "approach":
@@ -339,7 +339,7 @@ class Agent:
                     self.crossed.add(c)
                     self.level, self.pre, self.lateral, self.neighbours = topology(self._order(), T.sizes)[self.id]
                     self.pbar, self.chain, self.j, self.corridor = pb, 0, -1, -1
-                    self.mode, self._depart_to = "depart", cor.departure
+                    self.mode, self._depart_to, self._dep_axis = "depart", cor.departure, cor.axis
         if self.mode == "grid" and self.level == 1 and self._next_corridor() < 0 \
                 and np.linalg.norm(x - T.goal) <= 1.0:
             self.mode = "done"

@@ -124,7 +124,7 @@ class FollowerDMPC:
             Afull = np.vstack([self.fixed, E])
             self.solver.update(q=lin, l=np.concatenate([lf, -1e20 * np.ones(MAX_EXTRA)]),
                                u=np.concatenate([uf, ue]), Ax=Afull.ravel(order="F"))
-            res = self.solver.solve()
+            res = self.solver.solve(raise_error=False)
             z = res.x
             if res.info.status not in ("solved",) or z is None or not np.all(np.isfinite(z)):
                 continue
