@@ -50,9 +50,12 @@ def build(scenario, output, force, exact):
 @click.option("-o", "--output", type=str, default=None, help="Run file to write (default: <scenario>.run.h5).")
 @click.option("--seed", type=int, default=None, help="Disturbance realisation (default: simulation.seed).")
 @click.option("--steps", type=int, default=None, help="Step limit (default: simulation.steps).")
-@click.option("--disturbance", type=click.Choice(["uniform", "vertex"]), default="uniform")
+@click.option("--disturbance", type=click.Choice(["uniform", "vertex", "worst"]), default="uniform")
+@click.option("--drop", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0,
+              help="Probability that a message is lost (fault injection).")
+@click.option("--delay", type=click.IntRange(0), default=0, help="Deliver every message K steps late.")
 @click.option("--plot", type=str, default=None, help="Write the mission figure (PNG) here.")
-def run(scenario, families, output, seed, steps, disturbance, plot):
+def run(scenario, families, output, seed, steps, disturbance, drop, delay, plot):
     """Simulate the mission of SCENARIO.yaml: exit 0 safe and complete, 1 failed, 2 bad input."""
     from pathlib import Path
     from setsynth.pipeline import build as do_build
@@ -66,7 +69,8 @@ def run(scenario, families, output, seed, steps, disturbance, plot):
             raise ScenarioError(f"--steps must be >= 1, got {steps}", file=scenario)
         fams = families if families is not None else do_build(sc)
         out = output or str(Path(scenario).with_suffix("").name + ".run.h5")
-        r = simulate(sc, fams, seed=seed, steps=steps, disturbance=disturbance, output=out, plot=plot)
+        r = simulate(sc, fams, seed=seed, steps=steps, disturbance=disturbance, drop=drop, delay=delay, output=out,
+                     plot=plot)
     except (ScenarioError, StoreError) as exc:
         _fail(exc, 2)
     except (CertificateError, NumericalError) as exc:
@@ -81,6 +85,63 @@ def run(scenario, families, output, seed, steps, disturbance, plot):
                f"{sc.alpha_min}), mission time {m['mission_time']:.1f} s, fallbacks {m['fallbacks']}, "
                f"infeasible {m['infeasible_solves']}, goal error {m['goal_error']:.3f}, seed {r.seed}")
     sys.exit(0 if r.ok else 1)
+
+
+@main.command()
+@click.argument("scenario", type=str)
+@click.option("--runs", type=click.IntRange(1), required=True, help="Number of missions.")
+@click.option("--seed", type=int, default=0, help="Root seed; run seeds are spawned from it (SeedSequence).")
+@click.option("--workers", type=click.IntRange(1), default=2, help="Local workers (embedded cluster / pool).")
+@click.option("--scheduler", type=str, default=None, help="Address of a running Dask scheduler.")
+@click.option("--disturbance", type=click.Choice(["uniform", "vertex", "worst"]), default="uniform")
+@click.option("--drop", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0)
+@click.option("--delay", type=click.IntRange(0), default=0)
+@click.option("--steps", type=click.IntRange(1), default=None)
+@click.option("--engine", type=click.Choice(["auto", "dask", "pool"]), default="auto",
+              help="auto: Dask when installed, else a process pool.")
+@click.option("-o", "--output", type=str, default=None, help="Campaign file (default <scenario>.campaign.h5).")
+@click.option("--plot", type=str, default=None, help="Histogram figure (default beside the campaign file).")
+@click.option("--resume", is_flag=True, help="Finish only the runs missing from the campaign's journal.")
+def campaign(scenario, runs, seed, workers, scheduler, disturbance, drop, delay, steps, engine, output, plot, resume):
+    """Run many missions of SCENARIO.yaml; exit 1 if any run was unsafe."""
+    from pathlib import Path
+    from setsynth.campaign import plot_campaign, read_journal, run_campaign
+    from setsynth.pipeline import build as do_build
+    from setsynth.scenario import load_scenario
+    try:
+        sc = load_scenario(scenario)
+        if sc.team is None:
+            raise ScenarioError("a mission needs a team section", file=scenario, key="team")
+        fams = do_build(sc)
+    except (ScenarioError, StoreError) as exc:
+        _fail(exc, 2)
+    out = Path(output or Path(scenario).with_suffix("").name + ".campaign.h5")
+    tty = sys.stderr.isatty()
+
+    def progress(n, total, s):
+        if tty:
+            bar = "#" * int(30 * n / total)
+            click.echo(f"\r[{bar:<30}] {n}/{total} runs, success {100 * s['success_rate']:.1f}%", err=True, nl=False)
+
+    try:
+        s = run_campaign(scenario, fams.path, out, runs=runs, seed=seed, workers=workers, scheduler=scheduler,
+                         disturbance=disturbance, drop=drop, delay=delay, resume=resume, steps=steps, engine=engine,
+                         progress=progress)
+    except (ScenarioError, StoreError) as exc:
+        _fail(exc, 2)
+    except (OSError, RuntimeError, TimeoutError) as exc:
+        _fail(f"campaign: {exc}", 2)
+    if tty:
+        click.echo(err=True)
+    rows = list(read_journal(out.with_name(out.name + ".journal.jsonl")).values())
+    try:
+        plot_campaign(rows, sc.alpha_min, plot or str(out.with_suffix(".png")))
+    except ImportError:
+        pass
+    click.echo(f"{out}: {s['runs_done']}/{runs} runs, success {100 * s['success_rate']:.1f}%, unsafe "
+               f"{s['unsafe_runs']}, worst min distance {s['worst_min_pairwise_distance']:.3f} m (seed "
+               f"{s['worst_seed']}), mission time p50 {s['mission_time_p50']:.1f} s p95 {s['mission_time_p95']:.1f} s")
+    sys.exit(1 if s["unsafe_runs"] else 0)
 
 
 @main.command()

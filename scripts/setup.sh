@@ -10,4 +10,4 @@ if command -v apt-get >/dev/null 2>&1; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libcdd-dev libgmp-dev >/dev/null
   fi
 fi
-python3 -m pip install -q --disable-pip-version-check -e ".[test,plot]"
+python3 -m pip install -q --disable-pip-version-check -e ".[test,plot,campaign]"

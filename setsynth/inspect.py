@@ -23,7 +23,25 @@ def summarize(path) -> tuple[dict, str]:
             return _families(path, f)
         if schema == "setsynth.run":
             return _run(path, f)
+        if schema == "setsynth.campaign":
+            return _campaign(path, f)
         raise StoreError(f"{path}: @schema is {schema!r}: not a setsynth families or run file")
+
+
+def _campaign(path, f):
+    try:
+        sm = {k: (float(v) if np.isscalar(v) else str(v)) for k, v in f["summary"].attrs.items()}
+        a = {k: (v.item() if hasattr(v, "item") else v) for k, v in f.attrs.items()}
+        out = {"file": str(path), "schema": "setsynth.campaign", "attrs": {k: (str(v) if isinstance(v, bytes) else v)
+                                                                       for k, v in a.items()}, "summary": sm}
+        text = (f"{path}: setsynth campaign ({int(sm['runs_done'])}/{int(a['runs_requested'])} runs, disturbance "
+                f"{a['disturbance']}, drop {a['drop']}, delay {a['delay']}, root seed {a['seed']})\n"
+                f"  success {100 * sm['success_rate']:.1f}%, unsafe {int(sm.get('unsafe_runs', 0))}, worst min distance "
+                f"{sm['worst_min_pairwise_distance']:.3f} m (seed {int(sm['worst_seed'])}), mission time p50 "
+                f"{sm['mission_time_p50']:.1f} s, p95 {sm['mission_time_p95']:.1f} s")
+        return out, text
+    except (KeyError, ValueError, TypeError) as exc:
+        raise StoreError(f"{path}: corrupt campaign file ({type(exc).__name__}: {exc})") from None
 
 
 def _run(path, f):
