@@ -1,6 +1,7 @@
 """``setsynth build | run | inspect`` (CONTRACT.md, "Command line")."""
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 
@@ -12,6 +13,19 @@ from setsynth.errors import CertificateError, NumericalError, ScenarioError, Set
 def _fail(msg: str, code: int):
     click.echo(f"setsynth: {' '.join(str(msg).split())}", err=True)
     sys.exit(code)
+
+
+@contextlib.contextmanager
+def _errors(scenario: str):
+    """Bad input -> exit 2; a set that fails its certificate or numerics that give up -> exit 1."""
+    try:
+        yield
+    except (ScenarioError, StoreError) as exc:
+        _fail(exc, 2)
+    except (CertificateError, NumericalError) as exc:
+        _fail(f"{scenario}: {exc}", 1)
+    except SetsynthError as exc:
+        _fail(f"{scenario}: {exc}", 2)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -30,14 +44,8 @@ def build(scenario, output, force, exact):
     import time
     from setsynth.pipeline import build as do_build
     t = time.perf_counter()
-    try:
+    with _errors(scenario):
         fams = do_build(scenario, output, force=force, exact=exact)
-    except (ScenarioError, StoreError) as exc:
-        _fail(exc, 2)
-    except (CertificateError, NumericalError) as exc:
-        _fail(f"{scenario}: {exc}", 1)
-    except SetsynthError as exc:
-        _fail(f"{scenario}: {exc}", 2)
     dt = time.perf_counter() - t
     state = "cache hit, reused" if fams.cache_hit else "built"
     parts = [f"{n}: {len(c.sets) - 1} sets ({c.family.stop_reason})" for n, c in fams.corridors.items()]
@@ -61,7 +69,7 @@ def run(scenario, families, output, seed, steps, disturbance, drop, delay, plot)
     from setsynth.pipeline import build as do_build
     from setsynth.scenario import load_scenario
     from setsynth.runtime import simulate
-    try:
+    with _errors(scenario):
         sc = load_scenario(scenario)
         if sc.team is None:
             raise ScenarioError("a mission needs a team section", file=scenario, key="team")
@@ -69,14 +77,11 @@ def run(scenario, families, output, seed, steps, disturbance, drop, delay, plot)
             raise ScenarioError(f"--steps must be >= 1, got {steps}", file=scenario)
         fams = families if families is not None else do_build(sc)
         out = output or str(Path(scenario).with_suffix("").name + ".run.h5")
-        r = simulate(sc, fams, seed=seed, steps=steps, disturbance=disturbance, drop=drop, delay=delay, output=out,
-                     plot=plot)
-    except (ScenarioError, StoreError) as exc:
-        _fail(exc, 2)
-    except (CertificateError, NumericalError) as exc:
-        _fail(f"{scenario}: {exc}", 1)
-    except ImportError as exc:
-        _fail(f"--plot needs matplotlib (pip install 'setsynth[plot]'): {exc}", 2)
+        try:
+            r = simulate(sc, fams, seed=seed, steps=steps, disturbance=disturbance, drop=drop, delay=delay,
+                         output=out, plot=plot)
+        except ImportError as exc:
+            _fail(f"--plot needs matplotlib (pip install 'setsynth[plot]'): {exc}", 2)
     m = r.metrics
     state = "safe and complete" if r.ok else "FAILED (" + ", ".join(
         k for k, ok in (("unsafe", m["safe"]), ("goal not reached", m["goal_reached"]),
@@ -108,13 +113,11 @@ def campaign(scenario, runs, seed, workers, scheduler, disturbance, drop, delay,
     from setsynth.campaign import plot_campaign, read_journal, run_campaign
     from setsynth.pipeline import build as do_build
     from setsynth.scenario import load_scenario
-    try:
+    with _errors(scenario):
         sc = load_scenario(scenario)
         if sc.team is None:
             raise ScenarioError("a mission needs a team section", file=scenario, key="team")
         fams = do_build(sc)
-    except (ScenarioError, StoreError) as exc:
-        _fail(exc, 2)
     out = Path(output or Path(scenario).with_suffix("").name + ".campaign.h5")
     tty = sys.stderr.isatty()
 
@@ -123,14 +126,13 @@ def campaign(scenario, runs, seed, workers, scheduler, disturbance, drop, delay,
             bar = "#" * int(30 * n / total)
             click.echo(f"\r[{bar:<30}] {n}/{total} runs, success {100 * s['success_rate']:.1f}%", err=True, nl=False)
 
-    try:
-        s = run_campaign(scenario, fams.path, out, runs=runs, seed=seed, workers=workers, scheduler=scheduler,
-                         disturbance=disturbance, drop=drop, delay=delay, resume=resume, steps=steps, engine=engine,
-                         progress=progress)
-    except (ScenarioError, StoreError) as exc:
-        _fail(exc, 2)
-    except (OSError, RuntimeError, TimeoutError) as exc:
-        _fail(f"campaign: {exc}", 2)
+    with _errors(scenario):
+        try:
+            s = run_campaign(scenario, fams.path, out, runs=runs, seed=seed, workers=workers, scheduler=scheduler,
+                             disturbance=disturbance, drop=drop, delay=delay, resume=resume, steps=steps,
+                             engine=engine, progress=progress)
+        except (OSError, RuntimeError, TimeoutError) as exc:
+            _fail(f"campaign: {exc}", 2)
     if tty:
         click.echo(err=True)
     rows = list(read_journal(out.with_name(out.name + ".journal.jsonl")).values())
@@ -150,10 +152,8 @@ def campaign(scenario, runs, seed, workers, scheduler, disturbance, drop, delay,
 def inspect(file, as_json):
     """Summarise a families (or run) file."""
     from setsynth.inspect import summarize
-    try:
+    with _errors(file):
         summary, text = summarize(file)
-    except StoreError as exc:
-        _fail(exc, 2)
     click.echo(json.dumps(summary, indent=1) if as_json else text)
 
 

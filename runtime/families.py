@@ -44,15 +44,11 @@ def load_runtime_families(path, scenario):
     """Return (corridors: list[CorridorData], grid: GridData, sha256 of the file)."""
     import hashlib
 
-    import h5py
     from setsynth.errors import StoreError
+    from setsynth.store import open_h5
     path = str(path)
-    try:
-        f = h5py.File(path, "r")
-    except (OSError, ValueError) as exc:
-        raise StoreError(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0]})") from None
     Bd, dbox = scenario.disturbance.Bd, scenario.disturbance.box
-    with f:
+    with open_h5(path) as f:
         if f.attrs.get("schema") != "setsynth.families":
             raise StoreError(f"{path}: @schema is {f.attrs.get('schema')!r}: not a setsynth families file")
         if f.attrs.get("scenario_sha256") != scenario.sha256():

@@ -49,13 +49,9 @@ def write_run(path, run) -> None:
 
 def read_run(path) -> dict:
     """The arrays and metrics of a run file, as a dict (for inspection and tests)."""
-    import h5py
     from setsynth.errors import StoreError
-    try:
-        f = h5py.File(path, "r")
-    except (OSError, ValueError) as exc:
-        raise StoreError(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0]})") from None
-    with f:
+    from setsynth.store import open_h5
+    with open_h5(path) as f:
         if f.attrs.get("schema") != SCHEMA:
             raise StoreError(f"{path}: @schema is {f.attrs.get('schema')!r}: not a setsynth run file")
         try:

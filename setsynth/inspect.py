@@ -10,14 +10,10 @@ from .errors import StoreError
 
 
 def summarize(path) -> tuple[dict, str]:
-    """(summary dict, human-readable text) for a families file."""
-    import h5py
+    """(summary dict, human-readable text) for a families, run or campaign file."""
+    from .store import open_h5
     path = Path(path)
-    try:
-        f = h5py.File(path, "r")
-    except (OSError, ValueError) as exc:
-        raise StoreError(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0]})") from None
-    with f:
+    with open_h5(path) as f:
         schema = f.attrs.get("schema")
         if schema == "setsynth.families":
             return _families(path, f)

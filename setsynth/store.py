@@ -120,6 +120,15 @@ def write_families(path, fams) -> None:
     atomic_h5(Path(path), writer)
 
 
+def open_h5(path):
+    """Open an HDF5 file for reading, or raise a one-line StoreError naming it."""
+    import h5py
+    try:
+        return h5py.File(path, "r")
+    except (OSError, ValueError) as exc:
+        raise StoreError(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0]})") from None
+
+
 def _req(f, key, path):
     if key not in f:
         raise StoreError(f"{path}: missing /{key.lstrip('/')}: not a complete setsynth families file")
@@ -142,11 +151,7 @@ def read_families(path, expect_sha: str | None = None):
     from .synthesis import Family
     from ruamel.yaml import YAML
     path = Path(path)
-    try:
-        f = h5py.File(path, "r")
-    except (OSError, ValueError) as exc:
-        raise StoreError(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0]})") from None
-    with f:
+    with open_h5(path) as f:
         try:
             if f.attrs.get("schema") != SCHEMA:
                 raise StoreError(f"{path}: @schema is {f.attrs.get('schema')!r}, expected {SCHEMA!r}")
