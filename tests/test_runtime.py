@@ -214,3 +214,87 @@ def test_cli_run_exit_codes(reference, tmp_path):
     assert not (tmp_path / "x.h5").exists()
     r = cli("run", DATA / "paper_fig3.yaml", "--families", tmp_path / "fig.png", "-o", tmp_path / "y.h5")
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and not (tmp_path / "y.h5").exists()
+
+
+# ------------------------------------------------------------------ governor and DMPC vs cvxpy
+def _captured(reference, n_steps=160):
+    """Problem data of the governor and the follower DMPC as met in a real mission."""
+    from setsynth.runtime import controllers, dmpc
+    from setsynth.runtime.simulator import simulate as sim
+    cg_calls, mpc_calls = [], []
+    cg_solve, mpc_solve = controllers.CommandGovernor.solve, dmpc.FollowerDMPC.solve
+
+    def cg_rec(self, x, pbar_prev, target, free_options, sep):
+        out = cg_solve(self, x, pbar_prev, target, free_options, sep)
+        cg_calls.append((self, x.copy(), pbar_prev.copy(), np.array(target), free_options, sep, out))
+        return out
+
+    def mpc_rec(self, x, pbar_prev, slots, free_options, sep):
+        out = mpc_solve(self, x, pbar_prev, slots, free_options, sep)
+        mpc_calls.append((self, x.copy(), pbar_prev.copy(), np.array(slots), free_options, sep, out))
+        return out
+
+    controllers.CommandGovernor.solve, dmpc.FollowerDMPC.solve = cg_rec, mpc_rec
+    try:
+        sim(reference.scenario, reference, seed=0, steps=n_steps)
+    finally:
+        controllers.CommandGovernor.solve, dmpc.FollowerDMPC.solve = cg_solve, mpc_solve
+    return cg_calls, mpc_calls
+
+
+def test_governor_and_dmpc_match_cvxpy(reference):
+    import cvxpy as cp
+    cg_calls, mpc_calls = _captured(reference)
+    rng = np.random.default_rng(1)
+    checked = 0
+    for k in rng.choice(len(cg_calls), 25, replace=False):
+        self, x, pprev, target, options, sep, (pbar, status) = cg_calls[k]
+        best = np.inf
+        for G, g in options:
+            p = cp.Variable(2)
+            cons = [-self.HS @ p <= self.h0 - self.H0 @ x, -self.HS @ p <= self.h0 - self.HS @ pprev, G @ p <= g]
+            if len(sep[1]):
+                cons.append(sep[0] @ p <= sep[1])
+            pr = cp.Problem(cp.Minimize(cp.sum_squares(p - target)), cons)
+            pr.solve(solver="CLARABEL")
+            if pr.status == "optimal":
+                best = min(best, pr.value)
+        if status == "ok":
+            assert abs(np.sum((pbar - target) ** 2) - best) <= 1e-5 * max(1.0, best)
+            checked += 1
+        else:
+            assert best == np.inf
+    assert checked >= 15
+    assert len(mpc_calls) >= 10
+    for k in rng.choice(len(mpc_calls), 10, replace=False):
+        self, x, pprev, slots, options, sep, out = mpc_calls[k]
+        m, N = self.m, self.N
+        best = np.inf
+        for G, g in options:
+            u = cp.Variable((N, 2))
+            p = cp.Variable(2)
+            xs, xk, cost, cons = [], x, 0, [cp.abs(u) <= np.tile(m.u_box, (N, 1))]
+            for i in range(N):
+                xk = m.A @ xk + m.B @ u[i]
+                cons.append(self.cg.H0 @ (xk - self.cg.S @ p) <= self.h_tight[i])
+                cost += cp.sum_squares(m.P @ xk - slots[i]) + 0.1 * cp.sum_squares(u[i])
+            cost += self.w * cp.sum_squares(p - slots[-1])
+            cons += [-self.cg.H0 @ self.cg.S @ p <= self.cg.h0 - self.cg.H0 @ (self.cg.S @ pprev), G @ p <= g - 1e-7]
+            if len(sep[1]):
+                cons.append(sep[0] @ p <= sep[1] - 1e-7)
+            pr = cp.Problem(cp.Minimize(cost), cons)
+            pr.solve(solver="CLARABEL")
+            if pr.status == "optimal":
+                best = min(best, pr.value)
+        if out is None:
+            continue                    # the agent fell back to the governor: nothing to compare
+        u0, pbar, preds = out
+        # our objective, recomputed from the returned plan (inputs recovered from the states)
+        prev, mine = x, self.w * np.sum((pbar - slots[-1]) ** 2)
+        for i in range(N):
+            ui = np.linalg.lstsq(m.B, preds[i] - m.A @ prev, rcond=None)[0]
+            assert np.allclose(m.A @ prev + m.B @ ui, preds[i], atol=1e-9) and np.all(np.abs(ui) <= m.u_box + 1e-9)
+            mine += np.sum((m.P @ preds[i] - slots[i]) ** 2) + 0.1 * np.sum(ui ** 2)
+            prev = preds[i]
+        assert np.allclose(u0, np.linalg.lstsq(m.B, preds[0] - m.A @ x, rcond=None)[0], atol=1e-9)
+        assert best < np.inf and abs(mine - best) <= 1e-4 * max(1.0, best), (mine, best)
