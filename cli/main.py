@@ -78,8 +78,12 @@ def run(scenario, families, output, seed, steps, disturbance, drop, delay, plot)
         fams = families if families is not None else do_build(sc)
         out = output or str(Path(scenario).with_suffix("").name + ".run.h5")
         try:
+            tty = sys.stderr.isatty()
             r = simulate(sc, fams, seed=seed, steps=steps, disturbance=disturbance, drop=drop, delay=delay,
-                         output=out, plot=plot)
+                         output=out, plot=plot,
+                         progress=(lambda msg: click.echo(f"\r{msg}", err=True, nl=False)) if tty else None)
+            if tty:
+                click.echo(err=True)
         except ImportError as exc:
             _fail(f"--plot needs matplotlib (pip install 'setsynth[plot]'): {exc}", 2)
     m = r.metrics

@@ -204,6 +204,8 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
     _keys(ctx, perc, "perception", {"radius"}, set())
     R = _pos(ctx, perc, "radius", "perception.radius", default=6.5)
     comm = _pos(ctx, coord, "comm_radius", "coordination.comm_radius", default=2.0 * R)
+    if team is not None:
+        _check_start(ctx, doc["team"], team, obstacles, amin)
     sim = doc.get("simulation") or {}
     _keys(ctx, sim, "simulation", {"steps", "seed"}, set())
     steps = _int(ctx, sim, "steps", "simulation.steps", default=800, minimum=1)
@@ -382,6 +384,24 @@ def _terminal(ctx, node, model):
     R = _weight(ctx, node, "R", model.m) if "R" in node else 10 * np.eye(model.m)
     eps = _pos(ctx, node, "epsilon", "terminal.epsilon", default=0.05)
     return Terminal(kind, Q, R, eps)
+
+
+def _check_start(ctx, node, team, obstacles, amin):
+    """An infeasible start: a UAV inside an obstacle, or two UAVs closer than alpha_min."""
+    st = node["start"]
+    ids = sorted(team.start)
+    for u in ids:
+        p = team.start[u][:2]
+        for k, ob in enumerate(obstacles):
+            e = np.roll(ob, -1, axis=0) - ob
+            cross = e[:, 0] * (p[1] - ob[:, 1]) - e[:, 1] * (p[0] - ob[:, 0])
+            if np.all(cross > 0):
+                ctx.fail(st, u, f"team.start.{u}", f"position {p.tolist()} is inside obstacles[{k}]")
+    for i, a in enumerate(ids):
+        for b in ids[i + 1:]:
+            dist = float(np.linalg.norm(team.start[a][:2] - team.start[b][:2]))
+            if dist < amin:
+                ctx.fail(st, b, f"team.start.{b}", f"is {dist:.3g} m from UAV {a}, closer than alpha_min={amin}")
 
 
 def _grid(ctx, node, model):
