@@ -28,6 +28,7 @@ class Team:
         self.onestep = [OneStep(self.model, c) for c in corridors]
         self.sizes = [len(l) for l in sc.team.levels]
         self.initial_order = [u for l in sc.team.levels for u in l]
+        self.n_uav = len(self.initial_order)
         self.obstacles = [np.asarray(o, float) for o in sc.obstacles]
         self.alpha_min, self.R, self.comm = sc.alpha_min, sc.perception_radius, sc.comm_radius
         self.spacing = sc.team.spacing
@@ -116,6 +117,17 @@ class Agent:
             n = v / np.linalg.norm(v)
             rows.append(-n[None, :])
             rhs.append(np.array([-(n @ q + cg.ext(-n) + T.margin)]))
+        if self.mode in ("grid", "depart", "done"):
+            for c, cor in enumerate(T.corridors):
+                # keep the exit clear while someone has still to come out of it (METHOD §3)
+                if len(self.exited.get(c, {})) >= T.n_uav or c not in self.aggregated:
+                    continue
+                e = cor.exit[:d]
+                v = self.pbar - e
+                n = v / np.linalg.norm(v) if np.linalg.norm(v) > 1e-9 else cor.axis
+                r = cor.R_fin + 2 * cg.radius + T.alpha_min
+                rows.append(-n[None, :])
+                rhs.append(np.array([-(n @ e + min(r, n @ v))]))      # never closer than now
         options = [(np.vstack(rows), np.concatenate(rhs))]
         for cor in T.corridors:        # a corridor's free region, while Ξ(t−1) lies in it
             A, b = cor.region
