@@ -222,7 +222,11 @@ class Agent:
         if not ns:
             return np.zeros((0, T.model.dim)), np.zeros(0)
         N = np.array(ns)
-        return -N, -np.array(rs)
+        # never closer than now: a row the current p̄ already violates (a UAV that just left the
+        # platoon, stale information) asks only not to come closer, so that holding stays feasible
+        # and moving away is allowed; the other UAV's own rows keep it clear meanwhile
+        r = np.minimum(np.array(rs), N @ self.pbar)
+        return -N, -r
 
     def _platoon_separation(self, x, lin, pre):
         """Rows on u keeping the successor clear: of the predecessor along the corridor axis
