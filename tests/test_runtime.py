@@ -109,12 +109,12 @@ def recompute(path, sc):
     lo, hi = sc.constraints.arena_lower, sc.constraints.arena_upper
     arena_ok = np.all(P >= lo - 1e-9) and np.all(P <= hi + 1e-9)
     inside = 0
-    for ob in sc.obstacles:
+    flat = P.reshape(-1, 2)
+    for ob in sc.obstacles:                 # strictly inside a convex polygon (any vertex order)
         ob = np.asarray(ob)
-        xlo, ylo = ob.min(0)
-        xhi, yhi = ob.max(0)                # the reference obstacles are boxes
-        inside += np.sum((P[..., 0] > xlo + 1e-9) & (P[..., 0] < xhi - 1e-9) & (P[..., 1] > ylo + 1e-9)
-                         & (P[..., 1] < yhi - 1e-9))
+        e = np.roll(ob, -1, axis=0) - ob
+        cr = e[None, :, 0] * (flat[:, None, 1] - ob[None, :, 1]) - e[None, :, 1] * (flat[:, None, 0] - ob[None, :, 0])
+        inside += int(np.sum(np.all(cr > 1e-9, axis=1) | np.all(cr < -1e-9, axis=1)))
     leader = int(np.where(level[-1] == 1)[0][0])
     goal_err = np.linalg.norm(X[-1, leader] - sc.team.goal)
     kinds = [k.decode() for k in ev["kind"]]
@@ -153,15 +153,22 @@ def test_reference_mission_vertex_disturbances(reference, tmp_path, seed):
     assert_mission_ok(out, sc, run)
 
 
-def test_unseen_geometry_east_west_three_levels(tmp_path):
+def _gusty(tmp_path):
+    p = tmp_path / "gusty.yaml"
+    p.write_text((DATA / "paper_fig3.yaml").read_text().replace("box: [0.05, 0.05]}", "box: [0.1, 0.1]}"))
+    return p
+
+
+@pytest.mark.parametrize("name", ["eastward_3levels.yaml", "diagonal.yaml", "gusty"])
+def test_unseen_scenarios(tmp_path, name):
+    """Geometry and sizes the runtime was not tuned on: an east-west corridor with six UAVs on
+    three levels, a corridor at 45 degrees, and the reference with twice the disturbance."""
     from setsynth.pipeline import build
-    sc = load_scenario(DATA / "eastward_3levels.yaml")
+    sc = load_scenario(_gusty(tmp_path) if name == "gusty" else DATA / name)
     fams = build(sc, tmp_path / "f.h5", progress=None)
     for seed in range(3):
         run = simulate(sc, fams, seed=seed, output=tmp_path / f"r{seed}.h5")
-        r = recompute(tmp_path / f"r{seed}.h5", sc)
-        assert r["dmin"] >= sc.alpha_min and r["inside"] == 0 and r["goal_err"] <= 1.0, r
-        assert run.metrics["complete"]
+        assert_mission_ok(tmp_path / f"r{seed}.h5", sc, run)
 
 
 def test_run_is_deterministic_and_seed_matters(reference):
