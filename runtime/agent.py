@@ -235,7 +235,6 @@ class Agent:
         m = T.model
         d = m.dim
         p = x[:d]
-        rho = T.cg.radius
         ns, rs = [], []
         for uid, msg in self._others(x):
             if msg.pbar is not None:                    # a grid/approach UAV: its disk x̄ ⊕ Ξ_0

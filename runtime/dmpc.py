@@ -40,7 +40,6 @@ def _dense_csc(M, upper=False):
 
 class FollowerDMPC:
     def __init__(self, model, cg, N: int, r_u: float = 0.1, w_term: float = 1.0):
-        import scipy.sparse as sp
         self.m, self.cg, self.N = model, cg, N
         A, B = model.A, model.B
         n, m_ = B.shape
@@ -97,7 +96,6 @@ class FollowerDMPC:
         """Return (u_0, p̄, predicted states (N, n)) or None when no option is solved and checked."""
         m, N = self.m, self.N
         m_ = m.B.shape[1]
-        d = m.dim
         H0, h0 = self.cg.H0, self.cg.h0
         lin = np.zeros(self.nz)
         for k, G in enumerate(self.Gam):

@@ -9,7 +9,7 @@ def polygon_depth(poly, P):
     a, b = poly, np.roll(poly, -1, axis=0)
     e = b - a
     nrm = np.column_stack([e[:, 1], -e[:, 0]]) / np.linalg.norm(e, axis=1)[:, None]   # outward normals
-    s = (P[:, None, :] - a[None]) @ np.zeros(2) if False else np.einsum("kj,ij->ki", P, nrm) - np.sum(nrm * a, 1)
+    s = P @ nrm.T - np.sum(nrm * a, axis=1)         # signed distances to the edge lines
     depth = -np.max(s, axis=1)           # > 0 inside
     return np.maximum(depth, 0.0)
 

@@ -12,7 +12,6 @@ SCHEMA = "setsynth.run"
 
 
 def write_run(path, run) -> None:
-    import h5py
     from setsynth import __version__
     from setsynth.store import atomic_h5
     sc = run.scenario

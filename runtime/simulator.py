@@ -96,7 +96,7 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     seed = sc.seed if seed is None else int(seed)
     steps = sc.steps if steps is None else int(steps)
     ids = sorted(sc.team.start)
-    L, n, m = len(ids), sc.model.n, sc.model.m
+    L, m = len(ids), sc.model.m
     x = np.array([sc.team.start[i] for i in ids])
     agents = {i: Agent(i, team, x[k]) for k, i in enumerate(ids)}
     rng = np.random.default_rng(seed)
@@ -117,7 +117,6 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         cor.append([agents[i].corridor for i in ids])
 
     snapshot()
-    done_at = None
     for t in range(steps):
         order = sorted(ids, key=lambda i: (0, agents[i].corridor, agents[i].chain) if agents[i].mode == "platoon"
                        else (1, agents[i].level, i))
@@ -151,7 +150,6 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
             progress(f"step {t}/{steps}")
         complete = all(len(agents[i].crossed) == len(corridors) and agents[i].mode in ("grid", "done") for i in ids)
         if complete and any(agents[i].mode == "done" for i in ids):
-            done_at = t + 1
             break
     res = RunResult(sc, seed, np.arange(len(S)) * sc.model.Ts, np.array(S), np.array(U), np.array(modes, np.int8),
                     np.array(jidx, np.int16), np.array(lev, np.int8), np.array(chn, np.int8),

@@ -1,7 +1,6 @@
 """Summaries of setsynth HDF5 files (``setsynth inspect``)."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np

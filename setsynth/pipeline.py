@@ -11,10 +11,10 @@ import numpy as np
 
 from . import __version__
 from .certify import Certificate, FamilyData, certify_family
-from .errors import CertificateError, EmptySetError, GeometryError, ScenarioError, StoreError
+from .errors import CertificateError, EmptySetError, ScenarioError, StoreError
 from .geometry import contains_polytope, inscribed_ellipsoid, intersection, support, translate
 from .scenario import Corridor, Scenario, load_scenario
-from .sets import Ellipsoid, Polytope, Zonotope
+from .sets import Polytope, Zonotope
 from .synthesis import Family, controllable_family, lqr_gain, max_rpi, min_rpi
 from .tolerance import Tolerance, get_tolerance
 
@@ -115,7 +115,6 @@ def coordination_data(sc: Scenario, cor: Corridor, region: Polytope) -> dict:
 def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress=None) -> CorridorFamilies:
     tol = get_tolerance(tol)
     cor = sc.corridors[ci]
-    where = f"corridors[{ci}]"
     m = sc.model
     t0 = time.perf_counter()
     region = polygon_polytope(cor.region)

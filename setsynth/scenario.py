@@ -183,7 +183,7 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
         ctx.fail(doc, None, "(top level)", "the scenario must be a mapping of keys")
     _keys(ctx, doc, "", TOP_KEYS, REQUIRED_TOP)
     model = _model(ctx, doc["model"])
-    n, dim = model.n, model.dim
+    dim = model.dim
     cons = _constraints(ctx, doc["constraints"], model)
     dist = _disturbance(ctx, doc["disturbance"], model)
     term = _terminal(ctx, doc["terminal"], model)
@@ -414,7 +414,6 @@ def _grid(ctx, node, model):
 
 
 def _polygon(ctx, parent, idx, path, dim, holder=None):
-    node = parent[idx]
     if dim != 2:
         ctx.fail(parent, idx, path, f"polygons need a 2-D position space, model.dim is {dim}")
     V = _array(ctx, parent, idx, path, (None, 2))

@@ -53,7 +53,7 @@ def _hrep(group, name, P, desc, units=None):
 
 def write_families(path, fams) -> None:
     """Write a :class:`~setsynth.pipeline.Families` (atomically)."""
-    from .pipeline import disturbance_set, input_set, state_box
+    from .pipeline import state_box
     from .geometry import chebyshev_center, volume
     from .sets import Polytope
     sc = fams.scenario
@@ -146,7 +146,6 @@ def read_families(path, expect_sha: str | None = None):
     StoreError
         Unreadable, corrupt, foreign or (with ``expect_sha``) stale file.
     """
-    import h5py
     from .pipeline import CorridorFamilies, Families
     from .certify import Certificate
     from .scenario import validate

@@ -3,7 +3,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 
 import h5py
 import numpy as np
@@ -98,10 +97,8 @@ def test_certificate_rejects_a_broken_nesting_and_a_fat_ellipsoid(reference):
 
 # ------------------------------------------------------------------ API, cache
 def test_python_api_and_cache(tmp_path):
-    t = time.perf_counter()
     a = build(DATA / "corridor_c1.yaml", progress=None)
     assert not a.cache_hit and a.path.parent == tmp_path / "cache"
-    t = time.perf_counter()
     b = build(DATA / "corridor_c1.yaml", progress=None)
     assert b.cache_hit and b.path == a.path
     assert isinstance(b["C1"].sets[0], Polytope) and isinstance(b["C1"].ellipsoids[0], Ellipsoid)

@@ -6,7 +6,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import h5py
 import numpy as np
@@ -41,7 +40,7 @@ def test_pool_campaign_and_replay(reference, tmp_path):
 def test_dask_local_cluster_with_faults(reference, tmp_path):
     pytest.importorskip("dask.distributed")
     out = tmp_path / "d.h5"
-    s = run_campaign(SC, reference.path, out, runs=4, seed=3, workers=2, engine="dask", drop=0.1,
+    run_campaign(SC, reference.path, out, runs=4, seed=3, workers=2, engine="dask", drop=0.1,
                      disturbance="vertex", steps=500)
     t, summary, attrs = runs_table(out)
     assert summary["runs_done"] == 4 and attrs["drop"] == 0.1 and attrs["disturbance"] == "vertex"

@@ -7,7 +7,7 @@ from scipy.optimize import linprog
 from setsynth import geometry as g
 from setsynth.errors import EmptySetError, GeometryError, NumericalError
 from setsynth.geometry import conversion
-from setsynth.sets import Ellipsoid, Polytope, Zonotope
+from setsynth.sets import Polytope, Zonotope
 from setsynth.tolerance import Tolerance
 
 

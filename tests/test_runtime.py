@@ -280,7 +280,7 @@ def test_governor_and_dmpc_match_cvxpy(reference):
         for G, g in options:
             u = cp.Variable((N, 2))
             p = cp.Variable(2)
-            xs, xk, cost, cons = [], x, 0, [cp.abs(u) <= np.tile(m.u_box, (N, 1))]
+            xk, cost, cons = x, 0, [cp.abs(u) <= np.tile(m.u_box, (N, 1))]
             for i in range(N):
                 xk = m.A @ xk + m.B @ u[i]
                 cons.append(self.cg.H0 @ (xk - self.cg.S @ p) <= self.h_tight[i])

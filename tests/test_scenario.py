@@ -1,5 +1,4 @@
 """Scenario validation: the reference loads; each kind of bad input is one clear line."""
-import re
 
 import numpy as np
 import pytest

@@ -111,6 +111,4 @@ def controllable_family(T0: Polytope, A, B, U: Zonotope, W: Zonotope, Xc: Polyto
             reason = "covered"
         elif contains_polytope(prev, Tj, tol.with_(atol=tol.merge)):
             reason = "saturated"
-        elif len(sets) > max_sets:
-            break
     return Family(sets, reason, paths, depth(sets[-1], entrance))

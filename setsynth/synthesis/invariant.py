@@ -13,7 +13,6 @@ Both work in deviation coordinates z = x − x_eq; the caller translates.
 """
 from __future__ import annotations
 
-import itertools
 
 import numpy as np
 
@@ -108,7 +107,7 @@ def min_rpi(AK, W: Zonotope, *, epsilon: float = 5e-2, max_terms: int = 400,
     info : dict
         ``{"s": s, "lambda": λ, "epsilon": ε}``.
     """
-    from ..geometry import minkowski_sum, support as h
+    from ..geometry import minkowski_sum
     tol = get_tolerance(tol)
     AK = np.asarray(AK, dtype=float)
     n = AK.shape[0]
