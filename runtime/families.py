@@ -40,8 +40,31 @@ class GridData:
     vertices: np.ndarray
 
 
+_LOADED: dict = {}
+
+
 def load_runtime_families(path, scenario):
-    """Return (corridors: list[CorridorData], grid: GridData, sha256 of the file)."""
+    """Return (corridors: list[CorridorData], grid: GridData, sha256 of the file).
+
+    Loaded once per process for a given file (path, size, modification time) and scenario: a
+    campaign worker reads the families file once, whatever the number of runs it is given.
+    """
+    import os
+    try:
+        st = os.stat(path)
+        key = (os.path.abspath(str(path)), st.st_size, st.st_mtime_ns, scenario.sha256())
+    except OSError:
+        key = None
+    if key is not None and key in _LOADED:
+        return _LOADED[key]
+    out = _load(path, scenario)
+    if key is not None:
+        _LOADED.clear()
+        _LOADED[key] = out
+    return out
+
+
+def _load(path, scenario):
     import hashlib
 
     from setsynth.errors import StoreError
