@@ -55,6 +55,7 @@ class Agent:
         self.id, self.T = uid, team
         topo = topology(team.initial_order, team.sizes)
         self.level, self.pre, self.lateral, self.neighbours = topo[uid]
+        self.pre_lateral = topo[self.pre][2] if self.pre is not None else 0
         self.mode = "grid"
         self.corridor = -1          # corridor being approached / crossed
         self.crossed = set()
@@ -161,11 +162,8 @@ class Agent:
         a = self._age(msg)
         if msg.planned is not None and a == 0:
             return msg.planned, m.dist_reach
-        k = a + 1 if a >= 1 else 1
-        c = m.P @ np.linalg.matrix_power(m.A, k) @ msg.x
-        Ms = [m.P @ np.linalg.matrix_power(m.A, i) for i in range(k)]
-        return c, (lambda n: sum(float(np.abs(n @ M @ m.B) @ m.u_box + np.abs(n @ M @ m.Bd) @ m.d_box)
-                                 for M in Ms))
+        M, G, w = m.reach(a + 1 if a >= 1 else 1)
+        return M @ msg.x, (lambda n: float(np.abs(n @ G) @ w))
 
     def _rank(self, mode, corridor, chain, level, uid):
         """The public step order (the simulator's, and any real deployment's): platoon members by
@@ -286,7 +284,7 @@ class Agent:
             return T.corridors[c].entrance[:d] if c >= 0 else T.goal[:d]
         self.heading = pm.heading
         right = np.array([self.heading[1], -self.heading[0]])
-        pre_lat = topology(self._order(), T.sizes)[self.pre][2]
+        pre_lat = self.pre_lateral
         offset = T.spacing * ((self.lateral - pre_lat) * right - self.heading)
         shift = self._age(pm)                   # (16): the predecessor's plan, shifted by its age
         if pm.assumed is not None and len(pm.assumed) >= shift + self.level - 1:
@@ -352,7 +350,9 @@ class Agent:
                     events.append(("disaggregate", c, self._my_exit))
                     self.log.append((self.t, "disaggregate", c))
                     self.crossed.add(c)
-                    self.level, self.pre, self.lateral, self.neighbours = topology(self._order(), T.sizes)[self.id]
+                    topo = topology(self._order(), T.sizes)
+                    self.level, self.pre, self.lateral, self.neighbours = topo[self.id]
+                    self.pre_lateral = topo[self.pre][2] if self.pre is not None else 0
                     self.pbar, self.chain, self.j, self.corridor = pb, 0, -1, -1
                     self.mode, self._depart_to, self._dep_axis = "depart", cor.departure, cor.axis
         if self.mode == "grid" and self.level == 1 and self._next_corridor() < 0 \

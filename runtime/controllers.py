@@ -38,6 +38,17 @@ class Model:
         m = B.shape[1]
         self.Ubox = (np.vstack([np.eye(m), -np.eye(m)]), np.tile(u_box, 2))
 
+    def reach(self, k: int):
+        """(M, w) with ``P A^k`` and the stacked ``[P Aⁱ B, P Aⁱ B_d]_{i<k}`` and their box weights:
+        a position's k-step prediction is ``M x`` and its spread along n is ``|n G| w`` (cached)."""
+        cache = self.__dict__.setdefault("_reach", {})
+        if k not in cache:
+            Ai = [np.linalg.matrix_power(self.A, i) for i in range(k + 1)]
+            G = np.hstack([self.P @ Ai[i] @ M for i in range(k) for M in (self.B, self.Bd)])
+            w = np.concatenate([v for i in range(k) for v in (self.u_box, self.d_box)])
+            cache[k] = (self.P @ Ai[k], G, w)
+        return cache[k]
+
     def dist_reach(self, n):
         """Support of the one-step disturbance displacement of a position along n."""
         return float(np.abs(n @ self.PBd) @ self.d_box)
