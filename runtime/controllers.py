@@ -1,28 +1,22 @@
-"""The two online controllers, each with one verb, ``solve``: both are exact two-variable QPs.
+"""The online controllers. Each proposes a *move*: an input u and a new reference r that meets the
+commitment's constraints, or None. The agent then either applies the move or holds (§7).
 
-* :class:`CommandGovernor` — grid and approach modes (METHOD §2, leader with N = 0): picks the
-  equilibrium x̄_t = [p̄, 0] nearest a target with x(t) ∈ x̄_t ⊕ Ξ_0, x̄_{t−1} ∈ x̄_t ⊕ Ξ_0 (13), the
-  whole moving terminal set inside the convexified free space, and the nominal successor clear of
-  the other UAVs; applies u = K (x − x̄_t).
-* :class:`OneStep` — DRHC-LF (30)-(32): u minimising ‖A x + B u − c_{j−1}‖²_{P_{j−1}⁻¹} subject to
-  A x + B u ∈ T_{j−1} ⊖ B_dD, u ∈ U, and the separation halfspaces.
+* :class:`Tube` — the commitment every UAV keeps in every mode: its state lies in ``r̄ ⊕ Ξ_0``
+  (``r̄ = [r, 0]``, Ξ_0 the grid's RPI set of ``A + BK``) and ``hold`` (u = K(x − r̄)) keeps it
+  there for ever, inside ``U`` and ``X``.
+* :class:`Governor` — grid, approach, departure, goal; also the platoon's move outside the family:
+  the reference nearest a target with ``x ∈ r̄ ⊕ Ξ_0``; applies ``u = K (x − r̄)``.
+* :class:`PlatoonStep` — DRHC-LF (30)-(32) coupled to the tube: u minimising
+  ``‖A x + B u − c_{j−1}‖²_{P_{j−1}⁻¹}`` with ``A x + B u ∈ T_{j−1} ⊖ B_dD`` *and*
+  ``A x + B u ∈ r̄ ⊕ (Ξ_0 ⊖ B_dD)`` for a new reference r, so that holding stays possible.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .qp import lp2, qp2
-
-
-def maximin(G, g, S, r, box):
-    """``argmax_u min_i (r_i − S_i u)`` s.t. ``G u <= g``, ``|u| <= box`` (an LP in (u, s)), or None."""
-    from scipy.optimize import linprog
-    m = G.shape[1]
-    A = np.vstack([np.hstack([G, np.zeros((len(g), 1))]), np.hstack([S, np.ones((len(r), 1))])])
-    b = np.concatenate([g, r])
-    res = linprog(np.r_[np.zeros(m), -1.0], A_ub=A, b_ub=b,
-                  bounds=[(-v, v) for v in box] + [(None, None)], method="highs")
-    return res.x[:m] if res.status == 0 else None
+from .qp import qp2
+from .separation import Shape
+from .smallqp import TIGHTEN, solve_qp
 
 
 class Model:
@@ -35,127 +29,123 @@ class Model:
         self.P = np.eye(dim, A.shape[0])               # position selector
         self.PB, self.PBd, self.PA = self.P @ B, self.P @ Bd, self.P @ A
         self.arena_lo, self.arena_hi = arena_lo, arena_hi
-        m = B.shape[1]
-        self.Ubox = (np.vstack([np.eye(m), -np.eye(m)]), np.tile(u_box, 2))
-
-    def reach(self, k: int):
-        """(M, w) with ``P A^k`` and the stacked ``[P Aⁱ B, P Aⁱ B_d]_{i<k}`` and their box weights:
-        a position's k-step prediction is ``M x`` and its spread along n is ``|n G| w`` (cached)."""
-        cache = self.__dict__.setdefault("_reach", {})
-        if k not in cache:
-            Ai = [np.linalg.matrix_power(self.A, i) for i in range(k + 1)]
-            G = np.hstack([self.P @ Ai[i] @ M for i in range(k) for M in (self.B, self.Bd)])
-            w = np.concatenate([v for i in range(k) for v in (self.u_box, self.d_box)])
-            cache[k] = (self.P @ Ai[k], G, w)
-        return cache[k]
 
     def dist_reach(self, n):
         """Support of the one-step disturbance displacement of a position along n."""
         return float(np.abs(n @ self.PBd) @ self.d_box)
 
-    def input_reach(self, n):
-        return float(np.abs(n @ self.PB) @ self.u_box)
 
+class Tube:
+    """The commitment's set: ``x ∈ r̄ ⊕ Ξ_0`` with Ξ_0 = {ξ : H0 ξ <= h0} RPI for A + BK.
 
-def separation_rows(model, p_next_lin, n_list, r_list):
-    """Rows ``G z <= g`` for ``n·p⁺(z) >= r`` with ``p⁺(z) = c + M z`` given as (c, M)."""
-    c, M = p_next_lin
-    if not n_list:
-        return np.zeros((0, M.shape[1])), np.zeros(0)
-    N = np.array(n_list)
-    return -(N @ M), N @ c - np.array(r_list)
+    Parameters
+    ----------
+    model : Model
+    K : ndarray (m, n)
+    Xi0 : (H0 (k, n), h0 (k,))
+    vertices : ndarray (v, n)   vertices of Ξ_0
+    """
 
-
-class CommandGovernor:
-    def __init__(self, model: Model, K, Xi0, Xi0_vertices):
+    def __init__(self, model: Model, K, Xi0, vertices):
         self.m, self.K = model, K
         self.H0, self.h0 = Xi0
-        self.V0 = Xi0_vertices
-        d = model.dim
-        self.S = np.vstack([np.eye(d), np.zeros((model.A.shape[0] - d, d))])
+        d, n = model.dim, model.A.shape[0]
+        self.S = np.vstack([np.eye(d), np.zeros((n - d, d))])
         self.HS = self.H0 @ self.S
         self.AK = model.A + model.B @ K
+        self.shape = Shape(np.asarray(vertices)[:, :d])
+        self.h_dist = np.abs(self.H0 @ model.Bd) @ model.d_box       # support of B_dD on H0's rows
+        self.tol = 1e-9
 
-    @property
-    def radius(self) -> float:
-        """ρ: every position of x̄ ⊕ Ξ_0 lies within ρ of p̄."""
-        return float(np.max(np.linalg.norm(self.V0[:, : self.m.dim], axis=1)))
+    def contains(self, x, r) -> bool:
+        return bool(np.all(self.H0 @ (x - self.S @ r) <= self.h0 + self.tol))
 
-    def ext(self, n):
-        """max over Ξ_0 of n·(position part)."""
-        return float(np.max(self.V0[:, : self.m.dim] @ n))
+    def hold(self, x, r):
+        """The input that keeps the state in ``r̄ ⊕ Ξ_0`` (K Ξ_0 ⊆ U by construction)."""
+        return self.K @ (x - self.S @ r)
 
-    def next_position(self, x):
-        """The nominal next position as an affine map of p̄: (c, M) with p⁺ = c + M p̄."""
-        m = self.m
-        return m.P @ (self.AK @ x), -(m.PB @ self.K @ self.S)
+    def ext(self, a) -> float:
+        """max over Ξ_0 of a·(position part)."""
+        return float(self.shape.support(a)[0])
 
-    def admissible(self, x, pbar):
-        return bool(np.all(self.H0 @ (x - self.S @ pbar) <= self.h0 + 1e-9))
+    def free_rows(self, A, b):
+        """Rows on r for ``r + P Ξ_0 ⊆ {p : A p <= b}``."""
+        return A, b - self.shape.support(A)
 
-    def entry_point(self, x):
-        """An equilibrium p̄ with x − [p̄, 0] ∈ Ξ_0 (nearest to x's position), or None."""
-        return qp2(2 * np.eye(self.m.dim), -2 * (self.m.P @ x), -self.HS, self.h0 - self.H0 @ x)
 
-    def solve(self, x, pbar_prev, target, free_options, sep):
-        """Return (p̄, status) with status "ok", or "fallback" when p̄_{t−1} had to be kept.
+class Governor:
+    """Reference governor: the reference nearest ``target`` with ``x ∈ r̄ ⊕ Ξ_0``, inside one of the
+    free-space pieces, meeting the separation and motion rows."""
 
-        free_options : list of (G, g) on p̄ (each a convex piece of the free space, already
-            tightened by Ξ_0's extent); the best feasible piece wins (METHOD §2: two convex solves).
-        sep : (G, g) separation rows on p̄.
+    def __init__(self, tube: Tube):
+        self.tube = tube
+
+    def move(self, x, r_prev, target, free_options, rows):
+        """Return the new reference (d,) or None.
+
+        free_options : list of (G, g) rows on r (convex pieces of the free space, tightened)
+        rows : (G, g) separation and motion rows on r (all of them must hold)
         """
-        base_G = np.vstack([-self.HS, -self.HS, sep[0]])
-        base_g = np.concatenate([self.h0 - self.H0 @ x, self.h0 - self.HS @ pbar_prev, sep[1]])
-        Q, q = 2 * np.eye(self.m.dim), -2 * np.asarray(target, float)
+        tb = self.tube
+        d = len(r_prev)
+        base_G = np.vstack([-tb.HS, rows[0]])
+        base_g = np.concatenate([tb.h0 - tb.H0 @ x, rows[1]])
+        target = np.asarray(target, float)
         best, best_cost = None, np.inf
         for G, g in free_options:
-            p = qp2(Q, q, np.vstack([base_G, G]), np.concatenate([base_g, g]))
-            if p is not None:
-                cost = float(np.sum((p - target) ** 2))
+            GG, gg = np.vstack([base_G, G]), np.concatenate([base_g, g])
+            if d == 2:
+                # in z = r − r_prev the problem is centred: exact 2-variable QP
+                z = qp2(2 * np.eye(2), -2 * (target - r_prev), GG, gg - GG @ r_prev - TIGHTEN)
+                r = None if z is None else r_prev + z
+                if r is not None and not np.all(GG @ r <= gg):
+                    r = None
+            else:
+                r = solve_qp(2 * np.eye(d), -2 * target, GG, gg)
+            if r is not None:
+                cost = float(np.sum((r - target) ** 2))
                 if cost < best_cost:
-                    best, best_cost = p, cost
-        if best is None:
-            return pbar_prev.copy(), "fallback"
-        return best, "ok"
+                    best, best_cost = r, cost
+        return best
 
-    def control(self, x, pbar):
-        u = self.K @ (x - self.S @ pbar)
-        return np.clip(u, -self.m.u_box, self.m.u_box)
+    def control(self, x, r):
+        return self.tube.hold(x, r)
 
 
-class OneStep:
-    def __init__(self, model: Model, corridor):
-        self.m, self.c = model, corridor
-        # per-set constants of (30)-(32), computed once at load time, not in the loop
-        corridor.HB = [H @ model.B for H, _ in corridor.tightened]
-        corridor.BPB = [2 * model.B.T @ P @ model.B for P in corridor.shape_inv]
+class PlatoonStep:
+    """DRHC-LF one-step problem of a corridor, coupled to the tube (see the module docstring)."""
 
-    def next_position(self, x):
-        return self.m.PA @ x, self.m.PB
+    def __init__(self, tube: Tube, corridor, w_ref: float = 0.1):
+        self.tube, self.c, self.w = tube, corridor, w_ref
+        self.region = tube.free_rows(*corridor.region)
 
-    def solve(self, x, j, sep, axis):
-        """Return (u, status): "terminal", "ok", "fallback" (separation dropped: the set-based move
-        furthest behind along the axis) or "infeasible"."""
-        m, c = self.m, self.c
-        if j == 0:
-            u = c.F @ (x - c.exit)
-            return np.clip(u, -m.u_box, m.u_box), "terminal"
-        H, h = c.tightened[j - 1]
-        G, g = c.HB[j - 1], h - H @ (m.A @ x)
-        Pinv = c.shape_inv[j - 1]
-        Q = c.BPB[j - 1]
-        q = 2 * m.B.T @ Pinv @ (m.A @ x - c.centers[j - 1])
-        u = qp2(Q, q, np.vstack([G, sep[0]]), np.concatenate([g, sep[1]]), box=m.u_box)
-        if u is not None:
-            return u, "ok"
-        # METHOD §3 fallback. Separation cannot be met together with the set constraint: take the
-        # set-feasible move with the largest worst-case separation slack (max s s.t. the set rows,
-        # sep_i(u) + s <= 0, |u| <= U); with no separation row, the move furthest behind.
-        if len(sep[1]):
-            u = maximin(G, g, sep[0], sep[1], m.u_box)
-            if u is not None:
-                return u, "fallback"
-        u = lp2(axis @ m.PB, G, g, box=m.u_box)
-        if u is not None:
-            return u, "fallback"
-        return np.clip(c.F @ (x - c.exit), -m.u_box, m.u_box), "infeasible"
+    def move(self, x, j, rows):
+        """Return (u, r) or None. ``j`` is the current set index (0: stay in T_0).
+
+        rows : (G, g) separation and motion rows on r.
+        """
+        tb, m, c = self.tube, self.tube.m, self.c
+        nu, d = m.B.shape[1], m.dim
+        k = max(j - 1, 0)
+        H, h = c.tightened[k]
+        Ax = m.A @ x
+        Z = np.zeros
+        G = [np.hstack([np.eye(nu), Z((nu, d))]), np.hstack([-np.eye(nu), Z((nu, d))]),
+             np.hstack([H @ m.B, Z((len(h), d))]),
+             np.hstack([tb.H0 @ m.B, -tb.HS]),
+             np.hstack([Z((len(self.region[1]), nu)), self.region[0]]),
+             np.hstack([Z((len(rows[1]), nu)), rows[0]])]
+        g = [m.u_box, m.u_box, h - H @ Ax, tb.h0 - tb.h_dist - tb.H0 @ Ax, self.region[1], rows[1]]
+        Pinv = c.shape_inv[k]
+        PB = m.PB
+        Q = np.zeros((nu + d, nu + d))
+        Q[:nu, :nu] = 2 * (m.B.T @ Pinv @ m.B + self.w * PB.T @ PB)
+        Q[:nu, nu:] = -2 * self.w * PB.T
+        Q[nu:, :nu] = -2 * self.w * PB
+        Q[nu:, nu:] = 2 * self.w * np.eye(d)
+        q = np.concatenate([2 * m.B.T @ Pinv @ (Ax - c.centers[k]) + 2 * self.w * PB.T @ (m.PA @ x),
+                            -2 * self.w * (m.PA @ x)])
+        z = solve_qp(Q + 1e-9 * np.eye(nu + d), q, np.vstack(G), np.concatenate(g))
+        if z is None:
+            return None
+        return z[:nu], z[nu:]

@@ -1,48 +1,51 @@
-"""What UAVs tell each other. A message is all another agent ever learns about its sender."""
+"""What UAVs tell each other. A message is all another agent ever learns about its sender.
+
+Also the mode codes of the run file (``MODES``): the names a message carries in ``mode``.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
 
+#: mode name -> code stored in ``/uav/mode`` (run file). "hold" is not a mode: it is an action.
+MODES = {"grid": 0, "approach": 1, "platoon": 2, "done": 3, "depart": 4}
+
 
 @dataclass(frozen=True)
 class Message:
-    """One broadcast, sent every step to every UAV within the communication radius.
+    """One broadcast, sent every step by every UAV (docs/method.md §7, the protocol).
 
     Attributes
     ----------
     sender : int          UAV id (1-based)
-    t : int               step it was sent at
-    x : ndarray (n,)      the sender's measured state
-    mode : str            "grid", "approach", "platoon", "done"
+    t : int               the step it was sent at (its reference ``ref`` was chosen at that step)
+    x : ndarray (n,)      the sender's measured state at ``t``
+    ref : ndarray (d,)    the sender's committed reference r(t): its positions at t+1 lie in
+                          ``ref + P Ξ_0`` whatever the disturbance, and stay there while it holds
+    mode : str            a key of :data:`MODES`
     corridor : int        index of the corridor it is approaching / crossing, −1 otherwise
     chain : int           platoon chain position (0 outside the platoon)
-    j : int               DRHC-LF set index j(t) (−1 outside the platoon)
+    j : int               DRHC-LF set index j(t) (−1 outside the family)
     level : int           grid level (0 in the platoon)
-    heading : ndarray     unit direction of travel its followers build their slots in
-    planned : ndarray     its nominal next position when it has already chosen its input this
-                          step, else None (then receivers use its whole one-step reachable set)
-    pbar : ndarray        grid/approach: the equilibrium x̄ of its moving terminal set x̄ ⊕ Ξ_0
-                          (the new one if it has stepped this step); None in the platoon
-    events : tuple        ("detect", c) | ("aggregate", c, chain) | ("disaggregate", c, order):
-                          everything the sender knows of the team's topology changes (its own and
-                          what it heard), re-sent every step so that UAVs out of range when a
-                          change happened learn it later (gossip)
-    assumed : ndarray     (k, dim) its assumed future positions (16): its plan over its horizon,
-                          then its terminal law; None in the platoon
+    heading : ndarray (d,) unit direction of travel its followers build their slots in
+    events : tuple        ("detect", c) | ("aggregate", c, chain, uid) | ("disaggregate", c, order, uid):
+                          every topology change the sender knows of, re-sent every step (gossip)
+    assumed : ndarray     (k, d) its assumed future positions (16), for its grid followers' slots
+    relay : tuple         ((uid, ref, t), …): the freshest references the sender knows of other
+                          UAVs near it (multi-hop knowledge; never needed for safety, see §7)
     """
 
     sender: int
     t: int
     x: np.ndarray
+    ref: np.ndarray
     mode: str
     corridor: int
     chain: int
     j: int
     level: int
     heading: np.ndarray
-    planned: np.ndarray | None = None
-    pbar: np.ndarray | None = None
     events: tuple = field(default_factory=tuple)
     assumed: np.ndarray | None = None
+    relay: tuple = field(default_factory=tuple)

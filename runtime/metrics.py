@@ -14,6 +14,42 @@ def polygon_depth(poly, P):
     return np.maximum(depth, 0.0)
 
 
+def right_of(h):
+    """The lateral unit vector of a heading (horizontal in 3-D)."""
+    if len(h) == 2:
+        return np.array([h[1], -h[0]])
+    r = np.array([h[1], -h[0], 0.0])
+    n = np.linalg.norm(r)
+    return r / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+
+
+def formation_errors(x, level, pre, lat, heading, ids, sc, spacing):
+    """Per UAV (L,): the leader's full-state distance to x_f, a follower's position distance to its
+    grid slot (its predecessor's position plus the slot offset in its heading frame)."""
+    d = sc.model.dim
+    row = {u: k for k, u in enumerate(ids)}
+    err = np.full(len(ids), np.inf)
+    for k in range(len(ids)):
+        if level[k] == 1:
+            err[k] = float(np.linalg.norm(x[k] - sc.team.goal))
+        elif level[k] > 1 and pre[k] in row:
+            q = row[int(pre[k])]
+            h = heading[k]
+            slot = x[q, :d] + spacing * ((lat[k] - lat[q]) * right_of(h) - h)
+            err[k] = float(np.linalg.norm(x[k, :d] - slot))
+    return err
+
+
+def formation_ok(x, level, pre, lat, heading, ids, sc, spacing, tol: float = 1.0, vmax: float = 0.2) -> bool:
+    """The mission's end (issue 8): the leader in B(x_f, 1), every follower within 1 m of its slot,
+    every speed <= 0.2 m/s."""
+    d = sc.model.dim
+    if np.sum(level == 1) != 1:
+        return False
+    err = formation_errors(x, level, pre, lat, heading, ids, sc, spacing)
+    return bool(np.all(err <= tol) and np.all(np.linalg.norm(x[:, d:], axis=1) <= vmax))
+
+
 def compute_metrics(run, corridors=None) -> dict:
     sc = run.scenario
     X, U = run.state, run.input
@@ -51,6 +87,14 @@ def compute_metrics(run, corridors=None) -> dict:
     ids = sorted(sc.team.start)
     every_crossed = all(crossed.get(i, set()) == names and aggregated.get(i, set()) == names for i in ids)
     in_grid = bool(np.all(np.isin(run.mode[-1], (0, 3))))   # grid or done
+    spacing = run.protocol.get("spacing", sc.team.spacing) if getattr(run, "protocol", None) else sc.team.spacing
+    if getattr(run, "predecessor", None) is not None:
+        ferr = formation_errors(X[-1], run.level[-1], run.predecessor[-1], run.lateral[-1], run.heading[-1], ids,
+                                sc, spacing)
+        in_formation = formation_ok(X[-1], run.level[-1], run.predecessor[-1], run.lateral[-1], run.heading[-1],
+                                    ids, sc, spacing)
+    else:
+        ferr, in_formation = np.full(L, np.inf), False
     st = run.solve_times.ravel() if run.solve_times.size else np.zeros(1)
     tol = 1e-9
     m = {
@@ -59,15 +103,31 @@ def compute_metrics(run, corridors=None) -> dict:
         "max_state_violation": max(vv, av, 0.0),
         "obstacle_penetration": pen,
         "infeasible_solves": kinds.count("infeasible"),
-        "fallbacks": kinds.count("fallback") + kinds.count("fallback_dmpc"),
+        "fallbacks": kinds.count("hold") + kinds.count("fallback_governor") + kinds.count("fallback_dmpc"),
+        "fallbacks_hold": kinds.count("hold"),
+        "fallbacks_governor": kinds.count("fallback_governor"),
         "fallbacks_dmpc": kinds.count("fallback_dmpc"),
+        "formation_error_max": float(np.max(ferr)) if len(ferr) else np.inf,
         "goal_reached": bool(gerr <= 1.0),
         "goal_error": gerr,
         "mission_time": float(run.time[-1]),
         "solve_time_p50": float(np.percentile(st, 50)),
         "solve_time_p99": float(np.percentile(st, 99)),
-        "complete": bool(every_crossed and in_grid),
+        "complete": bool(every_crossed and in_grid and in_formation),
     }
+    sf = getattr(run, "safety", None)
+    if sf is not None and len(sf):
+        m["safety_bound_min"] = float(np.min(sf["bound"]))
+        # realised distance at t+1 against the bound recorded at t
+        row = {u: k for k, u in enumerate(ids)}
+        ti = sf["t"] + 1
+        ok = ti < T
+        a = np.array([row[u] for u in sf["uav_i"]]) if len(sf) else np.zeros(0, int)
+        b = np.array([row[u] for u in sf["uav_j"]]) if len(sf) else np.zeros(0, int)
+        real = np.linalg.norm(P[ti[ok], a[ok]] - P[ti[ok], b[ok]], axis=1)
+        m["safety_bound_slack_min"] = float(np.min(real - sf["bound"][ok])) if ok.any() else np.inf
+    else:
+        m["safety_bound_min"], m["safety_bound_slack_min"] = np.inf, np.inf
     m["safe"] = bool(min_pair >= sc.alpha_min and m["max_input_violation"] <= tol
                      and m["max_state_violation"] <= tol and pen <= tol)
     return m

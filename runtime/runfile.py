@@ -6,7 +6,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from .simulator import MODES
+from .messages import MODES
 
 SCHEMA = "setsynth.run"
 
@@ -29,18 +29,54 @@ def write_run(path, run) -> None:
         g.create_dataset("state", data=run.state, **gz).attrs.update(
             {"units": "m, m, m/s, m/s", "description": "row k is UAV k+1: [p_x, p_y, v_x, v_y]"})
         g.create_dataset("input", data=run.input, **gz).attrs.update({"units": "m/s^2"})
-        g.create_dataset("mode", data=run.mode, **gz).attrs["labels"] = json.dumps({str(v): k for k, v in MODES.items()})
+        mode = g.create_dataset("mode", data=run.mode, **gz)
+        mode.attrs["labels"] = json.dumps({str(v): k for k, v in MODES.items()})
+        mode.attrs["description"] = "mode of each UAV; @labels maps code -> name (JSON object, CONTRACT.md)"
         g.create_dataset("set_index", data=run.set_index, **gz).attrs["description"] = "j(t), -1 outside the platoon"
         g.create_dataset("level", data=run.level, **gz).attrs["description"] = "grid level, 0 in the platoon"
         g.create_dataset("chain_position", data=run.chain, **gz).attrs["description"] = "0 outside the platoon"
         g.create_dataset("corridor", data=run.corridor, **gz).attrs["description"] = \
             "index of the corridor approached or crossed, -1 otherwise"
-        g.create_dataset("solve_time", data=run.solve_times, **gz).attrs["units"] = "s"
+        g.create_dataset("solve_time", data=run.solve_times, **gz).attrs.update(
+            {"units": "s", "description": "wall time of each agent's step (not deterministic)"})
+        if getattr(run, "reference", None) is not None:
+            from .simulator import ACTIONS
+            g.create_dataset("reference", data=run.reference, **gz).attrs.update(
+                {"units": "m", "description": "row t: the committed reference r(t-1); p(t) lies in r + P Xi_0 "
+                 "(row 0: the starts). docs/method.md section 7"})
+            a = g.create_dataset("action", data=run.action, **gz)
+            a.attrs.update({"description": "what each agent did at step t (hold: kept r, the certified fallback)",
+                            "labels": json.dumps({str(v): k for k, v in ACTIONS.items()})})
+            g.create_dataset("predecessor", data=run.predecessor, **gz).attrs["description"] = \
+                "grid predecessor id (0: none, the leader or in a corridor)"
+            g.create_dataset("lateral", data=run.lateral, **gz).attrs["description"] = \
+                "lateral slot coordinate of the grid topology (docs/method.md section 5)"
+            g.create_dataset("heading", data=run.heading, **gz).attrs.update(
+                {"units": "1", "description": "unit direction of travel the UAV's grid slot is built in"})
+        if getattr(run, "safety", None) is not None:
+            sf = f.create_dataset("safety", data=run.safety, **gz)
+            sf.attrs.update({
+                "description": "per step t, every pair within communication range: the certified lower bound "
+                               "on their distance at t+1 that the protocol relied on (docs/method.md section 7.5)",
+                "columns": "t (step), uav_i, uav_j (ids, i < j), bound (m), by (id of the UAV whose certified move "
+                           "gave the bound; 0: both held, the bound of their unchanged references; -1: none), "
+                           "age (steps: age of the knowledge the certifier used)",
+                "units": "bound: m",
+                "alpha_min": float(sc.alpha_min)})
+        proto = f.create_group("protocol")
+        for k, v in (getattr(run, "protocol", None) or {}).items():
+            if isinstance(v, np.ndarray):
+                proto.create_dataset(k, data=v).attrs["description"] = \
+                    "positions of the vertices of Xi_0: the tube cross-section P Xi_0 is their hull (m)"
+            else:
+                proto.attrs[k] = v
+        proto.attrs["description"] = "constants of the coordination protocol used in this run (docs/method.md section 7)"
         ev = np.array([(t, u, k.encode(), c.encode()) for t, u, k, c in run.events],
                       dtype=[("t", "f8"), ("uav", "i4"), ("kind", "S16"), ("corridor", "S32")])
         f.create_dataset("events", data=ev)
         mg = f.create_group("metrics")
-        mg.attrs.update({k: v for k, v in run.metrics.items()})
+        mg.attrs.update({k: (int(v) if isinstance(v, (int, np.integer)) and not isinstance(v, bool) else v)
+                         for k, v in run.metrics.items()})
         mg.attrs["description"] = "recomputed from /uav/state and /uav/input (setsynth.runtime.metrics)"
 
     atomic_h5(path, writer)
@@ -56,6 +92,15 @@ def read_run(path) -> dict:
         try:
             out = {k: f[f"uav/{k}"][()] for k in ("state", "input", "mode", "set_index", "level", "chain_position")}
             out["time"] = f["time"][()]
+            for k in ("reference", "action", "predecessor", "lateral", "heading"):
+                if f"uav/{k}" in f:
+                    out[k] = f[f"uav/{k}"][()]
+            if "safety" in f:
+                out["safety"] = f["safety"][()]
+            if "protocol" in f:
+                out["protocol"] = dict(f["protocol"].attrs)
+                if "tube_vertices" in f["protocol"]:
+                    out["protocol"]["tube_vertices"] = f["protocol/tube_vertices"][()]
             out["events"] = [(float(t), int(u), k.decode(), c.decode()) for t, u, k, c in f["events"][()]]
             out["metrics"] = dict(f["metrics"].attrs)
             out["attrs"] = dict(f.attrs)

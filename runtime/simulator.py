@@ -6,11 +6,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .agent import Agent, Team
+from .agent import Agent
 from .families import load_runtime_families
-from .metrics import compute_metrics
+from .messages import MODES
+from .metrics import compute_metrics, formation_ok
+from .network import Network
+from .safety import Evidence
+from .team import Team
 
-MODES = {"grid": 0, "approach": 1, "platoon": 2, "done": 3, "depart": 4}
+#: action codes of ``/uav/action``
+ACTIONS = {"hold": 0, "governor": 1, "dmpc": 2, "drhc": 3}
 
 
 @dataclass
@@ -30,6 +35,13 @@ class RunResult:
     events: list                # (t_seconds, uav, kind, corridor name)
     solve_times: np.ndarray     # (T-1, L) seconds
     families_sha256: str = ""
+    reference: np.ndarray = None    # (T, L, d) r(t−1) at row t: p(t) ∈ r + P Ξ_0 (row 0: the starts)
+    action: np.ndarray = None       # (T-1, L) int8, codes ACTIONS
+    predecessor: np.ndarray = None  # (T, L) int16, grid predecessor id (0: none)
+    lateral: np.ndarray = None      # (T, L) int16, grid lateral slot coordinate
+    heading: np.ndarray = None      # (T, L, d) the frame of the UAV's grid slot
+    safety: np.ndarray = None       # /safety table (safety.DTYPE)
+    protocol: dict = field(default_factory=dict)   # δ, σ, spacing used, max_delay, …
     metrics: dict = field(default_factory=dict)
     disturbance: str = "uniform"
     drop: float = 0.0
@@ -37,7 +49,7 @@ class RunResult:
 
     @property
     def ok(self) -> bool:
-        return bool(self.metrics.get("safe") and self.metrics.get("goal_reached") and self.metrics.get("complete"))
+        return bool(self.metrics.get("safe") and self.metrics.get("complete"))
 
     def write(self, path):
         from .runfile import write_run
@@ -75,12 +87,16 @@ def worst_disturbance(x, sc):
 
 
 def simulate(scenario, families, *, seed: int | None = None, steps: int | None = None,
-             disturbance: str = "uniform", drop: float = 0.0, delay: int = 0, progress=None) -> RunResult:
+             disturbance: str = "uniform", drop: float = 0.0, delay: int = 0, progress=None,
+             order=None, safety_log: bool = True) -> RunResult:
     """Fly the mission. ``families`` is a families file path (or a Families from ``setsynth.build``).
 
-    Fault injection in the message layer: every (message, receiver) delivery is lost with
-    probability ``drop``; with ``delay`` = K every message arrives K steps late (and no message
-    reaches a later agent within its own step). The faults are drawn from their own seeded stream.
+    All agents act at the same time: at step t each one sees only messages sent at t−1 or before
+    (the :class:`~.network.Network`), so ``order`` — the order in which the simulator calls the
+    agents, default by id — changes nothing (a test shuffles it). ``delay`` K draws per-delivery
+    delays of up to K extra steps, ``drop`` loses each delivery with that probability; a ``delay``
+    above the scenario's ``communication.max_delay`` is outside the guarantee (reported in
+    ``protocol["within_guarantee"]``).
     """
     if not 0.0 <= drop < 1.0:
         raise ValueError(f"drop must be in [0, 1), got {drop}")
@@ -93,67 +109,95 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     path = getattr(families, "path", families)
     corridors, grid, sha = load_runtime_families(path, sc)
     team = Team(sc, corridors, grid)
+    _check_starts(sc, team)
     seed = sc.seed if seed is None else int(seed)
     steps = sc.steps if steps is None else int(steps)
     ids = sorted(sc.team.start)
-    L, m = len(ids), sc.model.m
-    x = np.array([sc.team.start[i] for i in ids])
-    agents = {i: Agent(i, team, x[k]) for k, i in enumerate(ids)}
+    L, m, d = len(ids), sc.model.m, sc.model.dim
+    x = np.array([np.concatenate([sc.team.start[i], np.zeros(sc.model.n - d)])
+                  if len(sc.team.start[i]) == d else sc.team.start[i] for i in ids], float)
+    agents = [Agent(i, team, x[k]) for k, i in enumerate(ids)]
+    visit = list(range(L)) if order is None else [ids.index(i) for i in order]
     rng = np.random.default_rng(seed)
     D = disturbances(rng, disturbance, steps, L, sc.disturbance.box)
-    faults = np.random.default_rng([seed, 1])
-    pending = {}                                     # delivery step -> messages
+    net = Network(ids, team.comm, drop, delay, np.random.default_rng([seed, 1]))
+    ev = Evidence(ids, team.starts, team.shape, team.comm, enabled=safety_log)
     A, B, Bd = sc.model.A, sc.model.B, sc.disturbance.Bd
-    S, U = [x.copy()], []
-    modes, jidx, lev, chn, cor, st = [], [], [], [], [], []
-    events = []
-    nlog = {i: 0 for i in ids}
+    S, U, R, act = [x.copy()], [], [x[:, :d].copy()], []
+    log = {k: [] for k in ("mode", "j", "level", "chain", "corridor", "pre", "lat", "heading")}
+    events, st = [], []
+    nlog = [0] * L
 
     def snapshot():
-        modes.append([MODES[agents[i].mode] for i in ids])
-        jidx.append([agents[i].j if agents[i].mode == "platoon" else -1 for i in ids])
-        lev.append([agents[i].level for i in ids])
-        chn.append([agents[i].chain for i in ids])
-        cor.append([agents[i].corridor for i in ids])
+        mds = [a.modes for a in agents]
+        log["mode"].append([MODES[md.mode] for md in mds])
+        log["j"].append([md.j if md.mode == "platoon" else -1 for md in mds])
+        log["level"].append([md.level for md in mds])
+        log["chain"].append([md.chain for md in mds])
+        log["corridor"].append([md.corridor for md in mds])
+        log["pre"].append([md.pre or 0 for md in mds])
+        log["lat"].append([md.lateral for md in mds])
+        log["heading"].append([md.heading for md in mds])
 
     snapshot()
     for t in range(steps):
-        order = sorted(ids, key=lambda i: (0, agents[i].corridor, agents[i].chain) if agents[i].mode == "platoon"
-                       else (1, agents[i].level, i))
+        boxes = net.inboxes(t)
         u = np.zeros((L, m))
         times = np.zeros(L)
-        now = []
-        for i in order:
-            k = ids.index(i)
-            pi = x[k, : sc.model.dim]
-            arriving = pending.get(t, []) + (now if delay == 0 else [])
-            inbox = [msg for msg in arriving
-                     if msg.sender != i and np.linalg.norm(msg.x[: sc.model.dim] - pi) <= sc.comm_radius
-                     and not (drop > 0 and faults.random() < drop)]
+        out = [None] * L
+        for k in visit:
             t0 = time.perf_counter()
-            u[k], out = agents[i].step(x[k], inbox)
+            u[k], out[k] = agents[k].step(x[k], boxes.get(k, []))
             times[k] = time.perf_counter() - t0
-            now.append(out)
-            for ev in agents[i].log[nlog[i]:]:
-                events.append((ev[0] * sc.model.Ts, i, ev[1], corridors[ev[2]].name if ev[2] >= 0 else ""))
-            nlog[i] = len(agents[i].log)
-        pending.setdefault(t + 1 + delay, []).extend(now)
-        pending.pop(t, None)
+        for k in range(L):
+            for e in agents[k].log[nlog[k]:]:
+                events.append((e[0] * sc.model.Ts, ids[k], e[1], corridors[e[2]].name if e[2] >= 0 else ""))
+            nlog[k] = len(agents[k].log)
+        P = x[:, :d]
+        ev.step(t, P, [a.last for a in agents])
+        net.send(t, P, out)
         if disturbance == "worst":
             D[t] = worst_disturbance(x, sc)
         x = x @ A.T + u @ B.T + D[t] @ Bd.T
         S.append(x.copy())
         U.append(u)
+        R.append(np.array([a.r for a in agents]))
+        act.append([ACTIONS[a.last["action"]] for a in agents])
         st.append(times)
         snapshot()
         if progress and t % 20 == 0:
             progress(f"step {t}/{steps}")
-        complete = all(len(agents[i].crossed) == len(corridors) and agents[i].mode in ("grid", "done") for i in ids)
-        if complete and any(agents[i].mode == "done" for i in ids):
+        if all(len(a.modes.crossed) == len(corridors) for a in agents) and \
+                formation_ok(x, np.array(log["level"][-1]), np.array(log["pre"][-1]), np.array(log["lat"][-1]),
+                             np.array(log["heading"][-1]), ids, sc, team.spacing):
             break
-    res = RunResult(sc, seed, np.arange(len(S)) * sc.model.Ts, np.array(S), np.array(U), np.array(modes, np.int8),
-                    np.array(jidx, np.int16), np.array(lev, np.int8), np.array(chn, np.int8),
-                    np.array(cor, np.int8), events, np.array(st), sha)
+    res = RunResult(sc, seed, np.arange(len(S)) * sc.model.Ts, np.array(S), np.array(U).reshape(-1, L, m),
+                    np.array(log["mode"], np.int8), np.array(log["j"], np.int16), np.array(log["level"], np.int8),
+                    np.array(log["chain"], np.int8), np.array(log["corridor"], np.int8), events,
+                    np.array(st).reshape(-1, L), sha)
+    res.reference = np.array(R)
+    res.action = np.array(act, np.int8).reshape(-1, L)
+    res.predecessor = np.array(log["pre"], np.int16)
+    res.lateral = np.array(log["lat"], np.int16)
+    res.heading = np.array(log["heading"], float)
+    res.safety = ev.table()
     res.disturbance, res.drop, res.delay = disturbance, drop, delay
+    res.protocol = {"reference_step": team.delta, "max_delay": team.max_delay, "spacing": team.spacing,
+                    "comm_radius": team.comm, "alpha_min": sc.alpha_min,
+                    "tube_vertices": team.shape.V, "within_guarantee": bool(delay <= team.max_delay),
+                    "delay": int(delay), "drop": float(drop)}
     res.metrics = compute_metrics(res, corridors)
     return res
+
+
+def _check_starts(sc, team) -> None:
+    """The protocol's base case (docs §7): every start pair certified apart, every start's hold set
+    clear of the obstacles and inside the arena."""
+    from setsynth.errors import ScenarioError
+    ev = Evidence(sorted(sc.team.start), team.starts, team.shape, np.inf)
+    ids = sorted(sc.team.start)
+    for (a, b), (bound, _, _) in ev.last.items():
+        if bound < sc.alpha_min:
+            raise ScenarioError(f"UAVs {ids[a]} and {ids[b]} start too close for the certified protocol: their "
+                                f"hold sets are {bound:.3f} m apart, alpha_min is {sc.alpha_min} m",
+                                file=sc.source, key="team.start")

@@ -18,7 +18,7 @@ import numpy as np
 from .errors import ScenarioError
 
 TOP_KEYS = {"name", "model", "constraints", "disturbance", "terminal", "corridors", "obstacles", "team",
-            "coordination", "perception", "simulation", "grid"}
+            "coordination", "perception", "simulation", "grid", "communication"}
 REQUIRED_TOP = {"model", "constraints", "disturbance", "terminal", "corridors"}
 
 
@@ -111,6 +111,7 @@ class Scenario:
     seed: int
     source: str = ""
     data: dict = field(default_factory=dict, compare=False, repr=False)
+    communication: dict = field(default_factory=dict, compare=False)
 
     def canonical_yaml(self) -> str:
         from ruamel.yaml import YAML
@@ -204,6 +205,8 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
     _keys(ctx, perc, "perception", {"radius"}, set())
     R = _pos(ctx, perc, "radius", "perception.radius", default=6.5)
     comm = _pos(ctx, coord, "comm_radius", "coordination.comm_radius", default=2.0 * R)
+    com = _communication(ctx, doc.get("communication") or {}, comm, model)
+    comm = com["radius"]
     if team is not None:
         _check_start(ctx, doc["team"], team, obstacles, amin)
     sim = doc.get("simulation") or {}
@@ -229,6 +232,8 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
         "perception": {"radius": R},
         "simulation": {"steps": steps, "seed": seed},
     }
+    if doc.get("communication") is not None:
+        data["communication"] = com
     if team is not None:
         data["team"] = {"levels": [list(lv) for lv in team.levels],
                         "start": {int(k): v.tolist() for k, v in team.start.items()},
@@ -237,7 +242,19 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
                     "R": np.diag(grid.R).tolist() if _isdiag(grid.R) else grid.R.tolist(),
                     "position_box": grid.position_box.tolist()}
     return Scenario(name, model, cons, dist, term, corridors, obstacles, team, grid, amin, amax, comm, R, steps,
-                    seed, source=file, data=data)
+                    seed, source=file, data=data, communication=com)
+
+
+def _communication(ctx, node, comm_default, model):
+    """``communication: {radius, max_delay, reference_step, relay_radius, relay_age}`` (docs §7)."""
+    _keys(ctx, node, "communication", {"radius", "max_delay", "reference_step", "relay_radius", "relay_age"}, set())
+    radius = _pos(ctx, node, "radius", "communication.radius", default=comm_default)
+    return {"radius": radius,
+            "max_delay": _int(ctx, node, "max_delay", "communication.max_delay", default=0, minimum=0),
+            "reference_step": _pos(ctx, node, "reference_step", "communication.reference_step",
+                                   default=0.5 * model.Ts),
+            "relay_radius": _pos(ctx, node, "relay_radius", "communication.relay_radius", default=2.0 * radius),
+            "relay_age": _int(ctx, node, "relay_age", "communication.relay_age", default=20, minimum=1)}
 
 
 def _isdiag(M):

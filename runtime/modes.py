@@ -1,0 +1,198 @@
+"""Mode transitions and mode targets (the paper's DMPC algorithm, steps 9-26; METHOD §1-2).
+
+grid → (corridor detected) approach → (in B(x_in, R_in) ∩ ∪T_j: LF-Agg) platoon → (in B(x_fin,
+R_fin): LF-Dis) depart → (past the departure line) grid → … → done (the leader at the goal).
+
+None of this is needed for safety: a mode only chooses the *target* and the controller that
+proposes a move; every move is certified (or replaced by holding) by the agent (§7). Liveness
+devices here (queue slots, exit keep-out) are therefore allowed to be heuristic.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .topology import topology
+
+
+def closest_point(poly: np.ndarray, p: np.ndarray):
+    """Closest point of a convex polygon (CCW vertices) to p, and whether p is inside."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    e = b - a
+    t = np.clip(np.sum((p - a) * e, axis=1) / np.sum(e * e, axis=1), 0.0, 1.0)
+    q = a + t[:, None] * e
+    k = int(np.argmin(np.sum((q - p) ** 2, axis=1)))
+    cross = e[:, 0] * (p[1] - a[:, 1]) - e[:, 1] * (p[0] - a[:, 0])
+    return q[k], bool(np.all(cross >= 0))
+
+
+def right_of(h):
+    """The lateral unit vector of a heading (horizontal in 3-D)."""
+    if len(h) == 2:
+        return np.array([h[1], -h[0]])
+    r = np.array([h[1], -h[0], 0.0])
+    n = np.linalg.norm(r)
+    return r / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+
+
+class Modes:
+    """The mode state of one agent and its transitions."""
+
+    def __init__(self, uid, team):
+        self.id, self.T = uid, team
+        self.set_topology(team.initial_order)
+        self.mode = "grid"
+        self.corridor = -1
+        self.crossed: set = set()
+        self.chain, self.j = 0, -1
+        d = team.model.dim
+        self.heading = np.eye(d)[1].copy()
+        self.my_exit = None
+        self.depart_to = None
+        self.dep_axis = None
+
+    def set_topology(self, order):
+        self.trail: list = []            # the predecessor's references, as heard (breadcrumbs)
+        topo = topology(order, self.T.sizes)
+        self.level, self.pre, self.lateral, self.neighbours = topo[self.id]
+        self.pre_lateral = topo[self.pre][2] if self.pre is not None else 0
+
+    def next_corridor(self):
+        n = len(self.T.corridors)
+        return min(set(range(n)) - self.crossed) if len(self.crossed) < n else -1
+
+    def _walls_near(self, c, p):
+        cor = self.T.corridors[c]
+        return any(np.linalg.norm(closest_point(self.T.obstacles[k], p)[0] - p) <= self.T.R for k in cor.walls)
+
+    def _order(self, know):
+        """The grid order after the last corridor crossed: the exit order as known, then the UAVs
+        not known to have left yet (in the initial order)."""
+        last = max(self.crossed) if self.crossed else None
+        if last is None:
+            return self.T.initial_order
+        ex = dict(know.exited.get(last, {}))
+        ex[self.id] = self.my_exit
+        first = [u for u, _ in sorted(ex.items(), key=lambda kv: (kv[1], kv[0]))]
+        return first + [u for u in self.T.initial_order if u not in ex]
+
+    def _refresh_topology(self, know):
+        """Re-derive level/predecessor/slot when more of the exit order becomes known."""
+        if not self.crossed or self.mode not in ("grid", "depart", "done"):
+            return
+        key = (max(self.crossed), len(know.exited.get(max(self.crossed), {})))
+        if key != getattr(self, "_topo_key", None):
+            self._topo_key = key
+            trail = self.trail
+            pre = self.pre
+            self.set_topology(self._order(know))
+            if self.pre == pre:
+                self.trail = trail
+
+    def update(self, t, x, know, log):
+        """Apply the transitions for this step's measurement; append events to ``log``."""
+        T = self.T
+        d = T.model.dim
+        nxt = self.next_corridor()
+        if self.mode == "grid" and self.level == 1 and nxt >= 0 and nxt not in know.detected \
+                and self._walls_near(nxt, x[:d]):
+            know.detected.add(nxt)
+            log.append((t, "detect", nxt))
+        if self.mode == "depart" and self.dep_axis @ (x[:d] - self.depart_to) >= -1.0:
+            self.mode = "grid"
+        if self.mode == "grid" and nxt >= 0 and nxt in know.detected:
+            self.mode, self.corridor = "approach", nxt
+        if self.mode == "approach":
+            cor = T.corridors[self.corridor]
+            if np.linalg.norm(x - cor.entrance) <= cor.R_in and cor.index_of(x) >= 0:
+                self.chain = len(know.aggregated.get(self.corridor, {})) + 1
+                know.aggregated.setdefault(self.corridor, {})[self.id] = self.chain
+                log.append((t, "aggregate", self.corridor))
+                self.mode, self.level = "platoon", 0
+        if self.mode == "platoon":
+            cor = T.corridors[self.corridor]
+            if np.linalg.norm(x - cor.exit) <= cor.R_fin:
+                c = self.corridor
+                self.my_exit = len(know.exited.get(c, {}))
+                know.exited.setdefault(c, {})[self.id] = self.my_exit
+                log.append((t, "disaggregate", c))
+                self.crossed.add(c)
+                self.set_topology(self._order(know))
+                self.chain, self.j, self.corridor = 0, -1, -1
+                self.mode, self.depart_to, self.dep_axis = "depart", cor.departure, cor.axis
+        self._refresh_topology(know)
+        if self.mode == "grid" and self.level == 1 and self.next_corridor() < 0 \
+                and np.linalg.norm(x - T.goal) <= 1.0:
+            self.mode = "done"
+        if self.mode == "done" and self.level != 1:
+            self.mode = "grid"
+
+    # ------------------------------------------------------------------ targets
+    def leader_target(self, x):
+        T = self.T
+        d = T.model.dim
+        c = self.next_corridor()
+        tgt = T.corridors[c].entrance[:d] if c >= 0 else T.goal[:d]
+        v = tgt - x[:d]
+        if np.linalg.norm(v) > 0.5:
+            self.heading = v / np.linalg.norm(v)
+        return tgt
+
+    def slot_offset(self, heading):
+        """Offset of this follower's slot from its predecessor's reference."""
+        T = self.T
+        return T.spacing * ((self.lateral - self.pre_lateral) * right_of(heading) - heading)
+
+    def follower_slots(self, t, know, r):
+        """(target, slots for DMPC or None): the predecessor's reference plus the slot offset, and
+        its assumed trajectory shifted by the message's age (16). When an obstacle hides the slot
+        from the reference ``r``, the target is the latest visible point of the predecessor's trail
+        (it flew round the obstacle) and there are no DMPC slots."""
+        pm = know.message(self.pre)
+        if pm is None or pm.mode not in ("grid", "done"):
+            return None, None
+        ref = know.reference(self.pre)           # the freshest, relayed if need be
+        if not self.trail or np.linalg.norm(self.trail[-1] - ref) >= 0.5:
+            self.trail.append(ref.copy())
+            del self.trail[:-200]
+        self.heading = pm.heading
+        off = self.slot_offset(pm.heading)
+        target = ref + off
+        if not self.visible(r, target):
+            for q in reversed(self.trail):
+                if self.visible(r, q):
+                    return q, None
+            return target, None
+        shift = t - pm.t
+        slots = None
+        if pm.assumed is not None and len(pm.assumed) >= shift + self.level - 1:
+            slots = pm.assumed[shift: shift + self.level - 1] + off
+        return target, slots
+
+    def visible(self, a, b) -> bool:
+        """Does the segment a–b keep clear (by the tube radius) of every obstacle? (sampled)"""
+        T = self.T
+        rho = T.shape.radius
+        n = max(2, int(np.linalg.norm(b - a) / 0.25) + 1)
+        for ob in T.obstacles:
+            lo, hi = ob.min(axis=0) - rho, ob.max(axis=0) + rho
+            seg_lo, seg_hi = np.minimum(a, b), np.maximum(a, b)
+            if np.any(seg_hi < lo) or np.any(seg_lo > hi):
+                continue
+            for s in np.linspace(0.0, 1.0, n):
+                p = a + s * (b - a)
+                q, inside = closest_point(ob, p)
+                if inside or np.linalg.norm(q - p) < rho:
+                    return False
+        return True
+
+    def queue_target(self, x, t, know):
+        """The front-runner flies to x_in; the others queue behind it, one free slot back."""
+        T = self.T
+        cor = T.corridors[self.corridor]
+        d = T.model.dim
+        xin = cor.entrance[:d]
+        mine = np.linalg.norm(x[:d] - xin)
+        rank = sum(1 for uid, msg in know.known(t, 2 + T.max_delay).items()
+                   if msg.mode == "approach" and msg.corridor == self.corridor
+                   and (np.linalg.norm(msg.x[:d] - xin), uid) < (mine, self.id))
+        return xin - (rank + 1 if rank else 0) * T.queue_spacing * cor.axis

@@ -1,0 +1,103 @@
+"""Separation rows: pure functions from references and disks to linear constraints (docs/method.md §7).
+
+Every UAV ``i`` keeps its positions in ``r_i + P Ξ_0`` (its tube; ``P Ξ_0`` is the position
+projection of the grid's RPI set, the same for every UAV). A unit vector ``n`` separates two tubes
+with a gap of at least ``n·(r_i − r_j) − σ(n)``, where ``σ(n) = h(n) + h(−n)`` is the width of
+``P Ξ_0`` along ``n`` (``h`` its support function). The other UAV's reference is only known to lie
+in the disk ``B(c_j, δ a_j)``; so the row
+
+    n·(r_i − c_j) >= σ(n) + α_min + δ a_j + μ                                   (C)
+
+certifies ``‖p_i − p_j‖ >= n·(p_i − p_j) >= α_min`` at the next step whatever ``j`` does (μ is the
+numerical margin of :data:`MARGIN`).
+"""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+#: numerical margin (m) added to every certified row: larger than the QP solvers' feasibility
+#: tolerance, so that an accepted solution meets the exact row with room to spare.
+MARGIN = 1e-6
+
+
+def candidate_directions(d: int) -> np.ndarray:
+    """Unit vectors tried as separating directions: the axes, face and space diagonals, (k, d)."""
+    W = np.array([w for w in itertools.product((-1, 0, 1), repeat=d) if any(w)], float)
+    return W / np.linalg.norm(W, axis=1)[:, None]
+
+
+class Shape:
+    """Support data of the tube cross-section ``P Ξ_0`` (given by the position parts of its vertices).
+
+    Parameters
+    ----------
+    V : ndarray (k, d)
+        Positions of the vertices of Ξ_0 (a superset of the vertices of ``P Ξ_0``).
+    """
+
+    def __init__(self, V):
+        self.V = np.asarray(V, float)
+        self.d = self.V.shape[1]
+        self.W = candidate_directions(self.d)
+        self.sigW = self.width(self.W)
+        self.radius = float(np.max(np.linalg.norm(self.V, axis=1)))
+
+    def support(self, N) -> np.ndarray:
+        """h(n) for each row n of N (k, d) -> (k,)."""
+        return np.max(np.atleast_2d(N) @ self.V.T, axis=1)
+
+    def width(self, N) -> np.ndarray:
+        """σ(n) = h(n) + h(−n) for each row of N -> (k,)."""
+        P = np.atleast_2d(N) @ self.V.T
+        return P.max(axis=1) - P.min(axis=1)
+
+
+def choose_directions(shape: Shape, r0, C) -> np.ndarray:
+    """For each centre c_k (rows of C), the unit n with the largest gap ``n·(r0 − c_k) − σ(n)``
+    among the candidate directions and the Euclidean one. Returns (k, d)."""
+    D = r0[None, :] - C
+    nrm = np.linalg.norm(D, axis=1)
+    E = np.where(nrm[:, None] > 1e-12, D / np.maximum(nrm, 1e-12)[:, None], shape.W[0])
+    gapW = D @ shape.W.T - shape.sigW[None, :]            # (k, |W|)
+    gapE = np.sum(D * E, axis=1) - shape.width(E)
+    best = np.argmax(gapW, axis=1)
+    useE = gapE >= gapW[np.arange(len(C)), best]
+    return np.where(useE[:, None], E, shape.W[best])
+
+
+def certify_rows(shape: Shape, r0, C, ages, alpha_min: float, delta: float):
+    """Rows ``G r <= g`` of (C) against the disks ``B(c_k, δ a_k)``, directions chosen at ``r0``.
+
+    Returns
+    -------
+    G : ndarray (k, d)
+    g : ndarray (k,)
+    N : ndarray (k, d)   the directions (row k of G is −N[k])
+    """
+    if not len(C):
+        d = len(r0)
+        return np.zeros((0, d)), np.zeros(0), np.zeros((0, d))
+    N = choose_directions(shape, r0, C)
+    rhs = np.sum(N * C, axis=1) + shape.width(N) + alpha_min + delta * np.asarray(ages, float) + MARGIN
+    return -N, -rhs, N
+
+
+def bounds(shape: Shape, r, C, ages, N, delta: float) -> np.ndarray:
+    """The certified lower bound on the next-step distance to each disk's UAV: (k,)
+    ``n·(r − c) − σ(n) − δ a`` (valid whether or not it reaches α_min)."""
+    return np.sum(N * (r[None, :] - C), axis=1) - shape.width(N) - delta * np.asarray(ages, float)
+
+
+def pair_bound(shape: Shape, ri, rj, n) -> float:
+    """Tube-level lower bound on ``‖p_i − p_j‖`` at the next step for references ri, rj."""
+    return float(n @ (ri - rj) - shape.width(n)[0])
+
+
+def motion_rows(r_prev, delta: float):
+    """``|r − r_prev|_∞ <= δ/√d`` as rows ``G r <= g``: implies ``‖r − r_prev‖ <= δ`` (M)."""
+    d = len(r_prev)
+    s = delta / np.sqrt(d)
+    E = np.vstack([np.eye(d), -np.eye(d)])
+    return E, np.concatenate([r_prev + s, -(r_prev - s)])

@@ -1,0 +1,56 @@
+"""Public, static mission data every agent holds (from the scenario and the families file)."""
+from __future__ import annotations
+
+import numpy as np
+
+from .controllers import Governor, Model, PlatoonStep, Tube
+
+
+class Team:
+    """Everything an agent may know without a message: the scenario, the families, the protocol's
+    constants (docs/method.md §7)."""
+
+    def __init__(self, scenario, corridors, grid):
+        sc = scenario
+        self.sc, self.corridors = sc, corridors
+        m = sc.model
+        self.model = Model(m.A, m.B, sc.disturbance.Bd, sc.constraints.input_box, sc.disturbance.box, m.dim,
+                           sc.constraints.arena_lower, sc.constraints.arena_upper, sc.constraints.velocity_box,
+                           m.Ts)
+        self.tube = Tube(self.model, grid.K, grid.Xi0, grid.vertices)
+        self.shape = self.tube.shape
+        self.governor = Governor(self.tube)
+        self.platoon = [PlatoonStep(self.tube, c) for c in corridors]
+        self.sizes = [len(lv) for lv in sc.team.levels]
+        self.initial_order = [u for lv in sc.team.levels for u in lv]
+        self.n_uav = len(self.initial_order)
+        self.starts = {int(k): np.asarray(v, float)[: m.dim] for k, v in sc.team.start.items()}
+        self.obstacles = [np.asarray(o, float) for o in sc.obstacles]
+        self.alpha_min, self.R, self.comm = sc.alpha_min, sc.perception_radius, sc.comm_radius
+        self.goal = sc.team.goal
+        com = communication(sc)
+        self.delta = com["reference_step"]
+        self.max_delay = com["max_delay"]
+        self.relay_radius = com["relay_radius"]
+        self.relay_age = com["relay_age"]
+        # formation spacing: the scenario's, raised to what the protocol can hold at rest under the
+        # delay bound (a follower's slot meets (C) against its predecessor with age 1 + max_delay)
+        sig = float(np.max(self.shape.sigW))
+        need = sig + sc.alpha_min + self.delta * (1 + self.max_delay) + 0.05
+        self.spacing = max(sc.team.spacing, need)
+        self.queue_spacing = sig + sc.alpha_min + self.delta * (2 + self.max_delay) + 0.2
+        # a disk beyond this distance (after the disk's growth) cannot constrain a move
+        self.reach = sig + sc.alpha_min + 1e-3
+        from .dmpc import FollowerDMPC
+        self.dmpc = {N: FollowerDMPC(self.model, self.tube, N) for N in range(1, len(self.sizes))}
+
+
+def communication(sc) -> dict:
+    """The scenario's communication model with defaults (CONTRACT.md ``communication``)."""
+    com = dict(getattr(sc, "communication", None) or {})
+    Ts = sc.model.Ts
+    out = {"radius": sc.comm_radius, "max_delay": int(com.get("max_delay", 0)),
+           "reference_step": float(com.get("reference_step", 0.5 * Ts)),
+           "relay_radius": float(com.get("relay_radius", 2.0 * sc.comm_radius)),
+           "relay_age": int(com.get("relay_age", 20))}
+    return out
