@@ -12,7 +12,7 @@ from __future__ import annotations
 
 
 def simulate(scenario, families=None, *, seed=None, steps=None, disturbance="uniform", drop=0.0, delay=0,
-             output=None, plot=None, progress=None):
+             output=None, plot=None, progress=None, order=None, safety_log=True):
     """Fly the mission of a scenario; return a :class:`~setsynth.runtime.simulator.RunResult`.
 
     Parameters
@@ -24,7 +24,11 @@ def simulate(scenario, families=None, *, seed=None, steps=None, disturbance="uni
     seed : int, optional
         Disturbance realisation (default: the scenario's ``simulation.seed``).
     disturbance : "uniform" | "vertex" | "worst"
-    drop, delay : message loss probability, message delay in steps (fault injection)
+    drop, delay : message loss probability per delivery; per-delivery extra delay bound in steps
+    order : list of ids, optional
+        The order in which the simulator calls the agents (it changes nothing: a test checks it).
+    safety_log : bool
+        Record the ``/safety`` evidence table (turn off for very large teams).
     output : str or Path, optional
         Write the run file there.
     plot : str or Path, optional
@@ -37,7 +41,7 @@ def simulate(scenario, families=None, *, seed=None, steps=None, disturbance="uni
         from setsynth.pipeline import build
         families = build(sc)
     run = _simulate(sc, families, seed=seed, steps=steps, disturbance=disturbance, drop=drop, delay=delay,
-                    progress=progress)
+                    progress=progress, order=order, safety_log=safety_log)
     if output is not None:
         run.write(output)
     if plot is not None:

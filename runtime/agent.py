@@ -39,6 +39,7 @@ class Agent:
         self.t = 0
         self.log: list = []              # (t, kind, corridor)
         self.last = {}                   # what the simulator logs: action, certificates
+        self._dmpc = {}                  # this agent's own DMPC solvers, by horizon
 
     # ------------------------------------------------------------------ rows
     def _rows(self):
@@ -153,7 +154,10 @@ class Agent:
                     c = md.next_corridor()
                     target = T.corridors[c].entrance[:d] if c >= 0 else T.goal[:d]
                 elif slots is not None:
-                    sol = T.dmpc[md.level - 1].solve(x, self.r, slots, options, rows)
+                    N = md.level - 1
+                    if N not in self._dmpc:
+                        self._dmpc[N] = T.dmpc(N)
+                    sol = self._dmpc[N].solve(x, self.r, slots, options, rows)
                     if sol is not None:
                         move, kind, preds = (sol[0], sol[1]), "dmpc", sol[2]
                     else:

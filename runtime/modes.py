@@ -158,10 +158,12 @@ class Modes:
         off = self.slot_offset(pm.heading)
         target = ref + off
         if not self.visible(r, target):
-            for q in reversed(self.trail):
+            # follow the trail: from the trail point nearest to r, the farthest one in sight
+            k0 = int(np.argmin([np.linalg.norm(q - r) for q in self.trail]))
+            for q in reversed(self.trail[k0 + 1:]):
                 if self.visible(r, q):
                     return q, None
-            return target, None
+            return self.trail[min(k0 + 1, len(self.trail) - 1)], None
         shift = t - pm.t
         slots = None
         if pm.assumed is not None and len(pm.assumed) >= shift + self.level - 1:
@@ -171,7 +173,7 @@ class Modes:
     def visible(self, a, b) -> bool:
         """Does the segment a–b keep clear (by the tube radius) of every obstacle? (sampled)"""
         T = self.T
-        rho = T.shape.radius
+        rho = 0.5 * float(np.min(T.shape.sigW))          # the hold set's smallest half-width
         n = max(2, int(np.linalg.norm(b - a) / 0.25) + 1)
         for ob in T.obstacles:
             lo, hi = ob.min(axis=0) - rho, ob.max(axis=0) + rho

@@ -185,9 +185,20 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     res.protocol = {"reference_step": team.delta, "max_delay": team.max_delay, "spacing": team.spacing,
                     "comm_radius": team.comm, "alpha_min": sc.alpha_min,
                     "tube_vertices": team.shape.V, "within_guarantee": bool(delay <= team.max_delay),
-                    "delay": int(delay), "drop": float(drop)}
+                    "delay": int(delay), "drop": float(drop),
+                    "alpha_max": sc.alpha_max, "alpha_max_bound": alpha_max_bound(sc)}
     res.metrics = compute_metrics(res, corridors)
     return res
+
+
+def alpha_max_bound(sc) -> float:
+    """The largest distance two UAVs of one platoon can have: the largest corridor region diameter
+    (both are inside the region while in platoon mode; docs/method.md §7.4)."""
+    best = 0.0
+    for c in sc.corridors:
+        V = np.asarray(c.region, float)
+        best = max(best, float(np.max(np.linalg.norm(V[:, None] - V[None], axis=2))))
+    return best
 
 
 def _check_starts(sc, team) -> None:

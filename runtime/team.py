@@ -18,6 +18,10 @@ class Team:
                            sc.constraints.arena_lower, sc.constraints.arena_upper, sc.constraints.velocity_box,
                            m.Ts)
         self.tube = Tube(self.model, grid.K, grid.Xi0, grid.vertices)
+        if not np.allclose(m.A @ self.tube.S, self.tube.S):
+            from setsynth.errors import ScenarioError
+            raise ScenarioError("the coordination protocol needs every position at rest to be an equilibrium "
+                                "(A [p; 0] = [p; 0])", file=sc.source, key="model")
         self.shape = self.tube.shape
         self.governor = Governor(self.tube)
         self.platoon = [PlatoonStep(self.tube, c) for c in corridors]
@@ -41,8 +45,13 @@ class Team:
         self.queue_spacing = sig + sc.alpha_min + self.delta * (2 + self.max_delay) + 0.2
         # a disk beyond this distance (after the disk's growth) cannot constrain a move
         self.reach = sig + sc.alpha_min + 1e-3
+
+    def dmpc(self, N: int):
+        """A fresh DMPC-P_F solver of horizon N. Each agent owns its solvers: OSQP keeps state
+        between solves (warm start, adapted rho), so a shared one would make an agent's answer
+        depend on which agent solved before it."""
         from .dmpc import FollowerDMPC
-        self.dmpc = {N: FollowerDMPC(self.model, self.tube, N) for N in range(1, len(self.sizes))}
+        return FollowerDMPC(self.model, self.tube, N)
 
 
 def communication(sc) -> dict:

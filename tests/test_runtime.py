@@ -135,9 +135,11 @@ def assert_mission_ok(path, sc, run):
     # and the runtime's own metrics agree with the recomputation
     m = run.metrics
     assert abs(m["min_pairwise_distance"] - r["dmin"]) < 1e-12 and m["goal_reached"] and m["complete"] and m["safe"]
+    from test_protocol import check_run_file
+    check_run_file(path, sc)
 
 
-@pytest.mark.parametrize("seed", range(20))
+@pytest.mark.parametrize("seed", [0, 1] + [pytest.param(s, marks=pytest.mark.slow) for s in range(2, 20)])
 def test_reference_mission_seeds(reference, tmp_path, seed):
     sc = reference.scenario
     out = tmp_path / "run.h5"
@@ -229,11 +231,11 @@ def _captured(reference, n_steps=160):
     from setsynth.runtime import controllers, dmpc
     from setsynth.runtime.simulator import simulate as sim
     cg_calls, mpc_calls = [], []
-    cg_solve, mpc_solve = controllers.CommandGovernor.solve, dmpc.FollowerDMPC.solve
+    cg_solve, mpc_solve = controllers.Governor.move, dmpc.FollowerDMPC.solve
 
-    def cg_rec(self, x, pbar_prev, target, free_options, sep):
-        out = cg_solve(self, x, pbar_prev, target, free_options, sep)
-        cg_calls.append((self, x.copy(), pbar_prev.copy(), np.array(target), free_options, sep, out))
+    def cg_rec(self, x, r_prev, target, free_options, rows):
+        out = cg_solve(self, x, r_prev, target, free_options, rows)
+        cg_calls.append((self, x.copy(), r_prev.copy(), np.array(target), free_options, rows, out))
         return out
 
     def mpc_rec(self, x, pbar_prev, slots, free_options, sep):
@@ -241,11 +243,11 @@ def _captured(reference, n_steps=160):
         mpc_calls.append((self, x.copy(), pbar_prev.copy(), np.array(slots), free_options, sep, out))
         return out
 
-    controllers.CommandGovernor.solve, dmpc.FollowerDMPC.solve = cg_rec, mpc_rec
+    controllers.Governor.move, dmpc.FollowerDMPC.solve = cg_rec, mpc_rec
     try:
         sim(reference.scenario, reference, seed=0, steps=n_steps)
     finally:
-        controllers.CommandGovernor.solve, dmpc.FollowerDMPC.solve = cg_solve, mpc_solve
+        controllers.Governor.move, dmpc.FollowerDMPC.solve = cg_solve, mpc_solve
     return cg_calls, mpc_calls
 
 
@@ -255,18 +257,19 @@ def test_governor_and_dmpc_match_cvxpy(reference):
     rng = np.random.default_rng(1)
     checked = 0
     for k in rng.choice(len(cg_calls), 25, replace=False):
-        self, x, pprev, target, options, sep, (pbar, status) = cg_calls[k]
+        self, x, pprev, target, options, sep, pbar = cg_calls[k]
+        tb = self.tube
         best = np.inf
         for G, g in options:
             p = cp.Variable(2)
-            cons = [-self.HS @ p <= self.h0 - self.H0 @ x, -self.HS @ p <= self.h0 - self.HS @ pprev, G @ p <= g]
+            cons = [-tb.HS @ p <= tb.h0 - tb.H0 @ x, G @ p <= g]
             if len(sep[1]):
                 cons.append(sep[0] @ p <= sep[1])
             pr = cp.Problem(cp.Minimize(cp.sum_squares(p - target)), cons)
             pr.solve(solver="CLARABEL")
             if pr.status == "optimal":
                 best = min(best, pr.value)
-        if status == "ok":
+        if pbar is not None:
             assert abs(np.sum((pbar - target) ** 2) - best) <= 1e-5 * max(1.0, best)
             checked += 1
         else:

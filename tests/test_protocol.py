@@ -1,0 +1,213 @@
+"""The coordination protocol (docs/method.md §7): simultaneous steps, the message layer, the
+certified rows, and an independent check of the evidence a run file carries."""
+import h5py
+import numpy as np
+import pytest
+from scipy.spatial import ConvexHull
+
+from conftest import DATA
+from setsynth.runtime import simulate
+from setsynth.scenario import load_scenario
+
+
+# ------------------------------------------------------------------ an outside check of a run file
+def check_run_file(path, sc, *, expect_complete=True):
+    """Everything an outside check can confirm from the run file alone, with code written apart
+    from the runtime: no pair below α_min; every /safety bound >= α_min and <= the realised distance
+    at t+1; the tube p(t+1) ∈ r(t) + PΞ_0; every UAV crossed every corridor; the team ends in
+    formation at the goal (leader in B(x_f, 1), followers within 1 m of their slots, speeds <= 0.2)."""
+    with h5py.File(path, "r") as f:
+        X = f["uav/state"][()]
+        R = f["uav/reference"][()]
+        sf = f["safety"][()]
+        V = f["protocol/tube_vertices"][()]
+        spacing = float(f["protocol"].attrs["spacing"])
+        level, pre, lat = f["uav/level"][-1], f["uav/predecessor"][-1], f["uav/lateral"][-1]
+        heading = f["uav/heading"][-1]
+        ev = f["events"][()]
+        ids = list(f["uav"].attrs["ids"])
+        complete = bool(f["metrics"].attrs["complete"])
+    d = sc.model.dim
+    P = X[:, :, :d]
+    T, L = P.shape[:2]
+    D = np.linalg.norm(P[:, :, None] - P[:, None, :], axis=3) + np.eye(L)[None] * 1e9
+    assert D.min() >= sc.alpha_min, D.min()
+    # tube: p(t+1) - r(t) inside P Ξ_0 (hull of the vertices' positions)
+    hull = ConvexHull(V)
+    E = hull.equations
+    off = (P[1:] - R[1:]).reshape(-1, d)
+    assert np.max(off @ E[:, :d].T + E[:, d]) <= 1e-7
+    # evidence
+    assert len(sf) > 0
+    assert np.all(sf["bound"] >= sc.alpha_min), sf["bound"].min()
+    row = {u: k for k, u in enumerate(ids)}
+    ok = sf["t"] + 1 < T
+    a = np.array([row[u] for u in sf["uav_i"][ok]])
+    b = np.array([row[u] for u in sf["uav_j"][ok]])
+    real = np.linalg.norm(P[sf["t"][ok] + 1, a] - P[sf["t"][ok] + 1, b], axis=1)
+    assert np.all(real >= sf["bound"][ok] - 1e-9), np.min(real - sf["bound"][ok])
+    # every pair within range at every step has a row
+    for t in range(0, T - 1, max(1, (T - 1) // 40)):
+        inrange = {(ids[i], ids[j]) for i in range(L) for j in range(i + 1, L) if D[t, i, j] <= sc.comm_radius}
+        have = {(int(u), int(v)) for u, v in zip(sf["uav_i"][sf["t"] == t], sf["uav_j"][sf["t"] == t])}
+        assert inrange <= have, (t, inrange - have)
+    if not expect_complete:
+        return
+    assert complete
+    names = {c.name for c in sc.corridors}
+    for u in ids:
+        agg = {c.decode() for uu, k, c in zip(ev["uav"], ev["kind"], ev["corridor"]) if uu == u and k == b"aggregate"}
+        dis = {c.decode() for uu, k, c in zip(ev["uav"], ev["kind"], ev["corridor"]) if uu == u and k == b"disaggregate"}
+        assert agg == names and dis == names, (u, agg, dis)
+    xf = X[-1]
+    leaders = np.flatnonzero(level == 1)
+    assert len(leaders) == 1 and np.linalg.norm(xf[leaders[0]] - sc.team.goal) <= 1.0
+    for k in range(L):
+        assert np.linalg.norm(xf[k, d:]) <= 0.2
+        if level[k] > 1:
+            q = row[int(pre[k])]
+            h = heading[k]
+            right = np.array([h[1], -h[0]]) if d == 2 else np.array([h[1], -h[0], 0.0]) / np.linalg.norm(h[:2])
+            slot = xf[q, :d] + spacing * ((lat[k] - lat[q]) * right - h)
+            assert np.linalg.norm(xf[k, :d] - slot) <= 1.0, (ids[k], xf[k, :d], slot)
+
+
+# ------------------------------------------------------------------ simultaneity
+def test_agent_order_changes_nothing(reference):
+    sc = reference.scenario
+    a = simulate(sc, reference, seed=3, steps=160, delay=1, drop=0.2)
+    rng = np.random.default_rng(0)
+    for _ in range(2):
+        order = list(rng.permutation(sorted(sc.team.start)))
+        b = simulate(sc, reference, seed=3, steps=160, delay=1, drop=0.2, order=order)
+        assert np.array_equal(a.state, b.state) and np.array_equal(a.reference, b.reference)
+        assert np.array_equal(a.safety, b.safety) and a.events == b.events
+
+
+def test_network_matches_brute_force_and_delays_are_bounded():
+    from setsynth.runtime.network import Network, brute_force_pairs
+    rng = np.random.default_rng(5)
+    for L in (2, 7, 40):
+        P = rng.uniform(0, 30, size=(L, 2))
+        net = Network(list(range(L)), 8.0)
+        assert np.array_equal(net.pairs(P), brute_force_pairs(P, 8.0))
+    net = Network(list(range(5)), 100.0, drop=0.3, delay=3, rng=np.random.default_rng(1))
+    P = rng.uniform(0, 10, size=(5, 2))
+    sent = 0
+    for t in range(30):
+        net.send(t, P, [("msg", k, t) for k in range(5)])
+        sent += 20
+    got = []
+    for t in range(40):
+        for r, msgs in net.inboxes(t).items():
+            for _, s, ts in msgs:
+                assert s != r and t - ts in (1, 2, 3, 4)       # in [t+1, t+1+K], never the same step
+                got.append(t - ts)
+    assert 0.6 * sent < len(got) < 0.8 * sent                # about 30 % lost
+    assert set(got) == {1, 2, 3, 4}                          # every admissible delay occurs
+
+
+def test_knowledge_keeps_the_freshest_reference():
+    from setsynth.runtime.knowledge import Knowledge
+    from setsynth.runtime.messages import Message
+    k = Knowledge(1, {1: np.zeros(2), 2: np.ones(2), 3: np.full(2, 5.0)})
+    assert list(k.ages(0)) == [1, 1]
+
+    def msg(s, t, r, relay=()):
+        return Message(s, t, np.zeros(4), np.asarray(r, float), "grid", -1, 0, -1, 1, np.array([0, 1.0]),
+                       relay=relay)
+    k.read([msg(2, 4, [2, 2]), msg(2, 2, [9, 9])])            # out of order: the newer wins
+    assert np.allclose(k.reference(2), [2, 2]) and k.ages(6)[0] == 2
+    k.read([msg(2, 3, [7, 7], relay=((3, np.array([6.0, 6.0]), 3),))])
+    assert np.allclose(k.reference(2), [2, 2]) and np.allclose(k.reference(3), [6, 6])
+
+
+# ------------------------------------------------------------------ the rows (C)
+def test_certified_rows_imply_separation_for_every_admissible_other():
+    """(C) + (M): any r meeting the rows stays >= α_min (tube to tube) from every reference the
+    other UAV may have, i.e. anywhere in its disk, checked on the vertices of the tubes."""
+    from setsynth.runtime.separation import Shape, certify_rows
+    rng = np.random.default_rng(2)
+    V = np.array([[0.6, 0.6], [-0.6, 0.6], [-0.6, -0.6], [0.6, -0.6], [0.3, 0.7]])
+    sh = Shape(V)
+    amin, delta = 0.5, 0.25
+    for _ in range(300):
+        r0 = rng.uniform(-3, 3, 2)
+        C = rng.uniform(-6, 6, size=(3, 2))
+        ages = rng.integers(1, 5, 3)
+        G, g, N = certify_rows(sh, r0, C, ages, amin, delta)
+        r = r0 + rng.uniform(-2, 2, 2)
+        if np.any(G @ r > g):
+            continue
+        for c, a in zip(C, ages):
+            ang = rng.uniform(0, 2 * np.pi, 40)
+            others = c + delta * a * np.sqrt(rng.uniform(0, 1, 40))[:, None] * np.c_[np.cos(ang), np.sin(ang)]
+            for rj in others:
+                # the distance between the tubes r + conv V and rj + conv V is the distance of the
+                # origin to their Minkowski difference (a polygon): exact, not via support functions
+                Dv = ((r + V)[:, None, :] - (rj + V)[None, :, :]).reshape(-1, 2)
+                hh = ConvexHull(Dv)
+                inside = np.all(hh.equations[:, 2] <= 0)
+                dist = -1.0 if inside else _dist_origin_polygon(Dv[hh.vertices])
+                assert dist >= amin - 1e-9
+
+
+def _dist_origin_polygon(Vs):
+    best = np.inf
+    for a, b in zip(Vs, np.roll(Vs, -1, axis=0)):
+        e = b - a
+        s = np.clip(-(a @ e) / (e @ e), 0, 1)
+        best = min(best, np.linalg.norm(a + s * e))
+    return best
+
+
+# ------------------------------------------------------------------ the evidence catches protocol bugs
+def _short_run(reference, monkeypatch=None, **kw):
+    return simulate(reference.scenario, reference, seed=1, steps=220, **kw)
+
+
+def test_evidence_fails_when_the_age_margin_is_dropped(reference, monkeypatch):
+    """Break (C) — forget the disk's growth δa — and the run's own evidence shows it: some recorded
+    bound falls below α_min (the check of check_run_file would fail)."""
+    import setsynth.runtime.agent as agent
+    from setsynth.runtime import separation
+    ok = _short_run(reference, delay=2)
+    assert ok.metrics["safety_bound_min"] >= reference.scenario.alpha_min
+
+    def broken(shape, r0, C, ages, alpha_min, delta):
+        return separation.certify_rows(shape, r0, C, np.zeros_like(ages), alpha_min, delta)
+    monkeypatch.setattr(agent, "certify_rows", broken)
+    bad = _short_run(reference, delay=2)
+    assert bad.metrics["safety_bound_min"] < reference.scenario.alpha_min
+
+
+def test_evidence_fails_when_the_tube_is_ignored(reference, monkeypatch):
+    """Break the hold law (u = 0 instead of K(x − r̄)) and the tube check of the run file fails."""
+    from setsynth.runtime import controllers
+    monkeypatch.setattr(controllers.Tube, "hold", lambda self, x, r: np.zeros(self.K.shape[0]))
+    bad = simulate(reference.scenario, reference, seed=1, steps=120)
+    V = bad.protocol["tube_vertices"]
+    E = ConvexHull(V).equations
+    d = reference.scenario.model.dim
+    off = (bad.state[1:, :, :d] - bad.reference[1:]).reshape(-1, d)
+    assert np.max(off @ E[:, :d].T + E[:, d]) > 1e-3
+
+
+def test_starts_too_close_are_a_scenario_error(reference):
+    import dataclasses
+    from setsynth.errors import ScenarioError
+    sc = reference.scenario
+    start = dict(sc.team.start)
+    start[2] = np.array([-4.3, -39.2])                 # 1.2 m behind UAV 1: hold sets 0 m apart
+    bad = dataclasses.replace(sc, team=dataclasses.replace(sc.team, start=start))
+    with pytest.raises(ScenarioError, match="start too close"):
+        simulate(bad, reference, seed=0, steps=5)
+
+
+@pytest.mark.parametrize("delay,drop", [(2, 0.3), pytest.param(3, 0.3, marks=pytest.mark.slow)])
+def test_reference_mission_under_delay_and_loss(reference, tmp_path, delay, drop):
+    sc = reference.scenario
+    out = tmp_path / "r.h5"
+    run = simulate(sc, reference, seed=4, delay=delay, drop=drop, output=out)
+    assert run.metrics["safe"] and run.metrics["complete"], run.metrics
+    check_run_file(out, sc)
