@@ -40,6 +40,7 @@ class Agent:
         self.log: list = []              # (t, kind, corridor)
         self.last = {}                   # what the simulator logs: action, certificates
         self._dmpc = {}                  # this agent's own DMPC solvers, by horizon
+        self._qp = {}                    # this agent's own platoon QP workspaces, by corridor
 
     # ------------------------------------------------------------------ rows
     def _rows(self):
@@ -128,7 +129,10 @@ class Agent:
             cor = T.corridors[md.corridor]
             md.j = cor.index_of(x)
             if md.j >= 0:
-                res = T.platoon[md.corridor].move(x, md.j, rows)
+                if md.corridor not in self._qp:
+                    from .smallqp import DenseQP
+                    self._qp[md.corridor] = DenseQP(T.model.B.shape[1] + d)
+                res = T.platoon[md.corridor].move(x, md.j, rows, self._qp[md.corridor])
                 if res is not None:
                     move, kind = res, "drhc"
             if move is None:

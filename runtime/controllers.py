@@ -16,7 +16,7 @@ import numpy as np
 
 from .qp import qp2
 from .separation import Shape
-from .smallqp import TIGHTEN, solve_qp
+from .smallqp import TIGHTEN, DenseQP, solve_qp
 
 
 class Model:
@@ -119,10 +119,11 @@ class PlatoonStep:
         self.tube, self.c, self.w = tube, corridor, w_ref
         self.region = tube.free_rows(*corridor.region)
 
-    def move(self, x, j, rows):
+    def move(self, x, j, rows, qp=None):
         """Return (u, r) or None. ``j`` is the current set index (0: stay in T_0).
 
         rows : (G, g) separation and motion rows on r.
+        qp : DenseQP, optional — the calling agent's own workspace (re-used between its steps).
         """
         tb, m, c = self.tube, self.tube.m, self.c
         nu, d = m.B.shape[1], m.dim
@@ -145,7 +146,8 @@ class PlatoonStep:
         Q[nu:, nu:] = 2 * self.w * np.eye(d)
         q = np.concatenate([2 * m.B.T @ Pinv @ (Ax - c.centers[k]) + 2 * self.w * PB.T @ (m.PA @ x),
                             -2 * self.w * (m.PA @ x)])
-        z = solve_qp(Q + 1e-9 * np.eye(nu + d), q, np.vstack(G), np.concatenate(g))
+        qp = qp or DenseQP(nu + d)
+        z = qp.solve(Q + 1e-9 * np.eye(nu + d), q, np.vstack(G), np.concatenate(g))
         if z is None:
             return None
         return z[:nu], z[nu:]
