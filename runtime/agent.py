@@ -158,7 +158,7 @@ class Agent:
                     c = md.next_corridor()
                     target = T.corridors[c].entrance[:d] if c >= 0 else T.goal[:d]
                 elif slots is not None:
-                    N = md.level - 1
+                    N = min(md.level - 1, T.max_horizon)
                     if N not in self._dmpc:
                         self._dmpc[N] = T.dmpc(N)
                     sol = self._dmpc[N].solve(x, self.r, slots, options, rows)

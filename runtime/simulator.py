@@ -38,7 +38,7 @@ class RunResult:
     reference: np.ndarray = None    # (T, L, d) r(t−1) at row t: p(t) ∈ r + P Ξ_0 (row 0: the starts)
     action: np.ndarray = None       # (T-1, L) int8, codes ACTIONS
     predecessor: np.ndarray = None  # (T, L) int16, grid predecessor id (0: none)
-    lateral: np.ndarray = None      # (T, L) int16, grid lateral slot coordinate
+    lateral: np.ndarray = None      # (T, L) float32, grid lateral slot coordinate (topology.py)
     heading: np.ndarray = None      # (T, L, d) the frame of the UAV's grid slot
     safety: np.ndarray = None       # /safety table (safety.DTYPE)
     protocol: dict = field(default_factory=dict)   # δ, σ, spacing used, max_delay, …
@@ -178,7 +178,7 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     res.reference = np.array(R)
     res.action = np.array(act, np.int8).reshape(-1, L)
     res.predecessor = np.array(log["pre"], np.int16)
-    res.lateral = np.array(log["lat"], np.int16)
+    res.lateral = np.array(log["lat"], np.float32)
     res.heading = np.array(log["heading"], float)
     res.safety = ev.table()
     res.disturbance, res.drop, res.delay = disturbance, drop, delay

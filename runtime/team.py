@@ -26,6 +26,9 @@ class Team:
         self.governor = Governor(self.tube)
         self.platoon = [PlatoonStep(self.tube, c) for c in corridors]
         self.sizes = [len(lv) for lv in sc.team.levels]
+        #: DMPC-P_F horizon cap: N = min(level − 1, max_horizon). The paper's N = level − 1 makes a
+        #: follower's QP grow with its depth; the safety argument (docs §7) never uses N.
+        self.max_horizon = 4
         self.initial_order = [u for lv in sc.team.levels for u in lv]
         self.n_uav = len(self.initial_order)
         self.starts = {int(k): np.asarray(v, float)[: m.dim] for k, v in sc.team.start.items()}

@@ -1,32 +1,52 @@
-"""Grid topology from an ordering of UAV ids and the level sizes (LF-Dis refills levels in exit order)."""
+"""Grid topology from an ordering of UAV ids and the level sizes (LF-Dis refills levels in exit order).
+
+The formation rule (docs/method.md §5, "Formation"): level s (1-based) with q members spreads them
+evenly over the lateral interval [−w_s, w_s], ``w_s = max((q − 1)/2, s − 1)``, so that
+
+* members of one level are at least one lateral unit apart (the step is 2 w_s/(q − 1) >= 1), and
+  levels are one longitudinal unit apart: every slot is distinct and at least ``spacing`` from
+  every other (slot = leader + spacing · (lateral · right − (s − 1) · heading));
+* the paper's grid {1}, {2, 3}, {4, 5} keeps its V: laterals 0 | −1, 1 | −2, 2, with
+  pre(2) = pre(3) = 1, pre(4) = 2, pre(5) = 3.
+
+A member's predecessor is the member of the level above with the nearest lateral coordinate (ties:
+the first); its slot is the predecessor's position plus ``spacing · ((lat − lat_pre) right − heading)``.
+"""
 from __future__ import annotations
 
 import numpy as np
 
 
+def laterals(q: int, s: int) -> np.ndarray:
+    """Lateral coordinates of the q members of level s, (q,)."""
+    if q == 1:
+        return np.zeros(1)
+    w = max((q - 1) / 2.0, float(s - 1))
+    return np.linspace(-w, w, q)
+
+
 def topology(order, sizes):
     """Map each id of ``order`` to (level, pre, lateral, neighbours).
 
-    Level s holds the next ``sizes[s-1]`` ids of ``order``. A member's predecessor is the member of
-    the level above with the nearest centred index; its lateral slot coordinate is its
-    predecessor's plus −1, 0 or +1 by the sign of its own centred index. The reference grid
-    {1}, {2, 3}, {4, 5} gives pre(2) = pre(3) = 1, pre(4) = 2, pre(5) = 3 and laterals 0, −1, 1, −2, 2.
+    Level s holds the next ``sizes[s-1]`` ids of ``order`` (a last, partial level takes what is
+    left; ids beyond the sizes form further levels of the last size).
     """
-    out, start, prev = {}, 0, []
-    for s, q in enumerate(sizes, start=1):
-        members = list(order[start:start + q])
-        start += q
-        if not members:
-            break
-        cen = np.arange(len(members)) - (len(members) - 1) / 2.0
+    out, start, prev, s = {}, 0, None, 0
+    order = list(order)
+    sizes = list(sizes)
+    while start < len(order):
+        q = sizes[s] if s < len(sizes) else sizes[-1]
+        s += 1
+        members = order[start:start + q]
+        start += len(members)
+        lat = laterals(len(members), s)
         for k, uid in enumerate(members):
-            if prev:
-                pcen = np.arange(len(prev)) - (len(prev) - 1) / 2.0
-                p = int(np.argmin(np.abs(pcen - cen[k] * (len(prev) / len(members)))))
-                pre = prev[p]
-                lat = out[pre][2] + int(np.sign(cen[k]))
+            if prev is not None:
+                pm, pl = prev
+                p = int(np.argmin(np.abs(pl - lat[k])))
+                pre = pm[p]
             else:
-                pre, lat = None, 0
-            out[uid] = (s, pre, lat, [m for m in members if m != uid])
-        prev = members
+                pre = None
+            out[uid] = (s, pre, float(lat[k]), [m for m in members if m != uid])
+        prev = (members, lat)
     return out

@@ -211,3 +211,22 @@ def test_reference_mission_under_delay_and_loss(reference, tmp_path, delay, drop
     run = simulate(sc, reference, seed=4, delay=delay, drop=drop, output=out)
     assert run.metrics["safe"] and run.metrics["complete"], run.metrics
     check_run_file(out, sc)
+
+
+# ------------------------------------------------------------------ formation (topology.py)
+def test_formation_slots_are_distinct_for_any_level_sizes():
+    from setsynth.runtime.topology import topology
+    t = topology([1, 2, 3, 4, 5], [1, 2, 2])          # the paper's grid keeps its V
+    assert {u: (t[u][0], t[u][1], t[u][2]) for u in t} == {
+        1: (1, None, 0.0), 2: (2, 1, -1.0), 3: (2, 1, 1.0), 4: (3, 2, -2.0), 5: (3, 3, 2.0)}
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        sizes = [1] + list(rng.integers(1, 40, rng.integers(1, 8)))
+        ids = list(range(1, sum(sizes) + 1))
+        t = topology(ids, sizes)
+        slots = np.array([(t[u][2], -(t[u][0] - 1)) for u in ids])     # (lateral, longitudinal) units
+        D = np.linalg.norm(slots[:, None] - slots[None], axis=2) + 1e9 * np.eye(len(ids))
+        assert D.min() >= 1.0 - 1e-12                                  # >= spacing apart
+        for u in ids:                                                  # predecessor one level up
+            s, pre = t[u][0], t[u][1]
+            assert (pre is None) == (s == 1) and (pre is None or t[pre][0] == s - 1)
