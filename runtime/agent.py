@@ -59,8 +59,8 @@ class Agent:
         ga = np.concatenate([T.model.arena_hi, -T.model.arena_lo])
         Ga, ga = tb.free_rows(E, ga)
         rows, rhs = [Ga], [ga - 1e-6]
-        for ob in T.obstacles:
-            q, inside = closest_point(ob, self.r)
+        for k in T.obstacles_near(self.r, T.R):
+            q, inside = closest_point(T.obstacles[k], self.r)
             v = self.r - q
             if np.linalg.norm(v) > T.R or inside or np.linalg.norm(v) < 1e-9:
                 continue

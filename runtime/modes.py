@@ -62,7 +62,9 @@ class Modes:
 
     def _walls_near(self, c, p):
         cor = self.T.corridors[c]
-        return any(np.linalg.norm(closest_point(self.T.obstacles[k], p)[0] - p) <= self.T.R for k in cor.walls)
+        near = set(self.T.obstacles_near(p, self.T.R).tolist())
+        return any(np.linalg.norm(closest_point(self.T.obstacles[k], p)[0] - p) <= self.T.R
+                   for k in cor.walls if k in near)
 
     def _order(self, know):
         """The grid order after the last corridor crossed: the exit order as known, then the UAVs
@@ -175,7 +177,8 @@ class Modes:
         T = self.T
         rho = 0.5 * float(np.min(T.shape.sigW))          # the hold set's smallest half-width
         n = max(2, int(np.linalg.norm(b - a) / 0.25) + 1)
-        for ob in T.obstacles:
+        for k in T.obstacles_near(a, np.linalg.norm(b - a) + rho):
+            ob = T.obstacles[k]
             lo, hi = ob.min(axis=0) - rho, ob.max(axis=0) + rho
             seg_lo, seg_hi = np.minimum(a, b), np.maximum(a, b)
             if np.any(seg_hi < lo) or np.any(seg_lo > hi):

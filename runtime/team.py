@@ -33,6 +33,8 @@ class Team:
         self.n_uav = len(self.initial_order)
         self.starts = {int(k): np.asarray(v, float)[: m.dim] for k, v in sc.team.start.items()}
         self.obstacles = [np.asarray(o, float) for o in sc.obstacles]
+        self.ob_lo = np.array([o.min(axis=0) for o in self.obstacles]).reshape(-1, m.dim)
+        self.ob_hi = np.array([o.max(axis=0) for o in self.obstacles]).reshape(-1, m.dim)
         self.alpha_min, self.R, self.comm = sc.alpha_min, sc.perception_radius, sc.comm_radius
         self.goal = sc.team.goal
         com = communication(sc)
@@ -55,6 +57,12 @@ class Team:
         depend on which agent solved before it."""
         from .dmpc import FollowerDMPC
         return FollowerDMPC(self.model, self.tube, N)
+
+
+    def obstacles_near(self, p, radius: float):
+        """Indices of the obstacles whose bounding box is within ``radius`` of p."""
+        gap = np.maximum(np.maximum(self.ob_lo - p, p - self.ob_hi), 0.0)
+        return np.flatnonzero(np.linalg.norm(gap, axis=1) <= radius)
 
 
 def communication(sc) -> dict:
