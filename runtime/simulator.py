@@ -210,5 +210,6 @@ def _check_starts(sc, team) -> None:
     for (a, b), (bound, _, _) in ev.last.items():
         if bound < sc.alpha_min:
             raise ScenarioError(f"UAVs {ids[a]} and {ids[b]} start too close for the certified protocol: their "
-                                f"hold sets are {bound:.3f} m apart, alpha_min is {sc.alpha_min} m",
+                                f"hold sets are {bound:.3f} m apart, alpha_min is {sc.alpha_min} m (move the "
+                                f"starts apart or make grid.position_box smaller)",
                                 file=sc.source, key="team.start")
