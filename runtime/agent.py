@@ -62,7 +62,9 @@ class Agent:
         for k in T.obstacles_near(self.r, T.R):
             q, inside = closest_point(T.obstacles[k], self.r)
             v = self.r - q
-            if np.linalg.norm(v) > T.R or inside or np.linalg.norm(v) < 1e-9:
+            if inside or np.linalg.norm(v) < 1e-9:      # impossible while the hold set is clear (§7.3 e)
+                raise RuntimeError(f"UAV {self.id}: reference {self.r} inside obstacles[{k}]")
+            if np.linalg.norm(v) > T.R:
                 continue
             n = v / np.linalg.norm(v)
             rows.append(-n[None, :])

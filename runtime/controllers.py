@@ -53,7 +53,9 @@ class Tube:
         self.S = np.vstack([np.eye(d), np.zeros((n - d, d))])
         self.HS = self.H0 @ self.S
         self.AK = model.A + model.B @ K
-        self.shape = Shape(np.asarray(vertices)[:, :d])
+        from .assumptions import tube_vertices
+        self.vertices = tube_vertices(self.H0, self.h0, vertices)   # stored ∪ recomputed (Qhull)
+        self.shape = Shape(self.vertices[:, :d])
         self.h_dist = np.abs(self.H0 @ model.Bd) @ model.d_box       # support of B_dD on H0's rows
         self.tol = 1e-9
 
@@ -117,7 +119,8 @@ class PlatoonStep:
 
     def __init__(self, tube: Tube, corridor, w_ref: float = 0.1):
         self.tube, self.c, self.w = tube, corridor, w_ref
-        self.region = tube.free_rows(*corridor.region)
+        A, b = tube.free_rows(*corridor.region)
+        self.region = (A, b - 1e-6)
 
     def move(self, x, j, rows, qp=None):
         """Return (u, r) or None. ``j`` is the current set index (0: stay in T_0).

@@ -101,8 +101,8 @@ class FollowerDMPC:
         for k, G in enumerate(self.Gam):
             lin += 2 * (m.P @ G).T @ (m.P @ (self.Phi[k] @ x) - slots[k])
         lin[N * m_:] += -2 * self.w * slots[-1]
-        upper = [np.tile(m.u_box, N)]
-        lower = [-np.tile(m.u_box, N)]
+        upper = [np.tile(m.u_box, N) - 1e-9]
+        lower = [-np.tile(m.u_box, N) + 1e-9]
         for k in range(N):
             upper.append(self.h_tight[k] - H0 @ (self.Phi[k] @ x))
             lower.append(-np.inf * np.ones(len(h0)))
@@ -127,9 +127,8 @@ class FollowerDMPC:
             if res.info.status not in ("solved",) or z is None or not np.all(np.isfinite(z)):
                 continue
             # explicit check of every constraint, without the solver's tolerance
-            ok = np.all(np.abs(z[: N * m_]) <= np.tile(m.u_box, N) + 1e-12)
-            ok &= bool(np.all(Ge @ z[N * m_:] <= ge + 1e-12))
-            ok &= bool(np.all(H0 @ (self.cg.S @ pbar_prev - self.cg.S @ z[N * m_:]) <= h0 + 1e-12))
+            ok = np.all(np.abs(z[: N * m_]) <= np.tile(m.u_box, N))
+            ok &= bool(np.all(Ge @ z[N * m_:] <= ge))
             preds = []
             for k in range(N):
                 xk = self.Phi[k] @ x + self.Gam[k] @ z

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-DTYPE = [("t", "i4"), ("uav_i", "i4"), ("uav_j", "i4"), ("bound", "f8"), ("by", "i4"), ("age", "i2")]
+DTYPE = [("t", "i4"), ("uav_i", "i4"), ("uav_j", "i4"), ("bound", "f8"), ("by", "i4"), ("age", "i4")]
 
 
 class Evidence:

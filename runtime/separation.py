@@ -43,6 +43,8 @@ class Shape:
         self.W = candidate_directions(self.d)
         self.sigW = self.width(self.W)
         self.radius = float(np.max(np.linalg.norm(self.V, axis=1)))
+        #: σ_max: the diameter of P Ξ_0 (max over all unit n of σ(n)), used by the "no row" case of §7.3
+        self.diameter = float(np.max(np.linalg.norm(self.V[:, None] - self.V[None], axis=2)))
 
     def support(self, N) -> np.ndarray:
         """h(n) for each row n of N (k, d) -> (k,)."""

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .agent import Agent
+from .assumptions import check_mission
 from .families import load_runtime_families
 from .messages import MODES
 from .metrics import compute_metrics, formation_ok
@@ -109,7 +110,7 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     path = getattr(families, "path", families)
     corridors, grid, sha = load_runtime_families(path, sc)
     team = Team(sc, corridors, grid)
-    _check_starts(sc, team)
+    check_mission(sc, team)
     seed = sc.seed if seed is None else int(seed)
     steps = sc.steps if steps is None else int(steps)
     ids = sorted(sc.team.start)
@@ -199,17 +200,3 @@ def alpha_max_bound(sc) -> float:
         V = np.asarray(c.region, float)
         best = max(best, float(np.max(np.linalg.norm(V[:, None] - V[None], axis=2))))
     return best
-
-
-def _check_starts(sc, team) -> None:
-    """The protocol's base case (docs §7): every start pair certified apart, every start's hold set
-    clear of the obstacles and inside the arena."""
-    from setsynth.errors import ScenarioError
-    ev = Evidence(sorted(sc.team.start), team.starts, team.shape, np.inf)
-    ids = sorted(sc.team.start)
-    for (a, b), (bound, _, _) in ev.last.items():
-        if bound < sc.alpha_min:
-            raise ScenarioError(f"UAVs {ids[a]} and {ids[b]} start too close for the certified protocol: their "
-                                f"hold sets are {bound:.3f} m apart, alpha_min is {sc.alpha_min} m (move the "
-                                f"starts apart or make grid.position_box smaller)",
-                                file=sc.source, key="team.start")

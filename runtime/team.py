@@ -18,10 +18,8 @@ class Team:
                            sc.constraints.arena_lower, sc.constraints.arena_upper, sc.constraints.velocity_box,
                            m.Ts)
         self.tube = Tube(self.model, grid.K, grid.Xi0, grid.vertices)
-        if not np.allclose(m.A @ self.tube.S, self.tube.S):
-            from setsynth.errors import ScenarioError
-            raise ScenarioError("the coordination protocol needs every position at rest to be an equilibrium "
-                                "(A [p; 0] = [p; 0])", file=sc.source, key="model")
+        from .assumptions import check_tube
+        check_tube(self.tube)
         self.shape = self.tube.shape
         self.governor = Governor(self.tube)
         self.platoon = [PlatoonStep(self.tube, c) for c in corridors]
@@ -44,7 +42,7 @@ class Team:
         self.relay_age = com["relay_age"]
         # formation spacing: the scenario's, raised to what the protocol can hold at rest under the
         # delay bound (a follower's slot meets (C) against its predecessor with age 1 + max_delay)
-        sig = float(np.max(self.shape.sigW))
+        sig = self.shape.diameter
         need = sig + sc.alpha_min + self.delta * (1 + self.max_delay) + 0.05
         self.spacing = max(sc.team.spacing, need)
         self.queue_spacing = sig + sc.alpha_min + self.delta * (2 + self.max_delay) + 0.2

@@ -230,3 +230,67 @@ def test_formation_slots_are_distinct_for_any_level_sizes():
         for u in ids:                                                  # predecessor one level up
             s, pre = t[u][0], t[u][1]
             assert (pre is None) == (s == 1) and (pre is None or t[pre][0] == s - 1)
+
+
+# ------------------------------------------------------------------ the assumptions are checked (A3)-(A5)
+def _team(reference, **changes):
+    import dataclasses
+    from setsynth.runtime.families import load_runtime_families
+    from setsynth.runtime.team import Team
+    sc = reference.scenario
+    team_changes = {k: v for k, v in changes.items() if k in ("start",)}
+    top = {k: v for k, v in changes.items() if k not in ("start",)}
+    sc2 = dataclasses.replace(sc, team=dataclasses.replace(sc.team, **team_changes), **top)
+    cors, grid, _ = load_runtime_families(reference.path, sc)
+    return sc2, Team(sc2, cors, grid)
+
+
+@pytest.mark.parametrize("case,match", [
+    ("velocity", "must start at rest"), ("radius", "perception.radius"), ("region", "overlaps obstacles"),
+    ("holdset", "meets obstacles"), ("close", "start too close")])
+def test_mission_assumptions_are_enforced(reference, case, match):
+    from setsynth.errors import ScenarioError
+    from setsynth.runtime.assumptions import check_mission
+    sc = reference.scenario
+    start = dict(sc.team.start)
+    if case == "velocity":
+        start[1] = np.array([-4.3, -38.0, 1.5, 0.0])
+        sc2, team = _team(reference, start=start)
+    elif case == "radius":
+        sc2, team = _team(reference, perception_radius=0.5)
+    elif case == "region":
+        import dataclasses
+        c0 = dataclasses.replace(sc.corridors[0], region=np.array([[-6.3, -23], [-3.3, -23], [-3.3, 1.5], [-6.3, 1.5]]))
+        sc2, team = _team(reference, corridors=(c0,) + tuple(sc.corridors[1:]))
+    elif case == "holdset":
+        start[1] = np.array([-5.0, -21.9])          # its hold set reaches under the west wall of C1
+        sc2, team = _team(reference, start=start)
+    else:
+        start[2] = np.array([-4.3, -39.2])
+        sc2, team = _team(reference, start=start)
+    with pytest.raises(ScenarioError, match=match):
+        check_mission(sc2, team)
+    check_mission(sc, _team(reference)[1])           # the reference itself passes
+
+
+def test_tube_diameter_bounds_every_width():
+    from setsynth.runtime.separation import Shape
+    rng = np.random.default_rng(4)
+    sh = Shape(np.array([[0.6, 0.3], [-0.6, 0.3], [-0.6, -0.3], [0.6, -0.3]]))   # anisotropic
+    ang = rng.uniform(0, np.pi, 2000)
+    N = np.c_[np.cos(ang), np.sin(ang)]
+    assert np.max(sh.width(N)) <= sh.diameter + 1e-12
+    assert sh.diameter > np.max(sh.sigW) + 0.05       # the candidate directions alone miss it
+
+
+def test_a_tampered_tube_is_refused(reference):
+    from setsynth.errors import StoreError
+    from setsynth.runtime.controllers import Tube
+    from setsynth.runtime.families import load_runtime_families
+    from setsynth.runtime.team import Team
+    cors, grid, _ = load_runtime_families(reference.path, reference.scenario)
+    import dataclasses
+    bad = dataclasses.replace(grid, K=2.0 * grid.K)             # Ξ_0 is no longer invariant / in U
+    with pytest.raises(StoreError):
+        Team(reference.scenario, cors, bad)
+    Team(reference.scenario, cors, grid)

@@ -1,0 +1,113 @@
+"""Checks of the protocol's assumptions before a mission flies (docs/method.md §7.3, (A3)–(A5)).
+
+A scenario that violates one is refused with a one-line :class:`~setsynth.errors.ScenarioError`
+(a families file whose Ξ_0 does not have the claimed properties: :class:`~setsynth.errors.StoreError`),
+instead of flying a mission the proof does not cover.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linprog
+from scipy.spatial import ConvexHull, HalfspaceIntersection
+
+#: an interior overlap deeper than this (m) counts (touching is allowed: corridor walls touch
+#: their region)
+OVERLAP = 1e-9
+
+
+def _hrep(V):
+    """H-form (A, b) of the convex hull of points V (k, d), unit rows."""
+    h = ConvexHull(V)
+    A, b = h.equations[:, :-1], -h.equations[:, -1]
+    n = np.linalg.norm(A, axis=1)
+    return A / n[:, None], b / n
+
+
+def overlap_depth(A1, b1, A2, b2) -> float:
+    """Radius of the largest ball inside both {A1 p <= b1} and {A2 p <= b2} (<= 0: no interior
+    overlap), by one LP."""
+    A = np.vstack([A1, A2])
+    b = np.concatenate([b1, b2])
+    d = A.shape[1]
+    res = linprog(np.r_[np.zeros(d), -1.0], A_ub=np.hstack([A, np.linalg.norm(A, axis=1)[:, None]]), b_ub=b,
+                  bounds=[(None, None)] * d + [(None, 10.0)], method="highs")
+    return float(-res.fun) if res.status == 0 else -np.inf
+
+
+def tube_vertices(H0, h0, stored):
+    """Vertices of Ξ_0 recomputed from its H-form (Qhull), joined to the stored ones, so that the
+    support function used by the rows (C) is that of the true set, not of a possibly short list."""
+    H0, h0 = np.asarray(H0, float), np.asarray(h0, float)
+    if np.all(h0 > 0):
+        hs = HalfspaceIntersection(np.hstack([H0, -h0[:, None]]), np.zeros(H0.shape[1]))
+        V = hs.intersections
+        V = V[np.all(H0 @ V.T <= h0[:, None] + 1e-9, axis=0)]
+        return np.vstack([np.asarray(stored, float), V])
+    return np.asarray(stored, float)
+
+
+def check_tube(tube, path="families file"):
+    """(A5) Ξ_0 is RPI for A + BK with disturbance B_dD, K Ξ_0 ⊆ U, velocities in the box."""
+    from setsynth.errors import StoreError
+    m = tube.m
+    V = tube.vertices
+    rpi = np.max(tube.H0 @ (tube.AK @ V.T) + tube.h_dist[:, None] - tube.h0[:, None])
+    if rpi > 0:
+        raise StoreError(f"{path}: /grid/Xi0 is not robust positively invariant (residual {rpi:.3g})")
+    u = np.max(np.abs(V @ tube.K.T) - m.u_box)
+    if u > 1e-9:
+        raise StoreError(f"{path}: /grid/K maps Xi0 outside the input box (by {u:.3g})")
+    if m.velocity_box is not None:
+        v = np.max(np.abs(V[:, m.dim:]) - m.velocity_box)
+        if v > 1e-9:
+            raise StoreError(f"{path}: /grid/Xi0 leaves the velocity box (by {v:.3g})")
+
+
+def check_mission(sc, team) -> None:
+    """(A3)–(A4): starts at rest on their references, hold sets apart, inside the arena and clear of
+    every obstacle; corridor regions inside the arena and clear of every obstacle's interior;
+    the perception radius large enough for the obstacle rows; positions at rest are equilibria."""
+    from setsynth.errors import ScenarioError
+
+    def fail(msg, key):
+        raise ScenarioError(msg, file=sc.source, key=key)
+
+    tb, sh = team.tube, team.shape
+    d = sc.model.dim
+    if not np.array_equal(sc.model.A @ tb.S, tb.S):
+        fail("the coordination protocol needs every position at rest to be an equilibrium (A [p; 0] = [p; 0])",
+             "model")
+    if team.R <= sh.radius + team.delta + 1e-6:
+        fail(f"must exceed the tube radius plus the reference step ({sh.radius + team.delta:.3f} m): obstacles "
+             f"farther than R are not constrained", "perception.radius")
+    lo, hi = sc.constraints.arena_lower, sc.constraints.arena_upper
+    obs = [_hrep(np.asarray(o, float)) for o in sc.obstacles]
+    ids = sorted(sc.team.start)
+    for u in ids:
+        s = np.asarray(sc.team.start[u], float)
+        if len(s) > d and np.any(s[d:] != 0):
+            fail(f"UAV {u} must start at rest (velocity {s[d:].tolist()}): the protocol's first reference is "
+                 f"its start", f"team.start.{u}")
+        H = s[:d] + sh.V
+        if np.any(H < lo - 1e-12) or np.any(H > hi + 1e-12):
+            fail(f"UAV {u}'s hold set around its start leaves the arena", f"team.start.{u}")
+        Ah, bh = _hrep(H)
+        for k, (A, b) in enumerate(obs):
+            if overlap_depth(Ah, bh, A, b) > OVERLAP:
+                fail(f"UAV {u}'s hold set around its start (its start plus the tube P Xi_0) meets obstacles[{k}]",
+                     f"team.start.{u}")
+    for c in sc.corridors:
+        R = np.asarray(c.region, float)
+        if np.any(R < lo - 1e-9) or np.any(R > hi + 1e-9):
+            fail(f"corridor {c.name}: its region leaves the arena", "corridors")
+        Ar, br = _hrep(R)
+        for k, (A, b) in enumerate(obs):
+            if overlap_depth(Ar, br, A, b) > OVERLAP:
+                fail(f"corridor {c.name}: its region overlaps obstacles[{k}]", "corridors")
+    from .safety import Evidence
+    ev = Evidence(ids, team.starts, sh, np.inf)
+    for (a, b), (bound, _, _) in ev.last.items():
+        if bound < sc.alpha_min:
+            fail(f"UAVs {ids[a]} and {ids[b]} start too close for the certified protocol: their hold sets are "
+                 f"{bound:.3f} m apart, alpha_min is {sc.alpha_min} m (move the starts apart or make "
+                 f"grid.position_box smaller)", "team.start")
