@@ -1,17 +1,4 @@
-"""Campaigns: many missions over spawned seeds, on Dask or a local process pool (`setsynth campaign`).
-
-* Seeds: ``numpy.random.SeedSequence(S).spawn(N)``; run i uses the 32-bit integer
-  ``spawn[i].generate_state(1)[0]``, stored in the table, so ``setsynth run --seed <it>`` (with the
-  same --disturbance/--drop/--delay) replays it exactly.
-* Engine: ``dask.distributed`` (the ``campaign`` extra) — an embedded ``LocalCluster`` with K
-  single-threaded worker processes (BLAS capped to one thread), or an existing cluster at
-  ``--scheduler``; without Dask, a ``ProcessPoolExecutor``. Runs go in batches; each worker loads
-  the families once (cached per process).
-* Crash safety: every finished batch is appended to a journal (``<out>.journal.jsonl``, flushed
-  and fsynced) and the HDF5 file is rewritten from it atomically (temporary file, rename), so a
-  killed campaign — SIGKILL included — leaves a readable file; ``--resume`` runs only the missing
-  indices.
-"""
+"""Campaign engine; the public names are re-exported by :mod:`setsynth.campaign`."""
 from __future__ import annotations
 
 import json
@@ -22,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from setsynth import __version__
 
 COLUMNS = ("index", "seed", "exit_status", "min_pairwise_distance", "max_constraint_violation",
            "obstacle_penetration", "fallbacks", "infeasible_solves", "mission_time", "solve_time_p99")
@@ -48,8 +35,8 @@ _CACHE: dict = {}
 
 def run_batch(opts: Options, items) -> list[dict]:
     """Run ``items`` = [(index, seed)] in this process; the scenario is parsed once per process."""
-    from .scenario import load_scenario
     from setsynth.runtime.simulator import simulate
+    from setsynth.scenario import load_scenario
     if opts.scenario not in _CACHE:
         _CACHE[opts.scenario] = load_scenario(opts.scenario)
     sc = _CACHE[opts.scenario]
@@ -91,7 +78,7 @@ def read_journal(path: Path) -> dict:
 
 
 def write_campaign(path: Path, rows: dict, meta: dict, alpha_min: float) -> dict:
-    from .store import atomic_h5
+    from setsynth.store import atomic_h5
     ordered = [rows[k] for k in sorted(rows)]
     summary = summarize(ordered, alpha_min)
 
@@ -156,7 +143,7 @@ def run_campaign(scenario_path, families_path, out, *, runs: int, seed: int = 0,
                  resume: bool = False, steps: int | None = None, batch: int | None = None, engine: str = "auto",
                  progress=None) -> dict:
     """Run (or finish, with ``resume``) a campaign; return the summary."""
-    from .scenario import load_scenario
+    from setsynth.scenario import load_scenario
     sc = load_scenario(scenario_path)
     out = Path(out)
     journal = out.with_name(out.name + ".journal.jsonl")
@@ -168,7 +155,7 @@ def run_campaign(scenario_path, families_path, out, *, runs: int, seed: int = 0,
         head = json.loads(journal.read_text().splitlines()[0]) if journal.read_text() else {}
         if head.get("meta") and any(head["meta"].get(k) != meta[k] for k in ("scenario_sha256", "seed", "disturbance",
                                                                                "drop", "delay")):
-            from .errors import ScenarioError
+            from setsynth.errors import ScenarioError
             raise ScenarioError("--resume: the journal belongs to a campaign with other settings", file=str(journal))
     if not resume:
         journal.unlink(missing_ok=True)
