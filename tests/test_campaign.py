@@ -37,6 +37,7 @@ def test_pool_campaign_and_replay(reference, tmp_path):
     assert r.metrics["mission_time"] == t["mission_time"][1]
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_with_faults(reference, tmp_path):
     pytest.importorskip("dask.distributed")
     out = tmp_path / "d.h5"
@@ -76,6 +77,7 @@ def test_dask_external_scheduler(reference, tmp_path):
                 p.wait()
 
 
+@pytest.mark.slow
 def test_sigkill_then_resume(reference, tmp_path):
     out = tmp_path / "k.h5"
     journal = out.with_name(out.name + ".journal.jsonl")

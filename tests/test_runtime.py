@@ -137,7 +137,7 @@ def assert_mission_ok(path, sc, run):
     assert abs(m["min_pairwise_distance"] - r["dmin"]) < 1e-12 and m["goal_reached"] and m["complete"] and m["safe"]
 
 
-@pytest.mark.parametrize("seed", range(20))
+@pytest.mark.parametrize("seed", [*range(5), *(pytest.param(s, marks=pytest.mark.slow) for s in range(5, 20))])
 def test_reference_mission_seeds(reference, tmp_path, seed):
     sc = reference.scenario
     out = tmp_path / "run.h5"
@@ -145,7 +145,7 @@ def test_reference_mission_seeds(reference, tmp_path, seed):
     assert_mission_ok(out, sc, run)
 
 
-@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("seed", [*range(2), *(pytest.param(s, marks=pytest.mark.slow) for s in range(2, 5))])
 def test_reference_mission_vertex_disturbances(reference, tmp_path, seed):
     sc = reference.scenario
     out = tmp_path / "run.h5"
@@ -159,7 +159,8 @@ def _gusty(tmp_path):
     return p
 
 
-@pytest.mark.parametrize("name", ["eastward_3levels.yaml", "diagonal.yaml", "gusty"])
+@pytest.mark.parametrize("name", [pytest.param("eastward_3levels.yaml", marks=pytest.mark.slow), "diagonal.yaml",
+                                  pytest.param("gusty", marks=pytest.mark.slow)])
 def test_unseen_scenarios(tmp_path, name):
     """Geometry and sizes the runtime was not tuned on: an east-west corridor with six UAVs on
     three levels, a corridor at 45 degrees, and the reference with twice the disturbance."""
