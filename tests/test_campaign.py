@@ -77,27 +77,43 @@ def test_dask_external_scheduler(reference, tmp_path):
                 p.wait()
 
 
+def _runs_in_file(path) -> int:
+    try:
+        with h5py.File(path, "r") as f:
+            return int(f["summary"].attrs["runs_done"])
+    except (OSError, KeyError):       # not written yet
+        return 0
+
+
 @pytest.mark.slow
 def test_sigkill_then_resume(reference, tmp_path):
+    """SIGKILL once the file holds a finished run: the file stays readable and agrees with the
+    journal, and --resume runs exactly the missing indices."""
     out = tmp_path / "k.h5"
     journal = out.with_name(out.name + ".journal.jsonl")
     cmd = [sys.executable, "-m", "setsynth.cli.main", "campaign", str(SC), "--runs", "10", "--workers", "1",
            "--engine", "pool", "--steps", "500", "-o", str(out)]
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
-        for _ in range(600):
-            if len(read_journal(journal)) >= 1:
+        # no time limit but a safeguard: the first run lands after the build, however busy the machine
+        for _ in range(20000):
+            if _runs_in_file(out) >= 1 or p.poll() is not None:
                 break
-            time.sleep(0.1)
+            time.sleep(0.05)
     finally:
         os.killpg(p.pid, signal.SIGKILL)
         p.wait()
     done = read_journal(journal)
-    assert 1 <= len(done) < 10
+    assert 1 <= len(done) < 10, len(done)
     t, summary, _ = runs_table(out)                  # readable after SIGKILL
-    assert summary["runs_done"] >= 1
+    # the file is rewritten after each journal append, so it holds the journal's runs or lags by a batch
+    assert 1 <= summary["runs_done"] <= len(done)
+    assert set(t["index"]) <= set(done)
+    assert all(done[int(i)]["seed"] == s for i, s in zip(t["index"], t["seed"]))
     r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     t, summary, _ = runs_table(out)
     assert summary["runs_done"] == 10 and sorted(t["index"]) == list(range(10))
     assert list(t["seed"]) == spawn_seeds(0, 10)
+    rows = [json.loads(line) for line in journal.read_text().splitlines()[1:]]
+    assert sorted(r["index"] for r in rows) == list(range(10))     # no run done twice
