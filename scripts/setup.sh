@@ -18,10 +18,6 @@ EXTRAS="engine,test,plot,campaign,dev"
 if [ -z "${PYTHON:-}" ]; then
   if [ -x /usr/bin/python3 ]; then PYTHON=/usr/bin/python3; else PYTHON="$(command -v python3 || true)"; fi
 fi
-if [ -z "$PYTHON" ]; then
-  echo "setup: no python3 found (install python3, or set PYTHON=/path/to/python3)" >&2
-  exit 1
-fi
 
 # ---------------------------------------------------------------- 1. system packages
 if command -v apt-get >/dev/null 2>&1 && command -v dpkg-query >/dev/null 2>&1; then
@@ -30,6 +26,7 @@ if command -v apt-get >/dev/null 2>&1 && command -v dpkg-query >/dev/null 2>&1; 
   # python3-venv is the generic name (Debian 12 and Ubuntu 24.04); pythonX.Y-venv / -dev are the
   # packages of the interpreter actually used, added only when apt knows them.
   want=(libcdd-dev libgmp-dev gcc libc6-dev python3-dev python3-venv)
+  if [ -z "$PYTHON" ]; then want+=(python3); PYTHON=/usr/bin/python3; fi   # a minimal image
   versioned=()
   if [ -n "$pyver" ]; then versioned=("python${pyver}-venv" "python${pyver}-dev"); fi
   missing=()
@@ -58,6 +55,11 @@ if command -v apt-get >/dev/null 2>&1 && command -v dpkg-query >/dev/null 2>&1; 
 else
   echo "setup: no apt-get here; install cddlib and GMP development files, a C compiler and the" \
        "Python headers yourself (see README)" >&2
+fi
+
+if [ -z "$PYTHON" ] || ! "$PYTHON" -c "import sys; sys.exit(sys.version_info < (3, 10))" >/dev/null 2>&1; then
+  echo "setup: no working python3 found (install python3 >= 3.10, or set PYTHON=/path/to/python3)" >&2
+  exit 1
 fi
 
 # ---------------------------------------------------------------- 2. the project venv
