@@ -109,7 +109,8 @@ def test_python_api_and_cache(tmp_path):
     assert not c.cache_hit
 
 
-@pytest.mark.parametrize("damage", ["garbage", "foreign", "truncated", "tampered"])
+@pytest.mark.parametrize("damage", ["garbage", pytest.param("foreign", marks=pytest.mark.slow),
+                                    pytest.param("truncated", marks=pytest.mark.slow), "tampered"])
 def test_corrupt_cache_is_rebuilt(tmp_path, damage):
     a = build(DATA / "corridor_c1.yaml", progress=None)
     if damage == "garbage":
