@@ -1,15 +1,26 @@
-"""``setsynth build | run | inspect`` (CONTRACT.md, "Command line")."""
+"""``setsynth build | run | campaign | inspect | schema`` (CONTRACT.md, "Command line").
+
+The CLI only parses, checks paths and delegates. Exit status: 0 success, 1 a mission (or a
+certificate) that failed, 2 bad input — always one line on stderr, never a traceback. Every
+output path is checked before any long work, so bad paths cost nothing and leave nothing behind.
+"""
 from __future__ import annotations
 
 import contextlib
 import json
 import sys
+import time
 
 import click
 
-from setsynth.errors import CertificateError, NumericalError, ScenarioError, SetsynthError, StoreError
+from setsynth.errors import (CertificateError, NumericalError, OutputPathError, ScenarioError, SetsynthError,
+                             StoreError)
+
+#: Figure formats ``--plot`` accepts (matplotlib writers that need no extra software).
+PLOT_FORMATS = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".eps", ".ps", ".tif", ".tiff", ".webp")
 
 
+# ------------------------------------------------------------------ errors and checks
 def _fail(msg: str, code: int):
     click.echo(f"setsynth: {' '.join(str(msg).split())}", err=True)
     sys.exit(code)
@@ -20,20 +31,101 @@ def _errors(scenario: str):
     """Bad input -> exit 2; a set that fails its certificate or numerics that give up -> exit 1."""
     try:
         yield
-    except (ScenarioError, StoreError) as exc:
+    except (ScenarioError, StoreError, OutputPathError) as exc:
         _fail(exc, 2)
     except (CertificateError, NumericalError) as exc:
         _fail(f"{scenario}: {exc}", 1)
-    except SetsynthError as exc:
-        _fail(f"{scenario}: {exc}", 2)
+    except SetsynthError as exc:          # MissingDependencyError, GeometryError, ...
+        _fail(exc, 2)
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+def _check_outputs(paths: dict, plot=None) -> None:
+    """Every output path (option name -> path) writable, ``plot`` a known figure format; else exit 2."""
+    from pathlib import Path
+    from setsynth.store import check_output
+    if plot is not None:
+        paths = {**paths, "--plot": plot}
+    for opt, p in paths.items():
+        if p is None:
+            continue
+        try:
+            if opt == "--plot":
+                if Path(p).suffix.lower() not in PLOT_FORMATS:
+                    raise OutputPathError(f"unknown figure format {Path(p).suffix or '(none)'!r} "
+                                          f"(use one of {', '.join(PLOT_FORMATS)})")
+                import importlib.util
+                if importlib.util.find_spec("matplotlib") is None:
+                    raise OutputPathError("needs matplotlib: pip install 'setsynth[plot]'")
+            check_output(p)
+        except OutputPathError as exc:
+            msg = str(exc)
+            _fail(f"{opt} {msg if msg.startswith(str(p)) else f'{p}: {msg}'}", 2)
+
+
+class _Progress:
+    """Progress on stderr when it is a terminal: one overwritten line, at most every ``every`` s."""
+
+    def __init__(self, every: float = 0.5):
+        self.tty = sys.stderr.isatty()
+        self.every, self.last, self.shown = every, -float("inf"), False
+
+    def __call__(self, msg: str, force: bool = False) -> None:
+        now = time.monotonic()
+        if self.tty and (force or now - self.last >= self.every):
+            click.echo(f"\r\033[K{msg}", err=True, nl=False)
+            self.last, self.shown = now, True
+
+    def done(self) -> None:
+        if self.shown:
+            click.echo("\r\033[K", err=True, nl=False)
+            self.shown = False
+
+    @property
+    def callback(self):
+        return self if self.tty else None
+
+
+def _mission_scenario(scenario: str):
+    from setsynth.scenario import load_scenario
+    sc = load_scenario(scenario)
+    if sc.team is None:
+        raise ScenarioError("a mission needs a team section", file=scenario, key="team")
+    return sc
+
+
+# ------------------------------------------------------------------ the command group
+class _Main(click.Group):
+    """A click group whose usage errors are one line on stderr, exit 2 (as every bad input)."""
+
+    def main(self, args=None, prog_name=None, **extra):
+        extra.pop("standalone_mode", None)
+        try:
+            rv = super().main(args, prog_name or "setsynth", standalone_mode=False, **extra)
+        except click.UsageError as exc:
+            where = exc.ctx.command_path if exc.ctx is not None else "setsynth"
+            click.echo(f"{where}: {' '.join(exc.format_message().split())} (see {where} --help)", err=True)
+            sys.exit(2)
+        except click.ClickException as exc:
+            click.echo(f"setsynth: {' '.join(exc.format_message().split())}", err=True)
+            sys.exit(exc.exit_code)
+        except click.Abort:
+            click.echo("setsynth: aborted", err=True)
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+@click.group(cls=_Main, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="setsynth")
 def main():
     """Set-theoretic distributed MPC for UAV teams: offline sets, online runtime."""
 
 
+def _sets_phrase(n_sets: int) -> str:
+    """``22 sets (T_0..T_21)``: the same wording in ``build`` and ``inspect``."""
+    return f"{n_sets} sets (T_0..T_{n_sets - 1})"
+
+
+# ------------------------------------------------------------------ build
 @main.command()
 @click.argument("scenario", type=str)
 @click.option("-o", "--output", type=str, default=None, help="Families file to write (default: the cache).")
@@ -41,71 +133,82 @@ def main():
 @click.option("--exact", is_flag=True, help="Re-check the certificates in rational arithmetic (cdd GMP).")
 def build(scenario, output, force, exact):
     """Compute, certify and store every corridor family of SCENARIO.yaml."""
-    import time
     from setsynth.pipeline import build as do_build
+    _check_outputs({"-o": output})
     t = time.perf_counter()
+    prog = _Progress()
     with _errors(scenario):
-        fams = do_build(scenario, output, force=force, exact=exact)
+        try:
+            fams = do_build(scenario, output, force=force, exact=exact, progress=prog.callback)
+        finally:
+            prog.done()
     dt = time.perf_counter() - t
     state = "cache hit, reused" if fams.cache_hit else "built"
-    parts = [f"{n}: {len(c.sets) - 1} sets ({c.family.stop_reason})" for n, c in fams.corridors.items()]
+    parts = [f"{n}: {_sets_phrase(len(c.sets))}, stop {c.family.stop_reason}" for n, c in fams.corridors.items()]
     click.echo(f"{fams.path}: {state} in {dt:.2f} s; " + "; ".join(parts))
 
 
+# ------------------------------------------------------------------ run
 @main.command()
 @click.argument("scenario", type=str)
-@click.option("--families", type=str, default=None, help="Families file (default: build or reuse the cache).")
+@click.option("--families", type=str, default=None,
+              help="Families file to use (default: build, or reuse the cached build of SCENARIO).")
 @click.option("-o", "--output", type=str, default=None, help="Run file to write (default: <scenario>.run.h5).")
 @click.option("--seed", type=int, default=None, help="Disturbance realisation (default: simulation.seed).")
-@click.option("--steps", type=int, default=None, help="Step limit (default: simulation.steps).")
-@click.option("--disturbance", type=click.Choice(["uniform", "vertex", "worst"]), default="uniform")
+@click.option("--steps", type=click.IntRange(1), default=None, help="Step limit (default: simulation.steps).")
+@click.option("--disturbance", type=click.Choice(["uniform", "vertex", "worst"]), default="uniform",
+              help="uniform in the box, a random vertex of it, or the worst case for the team's safety.")
 @click.option("--drop", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0,
-              help="Probability that a message is lost (fault injection).")
-@click.option("--delay", type=click.IntRange(0), default=0, help="Deliver every message K steps late.")
-@click.option("--plot", type=str, default=None, help="Write the mission figure (PNG) here.")
+              help="Probability that a message delivery is lost (fault injection).")
+@click.option("--delay", type=click.IntRange(0), default=None,
+              help="Message delivery delay, steps (default: communication.max_delay, else 0).")
+@click.option("--plot", type=str, default=None, help="Write the mission figure (PNG, PDF, SVG) here.")
 def run(scenario, families, output, seed, steps, disturbance, drop, delay, plot):
     """Simulate the mission of SCENARIO.yaml: exit 0 safe and complete, 1 failed, 2 bad input."""
     from pathlib import Path
-    from setsynth.pipeline import build as do_build
-    from setsynth.scenario import load_scenario
     from setsynth.runtime import simulate
+    out = output or str(Path(scenario).with_suffix("").name + ".run.h5")
+    _check_outputs({"-o": out}, plot=plot)
+    prog = _Progress()
     with _errors(scenario):
-        sc = load_scenario(scenario)
-        if sc.team is None:
-            raise ScenarioError("a mission needs a team section", file=scenario, key="team")
-        if steps is not None and steps < 1:
-            raise ScenarioError(f"--steps must be >= 1, got {steps}", file=scenario)
-        fams = families if families is not None else do_build(sc)
-        out = output or str(Path(scenario).with_suffix("").name + ".run.h5")
+        prog("loading the scenario", force=True)
+        sc = _mission_scenario(scenario)
+        if families is None:
+            from setsynth.pipeline import build as do_build
+            fams = do_build(sc, progress=prog.callback)
+        else:
+            fams = families
+        prog("loading the families", force=True)
         try:
-            tty = sys.stderr.isatty()
-            r = simulate(sc, fams, seed=seed, steps=steps, disturbance=disturbance, drop=drop, delay=delay,
-                         output=out, plot=plot,
-                         progress=(lambda msg: click.echo(f"\r{msg}", err=True, nl=False)) if tty else None)
-            if tty:
-                click.echo(err=True)
-        except ImportError as exc:
-            _fail(f"--plot needs matplotlib (pip install 'setsynth[plot]'): {exc}", 2)
+            r = simulate(sc, fams, seed=seed, steps=steps, disturbance=disturbance, drop=drop,
+                         delay=sc.max_delay if delay is None else delay, output=out, plot=plot,
+                         progress=prog.callback)
+        finally:
+            prog.done()
     m = r.metrics
     state = "safe and complete" if r.ok else "FAILED (" + ", ".join(
         k for k, ok in (("unsafe", m["safe"]), ("goal not reached", m["goal_reached"]),
                         ("incomplete", m["complete"])) if not ok) + ")"
     click.echo(f"{out}: {state}; min distance {m['min_pairwise_distance']:.3f} m (alpha_min "
-               f"{sc.alpha_min}), mission time {m['mission_time']:.1f} s, fallbacks {m['fallbacks']}, "
-               f"infeasible {m['infeasible_solves']}, goal error {m['goal_error']:.3f}, seed {r.seed}")
+               f"{sc.alpha_min} m), mission time {m['mission_time']:.1f} s, fallbacks {int(m['fallbacks'])}, "
+               f"infeasible {int(m['infeasible_solves'])}, goal error {m['goal_error']:.3f} m, seed {r.seed}")
     sys.exit(0 if r.ok else 1)
 
 
+# ------------------------------------------------------------------ campaign
 @main.command()
 @click.argument("scenario", type=str)
 @click.option("--runs", type=click.IntRange(1), required=True, help="Number of missions.")
 @click.option("--seed", type=int, default=0, help="Root seed; run seeds are spawned from it (SeedSequence).")
 @click.option("--workers", type=click.IntRange(1), default=2, help="Local workers (embedded cluster / pool).")
 @click.option("--scheduler", type=str, default=None, help="Address of a running Dask scheduler.")
-@click.option("--disturbance", type=click.Choice(["uniform", "vertex", "worst"]), default="uniform")
-@click.option("--drop", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0)
-@click.option("--delay", type=click.IntRange(0), default=0)
-@click.option("--steps", type=click.IntRange(1), default=None)
+@click.option("--disturbance", type=click.Choice(["uniform", "vertex", "worst"]), default="uniform",
+              help="Disturbance of every run (as for run).")
+@click.option("--drop", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0,
+              help="Probability that a message delivery is lost, in every run.")
+@click.option("--delay", type=click.IntRange(0), default=None,
+              help="Message delivery delay, steps, in every run (default: communication.max_delay, else 0).")
+@click.option("--steps", type=click.IntRange(1), default=None, help="Step limit (default: simulation.steps).")
 @click.option("--engine", type=click.Choice(["auto", "dask", "pool"]), default="auto",
               help="auto: Dask when installed, else a process pool.")
 @click.option("-o", "--output", type=str, default=None, help="Campaign file (default <scenario>.campaign.h5).")
@@ -116,13 +219,15 @@ def campaign(scenario, runs, seed, workers, scheduler, disturbance, drop, delay,
     from pathlib import Path
     from setsynth.campaign import plot_campaign, read_journal, run_campaign
     from setsynth.pipeline import build as do_build
-    from setsynth.scenario import load_scenario
-    with _errors(scenario):
-        sc = load_scenario(scenario)
-        if sc.team is None:
-            raise ScenarioError("a mission needs a team section", file=scenario, key="team")
-        fams = do_build(sc)
     out = Path(output or Path(scenario).with_suffix("").name + ".campaign.h5")
+    _check_outputs({"-o": out, "-o (journal)": out.with_name(out.name + ".journal.jsonl")}, plot=plot)
+    prog = _Progress()
+    with _errors(scenario):
+        sc = _mission_scenario(scenario)
+        try:
+            fams = do_build(sc, progress=prog.callback)
+        finally:
+            prog.done()
     tty = sys.stderr.isatty()
 
     def progress(n, total, s):
@@ -133,8 +238,8 @@ def campaign(scenario, runs, seed, workers, scheduler, disturbance, drop, delay,
     with _errors(scenario):
         try:
             s = run_campaign(scenario, fams.path, out, runs=runs, seed=seed, workers=workers, scheduler=scheduler,
-                             disturbance=disturbance, drop=drop, delay=delay, resume=resume, steps=steps,
-                             engine=engine, progress=progress)
+                             disturbance=disturbance, drop=drop, delay=sc.max_delay if delay is None else delay,
+                             resume=resume, steps=steps, engine=engine, progress=progress)
         except (OSError, RuntimeError, TimeoutError) as exc:
             _fail(f"campaign: {exc}", 2)
     if tty:
@@ -150,15 +255,23 @@ def campaign(scenario, runs, seed, workers, scheduler, disturbance, drop, delay,
     sys.exit(1 if s["unsafe_runs"] else 0)
 
 
+# ------------------------------------------------------------------ inspect, schema
 @main.command()
 @click.argument("file", type=str)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def inspect(file, as_json):
-    """Summarise a families (or run) file."""
+    """Summarise a families, run or campaign file."""
     from setsynth.inspect import summarize
     with _errors(file):
         summary, text = summarize(file)
     click.echo(json.dumps(summary, indent=1) if as_json else text)
+
+
+@main.command()
+def schema():
+    """Print the JSON Schema of the scenario YAML (draft 2020-12) on stdout."""
+    from setsynth.schema import scenario_schema
+    click.echo(json.dumps(scenario_schema(), indent=1))
 
 
 if __name__ == "__main__":  # pragma: no cover

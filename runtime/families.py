@@ -74,8 +74,10 @@ def _load(path, scenario):
     with open_h5(path) as f:
         if f.attrs.get("schema") != "setsynth.families":
             raise StoreError(f"{path}: @schema is {f.attrs.get('schema')!r}: not a setsynth families file")
-        if f.attrs.get("scenario_sha256") != scenario.sha256():
-            raise StoreError(f"{path}: built for another scenario (@scenario_sha256 differs)")
+        if f.attrs.get("offline_sha256") != scenario.offline_sha256():
+            raise StoreError(f"{path}: built for another scenario (@offline_sha256 differs: model, constraints, "
+                             f"disturbance, terminal, corridors, grid or coordination changed); rebuild with "
+                             f"`setsynth build {scenario.source or 'SCENARIO.yaml'} -o {path}`")
         try:
             out = []
             for ci, c in enumerate(scenario.corridors):

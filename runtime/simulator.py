@@ -146,7 +146,7 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         U.append(u)
         st.append(times)
         snapshot()
-        if progress and t % 20 == 0:
+        if progress:                                 # every step: the caller throttles (cli: 0.5 s)
             progress(f"step {t}/{steps}")
         complete = all(len(agents[i].crossed) == len(corridors) and agents[i].mode in ("grid", "done") for i in ids)
         if complete and any(agents[i].mode == "done" for i in ids):

@@ -45,3 +45,13 @@ class StoreError(SetsynthError, ValueError):
 
 class CertificateError(SetsynthError, RuntimeError):
     """A set failed its certificate: it must not be used."""
+
+
+class OutputPathError(SetsynthError, ValueError):
+    """An output path cannot be written (a directory, a missing or read-only folder). Checked
+    before any long work; ``str(err)`` is one line naming the path."""
+
+
+class MissingDependencyError(SetsynthError, ImportError):
+    """An optional library that this operation needs is not installed; the message says what to
+    install."""

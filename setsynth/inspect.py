@@ -8,8 +8,41 @@ import numpy as np
 from .errors import StoreError
 
 
+def _value(v):
+    """An HDF5 attribute as plain JSON data: ints stay ints, bools bools, arrays lists."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v)
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return str(v)
+
+
 def summarize(path) -> tuple[dict, str]:
-    """(summary dict, human-readable text) for a families, run or campaign file."""
+    """Summarise a families, run or campaign file.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    summary : dict
+        Plain JSON data (``setsynth inspect --json``); counts are integers, and ``schema`` and
+        ``schema_version`` name the file's layout.
+    text : str
+        The same, for people.
+
+    Raises
+    ------
+    StoreError
+        Unreadable, foreign or corrupt file.
+    """
     from .store import open_h5
     path = Path(path)
     with open_h5(path) as f:
@@ -25,10 +58,10 @@ def summarize(path) -> tuple[dict, str]:
 
 def _campaign(path, f):
     try:
-        sm = {k: (float(v) if np.isscalar(v) else str(v)) for k, v in f["summary"].attrs.items()}
-        a = {k: (v.item() if hasattr(v, "item") else v) for k, v in f.attrs.items()}
-        out = {"file": str(path), "schema": "setsynth.campaign", "attrs": {k: (str(v) if isinstance(v, bytes) else v)
-                                                                       for k, v in a.items()}, "summary": sm}
+        sm = {k: _value(v) for k, v in f["summary"].attrs.items()}
+        a = {k: _value(v) for k, v in f.attrs.items()}
+        out = {"file": str(path), "schema": "setsynth.campaign", "schema_version": int(a.get("schema_version", 1)),
+               "attrs": a, "summary": sm}
         text = (f"{path}: setsynth campaign ({int(sm['runs_done'])}/{int(a['runs_requested'])} runs, disturbance "
                 f"{a['disturbance']}, drop {a['drop']}, delay {a['delay']}, root seed {a['seed']})\n"
                 f"  success {100 * sm['success_rate']:.1f}%, unsafe {int(sm.get('unsafe_runs', 0))}, worst min distance "
@@ -41,15 +74,17 @@ def _campaign(path, f):
 
 def _run(path, f):
     try:
-        m = {k: (bool(v) if isinstance(v, (bool, np.bool_)) else (float(v) if np.isscalar(v) and not isinstance(v, str)
-                                                                  else str(v)))
-             for k, v in f["metrics"].attrs.items() if k != "description"}
+        m = {k: _value(v) for k, v in f["metrics"].attrs.items() if k != "description"}
+        for k in ("fallbacks", "infeasible_solves", "fallbacks_dmpc"):      # counts (older files: floats)
+            if isinstance(m.get(k), float) and float(m[k]).is_integer():
+                m[k] = int(m[k])
         ev = f["events"][()]
         kinds = {}
         for k in ev["kind"]:
             kinds[k.decode()] = kinds.get(k.decode(), 0) + 1
         T, L = f["uav/state"].shape[:2]
-        out = {"file": str(path), "schema": "setsynth.run", "seed": int(f.attrs["seed"]),
+        out = {"file": str(path), "schema": "setsynth.run", "schema_version": int(f.attrs.get("schema_version", 1)),
+               "seed": int(f.attrs["seed"]),
                "scenario_sha256": str(f.attrs["scenario_sha256"]), "families_sha256": str(f.attrs["families_sha256"]),
                "created": str(f.attrs["created"]), "steps": T - 1, "uavs": L, "metrics": m, "events": kinds}
         text = (f"{path}: setsynth run (seed {out['seed']}, {L} UAVs, {T - 1} steps, created {out['created']})\n"
@@ -70,6 +105,7 @@ def _families(path, f):
     try:
         out = {"file": str(path), "schema": "setsynth.families", "schema_version": int(f.attrs["schema_version"]),
                "setsynth_version": str(f.attrs["setsynth_version"]), "scenario_sha256": str(f.attrs["scenario_sha256"]),
+               "offline_sha256": _value(f.attrs.get("offline_sha256", "")),
                "created": str(f.attrs["created"]), "corridors": {}}
         lines = [f"{path}: setsynth families (schema {out['schema_version']}, setsynth {out['setsynth_version']}, "
                  f"created {out['created']})"]
@@ -82,8 +118,8 @@ def _families(path, f):
                 sets = c["sets"]
                 facets = [int(sets[s].attrs["n_facets"]) for s in sorted(sets)]
                 vols = [float(sets[s].attrs["volume"]) for s in sorted(sets)]
-                ca = {a: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v))
-                      for a, v in c["certificates"].attrs.items() if a not in ("residuals", "description")}
+                ca = {a: _value(v) for a, v in c["certificates"].attrs.items()
+                      if a not in ("residuals", "description", "units") and not a.startswith("residual_")}
                 chains[k] = {"n_sets": len(facets), "facets_min": min(facets), "facets_max": max(facets),
                              "volume_T0": vols[0], "volume_TN": vols[-1], "certificates": ca,
                              "shares": target}

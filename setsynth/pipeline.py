@@ -4,76 +4,22 @@ from __future__ import annotations
 import os
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
-from .certify import Certificate, FamilyData, certify_family
-from .errors import CertificateError, EmptySetError, ScenarioError, StoreError
+from .certify import FamilyData, certify_family
+from .errors import CertificateError, EmptySetError, MissingDependencyError, ScenarioError, StoreError
+from .family_types import CorridorFamilies, Families, GridTerminal, state_box
 from .geometry import contains_polytope, inscribed_ellipsoid, intersection, support, translate
 from .scenario import Corridor, Scenario, load_scenario
 from .sets import Polytope, Zonotope
-from .synthesis import Family, controllable_family, lqr_gain, max_rpi, min_rpi
+from .synthesis import controllable_family, lqr_gain, max_rpi, min_rpi
 from .tolerance import Tolerance, get_tolerance
 
 
-@dataclass
-class CorridorFamilies:
-    """Everything the runtime needs for one corridor (all chain positions share the family)."""
-
-    name: str
-    entrance: np.ndarray
-    exit: np.ndarray
-    R_in: float
-    R_fin: float
-    region: Polytope            # O_free, position space
-    Xc: Polytope                # X ∩ O_free, state space
-    F: np.ndarray               # u = F (x − exit)
-    family: Family              # T_0 … T_N
-    ellipsoids: list            # In[T_j]
-    certificate: Certificate
-    coordination: dict          # axis, margin, gap, alpha_min, alpha_max, axial_max, width
-    n_chain: int = 1
-    terminal_info: dict = field(default_factory=dict)
-    timings: dict = field(default_factory=dict)
-
-    @property
-    def sets(self) -> list:
-        return self.family.sets
-
-
-@dataclass
-class GridTerminal:
-    """The grid command governor's terminal pair: u = K (x − x̄), x − x̄ ∈ Ξ_0 (RPI)."""
-
-    K: np.ndarray
-    Xi0: Polytope
-    vertices: np.ndarray
-
-
-@dataclass
-class Families:
-    """The result of :func:`build`: per-corridor families, and where they are stored."""
-
-    scenario: Scenario
-    corridors: dict             # name -> CorridorFamilies
-    grid: GridTerminal | None = None
-    path: Path | None = None
-    cache_hit: bool = False
-    timings: dict = field(default_factory=dict)
-
-    def __getitem__(self, name: str) -> CorridorFamilies:
-        return self.corridors[name]
-
-
 # ------------------------------------------------------------------ sets of the scenario
-def state_box(sc: Scenario) -> Polytope:
-    c = sc.constraints
-    return Polytope.box(np.r_[c.arena_lower, -c.velocity_box], np.r_[c.arena_upper, c.velocity_box])
-
-
 def polygon_polytope(V: np.ndarray) -> Polytope:
     """H-form of a counter-clockwise convex polygon."""
     E = np.roll(V, -1, axis=0) - V
@@ -186,13 +132,46 @@ def build_grid(sc: Scenario, tol: Tolerance | None = None) -> GridTerminal:
 
 
 # ------------------------------------------------------------------ cache and entry point
+#: Python modules of the ``engine`` extra (pip name in parentheses) that a build needs.
+ENGINE_MODULES = {"cdd": "pycddlib", "cvxpy": "cvxpy", "clarabel": "clarabel", "highspy": "highspy"}
+
+
+def require_engine() -> None:
+    """Raise a one-line :class:`MissingDependencyError` if an engine library is not installed.
+
+    Raises
+    ------
+    MissingDependencyError
+        Naming the missing packages and the extra that installs them.
+    """
+    import importlib.util
+    missing = []
+    for mod, pip_name in ENGINE_MODULES.items():
+        try:
+            found = importlib.util.find_spec(mod) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            missing.append(pip_name)
+    if missing:
+        raise MissingDependencyError(f"building families needs the engine libraries ({', '.join(missing)} "
+                                     f"missing): pip install 'setsynth[engine]'")
+
+
 def cache_dir() -> Path:
+    """The families cache folder: ``$SETSYNTH_CACHE``, default ``~/.cache/setsynth``."""
     return Path(os.environ.get("SETSYNTH_CACHE") or Path.home() / ".cache" / "setsynth")
 
 
 def cache_key(sc: Scenario) -> str:
+    """Cache file stem: the offline hash of the scenario and the setsynth version (24 hex digits)."""
     import hashlib
-    return hashlib.sha256(f"{sc.sha256()}:{__version__}".encode()).hexdigest()[:24]
+    return hashlib.sha256(f"{sc.offline_sha256()}:{__version__}".encode()).hexdigest()[:24]
+
+
+def families_path(sc: Scenario, output=None) -> Path:
+    """Where :func:`build` writes (``output``, or the cache file of the scenario)."""
+    return Path(output) if output is not None else cache_dir() / f"{cache_key(sc)}.h5"
 
 
 def _stderr_progress():
@@ -210,44 +189,62 @@ def build(scenario, output=None, *, force: bool = False, exact: bool = False, pr
     scenario : str, Path or Scenario
     output : str or Path, optional
         Write the families file here; without it, into the cache
-        (``$SETSYNTH_CACHE``, default ``~/.cache/setsynth``), keyed by the
-        hash of the validated scenario and the setsynth version.
+        (``$SETSYNTH_CACHE``, default ``~/.cache/setsynth``), keyed by
+        :meth:`Scenario.offline_sha256 <setsynth.scenario.Scenario.offline_sha256>` (only the part
+        of the scenario the families depend on) and the setsynth version.
     force : bool
         Rebuild even when an up-to-date file exists.
     exact : bool
         Add the rational-arithmetic re-check of the certificates.
     progress : "auto", None or callable(str)
         "auto": progress lines on stderr when it is a terminal.
+    tol : Tolerance, optional
 
     Returns
     -------
     Families
+        ``.scenario`` is the scenario asked for, also on a cache hit.
+
+    Raises
+    ------
+    ScenarioError
+        Invalid scenario, or one whose sets are empty (e.g. a disturbance too large).
+    OutputPathError
+        ``output`` (or the cache folder) cannot be written: checked before any work.
+    MissingDependencyError
+        A build is needed and an engine library is missing.
+    CertificateError
+        A computed set failed its certificate (nothing is written).
 
     Examples
     --------
     >>> fams = build("data/paper_fig3.yaml")                   # doctest: +SKIP
     >>> len(fams["C1"].sets), fams["C1"].family.stop_reason    # doctest: +SKIP
+    (22, 'covered')
     """
-    from .store import read_families, write_families
+    from .store import check_output, read_families, write_families
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if progress == "auto":
         progress = _stderr_progress()
-    path = Path(output) if output is not None else cache_dir() / f"{cache_key(sc)}.h5"
+    path = families_path(sc, output)
+    check_output(path, create_parents=output is None)
     if not force and path.exists():
         try:
-            fams = read_families(path, expect_sha=sc.sha256())
+            fams = read_families(path, expect_offline_sha=sc.offline_sha256())
             if (not exact or all(c.certificate.exact for c in fams.corridors.values())):
                 fams.cache_hit = True
+                fams.scenario = sc
                 return fams
         except StoreError:
             pass  # corrupt, foreign or stale: rebuild, never trust
+    require_engine()
     t = time.perf_counter()
     corridors = {}
     for ci, cor in enumerate(sc.corridors):
         corridors[cor.name] = build_corridor(sc, ci, tol, progress)
     if exact:
         from .certify.exact import certify_exact
-        for ci, cf in enumerate(corridors.values()):
+        for cf in corridors.values():
             te = time.perf_counter()
             if progress:
                 progress(f"{cf.name}: exact re-check (cdd GMP)")

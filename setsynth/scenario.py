@@ -2,14 +2,21 @@
 
 Every error is a :class:`~setsynth.errors.ScenarioError` whose message is one
 line: ``FILE:LINE: KEY: what is wrong``. Unknown and duplicate keys are errors.
+
+The validated objects are the single source of truth: their arrays are read-only, and the
+canonical plain-data form (:meth:`Scenario.to_data`, stored in families and run files) and both
+hashes (:meth:`Scenario.sha256`, :meth:`Scenario.offline_sha256`) are derived from them, so a
+hash always agrees with the content it names.
 """
 from __future__ import annotations
 
+import dataclasses
+import functools
 import hashlib
 import io
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -18,81 +25,209 @@ import numpy as np
 from .errors import ScenarioError
 
 TOP_KEYS = {"name", "model", "constraints", "disturbance", "terminal", "corridors", "obstacles", "team",
-            "coordination", "perception", "simulation", "grid"}
+            "coordination", "perception", "communication", "simulation", "grid"}
 REQUIRED_TOP = {"model", "constraints", "disturbance", "terminal", "corridors"}
+#: Sections of the canonical data that the corridor families and the grid terminal set depend on
+#: (everything :func:`setsynth.pipeline.build` reads). The rest (team, obstacles, perception,
+#: communication, simulation, name) is run-only: changing it does not invalidate a families file.
+OFFLINE_KEYS = ("model", "constraints", "disturbance", "terminal", "corridors", "grid", "coordination")
 
 
 # ---------------------------------------------------------------- frozen objects
+def _freeze(obj) -> None:
+    """Make every ndarray field of a frozen dataclass a read-only private copy."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, np.ndarray):
+            a = np.array(v, dtype=float)
+            a.setflags(write=False)
+            object.__setattr__(obj, f.name, a)
+
+
 @dataclass(frozen=True)
 class Model:
+    """Plant ``x+ = A x + B u`` (state ``[position, velocity]``).
+
+    Attributes
+    ----------
+    kind : {"double_integrator", "linear"}
+    dim : int
+        Position dimension; the state has ``n = 2 dim`` entries.
+    Ts : float
+        Sampling time, s.
+    A : ndarray, shape (n, n), read-only
+    B : ndarray, shape (n, m), read-only
+    """
+
     kind: str
-    dim: int                 # position dimension; the state is [position, velocity]
+    dim: int
     Ts: float
     A: np.ndarray
     B: np.ndarray
 
+    def __post_init__(self):
+        _freeze(self)
+
     @property
     def n(self) -> int:
+        """State dimension."""
         return self.A.shape[0]
 
     @property
     def m(self) -> int:
+        """Input dimension."""
         return self.B.shape[1]
 
 
 @dataclass(frozen=True)
 class Constraints:
+    """Boxes of the state and input.
+
+    Attributes
+    ----------
+    input_box : ndarray, shape (m,)
+        ``|u_k| <= input_box_k``.
+    velocity_box : ndarray, shape (dim,)
+        ``|v_k| <= velocity_box_k``.
+    arena_lower, arena_upper : ndarray, shape (dim,)
+        Position bounds.
+    """
+
     input_box: np.ndarray
     velocity_box: np.ndarray
     arena_lower: np.ndarray
     arena_upper: np.ndarray
 
+    def __post_init__(self):
+        _freeze(self)
+
 
 @dataclass(frozen=True)
 class Disturbance:
+    """``d`` enters as ``Bd d`` with ``|d_k| <= box_k``.
+
+    Attributes
+    ----------
+    Bd : ndarray, shape (n, q)
+    box : ndarray, shape (q,)
+    """
+
     Bd: np.ndarray
     box: np.ndarray
+
+    def __post_init__(self):
+        _freeze(self)
 
 
 @dataclass(frozen=True)
 class Terminal:
+    """Terminal set choice and LQR weights of the corridor law ``u = F (x − exit)``.
+
+    Attributes
+    ----------
+    kind : {"max_rpi", "min_rpi"}
+    Q : ndarray, shape (n, n)
+    R : ndarray, shape (m, m)
+    epsilon : float
+        Accuracy of the ``min_rpi`` outer approximation.
+    """
+
     kind: str
     Q: np.ndarray
     R: np.ndarray
     epsilon: float
 
+    def __post_init__(self):
+        _freeze(self)
+
 
 @dataclass(frozen=True)
 class Grid:
     """The grid command governor's terminal pair: gain K (LQR of Q, R) and Ξ_0 (max RPI of A+BK
-    inside |p| <= position_box, the velocity box and K z ∈ U)."""
+    inside |p| <= position_box, the velocity box and K z ∈ U).
+
+    Attributes
+    ----------
+    Q : ndarray, shape (n, n)
+    R : ndarray, shape (m, m)
+    position_box : ndarray, shape (dim,)
+        m.
+    """
+
     Q: np.ndarray
     R: np.ndarray
     position_box: np.ndarray
 
+    def __post_init__(self):
+        _freeze(self)
+
 
 @dataclass(frozen=True)
 class Corridor:
+    """One corridor.
+
+    Attributes
+    ----------
+    name : str
+    entrance, exit : ndarray, shape (n,)
+        States ``x_in`` and ``x_fin`` (the exit has zero velocity).
+    R_in, R_fin : float
+        Radii of the entrance and exit balls, m.
+    region : ndarray, shape (k, dim)
+        Vertices of O_free, counter-clockwise.
+    max_sets : int
+    """
+
     name: str
     entrance: np.ndarray
     exit: np.ndarray
     R_in: float
     R_fin: float
-    region: np.ndarray        # polygon vertices, counter-clockwise, shape (k, dim)
+    region: np.ndarray
     max_sets: int
+
+    def __post_init__(self):
+        _freeze(self)
 
 
 @dataclass(frozen=True)
 class Team:
+    """The UAVs of a mission.
+
+    Attributes
+    ----------
+    levels : tuple of tuple of int
+        Grid levels, ``levels[0] == (leader,)``.
+    start : dict int -> ndarray, shape (n,)
+        Initial states (read-only arrays).
+    goal : ndarray, shape (n,)
+        The leader's target.
+    spacing : float
+        Grid slot offset scale, m.
+    """
+
     levels: tuple
     start: dict
     goal: np.ndarray
     spacing: float
 
+    def __post_init__(self):
+        _freeze(self)
+        start = {}
+        for k, v in self.start.items():
+            a = np.array(v, dtype=float)
+            a.setflags(write=False)
+            start[int(k)] = a
+        object.__setattr__(self, "start", start)
+
 
 @dataclass(frozen=True)
 class Scenario:
-    """A validated scenario. ``data`` is the canonical plain-data form (what is hashed and stored)."""
+    """A validated scenario.
+
+    Build it with :func:`load_scenario` or :func:`validate`. ``source`` (the file it came from) is
+    not part of the content; everything else is, and :meth:`to_data` is its canonical plain form.
+    """
 
     name: str
     model: Model
@@ -100,7 +235,7 @@ class Scenario:
     disturbance: Disturbance
     terminal: Terminal
     corridors: tuple
-    obstacles: tuple
+    obstacles: tuple          # of read-only ndarray, shape (k, dim): vertices, counter-clockwise
     team: Team | None
     grid: Grid
     alpha_min: float
@@ -109,21 +244,87 @@ class Scenario:
     perception_radius: float
     steps: int
     seed: int
-    source: str = ""
-    data: dict = field(default_factory=dict, compare=False, repr=False)
+    max_delay: int = 0
+    source: str = dataclasses.field(default="", compare=False)
+
+    def __post_init__(self):
+        obs = []
+        for o in self.obstacles:
+            a = np.array(o, dtype=float)
+            a.setflags(write=False)
+            obs.append(a)
+        object.__setattr__(self, "obstacles", tuple(obs))
+        object.__setattr__(self, "corridors", tuple(self.corridors))
+
+    # -- canonical forms, all derived from the fields above
+    def to_data(self) -> dict:
+        """The canonical plain-data form (lists, numbers, strings): what is stored and hashed.
+
+        ``validate(sc.to_data())`` gives back an equal scenario.
+        """
+        return json.loads(self._json)
+
+    @functools.cached_property
+    def _json(self) -> str:
+        m, c, d, t, g = self.model, self.constraints, self.disturbance, self.terminal, self.grid
+        data = {
+            "name": self.name,
+            "model": ({"kind": m.kind, "dim": m.dim, "Ts": m.Ts} if m.kind == "double_integrator" else
+                      {"kind": m.kind, "dim": m.dim, "Ts": m.Ts, "A": m.A.tolist(), "B": m.B.tolist()}),
+            "constraints": {"input_box": c.input_box.tolist(), "velocity_box": c.velocity_box.tolist(),
+                            "arena": {"lower": c.arena_lower.tolist(), "upper": c.arena_upper.tolist()}},
+            "disturbance": {"Bd": d.Bd.tolist(), "box": d.box.tolist()},
+            "terminal": {"kind": t.kind, "Q": _weight_data(t.Q), "R": _weight_data(t.R), "epsilon": t.epsilon},
+            "corridors": [{"name": k.name, "entrance": k.entrance.tolist(), "exit": k.exit.tolist(),
+                           "R_in": k.R_in, "R_fin": k.R_fin, "region": k.region.tolist(), "max_sets": k.max_sets}
+                          for k in self.corridors],
+            "obstacles": [o.tolist() for o in self.obstacles],
+            "coordination": {"alpha_min": self.alpha_min, "alpha_max": self.alpha_max},
+            "perception": {"radius": self.perception_radius},
+            "communication": {"radius": self.comm_radius, "max_delay": self.max_delay},
+            "simulation": {"steps": self.steps, "seed": self.seed},
+            "grid": {"Q": _weight_data(g.Q), "R": _weight_data(g.R), "position_box": g.position_box.tolist()},
+        }
+        if self.team is not None:
+            tm = self.team
+            data["team"] = {"levels": [list(lv) for lv in tm.levels],
+                            "start": {str(k): v.tolist() for k, v in sorted(tm.start.items())},
+                            "goal": tm.goal.tolist(), "spacing": tm.spacing}
+        return json.dumps(data, sort_keys=True, separators=(",", ":"))
+
+    def offline_data(self) -> dict:
+        """The part of :meth:`to_data` the families depend on (the sections in ``OFFLINE_KEYS``)."""
+        data = self.to_data()
+        return {k: data[k] for k in OFFLINE_KEYS}
 
     def canonical_yaml(self) -> str:
+        """:meth:`to_data` as YAML text (the ``/scenario`` dataset of families and run files)."""
         from ruamel.yaml import YAML
         y = YAML(typ="safe", pure=True)
         y.default_flow_style = None
         buf = io.StringIO()
-        y.dump(self.data, buf)
+        data = self.to_data()
+        if "team" in data:      # integer UAV ids, as a user writes them
+            data["team"]["start"] = {int(k): v for k, v in data["team"]["start"].items()}
+        y.dump(data, buf)
         return buf.getvalue()
 
     def sha256(self) -> str:
-        """Hash of the validated content (not of the file's formatting)."""
-        text = json.dumps(self.data, sort_keys=True, separators=(",", ":"))
+        """SHA-256 (hex) of the whole validated content (not of the file's formatting)."""
+        return hashlib.sha256(self._json.encode()).hexdigest()
+
+    def offline_sha256(self) -> str:
+        """SHA-256 (hex) of :meth:`offline_data`: the key of the families built for this scenario.
+
+        Equal for two scenarios that differ only in run-only keys (team, obstacles, perception,
+        communication, simulation, name).
+        """
+        text = json.dumps(self.offline_data(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _weight_data(M):
+    return np.diag(M).tolist() if np.count_nonzero(M - np.diag(np.diag(M))) == 0 else M.tolist()
 
 
 # ---------------------------------------------------------------- loading
@@ -150,10 +351,26 @@ def _is_num(v) -> bool:
 def load_scenario(path) -> Scenario:
     """Read and validate a scenario file.
 
+    Parameters
+    ----------
+    path : str or Path
+        A YAML file (CONTRACT.md, "Scenario YAML").
+
+    Returns
+    -------
+    Scenario
+
     Raises
     ------
     ScenarioError
-        Unreadable file, invalid YAML, unknown/duplicate/missing keys, wrong shapes or values.
+        Unreadable file, invalid YAML, unknown/duplicate/missing keys, wrong shapes or values;
+        the message is one line ``FILE:LINE: KEY: problem``.
+
+    Examples
+    --------
+    >>> sc = load_scenario("data/paper_fig3.yaml")        # doctest: +SKIP
+    >>> sc.model.n, sc.model.m, [c.name for c in sc.corridors]   # doctest: +SKIP
+    (4, 2, ['C1', 'C2'])
     """
     from ruamel.yaml import YAML
     from ruamel.yaml.error import YAMLError
@@ -177,74 +394,82 @@ def load_scenario(path) -> Scenario:
 
 
 def validate(doc: Any, file: str = "<scenario>") -> Scenario:
-    """Validate a parsed document (a mapping, as from YAML)."""
+    """Validate a parsed document (a mapping, as from YAML).
+
+    Parameters
+    ----------
+    doc : mapping
+        The parsed YAML (ruamel round-trip nodes give line numbers in messages).
+    file : str
+        Named in error messages and kept as ``Scenario.source``.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        On the first problem found.
+    """
     ctx = _Ctx(file)
     if not isinstance(doc, dict):
         ctx.fail(doc, None, "(top level)", "the scenario must be a mapping of keys")
     _keys(ctx, doc, "", TOP_KEYS, REQUIRED_TOP)
     model = _model(ctx, doc["model"])
-    dim = model.dim
     cons = _constraints(ctx, doc["constraints"], model)
     dist = _disturbance(ctx, doc["disturbance"], model)
     term = _terminal(ctx, doc["terminal"], model)
     corridors = _corridors(ctx, doc, model, cons)
-    obstacles = tuple(_polygon(ctx, doc.get("obstacles") or [], i, f"obstacles[{i}]", dim, doc.get("obstacles"))
-                      for i in range(len(doc.get("obstacles") or [])))
-    if "obstacles" in doc and not isinstance(doc["obstacles"], list):
+    obs = doc.get("obstacles")
+    if obs is not None and not isinstance(obs, list):
         ctx.fail(doc, "obstacles", "obstacles", "must be a list of polygons")
+    obstacles = tuple(_polygon(ctx, obs, i, f"obstacles[{i}]", model.dim) for i in range(len(obs or [])))
     team = _team(ctx, doc["team"], model, cons) if doc.get("team") is not None else None
-    grid = _grid(ctx, doc.get("grid") or {}, model)
-    coord = doc.get("coordination") or {}
+    grid = _grid(ctx, _section(ctx, doc, "grid"), model)
+    coord = _section(ctx, doc, "coordination")
     _keys(ctx, coord, "coordination", {"alpha_min", "alpha_max", "comm_radius"}, set())
     amin = _pos(ctx, coord, "alpha_min", "coordination.alpha_min", default=0.5)
     amax = _pos(ctx, coord, "alpha_max", "coordination.alpha_max", default=30.0)
     if amax <= amin:
         ctx.fail(coord, "alpha_max", "coordination.alpha_max", f"must exceed alpha_min={amin}, got {amax}")
-    perc = doc.get("perception") or {}
+    perc = _section(ctx, doc, "perception")
     _keys(ctx, perc, "perception", {"radius"}, set())
     R = _pos(ctx, perc, "radius", "perception.radius", default=6.5)
-    comm = _pos(ctx, coord, "comm_radius", "coordination.comm_radius", default=2.0 * R)
+    comm_node = _section(ctx, doc, "communication")
+    _keys(ctx, comm_node, "communication", {"radius", "max_delay"}, set())
+    if "radius" in comm_node and "comm_radius" in coord:
+        ctx.fail(coord, "comm_radius", "coordination.comm_radius",
+                 "give the communication radius once (communication.radius is also set)")
+    if "radius" in comm_node:
+        comm = _pos(ctx, comm_node, "radius", "communication.radius")
+    else:
+        comm = _pos(ctx, coord, "comm_radius", "coordination.comm_radius", default=2.0 * R)
+    max_delay = _int(ctx, comm_node, "max_delay", "communication.max_delay", default=0, minimum=0)
     if team is not None:
         _check_start(ctx, doc["team"], team, obstacles, amin)
-    sim = doc.get("simulation") or {}
+    sim = _section(ctx, doc, "simulation")
     _keys(ctx, sim, "simulation", {"steps", "seed"}, set())
     steps = _int(ctx, sim, "steps", "simulation.steps", default=800, minimum=1)
     seed = _int(ctx, sim, "seed", "simulation.seed", default=0, minimum=0)
     name = doc.get("name", Path(file).stem)
     if not isinstance(name, str) or not name:
         ctx.fail(doc, "name", "name", "must be a non-empty string")
-    data = {
-        "name": name,
-        "model": ({"kind": model.kind, "dim": dim, "Ts": model.Ts} if model.kind == "double_integrator" else
-                  {"kind": model.kind, "dim": dim, "Ts": model.Ts, "A": model.A.tolist(), "B": model.B.tolist()}),
-        "constraints": {"input_box": cons.input_box.tolist(), "velocity_box": cons.velocity_box.tolist(),
-                        "arena": {"lower": cons.arena_lower.tolist(), "upper": cons.arena_upper.tolist()}},
-        "disturbance": {"Bd": dist.Bd.tolist(), "box": dist.box.tolist()},
-        "terminal": {"kind": term.kind, "Q": np.diag(term.Q).tolist() if _isdiag(term.Q) else term.Q.tolist(),
-                     "R": np.diag(term.R).tolist() if _isdiag(term.R) else term.R.tolist(), "epsilon": term.epsilon},
-        "corridors": [{"name": c.name, "entrance": c.entrance.tolist(), "exit": c.exit.tolist(), "R_in": c.R_in,
-                       "R_fin": c.R_fin, "region": c.region.tolist(), "max_sets": c.max_sets} for c in corridors],
-        "obstacles": [o.tolist() for o in obstacles],
-        "coordination": {"alpha_min": amin, "alpha_max": amax, "comm_radius": comm},
-        "perception": {"radius": R},
-        "simulation": {"steps": steps, "seed": seed},
-    }
-    if team is not None:
-        data["team"] = {"levels": [list(lv) for lv in team.levels],
-                        "start": {int(k): v.tolist() for k, v in team.start.items()},
-                        "goal": team.goal.tolist(), "spacing": team.spacing}
-    data["grid"] = {"Q": np.diag(grid.Q).tolist() if _isdiag(grid.Q) else grid.Q.tolist(),
-                    "R": np.diag(grid.R).tolist() if _isdiag(grid.R) else grid.R.tolist(),
-                    "position_box": grid.position_box.tolist()}
     return Scenario(name, model, cons, dist, term, corridors, obstacles, team, grid, amin, amax, comm, R, steps,
-                    seed, source=file, data=data)
-
-
-def _isdiag(M):
-    return np.count_nonzero(M - np.diag(np.diag(M))) == 0
+                    seed, max_delay, source=file)
 
 
 # ---------------------------------------------------------------- helpers
+def _section(ctx, doc, key):
+    """An optional mapping section (absent or null: empty)."""
+    node = doc.get(key)
+    if node is None:
+        return {}
+    if not isinstance(node, dict):
+        ctx.fail(doc, key, key, f"must be a mapping, got {_short(node)}")
+    return node
+
+
 def _keys(ctx, node, path, allowed, required):
     if not isinstance(node, dict):
         ctx.fail(node, None, path or "(top level)", "must be a mapping")
@@ -284,26 +509,41 @@ def _int(ctx, node, key, path, default=None, minimum=0):
     return int(v)
 
 
+def _bad_entry(v, where=""):
+    """(index, value, reason) of the first entry of a nested list that is not a finite number."""
+    if isinstance(v, (list, tuple)):
+        if not v:
+            return where or "(value)", "[]", "is an empty list"
+        for i, x in enumerate(v):
+            bad = _bad_entry(x, f"{where}[{i}]")
+            if bad:
+                return bad
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return where or "(value)", _short(v), "is not a number"
+    if not math.isfinite(float(v)):
+        return where or "(value)", repr(float(v)), "is not finite"
+    return None
+
+
 def _array(ctx, node, key, path, shape, positive=False):
     """Numeric array of the given shape (None = any size on that axis)."""
-    v = node[key] if isinstance(node, dict) else node[key]
+    v = node[key]
+    bad = _bad_entry(v)
+    if bad is not None:
+        where, val, why = bad
+        if where == "(value)":
+            ctx.fail(node, key, path, f"must be finite numbers of shape {_fmt(shape)}, got {val}")
+        ctx.fail(node, key, path, f"entry {where} = {val} {why} (expected finite numbers of shape {_fmt(shape)})")
     try:
-        arr = np.array(v, dtype=float) if _all_num(v) else None
-    except (TypeError, ValueError):
-        arr = None
-    if arr is None:
-        ctx.fail(node, key, path, f"must be numbers of shape {_fmt(shape)}, got {_short(v)}")
+        arr = np.array(v, dtype=float)
+    except ValueError:                     # ragged nesting
+        ctx.fail(node, key, path, f"must have shape {_fmt(shape)}, got rows of different lengths: {_short(v)}")
     if arr.ndim != len(shape) or any(s is not None and s != t for s, t in zip(shape, arr.shape)):
         ctx.fail(node, key, path, f"must have shape {_fmt(shape)}, got {list(arr.shape)}")
     if positive and not np.all(arr > 0):
         ctx.fail(node, key, path, f"entries must be > 0, got {arr.tolist()}")
     return arr
-
-
-def _all_num(v):
-    if isinstance(v, (list, tuple)):
-        return len(v) > 0 and all(_all_num(x) for x in v)
-    return _is_num(v)
 
 
 def _fmt(shape):
@@ -355,7 +595,7 @@ def _disturbance(ctx, node, model):
     _keys(ctx, node, "disturbance", {"Bd", "box"}, {"box"})
     bd = node.get("Bd", "input")
     if bd == "input":
-        Bd = model.B.copy()
+        Bd = model.B
     elif isinstance(bd, str):
         ctx.fail(node, "Bd", "disturbance.Bd", f"must be 'input' or a matrix, got {bd!r}")
     else:
@@ -366,9 +606,11 @@ def _disturbance(ctx, node, model):
     return Disturbance(Bd, box)
 
 
-def _weight(ctx, node, key, size, section="terminal"):
+def _weight(ctx, node, key, size, section):
+    """A weight: a positive diagonal (list of ``size``) or a symmetric positive definite matrix."""
     v = node[key]
-    arr = _array(ctx, node, key, f"{section}.{key}", (size,) if _all_num(v) and np.ndim(v) == 1 else (size, size))
+    flat = isinstance(v, list) and not any(isinstance(x, list) for x in v)
+    arr = _array(ctx, node, key, f"{section}.{key}", (size,) if flat else (size, size))
     M = np.diag(arr) if arr.ndim == 1 else arr
     if not np.allclose(M, M.T) or np.min(np.linalg.eigvalsh(0.5 * (M + M.T))) <= 0:
         ctx.fail(node, key, f"{section}.{key}", "must be symmetric positive definite (or positive diagonal)")
@@ -380,28 +622,37 @@ def _terminal(ctx, node, model):
     kind = node.get("kind", "max_rpi")
     if kind not in ("max_rpi", "min_rpi"):
         ctx.fail(node, "kind", "terminal.kind", f"must be max_rpi or min_rpi, got {kind!r}")
-    Q = _weight(ctx, node, "Q", model.n) if "Q" in node else np.eye(model.n)
-    R = _weight(ctx, node, "R", model.m) if "R" in node else 10 * np.eye(model.m)
+    Q = _weight(ctx, node, "Q", model.n, "terminal") if "Q" in node else np.eye(model.n)
+    R = _weight(ctx, node, "R", model.m, "terminal") if "R" in node else 10 * np.eye(model.m)
     eps = _pos(ctx, node, "epsilon", "terminal.epsilon", default=0.05)
     return Terminal(kind, Q, R, eps)
 
 
 def _check_start(ctx, node, team, obstacles, amin):
-    """An infeasible start: a UAV inside an obstacle, or two UAVs closer than alpha_min."""
+    """An infeasible start: a UAV inside an obstacle, or two UAVs closer than alpha_min.
+
+    Vectorised (a KD-tree for the pairs): a team of thousands is checked in well under a second.
+    """
+    from scipy.spatial import cKDTree
     st = node["start"]
     ids = sorted(team.start)
-    for u in ids:
-        p = team.start[u][:2]
-        for k, ob in enumerate(obstacles):
-            e = np.roll(ob, -1, axis=0) - ob
-            cross = e[:, 0] * (p[1] - ob[:, 1]) - e[:, 1] * (p[0] - ob[:, 0])
-            if np.all(cross > 0):
-                ctx.fail(st, u, f"team.start.{u}", f"position {p.tolist()} is inside obstacles[{k}]")
-    for i, a in enumerate(ids):
-        for b in ids[i + 1:]:
-            dist = float(np.linalg.norm(team.start[a][:2] - team.start[b][:2]))
-            if dist < amin:
-                ctx.fail(st, b, f"team.start.{b}", f"is {dist:.3g} m from UAV {a}, closer than alpha_min={amin}")
+    P = np.array([team.start[u][:2] for u in ids])
+    for k, ob in enumerate(obstacles):
+        e = np.roll(ob, -1, axis=0) - ob                         # counter-clockwise edges
+        cross = e[None, :, 0] * (P[:, None, 1] - ob[None, :, 1]) - e[None, :, 1] * (P[:, None, 0] - ob[None, :, 0])
+        inside = np.flatnonzero(np.all(cross > 0, axis=1))
+        if inside.size:
+            u = ids[inside[0]]
+            ctx.fail(st, u, f"team.start.{u}", f"position {P[inside[0]].tolist()} is inside obstacles[{k}]")
+    pairs = cKDTree(P).query_pairs(amin, output_type="ndarray") if len(P) > 1 else np.zeros((0, 2), int)
+    if len(pairs):
+        dist = np.linalg.norm(P[pairs[:, 0]] - P[pairs[:, 1]], axis=1)
+        close = pairs[dist < amin]
+        if len(close):
+            i, j = min((min(a, b), max(a, b)) for a, b in close)
+            a, b = ids[i], ids[j]
+            dd = float(np.linalg.norm(P[i] - P[j]))
+            ctx.fail(st, b, f"team.start.{b}", f"is {dd:.3g} m from UAV {a}, closer than alpha_min={amin}")
 
 
 def _grid(ctx, node, model):
@@ -413,7 +664,8 @@ def _grid(ctx, node, model):
     return Grid(Q, R, pb)
 
 
-def _polygon(ctx, parent, idx, path, dim, holder=None):
+def _polygon(ctx, parent, idx, path, dim):
+    """A convex polygon (vertex list) in the plane, returned counter-clockwise, shape (k, 2)."""
     if dim != 2:
         ctx.fail(parent, idx, path, f"polygons need a 2-D position space, model.dim is {dim}")
     V = _array(ctx, parent, idx, path, (None, 2))
@@ -474,12 +726,12 @@ def _team(ctx, node, model, cons):
         ctx.fail(node, "levels", "team.levels", "must be a non-empty list of non-empty lists of UAV ids")
     ids = [u for l in lv for u in l]
     if not all(isinstance(u, int) and not isinstance(u, bool) for u in ids) or sorted(ids) != list(range(1, len(ids) + 1)):
-        ctx.fail(node, "levels", "team.levels", f"must hold the ids 1..L once each, got {ids}")
+        ctx.fail(node, "levels", "team.levels", f"must hold the ids 1..L once each, got {_short(ids)}")
     if len(lv[0]) != 1:
         ctx.fail(node, "levels", "team.levels", "the first level must hold exactly one leader")
     st = node["start"]
-    if not isinstance(st, dict) or sorted(st) != sorted(ids):
-        ctx.fail(node, "start", "team.start", f"must give a start for each UAV id {sorted(ids)}")
+    if not isinstance(st, dict) or sorted(st, key=str) != sorted(ids, key=str):
+        ctx.fail(node, "start", "team.start", f"must give a start for each UAV id 1..{len(ids)}")
     start = {}
     for u in sorted(st):
         p = _array(ctx, st, u, f"team.start.{u}", (None,))

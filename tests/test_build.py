@@ -184,7 +184,7 @@ def test_cli_build_then_cache_hit_and_inspect(tmp_path):
     out = tmp_path / "c1.h5"
     r = cli("build", DATA / "corridor_c1.yaml", "-o", out)
     assert r.returncode == 0, r.stderr
-    assert "built" in r.stdout and "C1: 21 sets (covered)" in r.stdout
+    assert "built" in r.stdout and "C1: 22 sets (T_0..T_21), stop covered" in r.stdout
     r = cli("build", DATA / "corridor_c1.yaml", "-o", out)
     assert r.returncode == 0 and "cache hit" in r.stdout
     r = cli("inspect", out, "--json")
@@ -192,7 +192,7 @@ def test_cli_build_then_cache_hit_and_inspect(tmp_path):
     assert s["corridors"]["C1"]["chain"]["1"]["n_sets"] == 22
     assert s["corridors"]["C1"]["chain"]["1"]["certificates"]["one_step"] is True
     r = cli("inspect", out)
-    assert "certificates pass" in r.stdout
+    assert "certificates pass" in r.stdout and "C1: 22 sets (T_0..T_21), stop covered" in r.stdout
 
 
 BAD_CLI = [
