@@ -95,6 +95,34 @@ def test_certificate_rejects_a_broken_nesting_and_a_fat_ellipsoid(reference):
     assert not certify_family(d).ellipsoid_inside
 
 
+def _textbook_family(r1):
+    """data/textbook_integrator.yaml by hand: x+ = x + u + w, |u_i| <= 1, |w_i| <= 0.1, |x_i| <= 10,
+    F = −0.618 I, T_0 = {|x_i| <= φ} (φ = 1.618), and a second set T_1 = {|x_i| <= r1}. The exact
+    one-step set is r1 = φ + 1 − 0.1: from |x_i| = r1 the best input lands at r1 − 1, which must lie
+    in T_0 ⊖ W = {|x_i| <= φ − 0.1}."""
+    from setsynth.certify import FamilyData
+    phi = (1 + 5 ** 0.5) / 2
+    F = -phi / (1 + phi) * np.eye(2)
+    I = np.eye(2)
+    E = np.vstack([I, -I])
+    radii = [phi, r1]
+    return FamilyData(A=I, B=I, Bd=I, d_box=np.full(2, 0.1), u_box=np.ones(2), Xc=(E, np.full(4, 10.0)), F=F,
+                      exit=np.zeros(2), sets=[(E, np.full(4, r)) for r in radii], centers=np.zeros((2, 2)),
+                      shapes=np.array([r ** 2 * I for r in radii])), phi
+
+
+def test_one_step_certificate_is_against_the_tightened_target():
+    """T_1 = φ + 0.95 reaches T_0 but not T_0 ⊖ B_d D: the one-step certificate must fail, by the
+    hand-derived margin 0.05; the exact one-step set (φ + 0.9) passes."""
+    d, phi = _textbook_family((1 + 5 ** 0.5) / 2 + 0.95)
+    c = certify_family(d)
+    assert c.rpi and c.nested and c.inside_Xc and c.ellipsoid_inside
+    assert not c.one_step and np.isclose(c.details["one_step"], 0.05, atol=1e-9)
+    d, phi = _textbook_family(phi + 0.9)
+    c = certify_family(d)
+    assert c.passed and abs(c.details["one_step"]) <= 1e-9
+
+
 # ------------------------------------------------------------------ API, cache
 def test_python_api_and_cache(tmp_path):
     a = build(DATA / "corridor_c1.yaml", progress=None)

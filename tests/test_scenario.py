@@ -22,9 +22,86 @@ def test_corridor_file_without_team_loads():
     assert sc.team is None and [c.name for c in sc.corridors] == ["C1"]
 
 
-def test_hash_ignores_formatting():
-    a = load_scenario(DATA / "paper_fig3.yaml")
-    assert a.sha256() == load_scenario(DATA / "paper_fig3.yaml").sha256()
+def _reformatted(text):
+    """The same content written differently: block style, no comments, keys in another order,
+    integers written as floats, the disturbance's ``Bd: input`` spelt out as the matrix B."""
+    from ruamel.yaml import YAML
+    doc = YAML(typ="safe", pure=True).load(text)
+
+    def floats(v, key=None):
+        if isinstance(v, dict):
+            return {k: floats(x, k) for k, x in reversed(list(v.items()))}
+        if isinstance(v, list):
+            return [floats(x) for x in v]
+        integer_keys = ("dim", "max_sets")
+        return float(v) if isinstance(v, int) and not isinstance(v, bool) and key not in integer_keys else v
+
+    team, sim = doc.pop("team"), doc.pop("simulation")
+    out = floats(doc)
+    out["team"] = {**team, "spacing": float(team["spacing"])}      # ids and levels stay integers
+    out["simulation"] = sim
+    out["disturbance"]["Bd"] = [[0.125, 0], [0, 0.125], [0.5, 0], [0, 0.5]]
+    out["perception"] = {"radius": 6.5}
+    y = YAML(typ="safe", pure=True)
+    y.default_flow_style = False
+    import io
+    buf = io.StringIO()
+    y.dump(out, buf)
+    return buf.getvalue()
+
+
+def test_hash_ignores_formatting(tmp_path):
+    other = tmp_path / "reformatted.yaml"
+    other.write_text(_reformatted(REF))
+    assert other.read_text() != REF and "#" not in other.read_text() and "{" not in other.read_text()
+    a, b = load_scenario(DATA / "paper_fig3.yaml"), load_scenario(other)
+    assert a.sha256() == b.sha256() and a.offline_sha256() == b.offline_sha256()
+    # ... and a change of content is seen
+    changed = tmp_path / "changed.yaml"
+    changed.write_text(_reformatted(REF).replace("0.05", "0.06"))
+    assert load_scenario(changed).sha256() != a.sha256()
+
+
+def test_offline_hash_covers_exactly_what_families_depend_on(tmp_path):
+    base = load_scenario(DATA / "paper_fig3.yaml")
+    run_only = [("seed: 0}", "seed: 3}"), ("steps: 800,", "steps: 100,"), ("goal: [25, 15, 0, 0]", "goal: [24, 15, 0, 0]"),
+                ("perception: {radius: 6.5}", "perception: {radius: 7}"), ("name: paper-fig3", "name: other"),
+                ("spacing: 2.0", "spacing: 2.5"), ("[[17, 6.75], [30, 6.75], [30, 10], [17, 10]]",
+                                                  "[[17, 6.75], [30, 6.75], [30, 11], [17, 11]]")]
+    offline = [("box: [0.05, 0.05]", "box: [0.04, 0.05]"), ("R: [10, 10]", "R: [9, 10]"), ("Ts: 0.5", "Ts: 0.4"),
+               ("max_sets: 60", "max_sets: 50"), ("alpha_min: 0.5", "alpha_min: 0.6"),
+               ("input_box: [0.5, 0.5]", "input_box: [0.5, 0.6]")]
+    for i, (old, new) in enumerate(run_only + offline):
+        p = tmp_path / f"v{i}.yaml"
+        p.write_text(mutate(old, new))
+        sc = load_scenario(p)
+        assert sc.sha256() != base.sha256(), old
+        assert (sc.offline_sha256() == base.offline_sha256()) == ((old, new) in run_only), old
+
+
+def test_hash_is_derived_from_the_fields():
+    """The canonical data (what is hashed and stored) re-validates to the same scenario."""
+    from ruamel.yaml import YAML
+    from setsynth.scenario import validate
+    for name in ("paper_fig3.yaml", "corridor_c1.yaml", "eastward_3levels.yaml"):
+        sc = load_scenario(DATA / name)
+        again = validate(YAML(typ="safe", pure=True).load(sc.canonical_yaml()))
+        assert again.sha256() == sc.sha256() and again.to_data() == sc.to_data()
+        assert sc.to_data()["disturbance"]["Bd"] == sc.disturbance.Bd.tolist()
+
+
+def test_scenario_arrays_are_read_only():
+    sc = load_scenario(DATA / "paper_fig3.yaml")
+    arrays = [sc.model.A, sc.model.B, sc.disturbance.Bd, sc.disturbance.box, sc.constraints.input_box,
+              sc.terminal.Q, sc.grid.position_box, sc.corridors[0].region, sc.corridors[0].entrance,
+              sc.obstacles[0], sc.team.goal, sc.team.start[1]]
+    for a in arrays:
+        with pytest.raises(ValueError, match="read-only"):
+            a[0] = 7
+    h = sc.sha256()
+    with pytest.raises(AttributeError):
+        sc.model.Ts = 1.0
+    assert sc.sha256() == h
 
 
 def mutate(old, new):
@@ -36,7 +113,22 @@ BAD = [
     (mutate("perception: {radius: 6.5}", "perception: {radius: 6.5, colour: red}"), 37, "perception.colour", "unknown key"),
     (mutate("name: paper-fig3", "name: paper-fig3\nname: again"), 3, None, "duplicate key"),
     (mutate("input_box: [0.5, 0.5]", "input_box: [0.5, 0.5, 0.5]"), 5, "constraints.input_box", r"shape \[2\]"),
-    (mutate("input_box: [0.5, 0.5]", "input_box: [0.5, fast]"), 5, "constraints.input_box", "numbers"),
+    (mutate("input_box: [0.5, 0.5]", "input_box: [0.5, fast]"), 5, "constraints.input_box",
+     r"entry \[1\] = 'fast' is not a number"),
+    (mutate("input_box: [0.5, 0.5]", "input_box: fast"), 5, "constraints.input_box", r"numbers of shape \[2\]"),
+    (mutate("exit: [-4.3, 0, 0, 0]", "exit: [-4.3, 0, .nan, 0]"), 13, "corridors[0].exit",
+     r"entry \[2\] = nan is not finite"),
+    (mutate("region: [[-5.3, -23], [-3.3, -23], [-3.3, 1.5], [-5.3, 1.5]]",
+            "region: [[-5.3, -23], [-3.3, -23], [-3.3, .inf], [-5.3, 1.5]]"), 16, "corridors[0].region",
+     r"entry \[2\]\[1\] = inf is not finite"),
+    (mutate("region: [[-5.3, -23], [-3.3, -23], [-3.3, 1.5], [-5.3, 1.5]]",
+            "region: [[-5.3, -23], [-3.3, -23, 0], [-3.3, 1.5], [-5.3, 1.5]]"), 16, "corridors[0].region",
+     "rows of different lengths"),
+    (mutate("coordination: {alpha_min: 0.5, alpha_max: 30.0}",
+            "coordination: {alpha_min: 0.5, alpha_max: 30.0, comm_radius: 10}\ncommunication: {radius: 12}"), 36,
+     "coordination.comm_radius", "once"),
+    (mutate("perception: {radius: 6.5}", "perception: {radius: 6.5}\ncommunication: {max_delay: -1}"), 38,
+     "communication.max_delay", "integer >= 0"),
     (mutate("input_box: [0.5, 0.5]", "input_box: [0.5, -0.5]"), 5, "constraints.input_box", "> 0"),
     (mutate("Ts: 0.5}", "Ts: 0}"), 3, "model.Ts", "> 0"),
     (mutate("Ts: 0.5}", "Ts: .nan}"), 3, "model.Ts", "finite number"),
