@@ -73,7 +73,9 @@ class _Progress:
         now = time.monotonic()
         if self.tty and (force or now - self.last >= self.every):
             click.echo(f"\r\033[K{msg}", err=True, nl=False)
-            self.last, self.shown = now, True
+            self.shown = True
+            if not force:                   # a phase message does not hold back the next update
+                self.last = now
 
     def done(self) -> None:
         if self.shown:
@@ -128,7 +130,8 @@ def _sets_phrase(n_sets: int) -> str:
 # ------------------------------------------------------------------ build
 @main.command()
 @click.argument("scenario", type=str)
-@click.option("-o", "--output", type=str, default=None, help="Families file to write (default: the cache).")
+@click.option("-o", "--output", type=str, default=None, metavar="FAMILIES.h5",
+              help="Families file to write (default: the cache).")
 @click.option("--force", is_flag=True, help="Rebuild even when the cached result is up to date.")
 @click.option("--exact", is_flag=True, help="Re-check the certificates in rational arithmetic (cdd GMP).")
 def build(scenario, output, force, exact):
@@ -151,18 +154,20 @@ def build(scenario, output, force, exact):
 # ------------------------------------------------------------------ run
 @main.command()
 @click.argument("scenario", type=str)
-@click.option("--families", type=str, default=None,
+@click.option("--families", type=str, default=None, metavar="FAMILIES.h5",
               help="Families file to use (default: build, or reuse the cached build of SCENARIO).")
-@click.option("-o", "--output", type=str, default=None, help="Run file to write (default: <scenario>.run.h5).")
-@click.option("--seed", type=int, default=None, help="Disturbance realisation (default: simulation.seed).")
-@click.option("--steps", type=click.IntRange(1), default=None, help="Step limit (default: simulation.steps).")
+@click.option("-o", "--output", type=str, default=None, metavar="RUN.h5",
+              help="Run file to write (default: <scenario>.run.h5).")
+@click.option("--seed", type=int, default=None, metavar="N", help="Disturbance realisation (default: simulation.seed).")
+@click.option("--steps", type=click.IntRange(1), default=None, metavar="N",
+              help="Step limit (default: simulation.steps).")
 @click.option("--disturbance", type=click.Choice(["uniform", "vertex", "worst"]), default="uniform",
               help="uniform in the box, a random vertex of it, or the worst case for the team's safety.")
 @click.option("--drop", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0,
               help="Probability that a message delivery is lost (fault injection).")
 @click.option("--delay", type=click.IntRange(0), default=None,
               help="Message delivery delay, steps (default: communication.max_delay, else 0).")
-@click.option("--plot", type=str, default=None, help="Write the mission figure (PNG, PDF, SVG) here.")
+@click.option("--plot", type=str, default=None, metavar="FIG.png", help="Write the mission figure (PNG, PDF, SVG) here.")
 def run(scenario, families, output, seed, steps, disturbance, drop, delay, plot):
     """Simulate the mission of SCENARIO.yaml: exit 0 safe and complete, 1 failed, 2 bad input."""
     from pathlib import Path
@@ -201,7 +206,7 @@ def run(scenario, families, output, seed, steps, disturbance, drop, delay, plot)
 @click.option("--runs", type=click.IntRange(1), required=True, help="Number of missions.")
 @click.option("--seed", type=int, default=0, help="Root seed; run seeds are spawned from it (SeedSequence).")
 @click.option("--workers", type=click.IntRange(1), default=2, help="Local workers (embedded cluster / pool).")
-@click.option("--scheduler", type=str, default=None, help="Address of a running Dask scheduler.")
+@click.option("--scheduler", type=str, default=None, metavar="ADDRESS", help="Address of a running Dask scheduler.")
 @click.option("--disturbance", type=click.Choice(["uniform", "vertex", "worst"]), default="uniform",
               help="Disturbance of every run (as for run).")
 @click.option("--drop", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0,
@@ -211,8 +216,10 @@ def run(scenario, families, output, seed, steps, disturbance, drop, delay, plot)
 @click.option("--steps", type=click.IntRange(1), default=None, help="Step limit (default: simulation.steps).")
 @click.option("--engine", type=click.Choice(["auto", "dask", "pool"]), default="auto",
               help="auto: Dask when installed, else a process pool.")
-@click.option("-o", "--output", type=str, default=None, help="Campaign file (default <scenario>.campaign.h5).")
-@click.option("--plot", type=str, default=None, help="Histogram figure (default beside the campaign file).")
+@click.option("-o", "--output", type=str, default=None, metavar="CAMPAIGN.h5",
+              help="Campaign file (default <scenario>.campaign.h5).")
+@click.option("--plot", type=str, default=None, metavar="FIG.png",
+              help="Histogram figure (default beside the campaign file).")
 @click.option("--resume", is_flag=True, help="Finish only the runs missing from the campaign's journal.")
 def campaign(scenario, runs, seed, workers, scheduler, disturbance, drop, delay, steps, engine, output, plot, resume):
     """Run many missions of SCENARIO.yaml; exit 1 if any run was unsafe."""

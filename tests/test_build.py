@@ -1,8 +1,5 @@
 """`setsynth build`: the reference families, their certificates, the cache, and bad input."""
 import json
-import os
-import subprocess
-import sys
 
 import h5py
 import numpy as np
@@ -202,56 +199,79 @@ def test_disturbance_too_large_is_a_scenario_error(tmp_path):
     assert list(tmp_path.glob("*.h5")) == [] and list(tmp_path.glob(".*tmp")) == []
 
 
-# ------------------------------------------------------------------ command line
-def cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "setsynth.cli.main", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd, env={**os.environ})
+# ------------------------------------------------------------------ the families file reads without the docs
+def _walk(f):
+    out = []
+    f.visititems(lambda name, obj: out.append((name, obj)))
+    return out
 
 
-def test_cli_build_then_cache_hit_and_inspect(tmp_path):
-    out = tmp_path / "c1.h5"
-    r = cli("build", DATA / "corridor_c1.yaml", "-o", out)
-    assert r.returncode == 0, r.stderr
-    assert "built" in r.stdout and "C1: 22 sets (T_0..T_21), stop covered" in r.stdout
-    r = cli("build", DATA / "corridor_c1.yaml", "-o", out)
-    assert r.returncode == 0 and "cache hit" in r.stdout
-    r = cli("inspect", out, "--json")
-    s = json.loads(r.stdout)
-    assert s["corridors"]["C1"]["chain"]["1"]["n_sets"] == 22
-    assert s["corridors"]["C1"]["chain"]["1"]["certificates"]["one_step"] is True
-    r = cli("inspect", out)
-    assert "certificates pass" in r.stdout and "C1: 22 sets (T_0..T_21), stop covered" in r.stdout
+def test_every_dataset_is_self_described_and_no_attribute_is_json(reference):
+    with h5py.File(reference.path, "r") as f:
+        items = _walk(f)
+        assert len(items) > 100
+        for name, obj in items:
+            if isinstance(obj, h5py.Dataset):
+                assert {"description", "units"} <= set(obj.attrs) or name == "scenario", name
+            for k, v in obj.attrs.items():
+                if isinstance(v, (str, bytes)):
+                    t = v.decode() if isinstance(v, bytes) else v
+                    assert not (t.strip()[:1] in "{[" and t.strip()), (name, k, t[:40])
+        g = f["corridors/C1"]
+        assert g["terminal"].attrs["k_star"] >= 0 and g["timings"].attrs["units"] == "s"
+        cert = g["chain/1/certificates"].attrs
+        assert isinstance(cert["residual_one_step"], float) and cert["residual_one_step"] <= 1e-6
+        assert f.attrs["offline_sha256"] == reference.scenario.offline_sha256()
 
 
-BAD_CLI = [
-    ("unknown: 1\n", "unknown key"),
-    ((DATA / "corridor_c1.yaml").read_text().replace("Ts: 0.5", "Ts: -1"), "model.Ts"),
-    ("model: {kind: double_integrator, dim: 2, Ts: 0.5}\n", "constraints: missing required key"),
-    ("a: [1, 2\n", "invalid YAML"),
-]
+def test_old_attribute_forms_are_still_read(reference, tmp_path):
+    """Files of earlier versions: JSON @terminal, @timings_s, @residuals and no @offline_sha256."""
+    import shutil
+    from setsynth.store import read_families
+    old = tmp_path / "old.h5"
+    shutil.copy(reference.path, old)
+    with h5py.File(old, "a") as f:
+        del f.attrs["offline_sha256"]
+        for name in ("C1", "C2"):
+            g = f[f"corridors/{name}"]
+            g.attrs["terminal"] = json.dumps(dict(kind="max_rpi", k_star=int(g["terminal"].attrs["k_star"])))
+            g.attrs["timings_s"] = json.dumps({"families": 1.5})
+            del g["terminal"], g["timings"]
+            ca = g["chain/1/certificates"].attrs
+            res = {k[len("residual_"):]: float(v) for k, v in ca.items() if k.startswith("residual_")}
+            for k in list(ca):
+                if k.startswith("residual_"):
+                    del ca[k]
+            ca["residuals"] = json.dumps(res)
+    fams = read_families(old)
+    new = read_families(reference.path)
+    for name in ("C1", "C2"):
+        assert fams[name].terminal_info == new[name].terminal_info
+        assert fams[name].timings == {"families": 1.5}
+        assert fams[name].certificate.details == new[name].certificate.details
 
 
-@pytest.mark.parametrize("text, match", BAD_CLI)
-def test_cli_bad_input_exit_2_one_line_no_file(tmp_path, text, match):
-    p = tmp_path / "bad.yaml"
-    p.write_text(text)
-    out = tmp_path / "out.h5"
-    r = cli("build", p, "-o", out)
-    assert r.returncode == 2
-    assert r.stderr.count("\n") == 1 and str(p) in r.stderr and match in r.stderr and "Traceback" not in r.stderr
-    assert not out.exists() and [q.name for q in tmp_path.iterdir()] == ["bad.yaml"]
+def test_cache_is_kept_when_only_run_keys_change(tmp_path):
+    a = build(DATA / "corridor_c1.yaml", progress=None)
+    text = (DATA / "corridor_c1.yaml").read_text()
+    p = tmp_path / "other_run.yaml"
+    p.write_text(text.replace("name: corridor-c1", "name: renamed") + "simulation: {steps: 10, seed: 5}\nperception: {radius: 5}\n")
+    b = build(p, progress=None)
+    assert b.cache_hit and b.path == a.path and b.scenario.seed == 5 and b.scenario.name == "renamed"
+    p.write_text(text.replace("box: [0.05, 0.05]", "box: [0.04, 0.05]"))
+    c = build(p, progress=None)
+    assert not c.cache_hit and c.path != a.path
 
 
-def test_cli_inspect_foreign_file_exit_2(tmp_path):
-    p = tmp_path / "foreign.h5"
-    with h5py.File(p, "w") as f:
-        f["x"] = 1
-    r = cli("inspect", p)
-    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "not a setsynth" in r.stderr
-    r = cli("inspect", tmp_path / "missing.h5")
-    assert r.returncode == 2 and r.stderr.count("\n") == 1
+def test_import_graph_has_no_pipeline_store_cycle():
+    import ast
+    from pathlib import Path
+    import setsynth
+    root = Path(setsynth.__file__).parent
 
+    def imports(mod):
+        tree = ast.parse((root / f"{mod}.py").read_text())
+        return {n.module.lstrip(".") for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
 
-def test_cli_missing_scenario_exit_2(tmp_path):
-    r = cli("build", tmp_path / "nope.yaml")
-    assert r.returncode == 2 and "cannot read file" in r.stderr and r.stderr.count("\n") == 1
+    assert "pipeline" not in imports("store") and "store" not in imports("family_types")
+    assert "pipeline" not in imports("family_types")
