@@ -166,7 +166,7 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         act.append([ACTIONS[a.last["action"]] for a in agents])
         st.append(times)
         snapshot()
-        if progress and t % 20 == 0:
+        if progress:                                 # every step: the caller throttles (cli: 0.5 s)
             progress(f"step {t}/{steps}")
         if all(len(a.modes.crossed) == len(corridors) for a in agents) and \
                 formation_ok(x, np.array(log["level"][-1]), np.array(log["pre"][-1]), np.array(log["lat"][-1]),

@@ -65,10 +65,8 @@ class Team:
 
 def communication(sc) -> dict:
     """The scenario's communication model with defaults (CONTRACT.md ``communication``)."""
-    com = dict(getattr(sc, "communication", None) or {})
     Ts = sc.model.Ts
-    out = {"radius": sc.comm_radius, "max_delay": int(com.get("max_delay", 0)),
-           "reference_step": float(com.get("reference_step", 0.5 * Ts)),
-           "relay_radius": float(com.get("relay_radius", 2.0 * sc.comm_radius)),
-           "relay_age": int(com.get("relay_age", 20))}
-    return out
+    return {"radius": sc.comm_radius, "max_delay": int(sc.max_delay),
+            "reference_step": float(sc.reference_step if sc.reference_step is not None else 0.5 * Ts),
+            "relay_radius": float(sc.relay_radius if sc.relay_radius is not None else 2.0 * sc.comm_radius),
+            "relay_age": int(sc.relay_age)}
