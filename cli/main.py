@@ -165,10 +165,11 @@ def build(scenario, output, force, exact):
               help="uniform in the box, a random vertex of it, or the worst case for the team's safety.")
 @click.option("--drop", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0,
               help="Probability that a message delivery is lost (fault injection).")
-@click.option("--delay", type=click.IntRange(0), default=None,
-              help="Message delivery delay, steps (default: communication.max_delay, else 0).")
+@click.option("--delay", type=click.IntRange(0), default=None, metavar="K",
+              help="Each delivery takes 1 + k steps, k uniform in 0..K (default: communication.max_delay, else 0).")
+@click.option("--no-safety-log", is_flag=True, help="Do not record the /safety evidence table (very large teams).")
 @click.option("--plot", type=str, default=None, metavar="FIG.png", help="Write the mission figure (PNG, PDF, SVG) here.")
-def run(scenario, families, output, seed, steps, disturbance, drop, delay, plot):
+def run(scenario, families, output, seed, steps, disturbance, drop, delay, no_safety_log, plot):
     """Simulate the mission of SCENARIO.yaml: exit 0 safe and complete, 1 failed, 2 bad input."""
     from pathlib import Path
     from setsynth.runtime import simulate
@@ -187,16 +188,21 @@ def run(scenario, families, output, seed, steps, disturbance, drop, delay, plot)
         try:
             r = simulate(sc, fams, seed=seed, steps=steps, disturbance=disturbance, drop=drop,
                          delay=sc.max_delay if delay is None else delay, output=out, plot=plot,
-                         progress=prog.callback)
+                         progress=prog.callback, safety_log=not no_safety_log)
         finally:
             prog.done()
     m = r.metrics
+    if not r.protocol.get("within_guarantee", True):
+        click.echo(f"setsynth: note: --delay {r.delay} exceeds communication.max_delay {sc.max_delay}: safety still "
+                   f"holds (docs/method.md section 7), the formation spacing was not sized for it", err=True)
     state = "safe and complete" if r.ok else "FAILED (" + ", ".join(
         k for k, ok in (("unsafe", m["safe"]), ("goal not reached", m["goal_reached"]),
                         ("incomplete", m["complete"])) if not ok) + ")"
     click.echo(f"{out}: {state}; min distance {m['min_pairwise_distance']:.3f} m (alpha_min "
-               f"{sc.alpha_min} m), mission time {m['mission_time']:.1f} s, fallbacks {int(m['fallbacks'])}, "
-               f"infeasible {int(m['infeasible_solves'])}, goal error {m['goal_error']:.3f} m, seed {r.seed}")
+               f"{sc.alpha_min} m), mission time {m['mission_time']:.1f} s, fallbacks {int(m['fallbacks'])} "
+               f"(hold {int(m['fallbacks_hold'])}, governor {int(m['fallbacks_governor'])}, dmpc "
+               f"{int(m['fallbacks_dmpc'])}), certified bound min {m['safety_bound_min']:.3f} m, goal error "
+               f"{m['goal_error']:.3f} m, formation error {m['formation_error_max']:.3f} m, seed {r.seed}")
     sys.exit(0 if r.ok else 1)
 
 
