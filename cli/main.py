@@ -63,7 +63,8 @@ def build(scenario, output, force, exact):
               help="Probability that a message is lost (fault injection).")
 @click.option("--delay", type=click.IntRange(0), default=0, help="Deliver every message K steps late.")
 @click.option("--plot", type=str, default=None, help="Write the mission figure (PNG) here.")
-def run(scenario, families, output, seed, steps, disturbance, drop, delay, plot):
+@click.option("--animate", type=str, default=None, help="Write the mission animation here (FILE.gif or FILE.mp4).")
+def run(scenario, families, output, seed, steps, disturbance, drop, delay, plot, animate):
     """Simulate the mission of SCENARIO.yaml: exit 0 safe and complete, 1 failed, 2 bad input."""
     from pathlib import Path
     from setsynth.pipeline import build as do_build
@@ -75,17 +76,25 @@ def run(scenario, families, output, seed, steps, disturbance, drop, delay, plot)
             raise ScenarioError("a mission needs a team section", file=scenario, key="team")
         if steps is not None and steps < 1:
             raise ScenarioError(f"--steps must be >= 1, got {steps}", file=scenario)
+        from setsynth.runtime.animate import check_animation_path
+        from setsynth.runtime.plot import check_output
+        for opt, value, check in (("--plot", plot, check_output), ("--animate", animate, check_animation_path)):
+            if value is not None:            # before the mission: a bad output path wastes no run
+                try:
+                    check(value)
+                except (ValueError, OSError) as exc:
+                    _fail(f"{opt} {exc}", 2)
         fams = families if families is not None else do_build(sc)
         out = output or str(Path(scenario).with_suffix("").name + ".run.h5")
         try:
             tty = sys.stderr.isatty()
             r = simulate(sc, fams, seed=seed, steps=steps, disturbance=disturbance, drop=drop, delay=delay,
-                         output=out, plot=plot,
+                         output=out, plot=plot, animate=animate,
                          progress=(lambda msg: click.echo(f"\r{msg}", err=True, nl=False)) if tty else None)
             if tty:
                 click.echo(err=True)
         except ImportError as exc:
-            _fail(f"--plot needs matplotlib (pip install 'setsynth[plot]'): {exc}", 2)
+            _fail(f"--plot and --animate need matplotlib (pip install 'setsynth[plot]'): {exc}", 2)
     m = r.metrics
     state = "safe and complete" if r.ok else "FAILED (" + ", ".join(
         k for k, ok in (("unsafe", m["safe"]), ("goal not reached", m["goal_reached"]),

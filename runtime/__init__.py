@@ -12,7 +12,7 @@ from __future__ import annotations
 
 
 def simulate(scenario, families=None, *, seed=None, steps=None, disturbance="uniform", drop=0.0, delay=0,
-             output=None, plot=None, progress=None):
+             output=None, plot=None, animate=None, progress=None):
     """Fly the mission of a scenario; return a :class:`~setsynth.runtime.simulator.RunResult`.
 
     Parameters
@@ -29,10 +29,19 @@ def simulate(scenario, families=None, *, seed=None, steps=None, disturbance="uni
         Write the run file there.
     plot : str or Path, optional
         Write the figure there (needs matplotlib).
+    animate : str or Path, optional
+        Write the animation there, ``.gif`` or ``.mp4`` (needs matplotlib; MP4 needs ffmpeg). The
+        path is checked before the mission is flown (:func:`.animate.check_animation_path`).
     """
     from setsynth.scenario import Scenario, load_scenario
     from .simulator import simulate as _simulate
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    if plot is not None:                 # output paths checked before the mission is flown
+        from .plot import check_output
+        check_output(plot)
+    if animate is not None:
+        from .animate import check_animation_path
+        check_animation_path(animate)
     if families is None:
         from setsynth.pipeline import build
         families = build(sc)
@@ -40,9 +49,13 @@ def simulate(scenario, families=None, *, seed=None, steps=None, disturbance="uni
                     progress=progress)
     if output is not None:
         run.write(output)
-    if plot is not None:
+    if plot is not None or animate is not None:
         from .families import load_runtime_families
-        from .plot import plot_run
         corridors, _, _ = load_runtime_families(getattr(families, "path", families), sc)
-        plot_run(run, corridors, plot)
+        if plot is not None:
+            from .plot import plot_run
+            plot_run(run, corridors, plot)
+        if animate is not None:
+            from .animate import animate_run
+            animate_run(run, corridors, animate)
     return run

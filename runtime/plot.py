@@ -1,93 +1,585 @@
-"""The mission figure (matplotlib, an optional extra): the analogue of the paper's Fig. 3."""
+"""The mission figure (matplotlib, an optional extra): the analogue of the paper's Fig. 3.
+
+The figure has a map (obstacles, corridor regions, position projections of the sets T_j,
+entrance and exit, the goal, the paths with time ticks, the start and the final formation) and,
+on the time axis: the mode of every UAV (grid, approach, platoon, …), the set index j(t) of the
+platoon UAVs (when a platoon was formed) and the distances (linear, with α_min).
+
+Only these fields of a run are used: ``scenario, time, state, mode, set_index, level, events,
+metrics``; ``level``, ``set_index``, ``events`` and ``metrics`` may be missing.
+"""
 from __future__ import annotations
+
+import os
+from pathlib import Path
 
 import numpy as np
 
-
-def _polygon_of(A, b):
-    """Vertices (CCW) of a 2-D polygon {p : A p <= b} by pairwise line intersections."""
-    pts = []
-    for i in range(len(b)):
-        for k in range(i + 1, len(b)):
-            M = np.array([A[i], A[k]])
-            if abs(np.linalg.det(M)) < 1e-12:
-                continue
-            p = np.linalg.solve(M, [b[i], b[k]])
-            if np.all(A @ p <= b + 1e-7):
-                pts.append(p)
-    P = np.unique(np.round(np.array(pts), 9), axis=0)
-    c = P.mean(axis=0)
-    return P[np.argsort(np.arctan2(P[:, 1] - c[1], P[:, 0] - c[0]))]
+#: fixed colours of the modes known today; any other mode gets a colour from ``_SPARE``
+MODE_COLORS = {"grid": "#4c72b0", "approach": "#dd8452", "platoon": "#55a868", "depart": "#8172b3",
+               "exit": "#c44e52", "done": "#b0b0b0"}
+_SPARE = ("#da8bc3", "#937860", "#ccb974", "#64b5cd", "#8c8c8c", "#e5ae38")
+OBSTACLE_COLOR = "0.45"
+REGION_COLOR = "#cde8d0"
+SET_COLOR = "#1b7837"
+MAX_LABELLED = 12          # above this many UAVs: no per-UAV labels or legends
 
 
-def _projection(H, h, dims=(0, 1)):
-    """Position projection of a 4-D polytope, through its vertices (scipy Qhull)."""
+# ----------------------------------------------------------------------------- run fields
+def mode_names(run) -> dict:
+    """Code -> mode name, from the run (``mode_labels``) or the runtime's ``MODES`` table."""
+    labels = getattr(run, "mode_labels", None)
+    if labels:
+        return {int(k): str(v) for k, v in dict(labels).items()}
+    try:
+        from .messages import MODES
+    except ImportError:
+        from .simulator import MODES
+    return {int(v): str(k) for k, v in MODES.items()}
+
+
+def mode_palette(names: dict) -> dict:
+    """Code -> colour: the fixed colour of a known mode, a spare colour for any other."""
+    spare = iter(_SPARE * 4)
+    return {c: MODE_COLORS.get(n) or next(spare) for c, n in sorted(names.items())}
+
+
+def uav_ids(run) -> list:
+    start = getattr(run.scenario.team, "start", None) or {}
+    ids = sorted(start)
+    return ids if len(ids) == run.state.shape[1] else list(range(1, run.state.shape[1] + 1))
+
+
+def uav_colors(L: int):
+    """One colour per UAV: tab10 for up to ten, else a continuous map over the UAV order."""
+    import matplotlib.pyplot as plt
+    if L <= 10:
+        return plt.cm.tab10(np.arange(L) % 10)
+    return plt.cm.viridis(np.linspace(0.0, 0.92, L))
+
+
+def levels_at(run, k: int) -> np.ndarray:
+    """Grid level of every UAV at step k (0 in the platoon); from the scenario if not logged."""
+    lev = getattr(run, "level", None)
+    if lev is not None and len(lev) > k:
+        return np.asarray(lev[k])
+    out = np.zeros(run.state.shape[1], int)
+    ids = uav_ids(run)
+    for li, members in enumerate(run.scenario.team.levels):
+        for u in members:
+            if u in ids:
+                out[ids.index(u)] = li + 1
+    return out
+
+
+def formation_links(P: np.ndarray, levels: np.ndarray, max_length: float = np.inf) -> list:
+    """Segments linking each UAV of level l >= 2 to its nearest UAV of level l − 1.
+
+    A UAV whose nearest UAV of the level ahead is farther than ``max_length`` is not (yet) in
+    formation and gets no link.
+
+    Parameters
+    ----------
+    P : ndarray, shape (L, 2)
+        Positions.
+    levels : ndarray, shape (L,)
+        Grid level per UAV (0: not in the grid, not linked).
+    max_length : float
+
+    Returns
+    -------
+    list of ndarray, shape (2, 2)
+    """
+    segs = []
+    for k in np.where(levels >= 2)[0]:
+        prev = np.where(levels == levels[k] - 1)[0]
+        if prev.size:
+            dist = np.linalg.norm(P[prev] - P[k], axis=1)
+            if dist.min() <= max_length:
+                segs.append(np.array([P[k], P[prev[np.argmin(dist)]]]))
+    return segs
+
+
+def distances(P: np.ndarray):
+    """Minimum pairwise and per-UAV nearest-neighbour distance over time.
+
+    Parameters
+    ----------
+    P : ndarray, shape (T, L, d)
+
+    Returns
+    -------
+    dmin : ndarray, shape (T,)
+        ``inf`` for a single UAV.
+    nn : ndarray, shape (T, L)
+    """
+    T, L = P.shape[:2]
+    if L < 2:
+        return np.full(T, np.inf), np.full((T, L), np.inf)
+    nn = np.empty((T, L))
+    for t in range(T):                         # (L, L) per step: fine up to a few hundred UAVs
+        D = np.linalg.norm(P[t, :, None] - P[t, None], axis=2)
+        np.fill_diagonal(D, np.inf)
+        nn[t] = D.min(axis=1)
+    return nn.min(axis=1), nn
+
+
+# ----------------------------------------------------------------------------- geometry
+_PROJ: dict = {}
+
+
+def position_projection(H, h, dims=(0, 1), tol=None):
+    """Vertices of the projection of ``{x : H x <= h}`` onto the coordinates ``dims``.
+
+    The vertices of the polytope come from Qhull's halfspace intersection about its Chebyshev
+    centre (an LP), then the 2-D convex hull of their ``dims`` coordinates. No cddlib.
+
+    Parameters
+    ----------
+    H : ndarray, shape (m, n)
+    h : ndarray, shape (m,)
+    dims : tuple of int, length 2
+    tol : setsynth.tolerance.Tolerance, optional
+
+    Returns
+    -------
+    ndarray, shape (k, 2)
+        Counter-clockwise vertices, or None when the polytope is empty, flat or unbounded.
+    """
     from scipy.optimize import linprog
-    from scipy.spatial import ConvexHull, HalfspaceIntersection
+    from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
+
+    from setsynth.tolerance import get_tolerance
+    tol = get_tolerance(tol)
+    H, h = np.asarray(H, float), np.asarray(h, float)
     n = H.shape[1]
-    res = linprog(np.r_[np.zeros(n), -1.0], A_ub=np.hstack([H, np.linalg.norm(H, axis=1)[:, None]]), b_ub=h,
+    nrm = np.linalg.norm(H, axis=1)
+    res = linprog(np.r_[np.zeros(n), -1.0], A_ub=np.hstack([H, nrm[:, None]]), b_ub=h,
                   bounds=[(None, None)] * n + [(0, None)], method="highs")
-    V = HalfspaceIntersection(np.hstack([H, -h[:, None]]), res.x[:n]).intersections[:, list(dims)]
+    if res.status != 0 or res.x[n] <= tol.ztol:
+        return None
+    try:
+        V = HalfspaceIntersection(np.hstack([H, -h[:, None]]), res.x[:n]).intersections[:, list(dims)]
+        return V[ConvexHull(V).vertices]
+    except (QhullError, ValueError):
+        return None
+
+
+def set_outline(corridor, j: int):
+    """Position projection of the j-th set of a corridor family, cached per (corridor, j)."""
+    H, h = corridor.sets[j]
+    key = (corridor.name, j, H.shape, hash(np.asarray(h).tobytes()))
+    if key not in _PROJ:
+        _PROJ[key] = position_projection(H, h)
+    return _PROJ[key]
+
+
+def polygon_of(A, b):
+    """CCW vertices of a 2-D polygon ``{p : A p <= b}`` (bounded, non-empty).
+
+    Parameters
+    ----------
+    A : ndarray, shape (m, 2)
+    b : ndarray, shape (m,)
+
+    Returns
+    -------
+    ndarray, shape (k, 2)
+    """
+    return position_projection(A, b)
+
+
+def obstacle_polygon(ob):
+    """An obstacle's outline in the x–y plane (the convex hull of its vertices' x, y)."""
+    from scipy.spatial import ConvexHull
+    V = np.asarray(ob, float)[:, :2]
     return V[ConvexHull(V).vertices]
 
 
-def plot_run(run, corridors, path):
-    """Write the figure: trajectories over the arena, and j(t) / pairwise distance over time."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Polygon
-    sc = run.scenario
-    fig = plt.figure(figsize=(13, 7.5))
-    ax = fig.add_axes([0.05, 0.07, 0.5, 0.88])
-    lo, hi = sc.constraints.arena_lower, sc.constraints.arena_upper
-    ax.add_patch(Polygon([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]], fill=False, lw=1.5))
-    for ob in sc.obstacles:
-        ax.add_patch(Polygon(np.asarray(ob), color="0.55", alpha=0.8, lw=0))
+def corridor_at(corridors, ci):
+    """The corridor logged as index ``ci`` (``CorridorData.index``, else its list position), or None."""
+    ci = int(ci)
     for c in corridors:
-        for j in range(len(c.sets) - 1, -1, -2):
-            V = _projection(*c.sets[j])
-            ax.add_patch(Polygon(V, fill=False, lw=0.5, color="tab:green", alpha=0.6))
-        ax.plot(*c.entrance[:2], "g^", ms=7)
-        ax.plot(*c.exit[:2], "gv", ms=7)
-        ax.annotate(c.name, c.exit[:2], xytext=(6, 4), textcoords="offset points", color="tab:green")
-    ax.plot(*sc.team.goal[:2], "r*", ms=14, label="goal $x_f$")
-    colors = plt.cm.tab10(np.arange(run.state.shape[1]) % 10)
-    ids = sorted(sc.team.start)
-    for k, uid in enumerate(ids):
-        P = run.state[:, k, :2]
-        ax.plot(P[:, 0], P[:, 1], color=colors[k], lw=1.2, label=f"UAV {uid}")
-        ax.plot(*P[0], "o", color=colors[k], ms=4)
-    marks = {"aggregate": ("s", "grid → platoon"), "disaggregate": ("D", "platoon → grid")}
-    for kind, (mk, label) in marks.items():
-        pts = [run.state[int(round(e[0] / sc.model.Ts)), ids.index(e[1]), :2] for e in run.events if e[2] == kind]
-        if pts:
-            pts = np.array(pts)
-            ax.plot(pts[:, 0], pts[:, 1], mk, mfc="none", mec="k", ms=7, label=label)
+        if getattr(c, "index", None) == ci:
+            return c
+    return corridors[ci] if 0 <= ci < len(corridors) else None
+
+
+def check_output(path, suffixes=None) -> Path:
+    """The output path, after checking its folder exists (and its suffix, when given).
+
+    Raises
+    ------
+    FileNotFoundError
+        The folder of ``path`` does not exist.
+    ValueError
+        The suffix is not one of ``suffixes``.
+    """
+    p = Path(path)
+    if suffixes is not None and p.suffix.lower() not in suffixes:
+        raise ValueError(f"{path}: expected a {' or '.join(suffixes)} file, got suffix {p.suffix or '(none)'!r}")
+    if not p.parent.is_dir():
+        raise FileNotFoundError(f"{path}: the folder {str(p.parent)!r} does not exist")
+    return p
+
+
+# ----------------------------------------------------------------------------- map
+def draw_background(ax, run, corridors, sets="few"):
+    """Arena, obstacles, corridor regions, set outlines, entrances, exits and the goal.
+
+    ``sets``: "few" (T_0 and a few T_j), "terminal" (T_0 only) or "none".
+    Returns a list of legend handles.
+    """
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch, Polygon
+    sc = run.scenario
+    lo, hi = np.asarray(sc.constraints.arena_lower)[:2], np.asarray(sc.constraints.arena_upper)[:2]
+    ax.add_patch(Polygon([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]], fill=False,
+                         lw=1.0, ec="k", zorder=1))
+    for ob in sc.obstacles:
+        ax.add_patch(Polygon(obstacle_polygon(ob), fc=OBSTACLE_COLOR, ec="none", alpha=0.85, zorder=1))
+    handles = [Patch(fc=OBSTACLE_COLOR, alpha=0.85, label="obstacle")]
+    if corridors:
+        handles.append(Patch(fc=REGION_COLOR, ec=SET_COLOR, lw=0.5, label="corridor region $O_{free}$"))
+    drew_j = False
+    for c in corridors:
+        V = polygon_of(*c.region)
+        if V is not None:
+            ax.add_patch(Polygon(V, fc=REGION_COLOR, ec=SET_COLOR, lw=0.5, zorder=1.5))
+        N = len(c.sets) - 1
+        if sets == "few" and N > 0:
+            for j in sorted(set(np.linspace(N, 0, 5).round().astype(int)) - {0}):
+                V = set_outline(c, j)
+                if V is not None:
+                    ax.add_patch(Polygon(V, fill=False, ec=SET_COLOR, lw=0.6, ls=(0, (3, 2)), alpha=0.8, zorder=2))
+                    drew_j = True
+        if sets != "none":
+            V = set_outline(c, 0)
+            if V is not None:
+                ax.add_patch(Polygon(V, fc=SET_COLOR, ec=SET_COLOR, alpha=0.35, lw=1.0, zorder=2))
+        ax.plot(*c.entrance[:2], marker="^", color=SET_COLOR, mec="k", mew=0.6, ms=8, ls="none", zorder=6)
+        ax.plot(*c.exit[:2], marker="v", color="w", mec=SET_COLOR, mew=1.5, ms=8, ls="none", zorder=6)
+        mid = (np.asarray(c.entrance[:2], float) + np.asarray(c.exit[:2], float)) / 2
+        ax_ = np.asarray(getattr(c, "axis", None) if getattr(c, "axis", None) is not None else [1.0, 0.0], float)[:2]
+        side = np.array([ax_[1], -ax_[0]]) / max(np.linalg.norm(ax_), 1e-12)    # right of the axis
+        ax.annotate(c.name, mid, xytext=tuple(14 * side), textcoords="offset points", color=SET_COLOR,
+                    fontsize=9, fontweight="bold", ha="center", va="center", zorder=7,
+                    bbox=dict(boxstyle="round,pad=0.15", fc="w", ec="none", alpha=0.8))
+    if sets != "none" and corridors:
+        handles.append(Patch(fc=SET_COLOR, alpha=0.35, ec=SET_COLOR, label="terminal set $T_0$ (position)"))
+    if drew_j:
+        handles.append(Line2D([], [], color=SET_COLOR, lw=0.8, ls=(0, (3, 2)), label="sets $T_j$ (a few)"))
+    if corridors:
+        handles += [Line2D([], [], marker="^", color=SET_COLOR, mec="k", mew=0.6, ms=8, ls="none", label="entrance"),
+                    Line2D([], [], marker="v", color="w", mec=SET_COLOR, mew=1.5, ms=8, ls="none", label="exit")]
+    goal = np.asarray(sc.team.goal)[:2]
+    ax.plot(*goal, marker="*", color="#d62728", mec="k", mew=0.5, ms=15, ls="none", zorder=6.8)
+    handles.append(Line2D([], [], marker="*", color="#d62728", mec="k", mew=0.5, ms=13, ls="none",
+                          label="goal (leader)"))
     ax.set_xlim(lo[0] - 1, hi[0] + 1)
     ax.set_ylim(lo[1] - 1, hi[1] + 1)
     ax.set_aspect("equal")
     ax.set_xlabel("$p_x$ [m]")
     ax.set_ylabel("$p_y$ [m]")
-    ax.legend(loc="upper left", fontsize=7)
-    ax.set_title(f"{sc.name}, seed {run.seed}")
-    a1 = fig.add_axes([0.62, 0.56, 0.35, 0.38])
-    for k, uid in enumerate(ids):
-        j = run.set_index[:, k].astype(float)
-        j[j < 0] = np.nan
-        a1.plot(run.time, j, color=colors[k], lw=1)
-    a1.set_ylabel("set index j(t)")
-    a1.grid(alpha=0.3)
-    a2 = fig.add_axes([0.62, 0.08, 0.35, 0.38])
+    return handles
+
+
+def _time_ticks(ax, run, colors, every=10.0, label_every=50.0):
+    """Dots every ``every`` seconds on each path; a few labelled times, none overlapping."""
+    t, P = run.time, run.state[:, :, :2]
+    L = P.shape[1]
+    Ts = float(t[1] - t[0]) if len(t) > 1 else 1.0
+    step = max(1, int(round(every / Ts)))
+    idx = np.arange(step, len(t), step)
+    if idx.size == 0:
+        return
+    ms = 3.0 if L <= MAX_LABELLED else 1.2
+    for k in range(L):
+        ax.plot(P[idx, k, 0], P[idx, k, 1], "o", ms=ms, mfc=colors[k], mec="w", mew=0.4, ls="none", zorder=5)
+    # labels: the greedy pass keeps a label only if it is far (in points) from every kept one
+    lstep = max(1, int(round(label_every / Ts)))
+    trans = ax.transData
+    kept = []
+    who = range(L) if L <= MAX_LABELLED else range(0, L, max(1, L // 6))   # a few UAVs of a large team
+    for i in range(lstep, len(t), lstep):
+        for k in who:
+            xy = trans.transform(P[i, k])
+            if all(np.hypot(*(xy - q)) > 40 for q in kept):
+                kept.append(xy)
+                ax.annotate(f"{t[i]:.0f} s", P[i, k], xytext=(4, -3), textcoords="offset points", fontsize=7,
+                            color=colors[k], zorder=9,
+                            bbox=dict(boxstyle="round,pad=0.1", fc="w", ec="none", alpha=0.7))
+
+
+def draw_paths(ax, run, colors):
+    """Paths coloured by UAV with time ticks, start and final formations. Returns legend handles."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
     P = run.state[:, :, :2]
-    I, J = np.triu_indices(P.shape[1], 1)
-    dmin = np.min(np.linalg.norm(P[:, I] - P[:, J], axis=2), axis=1) if len(I) else np.zeros(len(P))
-    a2.plot(run.time, dmin, "k", lw=1, label="min pairwise distance")
-    a2.axhline(sc.alpha_min, color="r", ls="--", label=r"$\alpha_{min}$")
-    a2.set_yscale("log")
-    a2.set_xlabel("time [s]")
-    a2.set_ylabel("distance [m]")
-    a2.legend(fontsize=8)
-    a2.grid(alpha=0.3)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    L = P.shape[1]
+    many = L > MAX_LABELLED
+    for k in range(L):
+        ax.plot(P[:, k, 0], P[:, k, 1], color=colors[k], lw=0.6 if many else 1.3, alpha=0.8 if many else 1.0,
+                zorder=4, solid_capstyle="round")
+    _time_ticks(ax, run, colors)
+    reach = 3.0 * float(getattr(run.scenario.team, "spacing", 2.0) or 2.0)     # a grid link is ~√2 spacing
+    for k_step, style in ((0, dict(colors="0.4", lw=0.7, linestyles=(0, (2, 2)))), (-1, dict(colors="k", lw=0.9))):
+        segs = formation_links(P[k_step], levels_at(run, k_step if k_step >= 0 else len(P) - 1), reach)
+        if segs:
+            ax.add_collection(LineCollection(segs, zorder=5.5, **style))
+    ms = 4 if many else 6
+    ax.scatter(P[0, :, 0], P[0, :, 1], s=ms ** 2, c=colors, edgecolors="k", linewidths=0.5, marker="o", zorder=7)
+    ax.scatter(P[-1, :, 0], P[-1, :, 1], s=(ms + 1) ** 2, c=colors, edgecolors="k", linewidths=0.8, marker="s",
+               zorder=7)
+    if not many:
+        for k, uid in enumerate(uav_ids(run)):
+            ax.annotate(str(uid), P[0, k], xytext=(0, -10), textcoords="offset points", ha="center", fontsize=7,
+                        color=colors[k], fontweight="bold")
+    marks = []
+    ids = uav_ids(run)
+    Ts = run.scenario.model.Ts
+    for kind, mk, label in (("aggregate", "P", "joins platoon"), ("disaggregate", "X", "leaves platoon")):
+        pts = [P[min(int(round(e[0] / Ts)), len(P) - 1), ids.index(e[1])] for e in (getattr(run, "events", None) or [])
+               if e[2] == kind and e[1] in ids]
+        if pts:
+            pts = np.array(pts)
+            ax.plot(pts[:, 0], pts[:, 1], mk, mfc="w", mec="k", mew=0.7, ms=5 if many else 6, ls="none", zorder=7.5)
+            marks.append(Line2D([], [], marker=mk, mfc="w", mec="k", mew=0.7, ms=6, ls="none", label=label))
+    gray = "0.5"
+    return [Line2D([], [], color=gray, lw=1.3, marker="o", ms=3, mfc=gray, mec="w", label="path (colour: UAV), dot every 10 s"),
+            Line2D([], [], marker="o", color="w", mfc=gray, mec="k", ms=6, ls=(0, (2, 2)), label="start"),
+            Line2D([], [], marker="s", color="k", mfc=gray, mec="k", ms=6, lw=0.9, label="final formation")] + marks
+
+
+# ----------------------------------------------------------------------------- time panels
+def draw_modes(ax, run, names, palette, cursor=None):
+    """Mode of every UAV over time as coloured bars (rows: UAVs). Returns legend handles."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.patches import Patch
+    M = np.asarray(run.mode).astype(int)
+    codes = sorted(set(np.unique(M)) | set(names))
+    lut = {c: i for i, c in enumerate(codes)}
+    img = np.vectorize(lut.get)(M.T)
+    cols = [palette.get(c, "#000000") if c in names else "#000000" for c in codes]
+    cmap = ListedColormap(cols)
+    t = run.time
+    Ts = float(t[1] - t[0]) if len(t) > 1 else 1.0
+    L = M.shape[1]
+    ax.imshow(img, aspect="auto", interpolation="nearest", cmap=cmap,
+              norm=BoundaryNorm(np.arange(len(codes) + 1) - 0.5, len(codes)),
+              extent=(t[0] - Ts / 2, t[-1] + Ts / 2, L + 0.5, 0.5))
+    ids = uav_ids(run)
+    if L <= MAX_LABELLED:
+        ax.set_yticks(np.arange(1, L + 1), [str(u) for u in ids])
+    ax.set_ylabel("UAV")
+    present = set(np.unique(M))
+    return [Patch(fc=palette.get(c, "#000000"), label=names.get(c, f"mode {c}")) for c in codes if c in present]
+
+
+def draw_set_index(ax, run, colors, corridors):
+    """j(t) of the platoon UAVs (NaN outside the platoon), labelled with the corridor."""
+    J = np.asarray(run.set_index, float).copy()
+    J[J < 0] = np.nan
+    t = run.time
+    L = J.shape[1]
+    many = L > MAX_LABELLED
+    cor = getattr(run, "corridor", None)
+    labels = []
+    for k in range(L):
+        ax.plot(t, J[:, k], color=colors[k], lw=0.7 if many else 1.3, drawstyle="steps-post")
+        if many or cor is None:
+            continue
+        on = ~np.isnan(J[:, k])
+        for s in np.where(on & ~np.r_[False, on[:-1]])[0]:
+            c = corridor_at(corridors, cor[s, k])
+            if c is not None:
+                labels.append((t[s], J[s, k], c.name, colors[k]))
+    last = -np.inf
+    gap = 0.03 * (t[-1] - t[0]) if len(t) > 1 else 0.0
+    row = 0
+    for ts, js, name, col in sorted(labels, key=lambda x: x[0]):   # stagger labels that would touch
+        row = 1 - row if ts - last < gap else 0
+        last = ts
+        ax.annotate(name, (ts, js), xytext=(0, 3 + 9 * row), textcoords="offset points", fontsize=6.5,
+                    ha="center", va="bottom", color=col)
+    top = np.nanmax(J) if np.any(~np.isnan(J)) else 1
+    ax.set_ylim(-0.8, top * 1.25 + 1.5)
+    ax.set_ylabel("set index $j(t)$")
+    ax.grid(alpha=0.3)
+
+
+def draw_distances(ax, run, colors, dmin=None, nn=None):
+    """Minimum pairwise distance, per-UAV nearest-neighbour distance, α_min (linear axis)."""
+    sc = run.scenario
+    t = run.time
+    if dmin is None:
+        dmin, nn = distances(run.state[:, :, : sc.model.dim])
+    L = nn.shape[1]
+    if L > MAX_LABELLED:
+        lo, med, hi = np.percentile(nn, [10, 50, 90], axis=1)
+        ax.fill_between(t, lo, hi, color="0.8", lw=0, label="nearest neighbour, 10–90 %")
+        ax.plot(t, med, color="0.5", lw=0.8, label="nearest neighbour, median")
+    elif L > 1:
+        for k in range(L):
+            ax.plot(t, nn[:, k], color=colors[k], lw=0.6, alpha=0.6)
+        ax.plot([], [], color="0.5", lw=0.6, label="nearest neighbour (per UAV)")
+    if np.all(np.isfinite(dmin)):
+        ax.plot(t, dmin, "k", lw=1.4, label="min pairwise distance")
+        i = int(np.argmin(dmin))
+        ax.plot(t[i], dmin[i], "o", mfc="none", mec="k", ms=7)
+        right = t[i] > t[0] + 0.7 * (t[-1] - t[0])
+        ax.annotate(f"min {dmin[i]:.2f} m at {t[i]:.0f} s", (t[i], dmin[i]), xytext=(-8 if right else 8, 6),
+                    textcoords="offset points", fontsize=8, ha="right" if right else "left", va="bottom",
+                    bbox=dict(boxstyle="round,pad=0.15", fc="w", ec="none", alpha=0.8))
+    a = float(sc.alpha_min)
+    ax.axhline(a, color="#d62728", ls="--", lw=1.2, label=rf"$\alpha_{{min}}$ = {a:g} m")
+    ax.axhspan(0, a, color="#d62728", alpha=0.08, lw=0)
+    fin = nn[np.isfinite(nn)]
+    top = max(4 * a, 1.1 * float(np.percentile(fin, 98))) if fin.size else 4 * a
+    R = float(getattr(sc, "perception_radius", 0.0) or 0.0)
+    if R > 0:                            # beyond the perception radius a distance is no concern
+        top = min(top, max(1.5 * R, 6 * a))
+    ax.set_ylim(0, top)
+    ax.set_ylabel("distance [m]")
+    ax.set_xlabel("time [s]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper right", ncol=2, framealpha=0.85)
+
+
+def title_of(run, wrap: bool = False) -> str:
+    """``name, seed — L UAVs, mission time, min distance (α_min), goal error, fallbacks, verdict``."""
+    sc, m = run.scenario, (getattr(run, "metrics", None) or {})
+    L = run.state.shape[1]
+    parts = [f"{sc.name}, seed {getattr(run, 'seed', '?')}: {L} UAVs, {len(sc.corridors)} corridor"
+             + ("s" if len(sc.corridors) != 1 else "")]
+    if "mission_time" in m:
+        parts.append(f"time {m['mission_time']:.1f} s")
+    if "min_pairwise_distance" in m:
+        parts.append(f"min distance {m['min_pairwise_distance']:.2f} m (α_min {sc.alpha_min:g} m)")
+    if "goal_error" in m:
+        parts.append(f"goal error {m['goal_error']:.2f} m")
+    if "fallbacks" in m:
+        parts.append(f"fallbacks {m['fallbacks']}")
+    verdict = [w for w, key in (("safe", "safe"), ("complete", "complete")) if key in m]
+    if verdict:
+        parts.append(", ".join(w if m[w] else f"NOT {w}" for w in verdict))
+    return (parts[0] + "\n" + " · ".join(parts[1:])) if wrap else " · ".join(parts)
+
+
+# ----------------------------------------------------------------------------- the figure
+def time_panels(run) -> list:
+    """The time panels of the figure, top to bottom: "modes", "set_index" (only when some UAV
+    was in a platoon, j(t) >= 0) and "distance"."""
+    J = getattr(run, "set_index", None)
+    has_j = J is not None and bool(np.any(np.asarray(J) >= 0))
+    return ["modes"] + (["set_index"] if has_j else []) + ["distance"]
+
+
+def figure_layout(run, ratios, *, height=8.2, width=12.0, side=6.0, box=None):
+    """A figure with the map and time panels sharing their time axis (constrained layout).
+
+    A tall arena puts the map left of the panels; a wide one puts it above them.
+
+    Parameters
+    ----------
+    run : RunResult
+    ratios : list of float
+        Relative heights of the time panels, top to bottom.
+    height : float
+        Figure height of a tall layout, inches.
+    width : float
+        Figure width of a wide layout, inches.
+    side : float
+        Width of the time panels in a tall layout, inches.
+    box : (lo, hi), optional
+        The part of the plane the map shows (default: the arena, 1 m around it).
+
+    Returns
+    -------
+    fig, map axes, list of time axes, tall (bool)
+    """
+    import matplotlib.pyplot as plt
+    sc = run.scenario
+    if box is None:
+        box = (np.asarray(sc.constraints.arena_lower)[:2] - 1, np.asarray(sc.constraints.arena_upper)[:2] + 1)
+    lo, hi = box
+    aspect = (hi[1] - lo[1]) / (hi[0] - lo[0])          # map height / width
+    tall = aspect >= 0.8
+    if tall:                              # map left, time panels right
+        map_w = 0.85 * height / aspect
+        fig = plt.figure(figsize=(map_w + side + 1.6, height), layout="constrained")
+        gs = fig.add_gridspec(len(ratios), 2, width_ratios=[map_w + 0.4, side], height_ratios=ratios)
+        ax = fig.add_subplot(gs[:, 0])
+        tax = [fig.add_subplot(gs[i, 1]) for i in range(len(ratios))]
+    else:                                 # map on top, time panels below
+        map_h = width * aspect * 0.78
+        unit = 1.35 * width / 12.0
+        fig = plt.figure(figsize=(width, map_h + unit * sum(ratios) + 0.6), layout="constrained")
+        gs = fig.add_gridspec(1 + len(ratios), 1, height_ratios=[map_h] + [unit * r for r in ratios])
+        ax = fig.add_subplot(gs[0])
+        tax = [fig.add_subplot(gs[i + 1]) for i in range(len(ratios))]
+    for a in tax[1:]:
+        a.sharex(tax[0])
+    for a in tax[:-1]:
+        a.tick_params(labelbottom=False)
+    return fig, ax, tax, tall
+
+
+
+def plot_run(run, corridors, path, *, dpi=130):
+    """Write the mission figure (PNG, PDF or SVG by the suffix of ``path``).
+
+    Parameters
+    ----------
+    run : RunResult
+        Uses ``scenario``, ``time`` (T,), ``state`` (T, L, n), ``mode`` (T, L), and when present
+        ``set_index`` (T, L), ``level`` (T, L), ``corridor`` (T, L), ``events``, ``metrics``.
+    corridors : list of CorridorData
+    path : str or Path
+    dpi : int
+
+    Raises
+    ------
+    FileNotFoundError
+        The folder of ``path`` does not exist (checked before drawing).
+    """
+    path = check_output(path)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    L = run.state.shape[1]
+    colors = uav_colors(L)
+    names = mode_names(run)
+    palette = mode_palette(names)
+    panels = time_panels(run)
+    heights = {"modes": 0.9 if L <= MAX_LABELLED else 1.6, "set_index": 1.2, "distance": 1.5}
+    fig, ax, tax, tall = figure_layout(run, [heights[p] for p in panels])
+    tax = dict(zip(panels, tax))
+    h1 = draw_background(ax, run, corridors)
+    h2 = draw_paths(ax, run, colors)
+    if tall:
+        fig.legend(handles=h1 + h2, loc="outside lower center", ncol=(len(h1 + h2) + 1) // 2, fontsize=7.5,
+                   frameon=False, columnspacing=1.2)
+    else:
+        ax.legend(handles=h1 + h2, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.9,
+                  borderaxespad=0.0)
+    if L > 10:
+        sm = plt.cm.ScalarMappable(cmap=plt.cm.viridis, norm=plt.Normalize(1, L))
+        fig.colorbar(sm, ax=ax, shrink=0.5, pad=0.01, label="UAV (order of the team)")
+    hm = draw_modes(tax["modes"], run, names, palette)
+    tax["modes"].legend(handles=hm, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=len(hm), fontsize=7,
+                  frameon=False, borderaxespad=0.1, handlelength=1.2, columnspacing=1.0)
+    if "set_index" in tax:
+        draw_set_index(tax["set_index"], run, colors, corridors)
+    draw_distances(tax["distance"], run, colors)
+    tax["distance"].set_xlim(run.time[0], run.time[-1])
+    fig.suptitle(title_of(run), fontsize=10)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if tmp.exists():
+            tmp.unlink()
+    return path
