@@ -77,8 +77,8 @@ def frame_steps(T: int, stride=None, max_frames: int = 150) -> np.ndarray:
     -------
     ndarray of int, shape (F,)
     """
-    if stride is None:
-        stride = max(1, int(np.ceil(T / max_frames)))
+    if stride is None:                  # the largest count of frames <= max_frames, the last one included
+        stride = max(1, int(np.ceil((T - 1) / max(1, max_frames - 1))))
     if int(stride) < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
     k = np.arange(0, T, int(stride))
