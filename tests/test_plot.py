@@ -226,6 +226,23 @@ def test_mp4_needs_ffmpeg(tmp_path, monkeypatch):
         anim.check_animation_path(tmp_path / "a.mp4")
 
 
+def test_animation_mp4(short, tmp_path, monkeypatch):
+    """MP4 through ffmpeg: on PATH, or the binary of the imageio-ffmpeg wheel when installed."""
+    import matplotlib
+    from matplotlib import animation
+    if not animation.writers.is_available("ffmpeg"):
+        exe = pytest.importorskip("imageio_ffmpeg", reason="no ffmpeg on PATH").get_ffmpeg_exe()
+        monkeypatch.setitem(matplotlib.rcParams, "animation.ffmpeg_path", exe)
+        if not animation.writers.is_available("ffmpeg"):
+            pytest.skip("ffmpeg not usable")
+    run, corridors = short
+    out = tmp_path / "a.mp4"
+    assert anim.animate_run(run, corridors, out, stride=60, fps=4, hold=0.0) == 3
+    head = out.read_bytes()[:12]
+    assert head[4:8] == b"ftyp"                              # an ISO base media (MP4) file
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mp4"]
+
+
 def test_simulate_checks_paths_before_flying(reference, tmp_path, monkeypatch):
     import setsynth.runtime.simulator as simulator
     from setsynth.runtime import simulate
