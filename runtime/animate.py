@@ -89,7 +89,6 @@ class _Scene:
     """The artists of one frame and how to move them to step k."""
 
     def __init__(self, run, corridors, trail):
-        import matplotlib.pyplot as plt
         from matplotlib.collections import LineCollection, PolyCollection
         from matplotlib.lines import Line2D
         from matplotlib.patches import Patch
@@ -157,7 +156,6 @@ class _Scene:
             ax.legend(handles=h1, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.9,
                       borderaxespad=0.0)
         fig.suptitle(title_of(run, wrap=True), fontsize=8.5)
-        self._plt = plt
 
     def update(self, k: int):
         P, L = self.P, self.L
@@ -188,7 +186,7 @@ class _Scene:
             self.dnow.set_data([self.t[k]], [self.dmin[k]])
 
     def close(self):
-        self._plt.close(self.fig)
+        self.fig.clear()
 
 
 def animate_run(run, corridors, path, *, fps: int = 10, stride=None, trail: float = 10.0, dpi: int = 80,
@@ -227,8 +225,6 @@ def animate_run(run, corridors, path, *, fps: int = 10, stride=None, trail: floa
     path = check_animation_path(path)
     if int(fps) < 1:
         raise ValueError(f"fps must be >= 1, got {fps}")
-    import matplotlib
-    matplotlib.use("Agg")
     steps = frame_steps(len(run.time), stride, max_frames)
     scene = _Scene(run, corridors, trail)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")

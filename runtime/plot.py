@@ -52,10 +52,10 @@ def uav_ids(run) -> list:
 
 def uav_colors(L: int):
     """One colour per UAV: tab10 for up to ten, else a continuous map over the UAV order."""
-    import matplotlib.pyplot as plt
+    from matplotlib import colormaps
     if L <= 10:
-        return plt.cm.tab10(np.arange(L) % 10)
-    return plt.cm.viridis(np.linspace(0.0, 0.92, L))
+        return colormaps["tab10"](np.arange(L) % 10)
+    return colormaps["viridis"](np.linspace(0.0, 0.92, L))
 
 
 def levels_at(run, k: int) -> np.ndarray:
@@ -318,8 +318,10 @@ def draw_paths(ax, run, colors):
     P = run.state[:, :, :2]
     L = P.shape[1]
     many = L > MAX_LABELLED
+    # widest first: where paths coincide (single file in a corridor) they show as nested stripes
+    widths = np.full(L, 0.6) if many else 1.0 + 2.6 * (L - 1 - np.arange(L)) / max(L - 1, 1)
     for k in range(L):
-        ax.plot(P[:, k, 0], P[:, k, 1], color=colors[k], lw=0.6 if many else 1.3, alpha=0.8 if many else 1.0,
+        ax.plot(P[:, k, 0], P[:, k, 1], color=colors[k], lw=widths[k], alpha=0.8 if many else 1.0,
                 zorder=4, solid_capstyle="round")
     _time_ticks(ax, run, colors)
     reach = 3.0 * float(getattr(run.scenario.team, "spacing", 2.0) or 2.0)     # a grid link is ~√2 spacing
@@ -498,7 +500,8 @@ def figure_layout(run, ratios, *, height=8.2, width=12.0, side=6.0, box=None):
     -------
     fig, map axes, list of time axes, tall (bool)
     """
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
     sc = run.scenario
     if box is None:
         box = (np.asarray(sc.constraints.arena_lower)[:2] - 1, np.asarray(sc.constraints.arena_upper)[:2] + 1)
@@ -507,17 +510,18 @@ def figure_layout(run, ratios, *, height=8.2, width=12.0, side=6.0, box=None):
     tall = aspect >= 0.8
     if tall:                              # map left, time panels right
         map_w = 0.85 * height / aspect
-        fig = plt.figure(figsize=(map_w + side + 1.6, height), layout="constrained")
+        fig = Figure(figsize=(map_w + side + 1.6, height), layout="constrained")
         gs = fig.add_gridspec(len(ratios), 2, width_ratios=[map_w + 0.4, side], height_ratios=ratios)
         ax = fig.add_subplot(gs[:, 0])
         tax = [fig.add_subplot(gs[i, 1]) for i in range(len(ratios))]
     else:                                 # map on top, time panels below
         map_h = width * aspect * 0.78
         unit = 1.35 * width / 12.0
-        fig = plt.figure(figsize=(width, map_h + unit * sum(ratios) + 0.6), layout="constrained")
+        fig = Figure(figsize=(width, map_h + unit * sum(ratios) + 0.6), layout="constrained")
         gs = fig.add_gridspec(1 + len(ratios), 1, height_ratios=[map_h] + [unit * r for r in ratios])
         ax = fig.add_subplot(gs[0])
         tax = [fig.add_subplot(gs[i + 1]) for i in range(len(ratios))]
+    FigureCanvasAgg(fig)                  # no pyplot: no global state, no backend switch
     for a in tax[1:]:
         a.sharex(tax[0])
     for a in tax[:-1]:
@@ -544,9 +548,9 @@ def plot_run(run, corridors, path, *, dpi=130):
         The folder of ``path`` does not exist (checked before drawing).
     """
     path = check_output(path)
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
     L = run.state.shape[1]
     colors = uav_colors(L)
     names = mode_names(run)
@@ -564,7 +568,7 @@ def plot_run(run, corridors, path, *, dpi=130):
         ax.legend(handles=h1 + h2, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.9,
                   borderaxespad=0.0)
     if L > 10:
-        sm = plt.cm.ScalarMappable(cmap=plt.cm.viridis, norm=plt.Normalize(1, L))
+        sm = ScalarMappable(cmap=colormaps["viridis"], norm=Normalize(1, L))
         fig.colorbar(sm, ax=ax, shrink=0.5, pad=0.01, label="UAV (order of the team)")
     hm = draw_modes(tax["modes"], run, names, palette)
     tax["modes"].legend(handles=hm, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=len(hm), fontsize=7,
@@ -579,7 +583,6 @@ def plot_run(run, corridors, path, *, dpi=130):
         fig.savefig(tmp, dpi=dpi)
         os.replace(tmp, path)
     finally:
-        plt.close(fig)
         if tmp.exists():
             tmp.unlink()
     return path
