@@ -185,6 +185,36 @@ class _Scene:
         if self.dnow is not None:
             self.dnow.set_data([self.t[k]], [self.dmin[k]])
 
+    @property
+    def dynamic(self) -> list:
+        """The artists that change from frame to frame (everything else is drawn once)."""
+        return [self.sets, self.trails, self.dots, *self.labels, self.clock, *self.cursors] + \
+            ([self.dnow] if self.dnow is not None else [])
+
+    def render(self, steps, dpi: int, blit: bool = True):
+        """Yield the RGB image, shape (H, W, 3) uint8, of every step in ``steps``.
+
+        With ``blit`` the static part is drawn once and only the moving artists on top of it.
+        """
+        fig = self.fig
+        fig.set_dpi(dpi)
+        canvas = fig.canvas
+        for a in self.dynamic:
+            a.set_animated(blit)
+        canvas.draw()
+        fig.set_layout_engine("none")          # the layout of the first frame, kept: no jitter
+        if blit:
+            background = canvas.copy_from_bbox(fig.bbox)
+        for k in steps:
+            self.update(int(k))
+            if blit:
+                canvas.restore_region(background)
+                for a in sorted(self.dynamic, key=lambda a: a.get_zorder()):
+                    fig.draw_artist(a)
+            else:
+                canvas.draw()
+            yield np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
     def close(self):
         self.fig.clear()
 
@@ -243,13 +273,7 @@ def animate_run(run, corridors, path, *, fps: int = 10, stride=None, trail: floa
 
 def _write_gif(scene, steps, out, fps, dpi, hold):
     from PIL import Image
-    fig = scene.fig
-    fig.set_dpi(dpi)
-    frames = []
-    for k in steps:
-        scene.update(int(k))
-        fig.canvas.draw()
-        frames.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()))
+    frames = [Image.fromarray(rgb) for rgb in scene.render(steps, dpi)]
     # one palette for every frame, from the first, middle and last frames: a colour that only
     # shows up late still gets an entry, and Pillow can store each frame as its change only
     w, h = frames[0].size
@@ -264,11 +288,34 @@ def _write_gif(scene, steps, out, fps, dpi, hold):
 
 
 def _write_mp4(scene, steps, out, fps, dpi, hold):
+    """Raw RGB frames piped to ffmpeg (H.264, even frame size, the last frame repeated)."""
+    import subprocess
+
     from matplotlib import animation
-    writer = animation.FFMpegWriter(fps=fps, bitrate=1500)
-    with writer.saving(scene.fig, str(out), dpi):
-        for k in steps:
-            scene.update(int(k))
-            writer.grab_frame()
+    proc, err = None, ""
+    try:
+        for rgb in scene.render(steps, dpi):
+            if proc is None:
+                h, w = rgb.shape[:2]
+                proc = subprocess.Popen(
+                    [animation.FFMpegWriter.bin_path(), "-y", "-loglevel", "error", "-f", "rawvideo",
+                     "-pix_fmt", "rgb24", "-s", f"{w}x{h}", "-r", str(fps), "-i", "pipe:",
+                     "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2:color=white", "-vcodec", "libx264",
+                     "-pix_fmt", "yuv420p", "-b:v", "1500k", "-f", "mp4", str(out)],
+                    stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+            proc.stdin.write(rgb.tobytes())
         for _ in range(int(hold * fps)):
-            writer.grab_frame()
+            proc.stdin.write(rgb.tobytes())
+    except BrokenPipeError:
+        pass                                   # ffmpeg stopped early: its message is read below
+    finally:
+        if proc is not None:
+            try:
+                proc.stdin.close()
+            except BrokenPipeError:
+                pass
+            err = proc.stderr.read().decode(errors="replace").strip()
+            proc.wait()
+    if proc is not None and proc.returncode != 0:
+        last = err.splitlines()[-1] if err else "no message"
+        raise RuntimeError(f"{out}: ffmpeg failed (exit {proc.returncode}): {last}")

@@ -201,6 +201,25 @@ def test_animation_draws_the_active_sets(short):
         scene.close()
 
 
+def test_blitted_frames_match_full_draws(short):
+    """Frames drawn by blitting (static part once, moving artists on top) equal full redraws:
+    no moving artist is left out of the blit list (it would freeze at its first position)."""
+    run, corridors = short
+    steps = [0, 40, 80, 119]
+    frames = {}
+    for blit in (True, False):
+        scene = anim._Scene(run, corridors, trail=10.0)
+        try:
+            frames[blit] = list(scene.render(steps, dpi=60, blit=blit))
+        finally:
+            scene.close()
+    for k, a, b in zip(steps, frames[True], frames[False]):
+        assert a.shape == b.shape
+        differ = np.mean(np.any(a != b, axis=2))
+        assert differ < 1e-3, (k, differ)
+    assert np.mean(np.any(frames[True][0] != frames[True][-1], axis=2)) > 1e-3     # the frames do move
+
+
 @pytest.mark.parametrize("name, exc, match", [
     ("missing/fig.gif", FileNotFoundError, "folder .*missing.* does not exist"),
     ("fig.avi", ValueError, r"expected a \.gif or \.mp4 file"),
