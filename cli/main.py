@@ -169,12 +169,22 @@ def build(scenario, output, force, exact):
               help="Each delivery takes 1 + k steps, k uniform in 0..K (default: communication.max_delay, else 0).")
 @click.option("--no-safety-log", is_flag=True, help="Do not record the /safety evidence table (very large teams).")
 @click.option("--plot", type=str, default=None, metavar="FIG.png", help="Write the mission figure (PNG, PDF, SVG) here.")
-def run(scenario, families, output, seed, steps, disturbance, drop, delay, no_safety_log, plot):
+@click.option("--animate", type=str, default=None, metavar="FILE.gif|.mp4",
+              help="Write the mission animation here (GIF, or MP4 with ffmpeg).")
+def run(scenario, families, output, seed, steps, disturbance, drop, delay, no_safety_log, plot, animate):
     """Simulate the mission of SCENARIO.yaml: exit 0 safe and complete, 1 failed, 2 bad input."""
     from pathlib import Path
     from setsynth.runtime import simulate
     out = output or str(Path(scenario).with_suffix("").name + ".run.h5")
     _check_outputs({"-o": out}, plot=plot)
+    if animate is not None:             # before the mission: a bad output path wastes no run
+        try:
+            from setsynth.runtime.animate import check_animation_path
+            check_animation_path(animate)
+        except ImportError as exc:
+            _fail(f"--animate needs matplotlib (pip install 'setsynth[plot]'): {exc}", 2)
+        except (ValueError, OSError) as exc:
+            _fail(f"--animate {exc}", 2)
     prog = _Progress()
     with _errors(scenario):
         prog("loading the scenario", force=True)
@@ -188,7 +198,7 @@ def run(scenario, families, output, seed, steps, disturbance, drop, delay, no_sa
         try:
             r = simulate(sc, fams, seed=seed, steps=steps, disturbance=disturbance, drop=drop,
                          delay=sc.max_delay if delay is None else delay, output=out, plot=plot,
-                         progress=prog.callback, safety_log=not no_safety_log)
+                         animate=animate, progress=prog.callback, safety_log=not no_safety_log)
         finally:
             prog.done()
     m = r.metrics
