@@ -12,7 +12,11 @@ import numpy as np
 from setsynth import __version__
 
 COLUMNS = ("index", "seed", "exit_status", "min_pairwise_distance", "max_constraint_violation",
-           "obstacle_penetration", "fallbacks", "infeasible_solves", "mission_time", "solve_time_p99")
+           "obstacle_penetration", "fallbacks", "infeasible_solves", "mission_time", "solve_time_p99",
+           "safe", "complete", "fallbacks_hold", "fallbacks_governor", "fallbacks_dmpc", "safety_bound_min",
+           "safety_bound_slack_min")
+_INT_COLUMNS = ("index", "seed", "exit_status", "fallbacks", "infeasible_solves", "safe", "complete",
+                "fallbacks_hold", "fallbacks_governor", "fallbacks_dmpc")
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 
 
@@ -50,7 +54,11 @@ def run_batch(opts: Options, items) -> list[dict]:
                     "max_constraint_violation": max(m["max_input_violation"], m["max_state_violation"]),
                     "obstacle_penetration": m["obstacle_penetration"], "fallbacks": int(m["fallbacks"]),
                     "infeasible_solves": int(m["infeasible_solves"]), "mission_time": m["mission_time"],
-                    "solve_time_p99": m["solve_time_p99"], "safe": bool(m["safe"])})
+                    "solve_time_p99": m["solve_time_p99"], "safe": bool(m["safe"]),
+                    "complete": bool(m["complete"]), "fallbacks_hold": int(m["fallbacks_hold"]),
+                    "fallbacks_governor": int(m["fallbacks_governor"]), "fallbacks_dmpc": int(m["fallbacks_dmpc"]),
+                    "safety_bound_min": float(m["safety_bound_min"]),
+                    "safety_bound_slack_min": float(m["safety_bound_slack_min"])})
     return out
 
 
@@ -87,8 +95,9 @@ def write_campaign(path: Path, rows: dict, meta: dict, alpha_min: float) -> dict
                         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **meta})
         g = f.create_group("runs")
         for c in COLUMNS:
-            g.create_dataset(c, data=np.array([r[c] for r in ordered], dtype=float if c not in (
-                "index", "seed", "exit_status", "fallbacks", "infeasible_solves") else np.int64))
+            # rows of an older journal lack the newer columns: NaN (or -1) there
+            g.create_dataset(c, data=np.array([r.get(c, -1 if c in _INT_COLUMNS else np.nan) for r in ordered],
+                                              dtype=np.int64 if c in _INT_COLUMNS else float))
         g.attrs["description"] = "one entry per finished run, sorted by index; replay with run --seed"
         s = f.create_group("summary")
         s.attrs.update(summary)
@@ -110,6 +119,11 @@ def summarize(rows: list, alpha_min: float) -> dict:
             "mission_time_p50": float(np.percentile(t, 50)), "mission_time_p95": float(np.percentile(t, 95)),
             "runs_done": len(rows), "unsafe_runs": int(sum(not r.get("safe", r["min_pairwise_distance"] >= alpha_min)
                                                           for r in rows)),
+            "complete_rate": float(np.mean([bool(r.get("complete", r["exit_status"] == 0)) for r in rows])),
+            "fallbacks_hold_mean": float(np.mean([r.get("fallbacks_hold", np.nan) for r in rows])),
+            "fallbacks_governor_mean": float(np.mean([r.get("fallbacks_governor", np.nan) for r in rows])),
+            "fallbacks_dmpc_mean": float(np.mean([r.get("fallbacks_dmpc", np.nan) for r in rows])),
+            "safety_bound_min": float(np.min([r.get("safety_bound_min", np.nan) for r in rows])),
             "alpha_min": alpha_min}
 
 

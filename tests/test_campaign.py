@@ -24,7 +24,7 @@ def runs_table(path):
 
 def test_pool_campaign_and_replay(reference, tmp_path):
     out = tmp_path / "c.h5"
-    s = run_campaign(SC, reference.path, out, runs=3, seed=11, workers=2, engine="pool", steps=500)
+    s = run_campaign(SC, reference.path, out, runs=3, seed=11, workers=2, engine="pool", steps=900)
     t, summary, attrs = runs_table(out)
     assert summary["runs_done"] == 3 and s["success_rate"] == 1.0
     assert attrs["schema"] == "setsynth.campaign" and attrs["runs_requested"] == 3
@@ -32,7 +32,7 @@ def test_pool_campaign_and_replay(reference, tmp_path):
     assert np.all(t["min_pairwise_distance"] >= reference.scenario.alpha_min)
     # any run replays from its stored seed
     from setsynth.runtime import simulate
-    r = simulate(reference.scenario, reference, seed=int(t["seed"][1]), steps=500)
+    r = simulate(reference.scenario, reference, seed=int(t["seed"][1]), steps=900)
     assert r.metrics["min_pairwise_distance"] == t["min_pairwise_distance"][1]
     assert r.metrics["mission_time"] == t["mission_time"][1]
 
@@ -42,7 +42,7 @@ def test_dask_local_cluster_with_faults(reference, tmp_path):
     pytest.importorskip("dask.distributed")
     out = tmp_path / "d.h5"
     run_campaign(SC, reference.path, out, runs=4, seed=3, workers=2, engine="dask", drop=0.1,
-                     disturbance="vertex", steps=500)
+                     disturbance="vertex", steps=900)
     t, summary, attrs = runs_table(out)
     assert summary["runs_done"] == 4 and attrs["drop"] == 0.1 and attrs["disturbance"] == "vertex"
     assert len(set(t["index"])) == 4
@@ -68,7 +68,7 @@ def test_dask_external_scheduler(reference, tmp_path):
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
                                   start_new_session=True)
         out = tmp_path / "e.h5"
-        s = run_campaign(SC, reference.path, out, runs=2, seed=5, scheduler=address, engine="dask", steps=500)
+        s = run_campaign(SC, reference.path, out, runs=2, seed=5, scheduler=address, engine="dask", steps=900)
         assert s["runs_done"] == 2
     finally:
         for p in (worker, sched):
