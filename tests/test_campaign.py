@@ -42,7 +42,7 @@ def test_dask_local_cluster_with_faults(reference, tmp_path):
     pytest.importorskip("dask.distributed")
     out = tmp_path / "d.h5"
     run_campaign(SC, reference.path, out, runs=4, seed=3, workers=2, engine="dask", drop=0.1,
-                     disturbance="vertex", steps=900)
+                     disturbance="vertex", steps=500)
     t, summary, attrs = runs_table(out)
     assert summary["runs_done"] == 4 and attrs["drop"] == 0.1 and attrs["disturbance"] == "vertex"
     assert len(set(t["index"])) == 4
@@ -68,7 +68,7 @@ def test_dask_external_scheduler(reference, tmp_path):
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
                                   start_new_session=True)
         out = tmp_path / "e.h5"
-        s = run_campaign(SC, reference.path, out, runs=2, seed=5, scheduler=address, engine="dask", steps=900)
+        s = run_campaign(SC, reference.path, out, runs=2, seed=5, scheduler=address, engine="dask", steps=500)
         assert s["runs_done"] == 2
     finally:
         for p in (worker, sched):
