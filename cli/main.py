@@ -168,7 +168,8 @@ def build(scenario, output, force, exact):
 @click.option("--delay", type=click.IntRange(0), default=None, metavar="K",
               help="Each delivery takes 1 + k steps, k uniform in 0..K (default: communication.max_delay, else 0).")
 @click.option("--no-safety-log", is_flag=True, help="Do not record the /safety evidence table (very large teams).")
-@click.option("--plot", type=str, default=None, metavar="FIG.png", help="Write the mission figure (PNG, PDF, SVG) here.")
+@click.option("--plot", type=str, default=None, metavar="FIG.png",
+              help="Write the mission figure (PNG, PDF, SVG) here.")
 @click.option("--animate", type=str, default=None, metavar="FILE.gif|.mp4",
               help="Write the mission animation here (GIF, or MP4 with ffmpeg).")
 def run(scenario, families, output, seed, steps, disturbance, drop, delay, no_safety_log, plot, animate):

@@ -11,8 +11,21 @@ import os
 
 import numpy as np
 
-from .plot import (MAX_LABELLED, check_output, corridor_at, distances, draw_background, draw_modes,
-                   figure_layout, mode_names, mode_palette, set_outline, title_of, uav_colors, uav_ids)
+from .plot import (
+    MAX_LABELLED,
+    check_output,
+    corridor_at,
+    distances,
+    draw_background,
+    draw_modes,
+    figure_layout,
+    mode_names,
+    mode_palette,
+    set_outline,
+    title_of,
+    uav_colors,
+    uav_ids,
+)
 
 SUFFIXES = (".gif", ".mp4")
 
@@ -57,9 +70,9 @@ def mission_box(run, corridors, margin: float = 4.0):
         V = polygon_of(*c.region)
         if V is not None:
             pts.append(V)
-    pts = np.vstack(pts)
+    P = np.vstack(pts)
     alo, ahi = np.asarray(sc.constraints.arena_lower)[:2] - 1, np.asarray(sc.constraints.arena_upper)[:2] + 1
-    return np.maximum(pts.min(axis=0) - margin, alo), np.minimum(pts.max(axis=0) + margin, ahi)
+    return np.maximum(P.min(axis=0) - margin, alo), np.minimum(P.max(axis=0) + margin, ahi)
 
 
 def frame_steps(T: int, stride=None, max_frames: int = 150) -> np.ndarray:

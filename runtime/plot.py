@@ -348,7 +348,8 @@ def draw_paths(ax, run, colors):
             ax.plot(pts[:, 0], pts[:, 1], mk, mfc="w", mec="k", mew=0.7, ms=5 if many else 6, ls="none", zorder=7.5)
             marks.append(Line2D([], [], marker=mk, mfc="w", mec="k", mew=0.7, ms=6, ls="none", label=label))
     gray = "0.5"
-    return [Line2D([], [], color=gray, lw=1.3, marker="o", ms=3, mfc=gray, mec="w", label="path (colour: UAV), dot every 10 s"),
+    return [Line2D([], [], color=gray, lw=1.3, marker="o", ms=3, mfc=gray, mec="w",
+                   label="path (colour: UAV), dot every 10 s"),
             Line2D([], [], marker="o", color="w", mfc=gray, mec="k", ms=6, ls=(0, (2, 2)), label="start"),
             Line2D([], [], marker="s", color="k", mfc=gray, mec="k", ms=6, lw=0.9, label="final formation")] + marks
 

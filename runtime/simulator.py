@@ -36,12 +36,12 @@ class RunResult:
     events: list                # (t_seconds, uav, kind, corridor name)
     solve_times: np.ndarray     # (T-1, L) seconds
     families_sha256: str = ""
-    reference: np.ndarray = None    # (T, L, d) r(t−1) at row t: p(t) ∈ r + P Ξ_0 (row 0: the starts)
-    action: np.ndarray = None       # (T-1, L) int8, codes ACTIONS
-    predecessor: np.ndarray = None  # (T, L) int16, grid predecessor id (0: none)
-    lateral: np.ndarray = None      # (T, L) float32, grid lateral slot coordinate (topology.py)
-    heading: np.ndarray = None      # (T, L, d) the frame of the UAV's grid slot
-    safety: np.ndarray = None       # /safety table (safety.DTYPE)
+    reference: np.ndarray | None = None    # (T, L, d) r(t−1) at row t: p(t) ∈ r + P Ξ_0 (row 0: the starts)
+    action: np.ndarray | None = None       # (T-1, L) int8, codes ACTIONS
+    predecessor: np.ndarray | None = None  # (T, L) int16, grid predecessor id (0: none)
+    lateral: np.ndarray | None = None      # (T, L) float32, grid lateral slot coordinate (topology.py)
+    heading: np.ndarray | None = None      # (T, L, d) the frame of the UAV's grid slot
+    safety: np.ndarray | None = None       # /safety table (safety.DTYPE)
     protocol: dict = field(default_factory=dict)   # δ, σ, spacing used, max_delay, …
     metrics: dict = field(default_factory=dict)
     disturbance: str = "uniform"

@@ -11,6 +11,7 @@ import pytest
 
 from conftest import DATA, ROOT
 
+
 def cli(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "setsynth.cli.main", *map(str, args)], capture_output=True,
                           text=True, cwd=cwd, env={**os.environ})

@@ -7,10 +7,9 @@ pytest.importorskip("matplotlib")
 PIL = pytest.importorskip("PIL")
 from PIL import Image  # noqa: E402
 
+from conftest import DATA  # noqa: E402
 from setsynth.runtime import animate as anim  # noqa: E402
 from setsynth.runtime import plot  # noqa: E402
-
-from conftest import DATA  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -5,9 +5,7 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from conftest import DATA
 from setsynth.runtime import simulate
-from setsynth.scenario import load_scenario
 
 
 # ------------------------------------------------------------------ an outside check of a run file
@@ -57,7 +55,8 @@ def check_run_file(path, sc, *, expect_complete=True):
     names = {c.name for c in sc.corridors}
     for u in ids:
         agg = {c.decode() for uu, k, c in zip(ev["uav"], ev["kind"], ev["corridor"]) if uu == u and k == b"aggregate"}
-        dis = {c.decode() for uu, k, c in zip(ev["uav"], ev["kind"], ev["corridor"]) if uu == u and k == b"disaggregate"}
+        dis = {c.decode() for uu, k, c in zip(ev["uav"], ev["kind"], ev["corridor"])
+               if uu == u and k == b"disaggregate"}
         assert agg == names and dis == names, (u, agg, dis)
     xf = X[-1]
     leaders = np.flatnonzero(level == 1)
@@ -195,6 +194,7 @@ def test_evidence_fails_when_the_tube_is_ignored(reference, monkeypatch):
 
 def test_starts_too_close_are_a_scenario_error(reference):
     import dataclasses
+
     from setsynth.errors import ScenarioError
     sc = reference.scenario
     start = dict(sc.team.start)
@@ -235,6 +235,7 @@ def test_formation_slots_are_distinct_for_any_level_sizes():
 # ------------------------------------------------------------------ the assumptions are checked (A3)-(A5)
 def _team(reference, **changes):
     import dataclasses
+
     from setsynth.runtime.families import load_runtime_families
     from setsynth.runtime.team import Team
     sc = reference.scenario
@@ -285,7 +286,6 @@ def test_tube_diameter_bounds_every_width():
 
 def test_a_tampered_tube_is_refused(reference):
     from setsynth.errors import StoreError
-    from setsynth.runtime.controllers import Tube
     from setsynth.runtime.families import load_runtime_families
     from setsynth.runtime.team import Team
     cors, grid, _ = load_runtime_families(reference.path, reference.scenario)

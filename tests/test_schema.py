@@ -40,7 +40,8 @@ def test_schema_is_a_valid_draft_2020_12_schema():
 @pytest.mark.parametrize("path", sorted(DATA.glob("*.yaml")), ids=lambda p: p.name)
 def test_every_data_file_schema_agrees_with_validator(path):
     doc = load(path)
-    assert schema_ok(doc) == validator_ok(doc), (path.name, [e.message for e in CHECK.iter_errors(json_compatible(doc))])
+    assert schema_ok(doc) == validator_ok(doc), (path.name,
+                                                 [e.message for e in CHECK.iter_errors(json_compatible(doc))])
 
 
 @pytest.mark.parametrize("path", sorted(DATA.glob("*.yaml")), ids=lambda p: p.name)
