@@ -161,5 +161,55 @@ def inspect(file, as_json):
     click.echo(json.dumps(summary, indent=1) if as_json else text)
 
 
+# ------------------------------------------------------------------ scenario generators (issue 9)
+@main.group()
+def scenario():
+    """Write generated scenarios (setsynth/generate.py)."""
+
+
+@scenario.command("grid")
+@click.option("--uavs", type=int, required=True, help="Number of UAVs L (a leader, then levels).")
+@click.option("--width", type=int, required=True, help="UAVs per level after the leader.")
+@click.option("--corridor/--no-corridor", default=True,
+              help="A corridor on the route (default), or the schema's corridor placed --far m ahead.")
+@click.option("--spacing", type=float, default=None, help="Grid slot spacing (m, default 2.5).")
+@click.option("--far", type=float, default=1000.0, help="Distance of the corridor with --no-corridor (m).")
+@click.option("--comm-radius", type=float, default=None, help="communication.radius (m).")
+@click.option("--relay-radius", type=float, default=None, help="communication.relay_radius (m).")
+@click.option("--steps", type=int, default=None, help="simulation.steps.")
+@click.option("--name", type=str, default=None, help="Scenario name (default grid-<L>x<W>).")
+@click.option("-o", "--output", type=str, default=None, help="File to write (default: stdout).")
+def scenario_grid(uavs, width, corridor, spacing, far, comm_radius, relay_radius, steps, name, output):
+    """A big-team mission: L UAVs in a grid of levels WIDTH wide, one corridor (valid scenario YAML)."""
+    import os
+    import tempfile
+    from pathlib import Path
+    from setsynth.generate import grid_scenario
+    try:
+        text = grid_scenario(uavs, width, corridor, spacing, name=name, far=far, steps=steps,
+                             comm_radius=comm_radius, relay_radius=relay_radius)
+    except ValueError as exc:
+        msg = str(exc)
+        for k, opt in (("n_uav", "--uavs"), ("level_width", "--width"), ("comm_radius", "--comm-radius"),
+                       ("relay_radius", "--relay-radius"), ("spacing", "--spacing"), ("far", "--far"),
+                       ("steps", "--steps")):
+            msg = msg.replace(f"{k} must", f"{opt} must")
+        _fail(f"scenario grid: {msg}", 2)
+    if output is None:
+        click.echo(text, nl=False)
+        return
+    out = Path(output)
+    if not out.parent.is_dir():
+        _fail(f"{output}: cannot write: no directory {out.parent}", 2)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, out)
+    except OSError as exc:
+        _fail(f"{output}: cannot write ({exc.__class__.__name__}: {exc})", 2)
+    click.echo(f"{out}: {uavs} UAVs, levels of {width}, {'corridor on the route' if corridor else 'no corridor'}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -1,0 +1,216 @@
+"""Big-team scenarios, generated (``setsynth scenario grid``; issue 9).
+
+:func:`grid_scenario` writes the YAML text of a mission for ``n_uav`` UAVs: a leader, then levels of
+``level_width`` (the last one takes what is left), standing at rest on the grid slots of the
+runtime's formation rule (:mod:`setsynth.runtime.topology`), heading north (+y, the runtime's
+initial heading). Slot of a member of level s with lateral coordinate l (leader at ``start``)::
+
+    start + spacing · (l, −(s − 1))
+
+The model, constraints, disturbance and sensing radii are those of the reference scenario
+(``data/paper_fig3.yaml``). One corridor like the reference C1 (2 m wide, 21.5 m of walls, the walls
+span the whole arena so that the corridor is the only way north) lies on the route:
+
+* ``corridor=True``: ``corridor_gap`` metres ahead of the leader; the goal lies past the exit, far
+  enough for the whole grid to form behind the leader clear of the walls;
+* ``corridor=False``: the scenario schema needs a corridor, so it is put ``far`` metres ahead
+  (out of the perception radius for any short run: the team flies north in the open; the leader's
+  target is the corridor's entrance). This is the benchmark's "far from any corridor".
+
+Start check. The certified protocol (docs/method.md §7, (A3)) needs every pair of start hold sets
+``r + PΞ_0`` at least α_min apart. Slots are ``spacing`` apart along an axis at least (topology.py),
+and the reference's hold set is σ = 1.7 m wide at most, so ``spacing >= 2.5`` leaves 0.8 m; 2.5 m is
+also what the runtime raises the reference's spacing to (runtime/team.py), so the team starts in
+formation. A model of another size needs its own spacing (``spacing=``); ``simulate`` checks (A3).
+
+This module imports only the standard library and numpy (and :mod:`setsynth.runtime.topology`).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .runtime.topology import laterals
+
+#: the reference scenario's model and everything that is not geometry (data/paper_fig3.yaml)
+_HEADER = """\
+model: {{kind: double_integrator, dim: 2, Ts: 0.5}}
+constraints:
+  input_box: [0.5, 0.5]
+  velocity_box: [2.0, 2.0]
+  arena: {{lower: {lo}, upper: {hi}}}
+disturbance: {{Bd: input, box: [0.05, 0.05]}}
+terminal: {{kind: max_rpi, Q: [1, 1, 1, 1], R: [10, 10]}}
+"""
+
+#: corridor region width (m) and wall length (m), as the reference C1
+CORRIDOR_WIDTH = 2.0
+CORRIDOR_LENGTH = 21.5
+
+
+def level_sizes(n_uav: int, level_width: int) -> list:
+    """``[1, w, w, …, rest]``: a leader, then levels of ``level_width`` (the last takes what is left)."""
+    n_uav, level_width = _check_int("n_uav", n_uav, 1), _check_int("level_width", level_width, 1)
+    sizes, left = [1], n_uav - 1
+    while left > 0:
+        sizes.append(min(level_width, left))
+        left -= sizes[-1]
+    return sizes
+
+
+def grid_starts(sizes, spacing: float, leader=(0.0, 0.0)) -> np.ndarray:
+    """Start positions on the formation rule, heading +y.
+
+    Parameters
+    ----------
+    sizes : list of int, shape (S,)
+        Level sizes, ``sizes[0] == 1`` (the leader).
+    spacing : float
+        Slot offset scale (m).
+    leader : (2,) float
+        The leader's start.
+
+    Returns
+    -------
+    ndarray, shape (L, 2)
+        Row k is UAV k + 1; UAVs are numbered level by level, left to right.
+    """
+    out = []
+    for s, q in enumerate(sizes, start=1):
+        for lat in laterals(q, s):
+            out.append((leader[0] + spacing * lat, leader[1] - spacing * (s - 1)))
+    return np.array(out, float)
+
+
+def grid_scenario(n_uav: int, level_width: int, corridor: bool = True, spacing: float | None = None, *,
+                  name: str | None = None, corridor_gap: float = 12.0, far: float = 1000.0,
+                  margin: float = 15.0, steps: int | None = None, seed: int = 0,
+                  comm_radius: float | None = None, relay_radius: float | None = None) -> str:
+    """YAML text of a big-team mission (valid for :func:`setsynth.scenario.load_scenario`).
+
+    Parameters
+    ----------
+    n_uav : int
+        Number of UAVs L >= 1.
+    level_width : int
+        Members per level after the leader (the last level may be smaller).
+    corridor : bool
+        True: a corridor ``corridor_gap`` m ahead of the leader on the route, the goal past it.
+        False: the (mandatory) corridor ``far`` m ahead: the team flies in the open.
+    spacing : float, optional
+        Slot offset scale (m); default 2.5 (the certified spacing of the reference model).
+    name : str, optional
+        Scenario name (default ``grid-<L>x<W>``).
+    corridor_gap, far, margin : float
+        Leader-to-entrance distance (m) with and without a near corridor; free border of the arena.
+    steps : int, optional
+        ``simulation.steps`` (default: 200 + 60 L with a near corridor — about 37 steps per UAV go into the corridor — else 40).
+    seed : int
+        ``simulation.seed``.
+    comm_radius, relay_radius : float, optional
+        ``communication.radius`` and ``communication.relay_radius`` (m); default: the scenario
+        defaults (2 R = 13 m, twice the radius). A long mission needs every UAV to hear of every
+        other (directly or by relay) or its disks grow until they freeze it (docs/method.md §7.4):
+        a radius that spans the mission area with a small relay radius does that at O(L²)
+        deliveries per step (``data/team100.yaml``).
+
+    Returns
+    -------
+    str
+        The scenario YAML.
+
+    Raises
+    ------
+    ValueError
+        ``n_uav`` or ``level_width`` not a positive integer, ``spacing`` or a distance not positive.
+
+    Examples
+    --------
+    >>> text = grid_scenario(10, 3, corridor=False)
+    >>> "levels: [[1], [2, 3, 4], [5, 6, 7], [8, 9, 10]]" in text
+    True
+    """
+    sizes = level_sizes(n_uav, level_width)
+    spacing = 2.5 if spacing is None else _check_pos("spacing", spacing)
+    for key, v in (("corridor_gap", corridor_gap), ("far", far), ("margin", margin)):
+        _check_pos(key, v)
+    P = grid_starts(sizes, spacing)
+    half = float(np.max(np.abs(P[:, 0]))) if len(P) else 0.0
+    depth = float(-np.min(P[:, 1]))
+    y_in = corridor_gap if corridor else far                  # the entrance (wall start)
+    y_out = y_in + CORRIDOR_LENGTH                            # the exit (wall end)
+    # the goal: past the exit by the grid's depth plus room for the departure and the exit keep-out
+    goal_y = y_out + depth + 3.0 * spacing + 10.0
+    X = max(half, 10.0) + margin                              # arena half width
+    lo = [-X, -depth - margin]
+    hi = [X, (goal_y if corridor else y_out + 1.5) + margin]
+    w = CORRIDOR_WIDTH / 2.0
+    ids = list(range(1, n_uav + 1))
+    levels, k = [], 0
+    for q in sizes:
+        levels.append(ids[k:k + q])
+        k += q
+    if steps is None:
+        steps = 200 + 60 * n_uav if corridor else 40
+    steps = _check_int("steps", steps, 1)
+    com = {}
+    if comm_radius is not None:
+        com["radius"] = _check_pos("comm_radius", comm_radius)
+    if relay_radius is not None:
+        com["relay_radius"] = _check_pos("relay_radius", relay_radius)
+    f = _num
+    opts = "".join(f" --{k.replace('_', '-')} {f(v)}" for k, v in (("comm_radius", comm_radius),
+                                                                      ("relay_radius", relay_radius),
+                                                                      ("steps", steps)) if v is not None)
+    lines = [f"# Generated by `setsynth scenario grid --uavs {n_uav} --width {level_width} "
+             f"--{'' if corridor else 'no-'}corridor --spacing {f(spacing)}{opts}` (setsynth/generate.py).",
+             f"name: {name or f'grid-{n_uav}x{level_width}'}",
+             _HEADER.format(lo=_vec(lo), hi=_vec(hi)).rstrip("\n"),
+             "corridors:",
+             "  - name: C1",
+             f"    entrance: {_vec([0.0, y_in, 0.0, 0.0])}",
+             f"    exit: {_vec([0.0, y_out, 0.0, 0.0])}",
+             "    R_in: 1.0",
+             "    R_fin: 1.0",
+             f"    region: {_vec([[-w, y_in - 1.5], [w, y_in - 1.5], [w, y_out + 1.5], [-w, y_out + 1.5]])}",
+             "    max_sets: 60",
+             "obstacles:",
+             f"  - {_vec([[-X, y_in], [-w, y_in], [-w, y_out], [-X, y_out]])}",
+             f"  - {_vec([[w, y_in], [X, y_in], [X, y_out], [w, y_out]])}",
+             "team:",
+             f"  levels: {levels}".replace("'", ""),
+             "  start:"]
+    lines += [f"    {u}: {_vec(p)}" for u, p in zip(ids, P)]
+    lines += [f"  goal: {_vec([0.0, goal_y if corridor else y_in, 0.0, 0.0])}",
+              f"  spacing: {f(spacing)}",
+              "coordination: {alpha_min: 0.5, alpha_max: 30.0}",
+              "perception: {radius: 6.5}"]
+    if com:
+        lines.append("communication: {" + ", ".join(f"{k}: {f(v)}" for k, v in com.items()) + "}")
+    lines += [
+              f"simulation: {{steps: {steps}, seed: {_check_int('seed', seed, 0)}}}"]
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------ formatting and checks
+def _num(v) -> str:
+    v = float(round(float(v), 9)) + 0.0          # + 0.0: no "-0.0"
+    return str(int(v)) if v == int(v) and abs(v) < 1e15 else repr(v)
+
+
+def _vec(v) -> str:
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_vec(x) for x in v) + "]"
+    return _num(v)
+
+
+def _check_int(key, v, minimum):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum:
+        raise ValueError(f"{key} must be an integer >= {minimum}, got {v!r}")
+    return int(v)
+
+
+def _check_pos(key, v):
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v) \
+            or v <= 0:
+        raise ValueError(f"{key} must be a positive number, got {v!r}")
+    return float(v)
