@@ -9,9 +9,19 @@ devices here (queue slots, exit keep-out) are therefore allowed to be heuristic.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .topology import topology
+
+
+@functools.lru_cache(maxsize=64)
+def _topology(order: tuple, sizes: tuple) -> dict:
+    """:func:`topology` of public data, computed once per process for every agent that derives the
+    same order (it is O(L · level width); each agent used to compute it for the whole team). Callers
+    must not mutate the result (set_topology copies what it keeps)."""
+    return topology(order, sizes)
 
 
 def closest_point(poly: np.ndarray, p: np.ndarray):
@@ -52,8 +62,9 @@ class Modes:
 
     def set_topology(self, order):
         self.trail: list = []            # the predecessor's references, as heard (breadcrumbs)
-        topo = topology(order, self.T.sizes)
-        self.level, self.pre, self.lateral, self.neighbours = topo[self.id]
+        topo = _topology(tuple(order), tuple(self.T.sizes))
+        self.level, self.pre, self.lateral, nb = topo[self.id]
+        self.neighbours = list(nb)
         self.pre_lateral = topo[self.pre][2] if self.pre is not None else 0
 
     def next_corridor(self):

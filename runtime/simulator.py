@@ -205,7 +205,10 @@ def _check_starts(sc, team) -> None:
     """The protocol's base case (docs §7): every start pair certified apart, every start's hold set
     clear of the obstacles and inside the arena."""
     from setsynth.errors import ScenarioError
-    ev = Evidence(sorted(sc.team.start), team.starts, team.shape, np.inf)
+    # only pairs closer than 2ρ + α_min can fail (ρ = max ‖Pξ‖ over Ξ_0, so σ(n) <= 2ρ for every n and
+    # the Euclidean direction certifies a pair farther apart): the same verdict in O(L log L + pairs)
+    # instead of all L² pairs
+    ev = Evidence(sorted(sc.team.start), team.starts, team.shape, 2.0 * team.shape.radius + sc.alpha_min)
     ids = sorted(sc.team.start)
     for (a, b), (bound, _, _) in ev.last.items():
         if bound < sc.alpha_min:
