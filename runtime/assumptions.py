@@ -105,7 +105,9 @@ def check_mission(sc, team) -> None:
             if overlap_depth(Ar, br, A, b) > OVERLAP:
                 fail(f"corridor {c.name}: its region overlaps obstacles[{k}]", "corridors")
     from .safety import Evidence
-    ev = Evidence(ids, team.starts, sh, np.inf)
+    # only pairs closer than σ_max + α_min can fail (the Euclidean direction certifies the others):
+    # the same verdict in O(L log L + pairs) instead of all L² pairs
+    ev = Evidence(ids, team.starts, sh, sh.diameter + sc.alpha_min)
     for (a, b), (bound, _, _) in ev.last.items():
         if bound < sc.alpha_min:
             fail(f"UAVs {ids[a]} and {ids[b]} start too close for the certified protocol: their hold sets are "
