@@ -60,11 +60,12 @@ class Timers:
 
 
 def one(L: int, steps: int, profile: bool, compare_off: bool, brute_samples: int) -> dict:
+    from scipy.spatial import cKDTree
+
     import setsynth
     from setsynth.generate import grid_scenario
-    from setsynth.runtime import agent, metrics, network, safety, simulator
+    from setsynth.runtime import agent, network, safety, simulator
     from setsynth.scenario import load_scenario
-    from scipy.spatial import cKDTree
     width = max(1, round(math.sqrt(L)))
     with tempfile.TemporaryDirectory() as d:
         yml = Path(d) / f"grid{L}.yaml"

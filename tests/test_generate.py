@@ -132,8 +132,9 @@ def test_generated_starts_pass_the_protocols_start_check(tmp_path, small, n, w):
 
 
 def test_generated_mission_crosses_and_passes_the_outside_check(small, tmp_path):
-    from setsynth.runtime import simulate
     from test_protocol import check_run_file
+
+    from setsynth.runtime import simulate
     out = tmp_path / "g5.run.h5"
     run = simulate(small.scenario, small, seed=0, output=out)
     assert run.metrics["safe"] and run.metrics["complete"], run.metrics
@@ -193,9 +194,10 @@ def test_team100_file_is_the_generators_output(tmp_path):
 @pytest.mark.slow
 def test_team100_mission_is_safe_and_complete(tmp_path):
     """The 100-UAV mission (a corridor on the route): build, fly, and check the run file from outside."""
+    from test_protocol import check_run_file
+
     from setsynth.pipeline import build
     from setsynth.runtime import simulate
-    from test_protocol import check_run_file
     fams = build(DATA / "team100.yaml", tmp_path / "f.h5", progress=None)
     out = tmp_path / "team100.run.h5"
     run = simulate(fams.scenario, fams, output=out)
