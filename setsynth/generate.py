@@ -103,7 +103,8 @@ def grid_scenario(n_uav: int, level_width: int, corridor: bool = True, spacing: 
     corridor_gap, far, margin : float
         Leader-to-entrance distance (m) with and without a near corridor; free border of the arena.
     steps : int, optional
-        ``simulation.steps`` (default: 200 + 60 L with a near corridor — about 37 steps per UAV go into the corridor — else 40).
+        ``simulation.steps`` (default: 200 + 60 L with a near corridor — about 37 steps per UAV go
+        into the corridor — else 40).
     seed : int
         ``simulation.seed``.
     comm_radius, relay_radius : float, optional
