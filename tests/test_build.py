@@ -135,7 +135,8 @@ def test_python_api_and_cache(tmp_path):
 
 
 @pytest.mark.parametrize("damage", ["garbage", pytest.param("foreign", marks=pytest.mark.slow),
-                                    pytest.param("truncated", marks=pytest.mark.slow), "tampered"])
+                                    pytest.param("truncated", marks=pytest.mark.slow),
+                                    pytest.param("tampered", marks=pytest.mark.slow)])
 def test_corrupt_cache_is_rebuilt(tmp_path, damage):
     a = build(DATA / "corridor_c1.yaml", progress=None)
     if damage == "garbage":
@@ -179,6 +180,7 @@ def test_rotated_corridor_builds_certified_and_minimal(tmp_path):
         assert -r.fun > T.b[i] + 1e-9
 
 
+@pytest.mark.slow
 def test_min_rpi_terminal(tmp_path):
     text = (DATA / "corridor_c1.yaml").read_text().replace("kind: max_rpi", "kind: min_rpi, epsilon: 0.05")
     text = text.replace("entrance: [-4.3, -21.5, 0, 0]", "entrance: [-4.3, -8, 0, 0]")

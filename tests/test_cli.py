@@ -153,7 +153,8 @@ def test_run_with_families_of_another_seed_and_its_summary(reference, tmp_path):
     out = tmp_path / "r.h5"
     r = cli("run", p, "--families", reference.path, "--steps", "4", "-o", out)
     assert r.returncode == 1, r.stderr                             # ran, but 4 steps do not finish the mission
-    assert re.search(r"goal error [0-9.]+ m, seed 7", r.stdout) and "min distance" in r.stdout, r.stdout
+    assert re.search(r"goal error [0-9.]+ m, formation error [0-9.]+ m, seed 7", r.stdout), r.stdout
+    assert "min distance" in r.stdout, r.stdout
     s = json.loads(cli("inspect", out, "--json").stdout)
     assert s["schema"] == "setsynth.run" and s["schema_version"] == 1 and s["seed"] == 7
     assert isinstance(s["metrics"]["fallbacks"], int) and isinstance(s["metrics"]["infeasible_solves"], int)
@@ -244,7 +245,7 @@ def _readme_synopsis():
 
 def _help_table(cmd):
     """{option spec: help text} from ``setsynth CMD --help``."""
-    out = cli(cmd, "--help").stdout
+    out = cli(*cmd.split(), "--help").stdout
     rows, spec = {}, None
     for line in out.split("Options:", 1)[1].splitlines():
         if line.startswith("  -"):
@@ -263,9 +264,9 @@ def _help_options(cmd):
 
 def test_readme_synopsis_lists_exactly_the_options_of_help():
     readme = _readme_synopsis()
-    assert set(readme) == {"build", "run", "campaign", "inspect", "schema"}
+    assert set(readme) == {"build", "run", "campaign", "inspect", "schema", "scenario"}
     for cmd, opts in readme.items():
-        helped = _help_options(cmd)
+        helped = _help_options("scenario grid" if cmd == "scenario" else cmd)
         assert [a for a in helped if not a & opts] == [], (cmd, "in --help, not in README")
         assert {o for o in opts if not any(o in a for a in helped)} == set(), (cmd, "in README, not in --help")
 
