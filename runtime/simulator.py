@@ -98,7 +98,11 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     ids = sorted(sc.team.start)
     L, m = len(ids), sc.model.m
     x = np.array([sc.team.start[i] for i in ids])
-    agents = {i: Agent(i, team, x[k]) for k, i in enumerate(ids)}
+    agents = {}
+    for k, i in enumerate(ids):
+        agents[i] = Agent(i, team, x[k])
+        if progress:                                 # the caller throttles (cli: at most twice a second)
+            progress(f"setting up UAV {k + 1}/{L}")
     rng = np.random.default_rng(seed)
     D = disturbances(rng, disturbance, steps, L, sc.disturbance.box)
     faults = np.random.default_rng([seed, 1])
@@ -123,7 +127,9 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         u = np.zeros((L, m))
         times = np.zeros(L)
         now = []
-        for i in order:
+        for n, i in enumerate(order):
+            if progress:
+                progress(f"step {t}/{steps}, UAV {n + 1}/{L}")
             k = ids.index(i)
             pi = x[k, : sc.model.dim]
             arriving = pending.get(t, []) + (now if delay == 0 else [])
@@ -146,8 +152,6 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         U.append(u)
         st.append(times)
         snapshot()
-        if progress:                                 # every step: the caller throttles (cli: 0.5 s)
-            progress(f"step {t}/{steps}")
         complete = all(len(agents[i].crossed) == len(corridors) and agents[i].mode in ("grid", "done") for i in ids)
         if complete and any(agents[i].mode == "done" for i in ids):
             break

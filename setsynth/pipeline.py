@@ -21,26 +21,61 @@ from .tolerance import Tolerance, get_tolerance
 
 # ------------------------------------------------------------------ sets of the scenario
 def polygon_polytope(V: np.ndarray) -> Polytope:
-    """H-form of a counter-clockwise convex polygon."""
+    """H-form of a counter-clockwise convex polygon.
+
+    Parameters
+    ----------
+    V : ndarray, shape (k, 2)
+        Vertices, counter-clockwise (as :func:`setsynth.scenario.validate` stores them).
+
+    Returns
+    -------
+    Polytope
+        ``{p : N p <= N·V}``, one row per edge (outward normals, not normalised).
+    """
     E = np.roll(V, -1, axis=0) - V
     N = np.column_stack([E[:, 1], -E[:, 0]])
     return Polytope(N, np.sum(N * V, axis=1))
 
 
 def lift_positions(P: Polytope, n: int) -> Polytope:
+    """``P × R^(n − dim)``: a position-space set as a state-space set (velocity unconstrained).
+
+    Parameters
+    ----------
+    P : Polytope
+        Dimension ``dim``.
+    n : int
+        State dimension (``n >= dim``).
+
+    Returns
+    -------
+    Polytope
+        Dimension n.
+    """
     return Polytope(np.hstack([P.A, np.zeros((P.n_facets, n - P.dim))]), P.b)
 
 
 def input_set(sc: Scenario) -> Zonotope:
+    """U = {u : |u_k| <= input_box_k}, a box zonotope of dimension m."""
     return Zonotope.box(sc.constraints.input_box)
 
 
 def disturbance_set(sc: Scenario) -> Zonotope:
+    """B_d D, the disturbance as it enters the state: a zonotope of dimension n."""
     return Zonotope.box(sc.disturbance.box).linear_image(sc.disturbance.Bd)
 
 
 def coordination_data(sc: Scenario, cor: Corridor, region: Polytope) -> dict:
-    """Data of the platoon's linear separation constraint along the corridor axis (docs/method.md)."""
+    """Data of the platoon's linear separation constraint along the corridor axis (docs/method.md).
+
+    Returns
+    -------
+    dict
+        ``axis`` (ndarray, shape (dim,), unit), ``margin`` (one-step disturbance reach along the
+        axis, m), ``gap`` (``alpha_min + 2 margin``), ``alpha_min``, ``alpha_max``, ``width``
+        (region width across the axis), ``axial_max`` (m).
+    """
     d = sc.model.dim
     axis = cor.exit[:d] - cor.entrance[:d]
     axis = axis / np.linalg.norm(axis)
@@ -59,6 +94,28 @@ def coordination_data(sc: Scenario, cor: Corridor, region: Polytope) -> dict:
 
 # ------------------------------------------------------------------ one corridor
 def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress=None) -> CorridorFamilies:
+    """Terminal set, controllable family, inner ellipsoids and certificates of corridor ``ci``.
+
+    Parameters
+    ----------
+    sc : Scenario
+    ci : int
+        Index into ``sc.corridors``.
+    tol : Tolerance, optional
+    progress : callable(str), optional
+        Called once per computed set.
+
+    Returns
+    -------
+    CorridorFamilies
+
+    Raises
+    ------
+    ScenarioError
+        The terminal set is empty (a disturbance too large for the constraints).
+    CertificateError
+        A set failed its certificate.
+    """
     tol = get_tolerance(tol)
     cor = sc.corridors[ci]
     m = sc.model
@@ -110,6 +167,24 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
 
 
 def family_data(sc: Scenario, Xc: Polytope, F, exit_, sets, ells) -> FamilyData:
+    """The raw arrays the certificates check (:mod:`setsynth.certify`), from built objects.
+
+    Parameters
+    ----------
+    sc : Scenario
+    Xc : Polytope
+        Dimension n.
+    F : ndarray, shape (m, n)
+    exit_ : ndarray, shape (n,)
+    sets : list of Polytope
+        ``T_0 … T_N``.
+    ells : list of Ellipsoid
+        One per set.
+
+    Returns
+    -------
+    FamilyData
+    """
     return FamilyData(A=sc.model.A, B=sc.model.B, Bd=sc.disturbance.Bd, d_box=sc.disturbance.box,
                       u_box=sc.constraints.input_box, Xc=(Xc.A, Xc.b), F=F, exit=exit_,
                       sets=[(T.A, T.b) for T in sets], centers=np.array([E.center for E in ells]),
@@ -117,7 +192,17 @@ def family_data(sc: Scenario, Xc: Polytope, F, exit_, sets, ells) -> FamilyData:
 
 
 def build_grid(sc: Scenario, tol: Tolerance | None = None) -> GridTerminal:
-    """Ξ_0 = max RPI set of A + BK inside |p| <= position_box, the velocity box and K z ∈ U."""
+    """Ξ_0 = max RPI set of A + BK inside |p| <= position_box, the velocity box and K z ∈ U.
+
+    Returns
+    -------
+    GridTerminal
+
+    Raises
+    ------
+    ScenarioError
+        Ξ_0 is empty (``grid.position_box`` too small for the disturbance).
+    """
     from .geometry import vertices
     m = sc.model
     K = lqr_gain(m.A, m.B, sc.grid.Q, sc.grid.R)

@@ -238,7 +238,22 @@ def _write_corridor(cg, name, cf, ux, uu, up, h5py):
 
 
 def open_h5(path):
-    """Open an HDF5 file for reading, or raise a one-line StoreError naming it."""
+    """Open an HDF5 file for reading.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    h5py.File
+        Opened read-only (use as a context manager).
+
+    Raises
+    ------
+    StoreError
+        One line naming the file: missing, unreadable or not HDF5.
+    """
     import h5py
     try:
         return h5py.File(path, "r")
