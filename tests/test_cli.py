@@ -217,7 +217,7 @@ def test_progress_on_a_terminal_goes_to_stderr(reference, tmp_path):
     finally:
         os.close(master)
     err = b"".join(chunks).decode()
-    assert "step 0/3" in err and "loading the scenario" in err
+    assert "loading the scenario" in err and "setting up UAV 1/5" in err     # later updates: twice a second
     assert "step" not in r.stdout and "goal error" in r.stdout
 
 
