@@ -117,7 +117,11 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     L, m, d = len(ids), sc.model.m, sc.model.dim
     x = np.array([np.concatenate([sc.team.start[i], np.zeros(sc.model.n - d)])
                   if len(sc.team.start[i]) == d else sc.team.start[i] for i in ids], float)
-    agents = [Agent(i, team, x[k]) for k, i in enumerate(ids)]
+    agents = []
+    for k, i in enumerate(ids):
+        agents.append(Agent(i, team, x[k]))
+        if progress and k % 100 == 99:               # the caller throttles (cli: at most twice a second)
+            progress(f"setting up UAV {k + 1}/{L}")
     visit = list(range(L)) if order is None else [ids.index(i) for i in order]
     rng = np.random.default_rng(seed)
     D = disturbances(rng, disturbance, steps, L, sc.disturbance.box)
@@ -146,7 +150,9 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         u = np.zeros((L, m))
         times = np.zeros(L)
         out = [None] * L
-        for k in visit:
+        for n, k in enumerate(visit):
+            if progress and n % 100 == 0:
+                progress(f"step {t}/{steps}, UAV {n + 1}/{L}")
             t0 = time.perf_counter()
             u[k], out[k] = agents[k].step(x[k], boxes.get(k, []))
             times[k] = time.perf_counter() - t0
