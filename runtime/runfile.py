@@ -21,14 +21,16 @@ def write_run(path, run) -> None:
                         "families_sha256": run.families_sha256, "seed": run.seed, "setsynth_version": __version__,
                         "created": datetime.now(timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z"),
                         "scenario_name": sc.name, "disturbance": getattr(run, "disturbance", "uniform")})
-        f.create_dataset("scenario", data=sc.canonical_yaml())
-        f.create_dataset("time", data=run.time).attrs["units"] = "s"
+        f.create_dataset("scenario", data=sc.canonical_yaml()).attrs["description"] = \
+            "the validated scenario, canonical YAML text"
+        f.create_dataset("time", data=run.time).attrs.update({"units": "s", "description": "time of each logged row"})
         g = f.create_group("uav")
         g.attrs["ids"] = np.array(sorted(sc.team.start))
         gz = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
         g.create_dataset("state", data=run.state, **gz).attrs.update(
             {"units": "m, m, m/s, m/s", "description": "row k is UAV k+1: [p_x, p_y, v_x, v_y]"})
-        g.create_dataset("input", data=run.input, **gz).attrs.update({"units": "m/s^2"})
+        g.create_dataset("input", data=run.input, **gz).attrs.update(
+            {"units": "m/s^2", "description": "input applied at step t (row t) by each UAV"})
         mode = g.create_dataset("mode", data=run.mode, **gz)
         mode.attrs["labels"] = json.dumps({str(v): k for k, v in MODES.items()})
         mode.attrs["description"] = "mode of each UAV; @labels maps code -> name (JSON object, CONTRACT.md)"
@@ -73,7 +75,9 @@ def write_run(path, run) -> None:
         proto.attrs["description"] = "constants of the coordination protocol used in this run (docs/method.md section 7)"
         ev = np.array([(t, u, k.encode(), c.encode()) for t, u, k, c in run.events],
                       dtype=[("t", "f8"), ("uav", "i4"), ("kind", "S16"), ("corridor", "S32")])
-        f.create_dataset("events", data=ev)
+        f.create_dataset("events", data=ev).attrs.update(
+            {"description": "topology events and fallbacks: t (s), uav (id), kind, corridor (name or empty)",
+             "units": "t: s"})
         mg = f.create_group("metrics")
         mg.attrs.update({k: (int(v) if isinstance(v, (int, np.integer)) and not isinstance(v, bool) else v)
                          for k, v in run.metrics.items()})
