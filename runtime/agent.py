@@ -41,15 +41,21 @@ class Agent:
         self.last = {}                   # what the simulator logs: action, certificates
         self._dmpc = {}                  # this agent's own DMPC solvers, by horizon
         self._qp = {}                    # this agent's own platoon QP workspaces, by corridor
+        self.frozen = -1                 # promise: hold r up to this step (§7.2, step 6)
+        self.side = None                 # promise: (axis, b, until): axis·r >= b up to step until
 
     # ------------------------------------------------------------------ rows
     def _rows(self):
         """Separation rows (C) and motion rows (M) on r; the disks used, for the evidence."""
         T = self.T
-        ids, C, a = self.know.near(self.t, self.r, T.delta, T.reach)
-        Gs, gs, N = certify_rows(T.shape, self.r, C, a, T.alpha_min, T.delta)
+        ids, C, a, rows = self.know.near(self.t, self.r, T.delta, T.reach)
+        Gs, gs, N, Q = certify_rows(T.shape, self.r, C, a, T.alpha_min, T.delta, self.know.sides(self.t, rows))
         Gm, gm = motion_rows(self.r, T.delta)
-        return (np.vstack([Gs, Gm]), np.concatenate([gs, gm])), (ids, C, a, N)
+        G, g = [Gs, Gm], [gs, gm]
+        if self.side is not None and self.side[2] > self.t:     # keep my own side promise (P)
+            G.append(-self.side[0][None, :])
+            g.append(np.array([-self.side[1]]))
+        return (np.vstack(G), np.concatenate(g)), (ids, N, Q, a)
 
     def _free_options(self):
         """Convex pieces of the free space, as rows on r (already tightened by P Ξ_0)."""
@@ -105,17 +111,33 @@ class Agent:
         """Certified next-step distance bounds against every known UAV within the evidence radius:
         with the row's direction for the disks that had a row (C), the Euclidean one otherwise."""
         T = self.T
-        ids, C, a, N = disks
-        b = bounds(T.shape, r_new, C, a, N, T.delta)
+        ids, N, Q, a = disks
+        b = bounds(T.shape, r_new, N, Q)
         aa = self.know.ages(self.t)
         far = np.linalg.norm(self.know.C - r_new, axis=1) <= T.comm + 2 * T.shape.radius + 1.0 + T.delta * aa
         far &= ~np.isin(self.know.ids, ids)
         Cf, af = self.know.C[far], aa[far]
         D = r_new[None, :] - Cf
         E = D / np.maximum(np.linalg.norm(D, axis=1), 1e-12)[:, None]
-        bf = bounds(T.shape, r_new, Cf, af, E, T.delta)
+        bf = bounds(T.shape, r_new, E, np.sum(E * Cf, axis=1) + T.delta * af)
         return {"ids": np.concatenate([ids, self.know.ids[far]]), "bound": np.concatenate([b, bf]),
                 "ages": np.concatenate([a, af])}
+
+    def _maybe_yield(self, disks, target):
+        """Held because a row could not be met: if a UAV whose row fails at the current reference
+        is in front of this one (towards its target), promise to hold for a few more steps, so that
+        the one in front moves on exact knowledge of this reference (liveness only, §7.4). The
+        length of the promise depends on the id, so that two UAVs that yield to each other do not
+        retry in lock step."""
+        T = self.T
+        if self.t <= self.frozen or target is None:
+            return
+        ids, N, Q, a = disks
+        slack = bounds(T.shape, self.r, N, Q) - T.alpha_min
+        C = self.know.C[np.searchsorted(self.know.ids, ids)] if len(ids) else np.zeros((0, len(self.r)))
+        ahead = (C - self.r) @ (np.asarray(target, float) - self.r) > 0
+        if np.any((slack < T.delta) & ahead):
+            self.frozen = self.t + T.yield_steps + self.id % 3
 
     # ------------------------------------------------------------------ the verb
     def step(self, x, inbox):
@@ -126,8 +148,10 @@ class Agent:
         self.know.read(inbox)
         md.update(self.t, x, self.know, self.log)
         rows, disks = self._rows()
-        move, kind, preds = None, None, []
-        if md.mode == "platoon":
+        move, kind, preds, target = None, None, [], None
+        if self.t <= self.frozen:
+            pass                                        # my promise: hold (§7.2, step 6)
+        elif md.mode == "platoon":
             cor = T.corridors[md.corridor]
             md.j = cor.index_of(x)
             if md.j >= 0:
@@ -140,7 +164,8 @@ class Agent:
             if move is None:
                 self.log.append((self.t, "fallback_governor", md.corridor))
                 A, b = T.tube.free_rows(*cor.region)
-                r = T.governor.move(x, self.r, cor.exit[:d] + 2.0 * cor.axis, [(A, b - 1e-6)], rows)
+                target = cor.exit[:d] + 2.0 * cor.axis
+                r = T.governor.move(x, self.r, target, [(A, b - 1e-6)], rows)
                 if r is not None:
                     move, kind = (T.tube.hold(x, r), r), "governor"
         else:
@@ -175,13 +200,18 @@ class Agent:
         if move is None:
             u, r_new, kind = T.tube.hold(x, self.r), self.r.copy(), "hold"
             self.log.append((self.t, "hold", md.corridor))
+            self._maybe_yield(disks, target)
         else:
             u, r_new = move
+        if md.mode == "platoon":                        # never back along the corridor: a side promise
+            axis = T.corridors[md.corridor].axis
+            self.side = (axis.copy(), float(axis @ r_new), self.t + T.side_horizon)
         # the evidence: certified bounds against every disk considered (docs §7, /safety)
         self.last = {"action": kind, "ref": r_new.copy(), **self._evidence(disks, r_new)}
         self.r = r_new
         out = Message(self.id, self.t, x.copy(), r_new.copy(), md.mode, md.corridor, md.chain, md.j, md.level,
                       md.heading.copy(), self.know.events(), self._assumed(preds, r_new),
-                      self.know.relay(self.t, r_new, T.relay_radius, T.relay_age))
+                      self.know.relay(self.t, r_new, T.relay_radius, T.relay_age), self.frozen,
+                      None if self.side is None or self.side[2] < self.t else self.side)
         self.t += 1
         return u, out

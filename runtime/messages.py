@@ -32,8 +32,12 @@ class Message:
     events : tuple        ("detect", c) | ("aggregate", c, chain, uid) | ("disaggregate", c, order, uid):
                           every topology change the sender knows of, re-sent every step (gossip)
     assumed : ndarray     (k, d) its assumed future positions (16), for its grid followers' slots
-    relay : tuple         ((uid, ref, t), …): the freshest references the sender knows of other
-                          UAVs near it (multi-hop knowledge; never needed for safety, see §7)
+    relay : tuple         ((uid, ref, t, frozen, axis, b, until), …): the freshest entries the sender
+                          knows of other UAVs near it, with their commitments (multi-hop knowledge;
+                          never needed for safety, see §7)
+    frozen : int          the sender promises to hold ``ref`` up to this step (−1: no promise)
+    side : tuple | None   (axis (d,), b, until): the sender promises ``axis·r >= b`` for its reference at
+                          every step up to ``until`` (platoon members: never back along the corridor)
     """
 
     sender: int
@@ -49,3 +53,5 @@ class Message:
     events: tuple = field(default_factory=tuple)
     assumed: np.ndarray | None = None
     relay: tuple = field(default_factory=tuple)
+    frozen: int = -1
+    side: tuple | None = None

@@ -23,9 +23,10 @@ def right_of(h):
     return r / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
 
 
-def formation_errors(x, level, pre, lat, heading, ids, sc, spacing):
+def formation_errors(x, level, pre, lat, heading, ids, sc, spacing, box=None):
     """Per UAV (L,): the leader's full-state distance to x_f, a follower's position distance to its
-    grid slot (its predecessor's position plus the slot offset in its heading frame)."""
+    grid slot (its predecessor's position plus the slot offset in its heading frame, clipped to
+    ``box`` = (lo, hi), the arena shrunk by the tube's extent)."""
     d = sc.model.dim
     row = {u: k for k, u in enumerate(ids)}
     err = np.full(len(ids), np.inf)
@@ -36,17 +37,27 @@ def formation_errors(x, level, pre, lat, heading, ids, sc, spacing):
             q = row[int(pre[k])]
             h = heading[k]
             slot = x[q, :d] + spacing * ((lat[k] - lat[q]) * right_of(h) - h)
+            if box is not None:
+                slot = np.clip(slot, box[0], box[1])
             err[k] = float(np.linalg.norm(x[k, :d] - slot))
     return err
 
 
-def formation_ok(x, level, pre, lat, heading, ids, sc, spacing, tol: float = 1.0, vmax: float = 0.2) -> bool:
+def tube_box(sc, V):
+    """The references' feasible box: the arena shrunk by the extent of the tube vertices V (k, d)."""
+    d = sc.model.dim
+    P = np.asarray(V)[:, :d]
+    return sc.constraints.arena_lower - P.min(axis=0), sc.constraints.arena_upper - P.max(axis=0)
+
+
+def formation_ok(x, level, pre, lat, heading, ids, sc, spacing, box=None, tol: float = 1.0,
+                 vmax: float = 0.2) -> bool:
     """The mission's end (issue 8): the leader in B(x_f, 1), every follower within 1 m of its slot,
     every speed <= 0.2 m/s."""
     d = sc.model.dim
     if np.sum(level == 1) != 1:
         return False
-    err = formation_errors(x, level, pre, lat, heading, ids, sc, spacing)
+    err = formation_errors(x, level, pre, lat, heading, ids, sc, spacing, box)
     return bool(np.all(err <= tol) and np.all(np.linalg.norm(x[:, d:], axis=1) <= vmax))
 
 
@@ -89,10 +100,11 @@ def compute_metrics(run, corridors=None) -> dict:
     in_grid = bool(np.all(np.isin(run.mode[-1], (0, 3))))   # grid or done
     spacing = run.protocol.get("spacing", sc.team.spacing) if getattr(run, "protocol", None) else sc.team.spacing
     if getattr(run, "predecessor", None) is not None:
+        box = tube_box(sc, run.protocol["tube_vertices"]) if "tube_vertices" in run.protocol else None
         ferr = formation_errors(X[-1], run.level[-1], run.predecessor[-1], run.lateral[-1], run.heading[-1], ids,
-                                sc, spacing)
+                                sc, spacing, box)
         in_formation = formation_ok(X[-1], run.level[-1], run.predecessor[-1], run.lateral[-1], run.heading[-1],
-                                    ids, sc, spacing)
+                                    ids, sc, spacing, box)
     else:
         ferr, in_formation = np.full(L, np.inf), False
     st = run.solve_times.ravel() if run.solve_times.size else np.zeros(1)

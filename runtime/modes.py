@@ -169,7 +169,7 @@ class Modes:
             del self.trail[:-200]
         self.heading = pm.heading
         off = self.slot_offset(pm.heading)
-        target = ref + off
+        target = self.T.clip_slot(ref + off)
         if not self.visible(r, target):
             # follow the trail: from the trail point nearest to r, the farthest one in sight
             k0 = int(np.argmin([np.linalg.norm(q - r) for q in self.trail]))
@@ -211,4 +211,4 @@ class Modes:
         rank = sum(1 for uid, msg in know.known(t, 2 + T.max_delay).items()
                    if msg.mode == "approach" and msg.corridor == self.corridor
                    and (np.linalg.norm(msg.x[:d] - xin), uid) < (mine, self.id))
-        return xin - (rank + 1 if rank else 0) * T.queue_spacing * cor.axis
+        return xin - rank * T.queue_spacing * cor.axis

@@ -69,27 +69,46 @@ def choose_directions(shape: Shape, r0, C) -> np.ndarray:
     return np.where(useE[:, None], E, shape.W[best])
 
 
-def certify_rows(shape: Shape, r0, C, ages, alpha_min: float, delta: float):
-    """Rows ``G r <= g`` of (C) against the disks ``B(c_k, δ a_k)``, directions chosen at ``r0``.
+def certify_rows(shape: Shape, r0, C, ages, alpha_min: float, delta: float, sides=None):
+    """Rows ``G r <= g`` of (C) against the other UAVs' reference sets, directions chosen at ``r0``.
+
+    Each other UAV k's reference lies in ``U_k = B(c_k, δ a_k) ∩ {s_k·ρ >= b_k}`` (the half-space
+    only while its side commitment is valid). A row is ``n·r >= q + σ(n) + α_min + μ`` with
+    ``q >= max_{ρ ∈ U_k} n·ρ``: for the disk, ``q = n·c + δ a`` (n the best candidate direction);
+    for the side commitment, ``n = −s``, ``q = −b``; the one with the larger slack at r0 is used.
+
+    Parameters
+    ----------
+    C : ndarray (k, d)  centres
+    ages : (k,)         effective ages (steps the reference may have moved in)
+    sides : (S (k, d), b (k,), valid (k,) bool), optional
 
     Returns
     -------
-    G : ndarray (k, d)
-    g : ndarray (k,)
-    N : ndarray (k, d)   the directions (row k of G is −N[k])
+    G (k, d), g (k,), N (k, d), Q (k,)   — row k is ``−N[k]·r <= −(Q[k] + σ + α + μ)``
     """
+    d = len(r0)
     if not len(C):
-        d = len(r0)
-        return np.zeros((0, d)), np.zeros(0), np.zeros((0, d))
+        return np.zeros((0, d)), np.zeros(0), np.zeros((0, d)), np.zeros(0)
     N = choose_directions(shape, r0, C)
-    rhs = np.sum(N * C, axis=1) + shape.width(N) + alpha_min + delta * np.asarray(ages, float) + MARGIN
-    return -N, -rhs, N
+    Q = np.sum(N * C, axis=1) + delta * np.asarray(ages, float)
+    if sides is not None:
+        S, b, valid = sides
+        if np.any(valid):
+            Ns, Qs = -np.asarray(S, float), -np.asarray(b, float)
+            gap_d = np.sum(N * r0, axis=1) - Q - shape.width(N)
+            gap_s = np.sum(Ns * r0, axis=1) - Qs - shape.width(Ns)
+            use = valid & (gap_s > gap_d)
+            N = np.where(use[:, None], Ns, N)
+            Q = np.where(use, Qs, Q)
+    rhs = Q + shape.width(N) + alpha_min + MARGIN
+    return -N, -rhs, N, Q
 
 
-def bounds(shape: Shape, r, C, ages, N, delta: float) -> np.ndarray:
-    """The certified lower bound on the next-step distance to each disk's UAV: (k,)
-    ``n·(r − c) − σ(n) − δ a`` (valid whether or not it reaches α_min)."""
-    return np.sum(N * (r[None, :] - C), axis=1) - shape.width(N) - delta * np.asarray(ages, float)
+def bounds(shape: Shape, r, N, Q) -> np.ndarray:
+    """The certified lower bound on the next-step distance to each row's UAV: (k,)
+    ``n·r − q − σ(n)`` (valid whether or not it reaches α_min)."""
+    return np.sum(N * r[None, :], axis=1) - Q - shape.width(N)
 
 
 def pair_bound(shape: Shape, ri, rj, n) -> float:

@@ -10,7 +10,7 @@ from .agent import Agent
 from .assumptions import check_mission
 from .families import load_runtime_families
 from .messages import MODES
-from .metrics import compute_metrics, formation_ok
+from .metrics import compute_metrics, formation_ok, tube_box
 from .network import Network
 from .safety import Evidence
 from .team import Team
@@ -145,6 +145,7 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         log["heading"].append([md.heading for md in mds])
 
     snapshot()
+    box = tube_box(sc, team.shape.V)
     for t in range(steps):
         boxes = net.inboxes(t)
         u = np.zeros((L, m))
@@ -176,7 +177,7 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
             progress(f"step {t}/{steps}")
         if all(len(a.modes.crossed) == len(corridors) for a in agents) and \
                 formation_ok(x, np.array(log["level"][-1]), np.array(log["pre"][-1]), np.array(log["lat"][-1]),
-                             np.array(log["heading"][-1]), ids, sc, team.spacing):
+                             np.array(log["heading"][-1]), ids, sc, team.spacing, box):
             break
     res = RunResult(sc, seed, np.arange(len(S)) * sc.model.Ts, np.array(S), np.array(U).reshape(-1, L, m),
                     np.array(log["mode"], np.int8), np.array(log["j"], np.int16), np.array(log["level"], np.int8),

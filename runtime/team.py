@@ -36,10 +36,18 @@ class Team:
         self.alpha_min, self.R, self.comm = sc.alpha_min, sc.perception_radius, sc.comm_radius
         self.goal = sc.team.goal
         com = communication(sc)
-        self.delta = com["reference_step"]
+        #: δ: the scenario's, else 0.95 Ts × the smallest per-axis speed of Ξ_0 (a reference moving
+        #: faster than the tube's velocity extent could not be followed)
+        vmax = float(np.min(np.max(np.abs(self.tube.vertices[:, m.dim:]), axis=0)))
+        self.delta = com["reference_step"] if com["reference_step"] is not None else 0.95 * m.Ts * vmax
         self.max_delay = com["max_delay"]
         self.relay_radius = com["relay_radius"]
         self.relay_age = com["relay_age"]
+        #: a platoon UAV promises never to move back along its corridor's axis for this many steps
+        #: (rolling; docs §7.2): the UAVs behind it may then rely on a half-space, not a growing disk
+        self.side_horizon = 60
+        #: a UAV held by a higher-priority one promises to hold this many more steps (§7.4)
+        self.yield_steps = 3 + 2 * self.max_delay
         # formation spacing: the scenario's, raised to what the protocol can hold at rest under the
         # delay bound (a follower's slot meets (C) against its predecessor with age 1 + max_delay)
         sig = self.shape.diameter
@@ -57,6 +65,12 @@ class Team:
         return FollowerDMPC(self.model, self.tube, N)
 
 
+    def clip_slot(self, p):
+        """A slot moved into the arena shrunk by the tube's extent (the references' feasible box)."""
+        lo = self.model.arena_lo - self.shape.support(-np.eye(self.model.dim))
+        hi = self.model.arena_hi - self.shape.support(np.eye(self.model.dim))
+        return np.clip(p, lo, hi)
+
     def obstacles_near(self, p, radius: float):
         """Indices of the obstacles whose bounding box is within ``radius`` of p."""
         gap = np.maximum(np.maximum(self.ob_lo - p, p - self.ob_hi), 0.0)
@@ -67,6 +81,6 @@ def communication(sc) -> dict:
     """The scenario's communication model with defaults (CONTRACT.md ``communication``)."""
     Ts = sc.model.Ts
     return {"radius": sc.comm_radius, "max_delay": int(sc.max_delay),
-            "reference_step": float(sc.reference_step if sc.reference_step is not None else 0.5 * Ts),
+            "reference_step": sc.reference_step,
             "relay_radius": float(sc.relay_radius if sc.relay_radius is not None else 2.0 * sc.comm_radius),
             "relay_age": int(sc.relay_age)}

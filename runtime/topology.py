@@ -1,12 +1,13 @@
 """Grid topology from an ordering of UAV ids and the level sizes (LF-Dis refills levels in exit order).
 
-The formation rule (docs/method.md §5, "Formation"): level s (1-based) with q members spreads them
-evenly over the lateral interval [−w_s, w_s], ``w_s = max((q − 1)/2, s − 1)``, so that
+The formation rule (docs/method.md §5, "Formation"): level s (1-based) with q members takes the
+lateral coordinates −(q − 1)/2, …, (q − 1)/2 (one unit apart, centred), so that
 
-* members of one level are at least one lateral unit apart (the step is 2 w_s/(q − 1) >= 1), and
-  levels are one longitudinal unit apart: every slot is distinct and at least ``spacing`` from
-  every other (slot = leader + spacing · (lateral · right − (s − 1) · heading));
-* the paper's grid {1}, {2, 3}, {4, 5} keeps its V: laterals 0 | −1, 1 | −2, 2, with
+* members of one level are one lateral unit apart and levels one longitudinal unit apart: every
+  slot is distinct and at least ``spacing`` from every other (slot = leader + spacing · (lateral ·
+  right − (s − 1) · heading)), whatever the level sizes (a level wider than the one above
+  included), and the formation is as compact as that allows (it fits goal pockets);
+* the paper's grid {1}, {2, 3}, {4, 5} gives laterals 0 | −½, ½ | −½, ½ with
   pre(2) = pre(3) = 1, pre(4) = 2, pre(5) = 3.
 
 A member's predecessor is the member of the level above with the nearest lateral coordinate (ties:
@@ -21,7 +22,7 @@ def laterals(q: int, s: int) -> np.ndarray:
     """Lateral coordinates of the q members of level s, (q,)."""
     if q == 1:
         return np.zeros(1)
-    w = max((q - 1) / 2.0, float(s - 1))
+    w = (q - 1) / 2.0
     return np.linspace(-w, w, q)
 
 

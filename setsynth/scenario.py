@@ -286,11 +286,9 @@ class Scenario:
             "obstacles": [o.tolist() for o in self.obstacles],
             "coordination": {"alpha_min": self.alpha_min, "alpha_max": self.alpha_max},
             "perception": {"radius": self.perception_radius},
-            "communication": {"radius": self.comm_radius, "max_delay": self.max_delay,
-                              "reference_step": self.reference_step if self.reference_step is not None
-                              else 0.5 * m.Ts,
-                              "relay_radius": self.relay_radius if self.relay_radius is not None
-                              else 2.0 * self.comm_radius, "relay_age": self.relay_age},
+            "communication": {"radius": self.comm_radius, "max_delay": self.max_delay, "relay_age": self.relay_age,
+                              **({} if self.reference_step is None else {"reference_step": self.reference_step}),
+                              **({} if self.relay_radius is None else {"relay_radius": self.relay_radius})},
             "simulation": {"steps": self.steps, "seed": self.seed},
             "grid": {"Q": _weight_data(g.Q), "R": _weight_data(g.R), "position_box": g.position_box.tolist()},
         }

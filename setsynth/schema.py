@@ -171,7 +171,7 @@ _SCHEMA = {
                               "description": "delay bound, steps, the formation spacing and queue are sized for "
                                              "(safety holds for any delay; docs/method.md section 7)"},
                 "reference_step": {**_POS, "description": "m per step: motion bound of committed references "
-                                                          "(default 0.5 Ts)"},
+                                                          "(default 0.95 Ts times Xi0's speed)"},
                 "relay_radius": {**_POS, "description": "m: references relayed within this radius "
                                                         "(default 2 radius)"},
                 "relay_age": {"type": "integer", "minimum": 1, "default": 20,

@@ -68,6 +68,8 @@ def check_run_file(path, sc, *, expect_complete=True):
             h = heading[k]
             right = np.array([h[1], -h[0]]) if d == 2 else np.array([h[1], -h[0], 0.0]) / np.linalg.norm(h[:2])
             slot = xf[q, :d] + spacing * ((lat[k] - lat[q]) * right - h)
+            # clipped to the arena shrunk by the tube (a slot outside the arena cannot be reached)
+            slot = np.clip(slot, sc.constraints.arena_lower - V.min(axis=0), sc.constraints.arena_upper - V.max(axis=0))
             assert np.linalg.norm(xf[k, :d] - slot) <= 1.0, (ids[k], xf[k, :d], slot)
 
 
@@ -216,9 +218,9 @@ def test_reference_mission_under_delay_and_loss(reference, tmp_path, delay, drop
 # ------------------------------------------------------------------ formation (topology.py)
 def test_formation_slots_are_distinct_for_any_level_sizes():
     from setsynth.runtime.topology import topology
-    t = topology([1, 2, 3, 4, 5], [1, 2, 2])          # the paper's grid keeps its V
+    t = topology([1, 2, 3, 4, 5], [1, 2, 2])          # the paper's predecessors
     assert {u: (t[u][0], t[u][1], t[u][2]) for u in t} == {
-        1: (1, None, 0.0), 2: (2, 1, -1.0), 3: (2, 1, 1.0), 4: (3, 2, -2.0), 5: (3, 3, 2.0)}
+        1: (1, None, 0.0), 2: (2, 1, -0.5), 3: (2, 1, 0.5), 4: (3, 2, -0.5), 5: (3, 3, 0.5)}
     rng = np.random.default_rng(0)
     for _ in range(50):
         sizes = [1] + list(rng.integers(1, 40, rng.integers(1, 8)))
