@@ -119,7 +119,7 @@ def test_knowledge_keeps_the_freshest_reference():
                        relay=relay)
     k.read([msg(2, 4, [2, 2]), msg(2, 2, [9, 9])])            # out of order: the newer wins
     assert np.allclose(k.reference(2), [2, 2]) and k.ages(6)[0] == 2
-    k.read([msg(2, 3, [7, 7], relay=((3, np.array([6.0, 6.0]), 3),))])
+    k.read([msg(2, 3, [7, 7], relay=((3, np.array([6.0, 6.0]), 3, -1, None),))])
     assert np.allclose(k.reference(2), [2, 2]) and np.allclose(k.reference(3), [6, 6])
 
 
@@ -136,7 +136,7 @@ def test_certified_rows_imply_separation_for_every_admissible_other():
         r0 = rng.uniform(-3, 3, 2)
         C = rng.uniform(-6, 6, size=(3, 2))
         ages = rng.integers(1, 5, 3)
-        G, g, N = certify_rows(sh, r0, C, ages, amin, delta)
+        G, g, N, Q = certify_rows(sh, r0, C, ages, amin, delta)
         r = r0 + rng.uniform(-2, 2, 2)
         if np.any(G @ r > g):
             continue
@@ -175,8 +175,8 @@ def test_evidence_fails_when_the_age_margin_is_dropped(reference, monkeypatch):
     ok = _short_run(reference, delay=2)
     assert ok.metrics["safety_bound_min"] >= reference.scenario.alpha_min
 
-    def broken(shape, r0, C, ages, alpha_min, delta):
-        return separation.certify_rows(shape, r0, C, np.zeros_like(ages), alpha_min, delta)
+    def broken(shape, r0, C, ages, alpha_min, delta, sides=None):
+        return separation.certify_rows(shape, r0, C, np.zeros_like(ages), alpha_min, delta, sides)
     monkeypatch.setattr(agent, "certify_rows", broken)
     bad = _short_run(reference, delay=2)
     assert bad.metrics["safety_bound_min"] < reference.scenario.alpha_min
@@ -296,3 +296,33 @@ def test_a_tampered_tube_is_refused(reference):
     with pytest.raises(StoreError):
         Team(reference.scenario, cors, bad)
     Team(reference.scenario, cors, grid)
+
+
+def test_side_promise_rows_imply_separation():
+    """(C) with a side promise: any r meeting the row is apart from every reference the other may
+    have in B(c, δa) ∩ {e·ρ >= b} — exactly, on the tubes' vertices."""
+    from setsynth.runtime.separation import Shape, certify_rows
+    rng = np.random.default_rng(7)
+    V = np.array([[0.6, 0.6], [-0.6, 0.6], [-0.6, -0.6], [0.6, -0.6]])
+    sh = Shape(V)
+    used = 0
+    for _ in range(400):
+        c = rng.uniform(-1, 1, 2)
+        e = np.array([0.0, 1.0])
+        b = float(e @ c)
+        a = int(rng.integers(5, 60))                     # old knowledge: a big disk
+        r0 = c + np.array([rng.uniform(-0.5, 0.5), -rng.uniform(1.8, 3.0)])   # behind it
+        G, g, N, Q = certify_rows(sh, r0, c[None], [a], 0.5, 0.25, (e[None], np.array([b]), np.array([True])))
+        if not np.allclose(N[0], -e):
+            continue
+        used += 1
+        r = r0 + rng.uniform(-0.2, 0.2, 2)
+        if np.any(G @ r > g):
+            continue
+        ang = rng.uniform(0, 2 * np.pi, 60)
+        rho = c + 0.25 * a * np.sqrt(rng.uniform(0, 1, 60))[:, None] * np.c_[np.cos(ang), np.sin(ang)]
+        for rj in rho[rho @ e >= b]:
+            Dv = ((r + V)[:, None, :] - (rj + V)[None, :, :]).reshape(-1, 2)
+            hh = ConvexHull(Dv)
+            assert not np.all(hh.equations[:, 2] <= 0) and _dist_origin_polygon(Dv[hh.vertices]) >= 0.5 - 1e-9
+    assert used > 100                                    # the half-space row was the one chosen
