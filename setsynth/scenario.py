@@ -80,6 +80,7 @@ class Corridor:
     R_fin: float
     region: np.ndarray        # polygon vertices, counter-clockwise, shape (k, dim)
     max_sets: int
+    max_facets: int = 512     # facet budget of every T_j (docs/method.md §1, bounded recursion)
 
 
 @dataclass(frozen=True)
@@ -223,7 +224,8 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
         "terminal": {"kind": term.kind, "Q": np.diag(term.Q).tolist() if _isdiag(term.Q) else term.Q.tolist(),
                      "R": np.diag(term.R).tolist() if _isdiag(term.R) else term.R.tolist(), "epsilon": term.epsilon},
         "corridors": [{"name": c.name, "entrance": c.entrance.tolist(), "exit": c.exit.tolist(), "R_in": c.R_in,
-                       "R_fin": c.R_fin, "region": c.region.tolist(), "max_sets": c.max_sets} for c in corridors],
+                       "R_fin": c.R_fin, "region": c.region.tolist(), "max_sets": c.max_sets,
+                       "max_facets": c.max_facets} for c in corridors],
         "obstacles": [o.tolist() for o in obstacles],
         "coordination": {"alpha_min": amin, "alpha_max": amax, "comm_radius": comm},
         "perception": {"radius": R},
@@ -439,7 +441,7 @@ def _corridors(ctx, doc, model, cons):
     out, names = [], set()
     for i, c in enumerate(node):
         p = f"corridors[{i}]"
-        _keys(ctx, c, p, {"name", "entrance", "exit", "R_in", "R_fin", "region", "max_sets"},
+        _keys(ctx, c, p, {"name", "entrance", "exit", "R_in", "R_fin", "region", "max_sets", "max_facets"},
               {"entrance", "exit", "region"})
         name = c.get("name", f"C{i + 1}")
         if not isinstance(name, str) or not name.isidentifier() or name in names:
@@ -451,6 +453,8 @@ def _corridors(ctx, doc, model, cons):
         Rin = _pos(ctx, c, "R_in", f"{p}.R_in", default=1.0)
         Rfin = _pos(ctx, c, "R_fin", f"{p}.R_fin", default=1.0)
         max_sets = _int(ctx, c, "max_sets", f"{p}.max_sets", default=60, minimum=1)
+        max_facets = _int(ctx, c, "max_facets", f"{p}.max_facets", default=Corridor.max_facets,
+                          minimum=2 * model.n + 2)
         from scipy.spatial import Delaunay
         tri = Delaunay(region)
         d = model.dim
@@ -463,7 +467,7 @@ def _corridors(ctx, doc, model, cons):
                 ctx.fail(c, key, f"{p}.{key}", f"velocity {x[d:].tolist()} exceeds velocity_box")
         if np.linalg.norm(model.A @ xfin - xfin) > 1e-9 * max(1.0, np.abs(xfin).max()):
             ctx.fail(c, "exit", f"{p}.exit", "must be an equilibrium with zero input (A x = x: zero velocity)")
-        out.append(Corridor(name, xin, xfin, Rin, Rfin, region, max_sets))
+        out.append(Corridor(name, xin, xfin, Rin, Rfin, region, max_sets, max_facets))
     return tuple(out)
 
 

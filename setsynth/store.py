@@ -105,7 +105,9 @@ def write_families(path, fams) -> None:
                 s = _hrep(sg, f"{j:0{w}d}", T, "T_0, the terminal RPI set" if j == 0 else f"T_{j}", units)
                 _, r = chebyshev_center(T)
                 s.attrs.update({"n_facets": T.n_facets, "chebyshev_radius": r, "volume": volume(T),
-                                "conversion_path": cf.family.paths[j] if j < len(cf.family.paths) else ""})
+                                "conversion_path": cf.family.paths[j] if j < len(cf.family.paths) else "",
+                                "volume_ratio": (cf.family.volume_ratio[j] if j < len(cf.family.volume_ratio)
+                                                 else float("nan"))})
             eg = k1.create_group("ellipsoids")
             eg.attrs["description"] = "In[T_j] = {x : (x − c_j)ᵀ P_j⁻¹ (x − c_j) <= 1}"
             eg.create_dataset("center", data=np.array([E.center for E in cf.ellipsoids]))
@@ -190,7 +192,8 @@ def read_families(path, expect_sha: str | None = None):
                                    json.loads(ca.get("residuals", "{}")))
                 if not cert.passed:
                     raise StoreError(f"{path}:/corridors/{c.name}/chain/1/certificates: a certificate failed")
-                fam = Family(sets, str(g.attrs["stop_reason"]), paths, float(g.attrs.get("entrance_depth", np.nan)))
+                fam = Family(sets, str(g.attrs["stop_reason"]), paths, float(g.attrs.get("entrance_depth", np.nan)),
+                             [float(k1["sets"][n].attrs.get("volume_ratio", np.nan)) for n in names])
                 coord = {k: (np.array(v) if np.ndim(v) else float(v)) for k, v in g["coordination"].attrs.items()
                          if k != "description"}
                 n_chain = len(g["chain"])
