@@ -79,7 +79,6 @@ class Team:
 
 def communication(sc) -> dict:
     """The scenario's communication model with defaults (CONTRACT.md ``communication``)."""
-    Ts = sc.model.Ts
     return {"radius": sc.comm_radius, "max_delay": int(sc.max_delay),
             "reference_step": sc.reference_step,
             "relay_radius": float(sc.relay_radius if sc.relay_radius is not None else 2.0 * sc.comm_radius),

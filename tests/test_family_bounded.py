@@ -22,7 +22,8 @@ def rotated_corridor(deg, length, max_facets, max_sets=60, width=2.0):
     perp = np.array([ax[1], -ax[0]])
     xin = -length * ax
     lo, hi = -length - 1.5, 1.5
-    reg = [lo * ax - perp * width / 2, lo * ax + perp * width / 2, hi * ax + perp * width / 2, hi * ax - perp * width / 2]
+    w2 = perp * width / 2
+    reg = [lo * ax - w2, lo * ax + w2, hi * ax + w2, hi * ax - w2]
     return {"name": f"rot{deg}", "model": {"kind": "double_integrator", "dim": 2, "Ts": 0.5},
             "constraints": {"input_box": [0.5, 0.5], "velocity_box": [2.0, 2.0],
                             "arena": {"lower": [-45, -45], "upper": [45, 45]}},
