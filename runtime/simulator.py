@@ -120,7 +120,7 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     agents = []
     for k, i in enumerate(ids):
         agents.append(Agent(i, team, x[k]))
-        if progress and k % 100 == 99:               # the caller throttles (cli: at most twice a second)
+        if progress and (k == 0 or k % 100 == 99):   # the caller throttles (cli: at most twice a second)
             progress(f"setting up UAV {k + 1}/{L}")
     visit = list(range(L)) if order is None else [ids.index(i) for i in order]
     rng = np.random.default_rng(seed)
