@@ -42,7 +42,7 @@ class Agent:
         self._dmpc = {}                  # this agent's own DMPC solvers, by horizon
         self._qp = {}                    # this agent's own platoon QP workspaces, by corridor
         self.frozen = -1                 # promise: hold r up to this step (§7.2, step 6)
-        self.side = None                 # promise: (axis, b, until): axis·r >= b up to step until
+        self.sides: list = []            # promises (axis, b, until): axis·r >= b at every step <= until
 
     # ------------------------------------------------------------------ rows
     def _rows(self):
@@ -52,9 +52,10 @@ class Agent:
         Gs, gs, N, Q = certify_rows(T.shape, self.r, C, a, T.alpha_min, T.delta, self.know.sides(self.t, rows))
         Gm, gm = motion_rows(self.r, T.delta)
         G, g = [Gs, Gm], [gs, gm]
-        if self.side is not None and self.side[2] > self.t:     # keep my own side promise (P)
-            G.append(-self.side[0][None, :])
-            g.append(np.array([-self.side[1]]))
+        self.sides = [p for p in self.sides if p[2] >= self.t]
+        for axis, b, _ in self.sides:                           # keep my own side promises (P)
+            G.append(-axis[None, :])
+            g.append(np.array([-b]))
         return (np.vstack(G), np.concatenate(g)), (ids, N, Q, a)
 
     def _free_options(self):
@@ -72,9 +73,14 @@ class Agent:
                 raise RuntimeError(f"UAV {self.id}: reference {self.r} inside obstacles[{k}]")
             if np.linalg.norm(v) > T.R:
                 continue
-            n = v / np.linalg.norm(v)
-            rows.append(-n[None, :])
-            rhs.append(np.array([-(n @ q + tb.ext(-n) + 1e-6)]))
+            # the separating direction with the most room at r(t−1), among the obstacle's edge normals,
+            # the tube's axis and diagonal directions (one of them separates two disjoint convex
+            # polygons) and the closest-point normal; touching is allowed (no margin)
+            W = np.vstack([T.ob_normals[k], T.shape.W, v / np.linalg.norm(v)])
+            off = np.max(W @ T.obstacles[k].T, axis=1) + T.shape.support(-W)
+            best = int(np.argmax(W @ self.r - off))
+            rows.append(-W[best][None, :])
+            rhs.append(np.array([-off[best]]))
         if self.modes.mode in ("grid", "depart", "done"):
             # liveness only: keep a corridor exit clear while a team member has still to come out
             # (a row the current reference already violates is left out: safety never needs it)
@@ -122,6 +128,13 @@ class Agent:
         bf = bounds(T.shape, r_new, E, np.sum(E * Cf, axis=1) + T.delta * af)
         return {"ids": np.concatenate([ids, self.know.ids[far]]), "bound": np.concatenate([b, bf]),
                 "ages": np.concatenate([a, af])}
+
+    def _promise_side(self, axis, b):
+        """Promise ``axis·r >= b`` for the next ``side_horizon`` steps; a promise it dominates
+        (same axis, looser and shorter) is dropped, the others stay binding until they expire."""
+        until = self.t + self.T.side_horizon
+        self.sides = [p for p in self.sides if not (np.allclose(p[0], axis) and p[1] <= b and p[2] <= until)]
+        self.sides.append((axis.copy(), b, until))
 
     def _maybe_yield(self, disks, target):
         """Held because a row could not be met: if a UAV whose row fails at the current reference
@@ -203,15 +216,19 @@ class Agent:
             self._maybe_yield(disks, target)
         else:
             u, r_new = move
+        axis = None
         if md.mode == "platoon":                        # never back along the corridor: a side promise
             axis = T.corridors[md.corridor].axis
-            self.side = (axis.copy(), float(axis @ r_new), self.t + T.side_horizon)
+        elif md.mode in ("grid", "done") and md.next_corridor() < 0 and self.modes.crossed:
+            axis = T.final_axis                         # the last leg: never back towards the last exit
+        if axis is not None:
+            self._promise_side(np.asarray(axis, float), float(np.asarray(axis, float) @ r_new))
         # the evidence: certified bounds against every disk considered (docs §7, /safety)
         self.last = {"action": kind, "ref": r_new.copy(), **self._evidence(disks, r_new)}
         self.r = r_new
         out = Message(self.id, self.t, x.copy(), r_new.copy(), md.mode, md.corridor, md.chain, md.j, md.level,
                       md.heading.copy(), self.know.events(), self._assumed(preds, r_new),
                       self.know.relay(self.t, r_new, T.relay_radius, T.relay_age), self.frozen,
-                      None if self.side is None or self.side[2] < self.t else self.side)
+                      self.sides[-1] if self.sides else None)
         self.t += 1
         return u, out

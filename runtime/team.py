@@ -31,6 +31,12 @@ class Team:
         self.n_uav = len(self.initial_order)
         self.starts = {int(k): np.asarray(v, float)[: m.dim] for k, v in sc.team.start.items()}
         self.obstacles = [np.asarray(o, float) for o in sc.obstacles]
+        self.ob_normals = [_edge_normals(o) for o in self.obstacles]
+        last = corridors[-1].exit[: m.dim] if corridors else np.asarray(sc.team.start[min(sc.team.start)])[: m.dim]
+        v = sc.team.goal[: m.dim] - last
+        #: the last leg's direction (from the last corridor's exit to the goal): UAVs on it promise not
+        #: to come back along it (docs §7.2, step 6), a public constant so that promises share an axis
+        self.final_axis = v / np.linalg.norm(v) if np.linalg.norm(v) > 1e-9 else np.eye(m.dim)[0]
         self.ob_lo = np.array([o.min(axis=0) for o in self.obstacles]).reshape(-1, m.dim)
         self.ob_hi = np.array([o.max(axis=0) for o in self.obstacles]).reshape(-1, m.dim)
         self.alpha_min, self.R, self.comm = sc.alpha_min, sc.perception_radius, sc.comm_radius
@@ -75,6 +81,19 @@ class Team:
         """Indices of the obstacles whose bounding box is within ``radius`` of p."""
         gap = np.maximum(np.maximum(self.ob_lo - p, p - self.ob_hi), 0.0)
         return np.flatnonzero(np.linalg.norm(gap, axis=1) <= radius)
+
+
+def _edge_normals(poly) -> np.ndarray:
+    """Outward unit normals of a convex polygon's edges (either vertex order), (k, 2)."""
+    P = np.asarray(poly, float)
+    if P.shape[1] != 2:
+        return np.zeros((0, P.shape[1]))
+    e = np.roll(P, -1, axis=0) - P
+    n = np.column_stack([e[:, 1], -e[:, 0]])
+    n /= np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
+    c = P.mean(axis=0)
+    sign = np.sign(np.sum(n * (P - c), axis=1))
+    return n * np.where(sign == 0, 1.0, sign)[:, None]
 
 
 def communication(sc) -> dict:
