@@ -1,11 +1,6 @@
-"""Per-step time of the robust one-step recursion and of the inscribed ellipsoid, against naive baselines;
-exact against bounded recursion on corridors of C1's length at 0, 15, 30, 45 degrees.
+"""Per-step time of the robust one-step recursion and of the inscribed ellipsoid, against naive baselines.
 
-    python benchmarks/geometry.py [--steps 60] [--rot-steps 30] [--angles 0,15,30,45] [--budget 512]
-                                  [--exact-budget 60] [--only-bounded]
-
-Bounded vs exact (same process, same corridor): the bounded family (corridors[].max_facets) until it
-stops, and the exact recursion until it covers, hits --steps, or has used --exact-budget seconds.
+    python benchmarks/geometry.py [--steps 60] [--rot-steps 30]
 
 Ours: setsynth.synthesis.one_step_set (Qhull first, fallback chain, minimal H-form).
 Baseline 1 (as a plain pycddlib pipeline would do it, e.g. pycvxset's): every conversion by cddlib in
@@ -100,77 +95,11 @@ def ms(xs):
     return f"median {1e3 * statistics.median(xs):7.1f} ms, max {1e3 * max(xs):7.1f} ms" if xs else "no step"
 
 
-def rotated(deg, length=21.5, max_facets=512, max_sets=120):
-    """Corridor-only scenario of C1's size (2 m wide, entrance `length` m from the exit) at `deg` from north."""
-    from setsynth.scenario import validate
-    th = np.deg2rad(deg)
-    ax = np.array([np.sin(th), np.cos(th)])
-    perp = np.array([ax[1], -ax[0]])
-    xin = -length * ax
-    reg = [p.tolist() for p in ((-length - 1.5) * ax - perp, (-length - 1.5) * ax + perp, 1.5 * ax + perp,
-                                1.5 * ax - perp)]
-    doc = {"name": f"rot{deg}", "model": {"kind": "double_integrator", "dim": 2, "Ts": 0.5},
-           "constraints": {"input_box": [0.5, 0.5], "velocity_box": [2.0, 2.0],
-                           "arena": {"lower": [-45, -45], "upper": [45, 45]}},
-           "disturbance": {"Bd": "input", "box": [0.05, 0.05]},
-           "terminal": {"kind": "max_rpi", "Q": [1, 1, 1, 1], "R": [10, 10]},
-           "corridors": [{"name": "R", "entrance": [float(xin[0]), float(xin[1]), 0.0, 0.0], "exit": [0, 0, 0, 0],
-                          "region": reg, "max_sets": max_sets, "max_facets": max_facets}]}
-    return validate(doc, file=f"<rot{deg}>")
-
-
-def bounded_vs_exact(angles, budget, steps, exact_budget):
-    from setsynth.pipeline import build_corridor
-    for deg in angles:
-        sc = rotated(deg, max_facets=budget)
-        cor = sc.corridors[0]
-        t = time.perf_counter()
-        cf = build_corridor(sc, 0)
-        tb = time.perf_counter() - t
-        fam = cf.family
-        r = [v for v, m in zip(fam.volume_ratio, fam.modes) if m == "swept"]
-        print(f"{deg:4.0f} deg, bounded (max_facets={budget}): {len(fam) - 1} sets, {fam.stop_reason}, "
-              f"facets <= {max(T.n_facets for T in fam.sets)}, swept {len(r)}, volume kept min "
-              f"{np.nanmin(r) if r else 1.0:.3f}, build {tb:.2f} s (families {cf.timings['families']:.2f}, "
-              f"certificates {cf.timings['certificates']:.2f}), certified {cf.certificate.passed}", flush=True)
-        # the exact recursion on the same corridor, under a time budget
-        sc2 = rotated(deg)
-        Xc = intersection(state_box(sc2), lift_positions(polygon_polytope(cor.region), sc2.model.n))
-        _, _, T0 = corridor_problem_sc(sc2)
-        T, times, facets, covered = T0, [], [], False
-        while len(times) < steps and sum(times) < exact_budget and not covered:
-            t = time.perf_counter()
-            T = one_step_set(T, sc2.model.A, sc2.model.B, input_set(sc2), disturbance_set(sc2), Xc)
-            times.append(time.perf_counter() - t)
-            facets.append(T.n_facets)
-            covered = T.contains(cor.entrance)
-        print(f"{deg:4.0f} deg, exact: {len(times)} steps, {'covered' if covered else 'not covered'}, facets "
-              f"{facets[0]}..{facets[-1]}, {ms(times)}, total {sum(times):.2f} s", flush=True)
-
-
-def corridor_problem_sc(sc):
-    cor = sc.corridors[0]
-    m = sc.model
-    Xc = intersection(state_box(sc), lift_positions(polygon_polytope(cor.region), m.n))
-    F = lqr_gain(m.A, m.B, sc.terminal.Q, sc.terminal.R)
-    E = np.vstack([np.eye(m.m), -np.eye(m.m)])
-    Z = Polytope(np.vstack([Xc.A, E @ F]), np.r_[Xc.b - Xc.A @ cor.exit, np.tile(sc.constraints.input_box, 2)])
-    O, _ = max_rpi(m.A + m.B @ F, Z, disturbance_set(sc))
-    return sc, Xc, translate(O, cor.exit)
-
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--rot-steps", type=int, default=30)
-    ap.add_argument("--angles", default="0,15,30,45")
-    ap.add_argument("--budget", type=int, default=512)
-    ap.add_argument("--exact-budget", type=float, default=60.0)
-    ap.add_argument("--only-bounded", action="store_true")
     a = ap.parse_args()
-    bounded_vs_exact([float(x) for x in a.angles.split(",")], a.budget, a.steps, a.exact_budget)
-    if a.only_bounded:
-        return
     for label, path, steps in (("C1 (axis-aligned)", DATA / "corridor_c1.yaml", a.steps),
                                ("R45 (45 degrees)", DATA / "corridor_rot45.yaml", a.rot_steps)):
         sc, Xc, T0 = corridor_problem(path)

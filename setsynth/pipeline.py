@@ -16,7 +16,6 @@ from .geometry import contains_polytope, inscribed_ellipsoid, intersection, supp
 from .scenario import Corridor, Scenario, load_scenario
 from .sets import Polytope, Zonotope
 from .synthesis import controllable_family, lqr_gain, max_rpi, min_rpi
-from .synthesis.family import FacetBudgetError
 from .tolerance import Tolerance, get_tolerance
 
 
@@ -151,12 +150,8 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
         if progress:
             progress(f"{cor.name}: T_{j}: {T.n_facets} facets")
 
-    try:
-        fam = controllable_family(T0, m.A, m.B, U, W, Xc, cor.entrance, max_sets=cor.max_sets,
-                                  max_facets=cor.max_facets, exit=cor.exit, tol=tol, progress=report)
-    except FacetBudgetError as exc:
-        raise ScenarioError(f"corridor {cor.name}: {exc}", file=sc.source,
-                            key=f"corridors[{ci}].max_facets") from None
+    fam = controllable_family(T0, m.A, m.B, U, W, Xc, cor.entrance, max_sets=cor.max_sets, tol=tol,
+                              progress=report)
     t2 = time.perf_counter()
     ells = [inscribed_ellipsoid(T, tol) for T in fam.sets]
     t3 = time.perf_counter()

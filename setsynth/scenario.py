@@ -185,7 +185,6 @@ class Corridor:
     R_fin: float
     region: np.ndarray
     max_sets: int
-    max_facets: int = 512     # facet budget of every T_j (docs/method.md §1, bounded recursion)
 
     def __post_init__(self):
         _freeze(self)
@@ -282,8 +281,7 @@ class Scenario:
             "disturbance": {"Bd": d.Bd.tolist(), "box": d.box.tolist()},
             "terminal": {"kind": t.kind, "Q": _weight_data(t.Q), "R": _weight_data(t.R), "epsilon": t.epsilon},
             "corridors": [{"name": k.name, "entrance": k.entrance.tolist(), "exit": k.exit.tolist(),
-                           "R_in": k.R_in, "R_fin": k.R_fin, "region": k.region.tolist(), "max_sets": k.max_sets,
-                           "max_facets": k.max_facets}
+                           "R_in": k.R_in, "R_fin": k.R_fin, "region": k.region.tolist(), "max_sets": k.max_sets}
                           for k in self.corridors],
             "obstacles": [o.tolist() for o in self.obstacles],
             "coordination": {"alpha_min": self.alpha_min, "alpha_max": self.alpha_max},
@@ -706,7 +704,7 @@ def _corridors(ctx, doc, model, cons):
     out, names = [], set()
     for i, c in enumerate(node):
         p = f"corridors[{i}]"
-        _keys(ctx, c, p, {"name", "entrance", "exit", "R_in", "R_fin", "region", "max_sets", "max_facets"},
+        _keys(ctx, c, p, {"name", "entrance", "exit", "R_in", "R_fin", "region", "max_sets"},
               {"entrance", "exit", "region"})
         name = c.get("name", f"C{i + 1}")
         if not isinstance(name, str) or not name.isidentifier() or name in names:
@@ -718,8 +716,6 @@ def _corridors(ctx, doc, model, cons):
         Rin = _pos(ctx, c, "R_in", f"{p}.R_in", default=1.0)
         Rfin = _pos(ctx, c, "R_fin", f"{p}.R_fin", default=1.0)
         max_sets = _int(ctx, c, "max_sets", f"{p}.max_sets", default=60, minimum=1)
-        max_facets = _int(ctx, c, "max_facets", f"{p}.max_facets", default=Corridor.max_facets,
-                          minimum=2 * model.n + 2)
         from scipy.spatial import Delaunay
         tri = Delaunay(region)
         d = model.dim
@@ -732,7 +728,7 @@ def _corridors(ctx, doc, model, cons):
                 ctx.fail(c, key, f"{p}.{key}", f"velocity {x[d:].tolist()} exceeds velocity_box")
         if np.linalg.norm(model.A @ xfin - xfin) > 1e-9 * max(1.0, np.abs(xfin).max()):
             ctx.fail(c, "exit", f"{p}.exit", "must be an equilibrium with zero input (A x = x: zero velocity)")
-        out.append(Corridor(name, xin, xfin, Rin, Rfin, region, max_sets, max_facets))
+        out.append(Corridor(name, xin, xfin, Rin, Rfin, region, max_sets))
     return tuple(out)
 
 

@@ -219,9 +219,7 @@ def _write_corridor(cg, name, cf, ux, uu, up, h5py):
         s = _hrep(sg, f"{j:0{w}d}", T, "T_0, the terminal RPI set" if j == 0 else f"T_{j}", ux)
         _, r = chebyshev_center(T)
         s.attrs.update({"n_facets": T.n_facets, "chebyshev_radius": r, "volume": volume(T),
-                        "conversion_path": cf.family.paths[j] if j < len(cf.family.paths) else "",
-                        "volume_ratio": (cf.family.volume_ratio[j] if j < len(cf.family.volume_ratio)
-                                         else float("nan"))})
+                        "conversion_path": cf.family.paths[j] if j < len(cf.family.paths) else ""})
     eg = k1.create_group("ellipsoids")
     eg.attrs["description"] = "In[T_j] = {x : (x − c_j)ᵀ P_j⁻¹ (x − c_j) <= 1}"
     _ds(eg, "center", np.array([E.center for E in cf.ellipsoids]), "c_j, one row per set T_j", ux)
@@ -356,8 +354,7 @@ def _read_corridor(f, c, path, Polytope, Ellipsoid, Certificate, Family) -> Corr
                        bool(ca["ellipsoid_inside"]), float(ca["max_residual"]), bool(ca["exact"]), _residuals(ca))
     if not cert.passed:
         raise StoreError(f"{path}:/corridors/{c.name}/chain/1/certificates: a certificate failed")
-    fam = Family(sets, str(g.attrs["stop_reason"]), paths, float(g.attrs.get("entrance_depth", np.nan)),
-                 [float(k1["sets"][n].attrs.get("volume_ratio", np.nan)) for n in names])
+    fam = Family(sets, str(g.attrs["stop_reason"]), paths, float(g.attrs.get("entrance_depth", np.nan)))
     coord = {k: (np.array(v) if np.ndim(v) else float(v)) for k, v in g["coordination"].attrs.items()
              if k not in ("description", "units")}
     return CorridorFamilies(

@@ -5,7 +5,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linprog
-from scipy.sparse import csr_matrix, hstack as sp_hstack, identity, kron
+from scipy.sparse import block_diag, csr_matrix, hstack as sp_hstack
 from scipy.spatial import ConvexHull
 
 
@@ -43,12 +43,6 @@ class Certificate:
         return self.rpi and self.inside_Xc and self.one_step and self.nested and self.ellipsoid_inside
 
 
-def repeat_block(M, k: int):
-    """``diag(M, …, M)`` (k copies) in CSR, as ``kron(I_k, M)``: far cheaper than building the
-    block-diagonal matrix from a list of k equal blocks (each converted to COO on its own)."""
-    return kron(identity(k, format="csr"), csr_matrix(M), format="csr")
-
-
 def h_box_image(dirs: np.ndarray, M: np.ndarray, half: np.ndarray) -> np.ndarray:
     """Support of ``{M d : |d| <= half}`` along the rows of ``dirs``."""
     return np.abs(dirs @ M) @ half
@@ -79,7 +73,7 @@ def vertex_completeness(H, h, V) -> float:
     G, gam = eq[:, :-1], -eq[:, -1]
     k, n = G.shape
     # one block LP: max Σ g_i·x_i over x_i ∈ P (separable, so each block is its own optimum)
-    Aub = repeat_block(H, k)
+    Aub = block_diag([csr_matrix(H)] * k, format="csr")
     bub = np.tile(h, k)
     res = linprog(-G.ravel(), A_ub=Aub, b_ub=bub, bounds=(None, None), method="highs")
     if res.status != 0:
@@ -95,7 +89,7 @@ def one_step_residuals(fam: FamilyData, V: np.ndarray, Hn: np.ndarray, hn: np.nd
     HB = Hn @ fam.B
     r = len(hn)
     block = sp_hstack([csr_matrix(HB), csr_matrix(-np.ones((r, 1)))], format="csr")
-    Aub = repeat_block(block, k)
+    Aub = block_diag([block] * k, format="csr")
     bub = (hn[None, :] - V @ (Hn @ fam.A).T).ravel()
     c = np.tile(np.r_[np.zeros(m), 1.0], k)
     bounds = [(-ub, ub) for ub in fam.u_box] + [(None, None)]
