@@ -84,8 +84,6 @@ _DEFS = {
             "R_fin": {**_POS, "default": 1.0, "description": "exit ball radius, m"},
             "region": {"$ref": "#/$defs/vertex_list", "description": "O_free, a convex set (position space)"},
             "max_sets": {"type": "integer", "minimum": 1, "default": 60, "description": "largest N"},
-            "max_facets": {"type": "integer", "minimum": 1,
-                           "description": "cap on the facets of each T_j (outer sets are simplified)"},
         },
     },
 }
