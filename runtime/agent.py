@@ -117,7 +117,14 @@ class Agent:
         """Certified next-step distance bounds against every known UAV within the evidence radius:
         with the row's direction for the disks that had a row (C), the Euclidean one otherwise."""
         T = self.T
-        ids, N, Q, a = disks
+        ids, N, _, a = disks
+        # the bound is recomputed from the knowledge (not taken from the rows): q is the largest n·ρ
+        # over the other's set U — the disk's, or the side promise's when the row used its axis
+        rows = np.searchsorted(self.know.ids, ids)
+        Q = np.sum(N * self.know.C[rows], axis=1) + T.delta * a
+        Sa, Sb, valid = self.know.sides(self.t, rows)
+        use = valid & np.all(np.isclose(N, -Sa), axis=1) if len(rows) else np.zeros(0, bool)
+        Q = np.where(use, np.minimum(Q, -Sb), Q)
         b = bounds(T.shape, r_new, N, Q)
         aa = self.know.ages(self.t)
         far = np.linalg.norm(self.know.C - r_new, axis=1) <= T.comm + 2 * T.shape.radius + 1.0 + T.delta * aa

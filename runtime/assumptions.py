@@ -104,12 +104,21 @@ def check_mission(sc, team) -> None:
         for k, (A, b) in enumerate(obs):
             if overlap_depth(Ar, br, A, b) > OVERLAP:
                 fail(f"corridor {c.name}: its region overlaps obstacles[{k}]", "corridors")
+    check_start_pairs(sc, team)
+
+
+def check_start_pairs(sc, team) -> None:
+    """(A3), the pairs: every two start hold sets at least α_min apart (``team.starts``, ``team.shape``)."""
+    from setsynth.errors import ScenarioError
+
     from .safety import Evidence
+    ids = sorted(sc.team.start)
+    sh = team.shape
     # only pairs closer than σ_max + α_min can fail (the Euclidean direction certifies the others):
     # the same verdict in O(L log L + pairs) instead of all L² pairs
     ev = Evidence(ids, team.starts, sh, sh.diameter + sc.alpha_min)
     for (a, b), (bound, _, _) in ev.last.items():
         if bound < sc.alpha_min:
-            fail(f"UAVs {ids[a]} and {ids[b]} start too close for the certified protocol: their hold sets are "
-                 f"{bound:.3f} m apart, alpha_min is {sc.alpha_min} m (move the starts apart or make "
-                 f"grid.position_box smaller)", "team.start")
+            raise ScenarioError(f"UAVs {ids[a]} and {ids[b]} start too close for the certified protocol: their "
+                                f"hold sets are {bound:.3f} m apart, alpha_min is {sc.alpha_min} m (move the starts "
+                                f"apart or make grid.position_box smaller)", file=sc.source, key="team.start")

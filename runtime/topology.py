@@ -1,53 +1,5 @@
-"""Grid topology from an ordering of UAV ids and the level sizes (LF-Dis refills levels in exit order).
+"""Grid topology: the formation rule lives in :mod:`setsynth.formation` (shared with the scenario
+generator, which must not import the runtime); re-exported here for the runtime."""
+from setsynth.formation import laterals, topology
 
-The formation rule (docs/method.md §5, "Formation"): level s (1-based) with q members takes the
-lateral coordinates −(q − 1)/2, …, (q − 1)/2 (one unit apart, centred), so that
-
-* members of one level are one lateral unit apart and levels one longitudinal unit apart: every
-  slot is distinct and at least ``spacing`` from every other (slot = leader + spacing · (lateral ·
-  right − (s − 1) · heading)), whatever the level sizes (a level wider than the one above
-  included), and the formation is as compact as that allows (it fits goal pockets);
-* the paper's grid {1}, {2, 3}, {4, 5} gives laterals 0 | −½, ½ | −½, ½ with
-  pre(2) = pre(3) = 1, pre(4) = 2, pre(5) = 3.
-
-A member's predecessor is the member of the level above with the nearest lateral coordinate (ties:
-the first); its slot is the predecessor's position plus ``spacing · ((lat − lat_pre) right − heading)``.
-"""
-from __future__ import annotations
-
-import numpy as np
-
-
-def laterals(q: int, s: int) -> np.ndarray:
-    """Lateral coordinates of the q members of level s, (q,)."""
-    if q == 1:
-        return np.zeros(1)
-    w = (q - 1) / 2.0
-    return np.linspace(-w, w, q)
-
-
-def topology(order, sizes):
-    """Map each id of ``order`` to (level, pre, lateral, neighbours).
-
-    Level s holds the next ``sizes[s-1]`` ids of ``order`` (a last, partial level takes what is
-    left; ids beyond the sizes form further levels of the last size).
-    """
-    out, start, prev, s = {}, 0, None, 0
-    order = list(order)
-    sizes = list(sizes)
-    while start < len(order):
-        q = sizes[s] if s < len(sizes) else sizes[-1]
-        s += 1
-        members = order[start:start + q]
-        start += len(members)
-        lat = laterals(len(members), s)
-        for k, uid in enumerate(members):
-            if prev is not None:
-                pm, pl = prev
-                p = int(np.argmin(np.abs(pl - lat[k])))
-                pre = pm[p]
-            else:
-                pre = None
-            out[uid] = (s, pre, float(lat[k]), [m for m in members if m != uid])
-        prev = (members, lat)
-    return out
+__all__ = ["laterals", "topology"]

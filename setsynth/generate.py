@@ -2,7 +2,7 @@
 
 :func:`grid_scenario` writes the YAML text of a mission for ``n_uav`` UAVs: a leader, then levels of
 ``level_width`` (the last one takes what is left), standing at rest on the grid slots of the
-runtime's formation rule (:mod:`setsynth.runtime.topology`), heading north (+y, the runtime's
+runtime's formation rule (:mod:`setsynth.formation`), heading north (+y, the runtime's
 initial heading). Slot of a member of level s with lateral coordinate l (leader at ``start``)::
 
     start + spacing · (l, −(s − 1))
@@ -23,13 +23,13 @@ and the reference's hold set is σ = 1.7 m wide at most, so ``spacing >= 2.5`` l
 also what the runtime raises the reference's spacing to (runtime/team.py), so the team starts in
 formation. A model of another size needs its own spacing (``spacing=``); ``simulate`` checks (A3).
 
-This module imports only the standard library and numpy (and :mod:`setsynth.runtime.topology`).
+This module imports only the standard library and numpy (and :mod:`setsynth.formation`).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .runtime.topology import laterals
+from .formation import laterals
 
 #: the reference scenario's model and everything that is not geometry (data/paper_fig3.yaml)
 _HEADER = """\
