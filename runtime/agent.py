@@ -155,7 +155,10 @@ class Agent:
         ids, N, Q, a = disks
         slack = bounds(T.shape, self.r, N, Q) - T.alpha_min
         C = self.know.C[np.searchsorted(self.know.ids, ids)] if len(ids) else np.zeros((0, len(self.r)))
-        ahead = (C - self.r) @ (np.asarray(target, float) - self.r) > 0
+        D = C - self.r
+        g = np.asarray(target, float) - self.r
+        # in front: within 60 degrees of the direction to the target
+        ahead = D @ g > 0.5 * np.linalg.norm(D, axis=1) * np.linalg.norm(g)
         if np.any((slack < T.delta) & ahead):
             self.frozen = self.t + T.yield_steps + self.id % 3
 
