@@ -74,7 +74,7 @@ def write_run(path, run) -> None:
                 proto.attrs[k] = v
         proto.attrs["description"] = "constants of the coordination protocol used in this run (docs/method.md section 7)"
         ev = np.array([(t, u, k.encode(), c.encode()) for t, u, k, c in run.events],
-                      dtype=[("t", "f8"), ("uav", "i4"), ("kind", "S16"), ("corridor", "S32")])
+                      dtype=[("t", "f8"), ("uav", "i4"), ("kind", "S24"), ("corridor", "S32")])
         f.create_dataset("events", data=ev).attrs.update(
             {"description": "topology events and fallbacks: t (s), uav (id), kind, corridor (name or empty)",
              "units": "t: s"})
