@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from setsynth.formation import right_of
+
 
 def polygon_depth(poly, P):
     """Penetration depth of points P (k, 2) into a convex CCW polygon (0 outside)."""
@@ -12,15 +14,6 @@ def polygon_depth(poly, P):
     s = P @ nrm.T - np.sum(nrm * a, axis=1)         # signed distances to the edge lines
     depth = -np.max(s, axis=1)           # > 0 inside
     return np.maximum(depth, 0.0)
-
-
-def right_of(h):
-    """The lateral unit vector of a heading (horizontal in 3-D)."""
-    if len(h) == 2:
-        return np.array([h[1], -h[0]])
-    r = np.array([h[1], -h[0], 0.0])
-    n = np.linalg.norm(r)
-    return r / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
 
 
 def formation_errors(x, level, pre, lat, heading, ids, sc, spacing, box=None):

@@ -13,6 +13,8 @@ import functools
 
 import numpy as np
 
+from setsynth.formation import right_of
+
 from .topology import topology
 
 
@@ -33,15 +35,6 @@ def closest_point(poly: np.ndarray, p: np.ndarray):
     k = int(np.argmin(np.sum((q - p) ** 2, axis=1)))
     cross = e[:, 0] * (p[1] - a[:, 1]) - e[:, 1] * (p[0] - a[:, 0])
     return q[k], bool(np.all(cross >= 0))
-
-
-def right_of(h):
-    """The lateral unit vector of a heading (horizontal in 3-D)."""
-    if len(h) == 2:
-        return np.array([h[1], -h[0]])
-    r = np.array([h[1], -h[0], 0.0])
-    n = np.linalg.norm(r)
-    return r / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
 
 
 class Modes:

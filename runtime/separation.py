@@ -111,11 +111,6 @@ def bounds(shape: Shape, r, N, Q) -> np.ndarray:
     return np.sum(N * r[None, :], axis=1) - Q - shape.width(N)
 
 
-def pair_bound(shape: Shape, ri, rj, n) -> float:
-    """Tube-level lower bound on ``‖p_i − p_j‖`` at the next step for references ri, rj."""
-    return float(n @ (ri - rj) - shape.width(n)[0])
-
-
 def motion_rows(r_prev, delta: float):
     """``|r − r_prev|_∞ <= δ/√d`` as rows ``G r <= g``: implies ``‖r − r_prev‖ <= δ`` (M)."""
     d = len(r_prev)

@@ -52,3 +52,12 @@ def topology(order, sizes):
             out[uid] = (s, pre, float(lat[k]), [m for m in members if m != uid])
         prev = (members, lat)
     return out
+
+
+def right_of(h):
+    """The lateral unit vector of a heading (horizontal in 3-D)."""
+    if len(h) == 2:
+        return np.array([h[1], -h[0]])
+    r = np.array([h[1], -h[0], 0.0])
+    n = np.linalg.norm(r)
+    return r / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
