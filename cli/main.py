@@ -134,7 +134,10 @@ def _sets_phrase(n_sets: int) -> str:
               help="Families file to write (default: the cache).")
 @click.option("--force", is_flag=True, help="Rebuild even when the cached result is up to date.")
 @click.option("--exact", is_flag=True, help="Re-check the certificates in rational arithmetic (cdd GMP).")
-def build(scenario, output, force, exact):
+@click.option("--volume-ratios", type=click.Choice(["none", "sample", "all"]), default="sample",
+              help="Sets whose volume is compared with the exact one-step set (@volume_ratio): "
+                   "sample = T_1, the middle one and the last.")
+def build(scenario, output, force, exact, volume_ratios):
     """Compute, certify and store every corridor family of SCENARIO.yaml."""
     from setsynth.pipeline import build as do_build
     _check_outputs({"-o": output})
@@ -142,7 +145,8 @@ def build(scenario, output, force, exact):
     prog = _Progress()
     with _errors(scenario):
         try:
-            fams = do_build(scenario, output, force=force, exact=exact, progress=prog.callback)
+            fams = do_build(scenario, output, force=force, exact=exact, progress=prog.callback,
+                            volume_ratios=volume_ratios)
         finally:
             prog.done()
     dt = time.perf_counter() - t

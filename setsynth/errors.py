@@ -10,6 +10,10 @@ class GeometryError(SetsynthError, ValueError):
     """An operation got a set it cannot work on (wrong shape, NaN, empty, unbounded)."""
 
 
+class FacetBoundError(GeometryError):
+    """A family set cannot be kept within ``corridors[].max_facets``."""
+
+
 class EmptySetError(GeometryError):
     """A set that must be non-empty (or full-dimensional) is not."""
 

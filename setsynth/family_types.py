@@ -49,6 +49,8 @@ class CorridorFamilies:
         How ``T_0`` was computed (``kind``, ``k_star`` or the min-RPI data).
     timings : dict
         Seconds per build stage.
+    frame : FrameData or None
+        The frame construction (docs/method.md §1.1), None for the exact recursion.
     """
 
     name: str
@@ -66,6 +68,7 @@ class CorridorFamilies:
     n_chain: int = 1
     terminal_info: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    frame: object = None
 
     @property
     def sets(self) -> list:

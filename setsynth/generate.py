@@ -215,3 +215,67 @@ def _check_pos(key, v):
             or v <= 0:
         raise ValueError(f"{key} must be a positive number, got {v!r}")
     return float(v)
+
+
+def corridor_scenario(angle_deg: float, *, length: float = 21.5, width: float = 2.0, margin: float = 1.5,
+                      dim: int = 2, elevation_deg: float = 0.0, height: float | None = None,
+                      name: str | None = None) -> str:
+    """The YAML text of a corridor-only file: C1 of the reference, turned by an angle.
+
+    The corridor runs from the entrance to the exit (``length`` metres apart, the exit at the
+    origin), at ``angle_deg`` from the +x axis in the horizontal plane (and ``elevation_deg`` above
+    it in 3-D); its region is the ``width``-wide box around that segment (``height`` tall in 3-D,
+    default ``width``), ``margin`` metres longer at both ends. Model and constraints are the
+    reference's (per axis in 3-D). 0° is an axis-aligned corridor; 15°, 30°, 45° are the issue's
+    rotated cases (benchmarks/geometry.py).
+
+    Parameters
+    ----------
+    angle_deg : float
+        Azimuth of the direction exit → entrance, degrees.
+    dim : {2, 3}
+
+    Returns
+    -------
+    str
+        A scenario that :func:`setsynth.scenario.load_scenario` accepts (3-D needs its 3-D regions).
+    """
+    if dim not in (2, 3):
+        raise ValueError(f"dim must be 2 or 3, got {dim}")
+    a, e = np.radians(angle_deg), np.radians(elevation_deg)
+    axis = np.array([np.cos(a) * np.cos(e), np.sin(a) * np.cos(e), np.sin(e)])[:dim]
+    if dim == 2:
+        across = [np.array([-axis[1], axis[0]]) * width / 2]
+    else:
+        up = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        w = up - (up @ axis) * axis
+        w /= np.linalg.norm(w)
+        across = [np.cross(w, axis) * width / 2, w * (width if height is None else height) / 2]
+    entrance = axis * length
+    ends = [-axis * margin, axis * (length + margin)]
+    signs = np.array(np.meshgrid(*[[-1, 1]] * len(across))).reshape(len(across), -1).T
+    pts = np.array([c + sum(s * v for s, v in zip(sg, across)) for c in ends for sg in signs])
+    if dim == 2:                                   # counter-clockwise polygon
+        cen = pts.mean(axis=0)
+        pts = pts[np.argsort(np.arctan2(pts[:, 1] - cen[1], pts[:, 0] - cen[0]))]
+    lo = np.floor(pts.min(axis=0) - 5.0)
+    hi = np.ceil(pts.max(axis=0) + 5.0)
+    z = [0.0] * dim
+    nm = name or f"rot{_num(angle_deg)}".replace(".", "_").replace("-", "m")
+    box = ", ".join(["0.5"] * dim)
+    vbox = ", ".join(["2.0"] * dim)
+    dbox = ", ".join(["0.05"] * dim)
+    q = ", ".join(["1"] * (2 * dim))
+    r = ", ".join(["10"] * dim)
+    region = "[" + ", ".join(_vec(p) for p in pts) + "]"
+    return (f"# Corridor-only file: the reference C1 turned by {_num(angle_deg)} degrees "
+            f"(setsynth.generate.corridor_scenario).\n"
+            f"name: {nm}\n"
+            f"model: {{kind: double_integrator, dim: {dim}, Ts: 0.5}}\n"
+            f"constraints:\n  input_box: [{box}]\n  velocity_box: [{vbox}]\n"
+            f"  arena: {{lower: {_vec(lo)}, upper: {_vec(hi)}}}\n"
+            f"disturbance: {{Bd: input, box: [{dbox}]}}\n"
+            f"terminal: {{kind: max_rpi, Q: [{q}], R: [{r}]}}\n"
+            f"corridors:\n  - name: R\n"
+            f"    entrance: {_vec(np.r_[entrance, z])}\n    exit: {_vec(np.r_[np.zeros(dim), z])}\n"
+            f"    region: {region}\n    max_sets: 80\n")

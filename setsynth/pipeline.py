@@ -10,12 +10,13 @@ import numpy as np
 
 from . import __version__
 from .certify import FamilyData, certify_family
-from .errors import CertificateError, EmptySetError, MissingDependencyError, ScenarioError, StoreError
+from .errors import CertificateError, EmptySetError, FacetBoundError, MissingDependencyError, ScenarioError, StoreError
 from .family_types import CorridorFamilies, Families, GridTerminal, state_box
 from .geometry import contains_polytope, inscribed_ellipsoid, intersection, support, translate
 from .scenario import Corridor, Scenario, load_scenario
 from .sets import Polytope, Zonotope
-from .synthesis import controllable_family, lqr_gain, max_rpi, min_rpi
+from .synthesis import controllable_family, lqr_gain, max_rpi, min_rpi, one_step_set
+from .synthesis.frame import axis_form, frame_family
 from .tolerance import Tolerance, get_tolerance
 
 
@@ -93,7 +94,8 @@ def coordination_data(sc: Scenario, cor: Corridor, region: Polytope) -> dict:
 
 
 # ------------------------------------------------------------------ one corridor
-def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress=None) -> CorridorFamilies:
+def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress=None,
+                   volume_ratios: str = "sample") -> CorridorFamilies:
     """Terminal set, controllable family, inner ellipsoids and certificates of corridor ``ci``.
 
     Parameters
@@ -104,6 +106,9 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
     tol : Tolerance, optional
     progress : callable(str), optional
         Called once per computed set.
+    volume_ratios : {"sample", "all", "none"}
+        Which sets get ``vol(T_j) / vol(exact one-step set)`` computed (:func:`_volume_ratios`):
+        ``sample`` is ``T_1``, the middle set and the last.
 
     Returns
     -------
@@ -124,35 +129,43 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
     Xc = intersection(state_box(sc), lift_positions(region, m.n))
     U = input_set(sc)
     W = disturbance_set(sc)
-    F = lqr_gain(m.A, m.B, sc.terminal.Q, sc.terminal.R)
-    AK = m.A + m.B @ F
-    Ezu = np.vstack([np.eye(m.m), -np.eye(m.m)])
-    Z = Polytope(np.vstack([Xc.A, Ezu @ F]),
-                 np.concatenate([Xc.b - Xc.A @ cor.exit, np.tile(sc.constraints.input_box, 2)]))
-    info = {"kind": sc.terminal.kind}
-    try:
-        if sc.terminal.kind == "max_rpi":
-            O, kstar = max_rpi(AK, Z, W, tol=tol)
-            info["k_star"] = kstar
-        else:
-            O, mi = min_rpi(AK, W, epsilon=sc.terminal.epsilon, tol=tol)
-            info.update(mi)
-            if not contains_polytope(Z, O, tol):
-                raise EmptySetError("the minimal RPI approximation violates the constraints")
-    except EmptySetError as exc:
-        raise ScenarioError(f"terminal set of corridor {cor.name} is empty: {exc} "
-                            f"(disturbance too large for the constraints)", file=sc.source,
-                            key="disturbance.box") from None
-    T0 = translate(O, cor.exit)
-    t1 = time.perf_counter()
 
     def report(j, T):
         if progress:
             progress(f"{cor.name}: T_{j}: {T.n_facets} facets")
 
-    fam = controllable_family(T0, m.A, m.B, U, W, Xc, cor.entrance, max_sets=cor.max_sets, tol=tol,
-                              progress=report)
-    t2 = time.perf_counter()
+    form = axis_form(m.A, m.B) if cor.synthesis != "exact" else None
+    if cor.synthesis == "frame" and form is None:
+        raise ScenarioError(f"corridor {cor.name}: synthesis 'frame' needs a model of per-axis form "
+                            f"(A = A1 ⊗ I, B = B1 ⊗ I, as the double integrator)", file=sc.source,
+                            key=f"corridors[{ci}].synthesis")
+    frame = None
+    try:
+        if form is not None:
+            arena = Polytope.box(sc.constraints.arena_lower, sc.constraints.arena_upper)
+            F, fam, info, frame = frame_family(
+                form, sc.disturbance.Bd, sc.disturbance.box, sc.constraints.input_box, sc.constraints.velocity_box,
+                intersection(region, arena), cor.entrance, cor.exit, Qw=sc.terminal.Q, Rw=sc.terminal.R,
+                terminal_kind=sc.terminal.kind, epsilon=sc.terminal.epsilon, max_sets=cor.max_sets,
+                max_facets=cor.max_facets, tol=tol, progress=report)
+            t1 = t2 = time.perf_counter()
+        else:
+            F, O, info = _terminal_exact(sc, cor, Xc, W, tol)
+            t1 = time.perf_counter()
+            fam = controllable_family(translate(O, cor.exit), m.A, m.B, U, W, Xc, cor.entrance,
+                                      max_sets=cor.max_sets, max_facets=cor.max_facets, tol=tol, progress=report)
+            t2 = time.perf_counter()
+    except EmptySetError as exc:
+        raise ScenarioError(f"terminal set of corridor {cor.name} is empty: {exc} "
+                            f"(disturbance too large for the constraints)", file=sc.source,
+                            key="disturbance.box") from None
+    except FacetBoundError as exc:
+        raise ScenarioError(f"corridor {cor.name}: {exc}", file=sc.source, key=f"corridors[{ci}].max_facets") from None
+    exact = (lambda j: j >= 1) if frame is None else frame.exact_step
+    N = len(fam) - 1
+    wanted = {"all": range(1, N + 1), "none": (), "sample": sorted({1, (N + 1) // 2, N} - {0})}[volume_ratios]
+    fam.volume_ratio = _volume_ratios(fam, m.A, m.B, U, W, Xc, tol, exact=exact, which=set(wanted))
+    t2v = time.perf_counter()
     ells = [inscribed_ellipsoid(T, tol) for T in fam.sets]
     t3 = time.perf_counter()
     cert = certify_family(family_data(sc, Xc, F, cor.exit, fam.sets, ells), tol=tol.cert)
@@ -163,7 +176,60 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
     n_chain = len([u for lv in sc.team.levels for u in lv]) if sc.team else 1
     return CorridorFamilies(cor.name, cor.entrance, cor.exit, cor.R_in, cor.R_fin, region, Xc, F, fam, ells, cert,
                             coordination_data(sc, cor, region), n_chain, info,
-                            {"terminal": t1 - t0, "families": t2 - t1, "ellipsoids": t3 - t2, "certificates": t4 - t3})
+                            {"terminal": t1 - t0, "families": t2 - t1, "volume_ratio": t2v - t2,
+                             "ellipsoids": t3 - t2v, "certificates": t4 - t3}, frame)
+
+
+def _terminal_exact(sc: Scenario, cor: Corridor, Xc: Polytope, W: Zonotope, tol: Tolerance):
+    """Terminal gain and set of the exact path (state space, deviation coordinates)."""
+    m = sc.model
+    F = lqr_gain(m.A, m.B, sc.terminal.Q, sc.terminal.R)
+    AK = m.A + m.B @ F
+    Ezu = np.vstack([np.eye(m.m), -np.eye(m.m)])
+    Z = Polytope(np.vstack([Xc.A, Ezu @ F]),
+                 np.concatenate([Xc.b - Xc.A @ cor.exit, np.tile(sc.constraints.input_box, 2)]))
+    info = {"kind": sc.terminal.kind, "synthesis": "exact"}
+    if sc.terminal.kind == "max_rpi":
+        O, kstar = max_rpi(AK, Z, W, tol=tol)
+        info["k_star"] = kstar
+    else:
+        O, mi = min_rpi(AK, W, epsilon=sc.terminal.epsilon, tol=tol)
+        info.update(mi)
+        if not contains_polytope(Z, O, tol):
+            raise EmptySetError("the minimal RPI approximation violates the constraints")
+    return F, O, info
+
+
+def _volume_ratios(fam, A, B, U: Zonotope, W: Zonotope, Xc: Polytope, tol: Tolerance | None = None,
+                   max_dim: int = 4, exact=lambda j: False, which=None) -> list:
+    """``vol(T_j) / vol(exact one-step set of T_{j−1})`` per set (NaN for ``T_0`` and above ``max_dim``).
+
+    The exact set is :func:`setsynth.synthesis.one_step_set` of the stored ``T_{j−1}`` with the
+    true U, B_d D and X_c; computing it is what the frame construction avoids, so it is done only
+    in dimension ``<= max_dim`` (one step, not a recursion: affordable there). Sets that are the
+    exact one-step set by construction (``exact(j)``: the exact recursion, or a frame step of
+    docs/method.md §1.1 Lemma 1) get 1 without computing; sets not in ``which`` (all by default)
+    get NaN.
+
+    Returns
+    -------
+    list of float
+        One per set; 1 means nothing was lost in that step.
+    """
+    from .geometry import volume
+    out = [float("nan")]
+    for j in range(1, len(fam.sets)):
+        if exact(j):
+            out.append(1.0)
+            continue
+        if fam.sets[j].dim > max_dim or (which is not None and j not in which):
+            out.append(float("nan"))
+            continue
+        S = one_step_set(fam.sets[j - 1], A, B, U, W, Xc, tol)
+        vj = fam.volumes[j] if j < len(fam.volumes) else volume(fam.sets[j], tol)
+        vs = volume(S, tol)
+        out.append(float(vj / vs) if vs > 0 else float("nan"))
+    return out
 
 
 def family_data(sc: Scenario, Xc: Polytope, F, exit_, sets, ells) -> FamilyData:
@@ -266,7 +332,7 @@ def _stderr_progress():
 
 
 def build(scenario, output=None, *, force: bool = False, exact: bool = False, progress="auto",
-          tol: Tolerance | None = None) -> Families:
+          tol: Tolerance | None = None, volume_ratios: str = "sample") -> Families:
     """Compute (or load from the cache) every corridor family of a scenario.
 
     Parameters
@@ -284,6 +350,8 @@ def build(scenario, output=None, *, force: bool = False, exact: bool = False, pr
     progress : "auto", None or callable(str)
         "auto": progress lines on stderr when it is a terminal.
     tol : Tolerance, optional
+    volume_ratios : {"sample", "all", "none"}
+        See :func:`build_corridor`.
 
     Returns
     -------
@@ -326,7 +394,7 @@ def build(scenario, output=None, *, force: bool = False, exact: bool = False, pr
     t = time.perf_counter()
     corridors = {}
     for ci, cor in enumerate(sc.corridors):
-        corridors[cor.name] = build_corridor(sc, ci, tol, progress)
+        corridors[cor.name] = build_corridor(sc, ci, tol, progress, volume_ratios)
     if exact:
         from .certify.exact import certify_exact
         for cf in corridors.values():

@@ -162,6 +162,10 @@ class Grid:
         _freeze(self)
 
 
+#: Family constructions a corridor may ask for (``corridors[].synthesis``).
+SYNTHESIS = ("auto", "frame", "exact")
+
+
 @dataclass(frozen=True)
 class Corridor:
     """One corridor.
@@ -176,6 +180,11 @@ class Corridor:
     region : ndarray, shape (k, dim)
         Vertices of O_free, counter-clockwise.
     max_sets : int
+    max_facets : int
+        Bound on the facets of every ``T_j`` (docs/method.md §1.1).
+    synthesis : {"auto", "frame", "exact"}
+        How the family is built: ``frame`` (per-axis, in the corridor's frame; models of per-axis
+        form), ``exact`` (the exact recursion), ``auto`` (frame when the model allows it).
     """
 
     name: str
@@ -185,6 +194,8 @@ class Corridor:
     R_fin: float
     region: np.ndarray
     max_sets: int
+    max_facets: int = 64
+    synthesis: str = "auto"
 
     def __post_init__(self):
         _freeze(self)
@@ -281,7 +292,8 @@ class Scenario:
             "disturbance": {"Bd": d.Bd.tolist(), "box": d.box.tolist()},
             "terminal": {"kind": t.kind, "Q": _weight_data(t.Q), "R": _weight_data(t.R), "epsilon": t.epsilon},
             "corridors": [{"name": k.name, "entrance": k.entrance.tolist(), "exit": k.exit.tolist(),
-                           "R_in": k.R_in, "R_fin": k.R_fin, "region": k.region.tolist(), "max_sets": k.max_sets}
+                           "R_in": k.R_in, "R_fin": k.R_fin, "region": k.region.tolist(), "max_sets": k.max_sets,
+                           "max_facets": k.max_facets, "synthesis": k.synthesis}
                           for k in self.corridors],
             "obstacles": [o.tolist() for o in self.obstacles],
             "coordination": {"alpha_min": self.alpha_min, "alpha_max": self.alpha_max},
@@ -704,7 +716,8 @@ def _corridors(ctx, doc, model, cons):
     out, names = [], set()
     for i, c in enumerate(node):
         p = f"corridors[{i}]"
-        _keys(ctx, c, p, {"name", "entrance", "exit", "R_in", "R_fin", "region", "max_sets"},
+        _keys(ctx, c, p, {"name", "entrance", "exit", "R_in", "R_fin", "region", "max_sets", "max_facets",
+                          "synthesis"},
               {"entrance", "exit", "region"})
         name = c.get("name", f"C{i + 1}")
         if not isinstance(name, str) or not name.isidentifier() or name in names:
@@ -716,6 +729,10 @@ def _corridors(ctx, doc, model, cons):
         Rin = _pos(ctx, c, "R_in", f"{p}.R_in", default=1.0)
         Rfin = _pos(ctx, c, "R_fin", f"{p}.R_fin", default=1.0)
         max_sets = _int(ctx, c, "max_sets", f"{p}.max_sets", default=60, minimum=1)
+        max_facets = _int(ctx, c, "max_facets", f"{p}.max_facets", default=64, minimum=2 * model.n)
+        synthesis = c.get("synthesis", "auto")
+        if synthesis not in SYNTHESIS:
+            ctx.fail(c, "synthesis", f"{p}.synthesis", f"must be one of {', '.join(SYNTHESIS)}, got {synthesis!r}")
         from scipy.spatial import Delaunay
         tri = Delaunay(region)
         d = model.dim
@@ -728,7 +745,7 @@ def _corridors(ctx, doc, model, cons):
                 ctx.fail(c, key, f"{p}.{key}", f"velocity {x[d:].tolist()} exceeds velocity_box")
         if np.linalg.norm(model.A @ xfin - xfin) > 1e-9 * max(1.0, np.abs(xfin).max()):
             ctx.fail(c, "exit", f"{p}.exit", "must be an equilibrium with zero input (A x = x: zero velocity)")
-        out.append(Corridor(name, xin, xfin, Rin, Rfin, region, max_sets))
+        out.append(Corridor(name, xin, xfin, Rin, Rfin, region, max_sets, max_facets, synthesis))
     return tuple(out)
 
 

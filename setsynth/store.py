@@ -199,7 +199,16 @@ def _write_corridor(cg, name, cf, ux, uu, up, h5py):
                     "entrance_depth": cf.family.entrance_depth,
                     "units": f"entrance, exit: {ux}; R_in, R_fin, entrance_depth: m",
                     "description": f"corridor {name}: T_0 ⊆ … ⊆ T_N in chain/1, N = n_sets − 1"})
+    g.attrs["synthesis"] = "frame" if cf.frame is not None else "exact"
     _attr_group(g, "terminal", cf.terminal_info, "how T_0 was computed (kind, k_star: determination index)")
+    if cf.frame is not None:
+        fr = cf.frame
+        _attr_group(g, "frame", {"Q": fr.Q, "u_half": fr.u_half, "v_half": fr.v_half, "lo": fr.lo, "hi": fr.hi,
+                                 "dropped": np.asarray(fr.dropped, int), "exact_constraints": fr.exact_constraints},
+                    "the corridor's frame construction (docs/method.md §1.1): axes Q (columns, axis 0 along "
+                    "the corridor), inner input/velocity half-widths, position box [lo, hi] in frame "
+                    "coordinates about the exit, vertices dropped per set by the facet bound",
+                    "Q: 1; u_half: input units; v_half: m/s; lo, hi: m")
     _attr_group(g, "timings", cf.timings, "wall-clock seconds per build stage", "s")
     _hrep(g, "region", cf.region, "corridor free region O_free (position space)", up)
     _hrep(g, "Xc", cf.Xc, "corridor state constraints X ∩ O_free", ux)
@@ -218,8 +227,11 @@ def _write_corridor(cg, name, cf, ux, uu, up, h5py):
     for j, T in enumerate(cf.sets):
         s = _hrep(sg, f"{j:0{w}d}", T, "T_0, the terminal RPI set" if j == 0 else f"T_{j}", ux)
         _, r = chebyshev_center(T)
-        s.attrs.update({"n_facets": T.n_facets, "chebyshev_radius": r, "volume": volume(T),
-                        "conversion_path": cf.family.paths[j] if j < len(cf.family.paths) else ""})
+        fam = cf.family
+        s.attrs.update({"n_facets": T.n_facets, "chebyshev_radius": r,
+                        "volume": fam.volumes[j] if j < len(fam.volumes) else volume(T),
+                        "volume_ratio": fam.volume_ratio[j] if j < len(fam.volume_ratio) else float("nan"),
+                        "conversion_path": fam.paths[j] if j < len(fam.paths) else ""})
     eg = k1.create_group("ellipsoids")
     eg.attrs["description"] = "In[T_j] = {x : (x − c_j)ᵀ P_j⁻¹ (x − c_j) <= 1}"
     _ds(eg, "center", np.array([E.center for E in cf.ellipsoids]), "c_j, one row per set T_j", ux)
@@ -229,6 +241,7 @@ def _write_corridor(cg, name, cf, ux, uu, up, h5py):
     cert = k1.create_group("certificates")
     cert.attrs.update({"rpi": c.rpi, "inside_Xc": c.inside_Xc, "one_step": c.one_step, "nested": c.nested,
                        "ellipsoid_inside": c.ellipsoid_inside, "max_residual": c.max_residual, "exact": c.exact,
+                       "method": c.method,
                        "description": "independent checks of METHOD §5 (setsynth.certify); residual_<check>: "
                                       "worst residual (<= 0 or within tolerance: passed)",
                        "units": "residuals in state units (row-normalised)"})
@@ -351,10 +364,13 @@ def _read_corridor(f, c, path, Polytope, Ellipsoid, Certificate, Family) -> Corr
     ells = [Ellipsoid(a, b) for a, b in zip(ctr, shp)]
     ca = k1["certificates"].attrs
     cert = Certificate(bool(ca["rpi"]), bool(ca["inside_Xc"]), bool(ca["one_step"]), bool(ca["nested"]),
-                       bool(ca["ellipsoid_inside"]), float(ca["max_residual"]), bool(ca["exact"]), _residuals(ca))
+                       bool(ca["ellipsoid_inside"]), float(ca["max_residual"]), bool(ca["exact"]), _residuals(ca),
+                       method=str(ca.get("method", "vertices")))
     if not cert.passed:
         raise StoreError(f"{path}:/corridors/{c.name}/chain/1/certificates: a certificate failed")
-    fam = Family(sets, str(g.attrs["stop_reason"]), paths, float(g.attrs.get("entrance_depth", np.nan)))
+    fam = Family(sets, str(g.attrs["stop_reason"]), paths, float(g.attrs.get("entrance_depth", np.nan)),
+                 [float(k1["sets"][n].attrs.get("volume", np.nan)) for n in names],
+                 [float(k1["sets"][n].attrs.get("volume_ratio", np.nan)) for n in names])
     coord = {k: (np.array(v) if np.ndim(v) else float(v)) for k, v in g["coordination"].attrs.items()
              if k not in ("description", "units")}
     return CorridorFamilies(

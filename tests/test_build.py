@@ -166,13 +166,16 @@ def test_exact_recheck_on_a_short_corridor(tmp_path):
         assert bool(f["corridors/C1/chain/1/certificates"].attrs["exact"])
 
 
-def test_rotated_corridor_builds_certified_and_minimal(tmp_path):
-    fams = build(DATA / "corridor_rot45.yaml", tmp_path / "r.h5", progress=None)
+def test_rotated_corridor_exact_recursion_certified_and_minimal(tmp_path):
+    p = tmp_path / "exact.yaml"
+    p.write_text((DATA / "corridor_rot45.yaml").read_text().replace("max_sets: 60", "max_sets: 60\n    synthesis: exact\n"
+                                                                   "    max_facets: 4000"))
+    fams = build(p, tmp_path / "r.h5", progress=None)
     cf = fams["R45"]
-    assert cf.certificate.passed and cf.family.stop_reason == "covered"
+    assert cf.certificate.passed and cf.family.stop_reason == "covered" and cf.frame is None
     from scipy.optimize import linprog
     T = cf.sets[-1]
-    assert T.n_facets > 100                       # facet growth is real in the rotated case ...
+    assert T.n_facets > 100                       # facet growth is real in the exact rotated recursion ...
     rng = np.random.default_rng(0)
     for i in rng.choice(T.n_facets, 25, replace=False):   # ... and every stored row is a facet
         rest = np.delete(np.arange(T.n_facets), i)
@@ -237,7 +240,8 @@ def test_old_attribute_forms_are_still_read(reference, tmp_path):
         del f.attrs["offline_sha256"]
         for name in ("C1", "C2"):
             g = f[f"corridors/{name}"]
-            g.attrs["terminal"] = json.dumps(dict(kind="max_rpi", k_star=int(g["terminal"].attrs["k_star"])))
+            g.attrs["terminal"] = json.dumps({k: (v.item() if hasattr(v, "item") else v)
+                                              for k, v in g["terminal"].attrs.items() if k != "description"})
             g.attrs["timings_s"] = json.dumps({"families": 1.5})
             del g["terminal"], g["timings"]
             ca = g["chain/1/certificates"].attrs

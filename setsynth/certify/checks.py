@@ -5,7 +5,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linprog
-from scipy.sparse import block_diag, csr_matrix, hstack as sp_hstack
+from scipy.sparse import csr_matrix, hstack as sp_hstack, identity, kron
 from scipy.spatial import ConvexHull
 
 
@@ -37,6 +37,7 @@ class Certificate:
     exact: bool = False
     details: dict = field(default_factory=dict)   # check -> worst residual
     failures: list = field(default_factory=list)
+    method: str = "vertices"                      # "vertices", or "product" (factor by factor, .product)
 
     @property
     def passed(self) -> bool:
@@ -73,7 +74,7 @@ def vertex_completeness(H, h, V) -> float:
     G, gam = eq[:, :-1], -eq[:, -1]
     k, n = G.shape
     # one block LP: max Σ g_i·x_i over x_i ∈ P (separable, so each block is its own optimum)
-    Aub = block_diag([csr_matrix(H)] * k, format="csr")
+    Aub = kron(identity(k, format="csr"), csr_matrix(H), format="csr")
     bub = np.tile(h, k)
     res = linprog(-G.ravel(), A_ub=Aub, b_ub=bub, bounds=(None, None), method="highs")
     if res.status != 0:
@@ -89,7 +90,7 @@ def one_step_residuals(fam: FamilyData, V: np.ndarray, Hn: np.ndarray, hn: np.nd
     HB = Hn @ fam.B
     r = len(hn)
     block = sp_hstack([csr_matrix(HB), csr_matrix(-np.ones((r, 1)))], format="csr")
-    Aub = block_diag([block] * k, format="csr")
+    Aub = kron(identity(k, format="csr"), block, format="csr")
     bub = (hn[None, :] - V @ (Hn @ fam.A).T).ravel()
     c = np.tile(np.r_[np.zeros(m), 1.0], k)
     bounds = [(-ub, ub) for ub in fam.u_box] + [(None, None)]
@@ -99,15 +100,9 @@ def one_step_residuals(fam: FamilyData, V: np.ndarray, Hn: np.ndarray, hn: np.nd
     return res.x.reshape(k, m + 1)[:, -1]
 
 
-def certify_family(fam: FamilyData, tol: float = 1e-6) -> Certificate:
-    """Check every property of METHOD §5; residuals are in state units (row-normalised)."""
-    cert = Certificate()
-    norm = [(H / np.linalg.norm(H, axis=1)[:, None], h / np.linalg.norm(H, axis=1)) for H, h in fam.sets]
-    Xh, Xb = fam.Xc
-    s = np.linalg.norm(Xh, axis=1)
-    Xh, Xb = Xh / s[:, None], Xb / s
+def _vertex_checks(fam: FamilyData, norm: list, Xh, Xb, worst: dict) -> None:
+    """Every check of METHOD §5 on the vertices of the sets (any polytope; fills ``worst``)."""
     verts = []
-    worst = {}
     for j, (H, h) in enumerate(norm):
         V = cdd_vertices(H, h)
         worst.setdefault("vertices_in_set", -np.inf)
@@ -135,6 +130,35 @@ def certify_family(fam: FamilyData, tol: float = 1e-6) -> Certificate:
         hn_t = hn - h_box_image(Hn, fam.Bd, fam.d_box)
         r1 = max(r1, float(np.max(one_step_residuals(fam, verts[j], Hn, hn_t))))
     worst["one_step"] = r1
+
+
+def certify_family(fam: FamilyData, tol: float = 1e-6, method: str = "auto") -> Certificate:
+    """Check every property of METHOD §5; residuals are in state units (row-normalised).
+
+    Parameters
+    ----------
+    method : {"auto", "vertices", "product"}
+        ``vertices``: on the vertices of every set (any polytope); ``product``: factor by factor
+        (:mod:`.product`; the family must be a product of the form checked there, else every
+        check fails); ``auto``: product when the family is one, else vertices.
+    """
+    cert = Certificate()
+    norm = [(H / np.linalg.norm(H, axis=1)[:, None], h / np.linalg.norm(H, axis=1)) for H, h in fam.sets]
+    Xh, Xb = fam.Xc
+    s = np.linalg.norm(Xh, axis=1)
+    Xh, Xb = Xh / s[:, None], Xb / s
+    worst = {}
+    from .product import certify_product
+    product = None
+    if method != "vertices":
+        product = certify_product(FamilyData(**{**fam.__dict__, "sets": norm, "Xc": (Xh, Xb)}), worst, cdd_vertices,
+                                  vertex_completeness, h_box_image)
+    cert.method = "product" if product is not None else "vertices"
+    if product is None and method == "product":
+        worst.update({k: float("inf") for k in ("vertices_in_set", "vertex_completeness", "rpi", "inside_Xc",
+                                                  "nested", "one_step")})
+    elif product is None:
+        _vertex_checks(fam, norm, Xh, Xb, worst)
     # ellipsoids inside their polytopes
     re = -np.inf
     for j, (H, h) in enumerate(norm):

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import EmptySetError
+from ..errors import EmptySetError, FacetBoundError
 from ..geometry import contains_polytope, depth, intersection, minimal, minkowski_sum, pontryagin_diff, preimage
 from ..geometry.conversion import hull
 from ..sets import Polytope, Zonotope
@@ -28,6 +28,8 @@ class Family:
     stop_reason: str
     paths: list[str] = field(default_factory=list)   # conversion path per set
     entrance_depth: float = float("nan")             # min_i (b_i − a_i·x_in) in T_N
+    volumes: list = field(default_factory=list)      # vol(T_j) when known from the construction
+    volume_ratio: list = field(default_factory=list) # vol(T_j) / vol(exact one-step set), NaN: not computed
 
     def __len__(self) -> int:
         return len(self.sets)
@@ -78,7 +80,8 @@ def _box_rows(Z: Zonotope):
 
 
 def controllable_family(T0: Polytope, A, B, U: Zonotope, W: Zonotope, Xc: Polytope, entrance, *,
-                        max_sets: int = 60, tol: Tolerance | None = None, progress=None) -> Family:
+                        max_sets: int = 60, max_facets: int | None = None, tol: Tolerance | None = None,
+                        progress=None) -> Family:
     """Grow ``T_1, T_2, …`` from ``T_0`` until the entrance point is covered.
 
     Stops when ``entrance`` lies in ``T_j`` (``covered``), when ``T_j = T_{j−1}``
@@ -87,6 +90,10 @@ def controllable_family(T0: Polytope, A, B, U: Zonotope, W: Zonotope, Xc: Polyto
 
     Parameters
     ----------
+    max_facets : int, optional
+        The exact recursion has no bounded form: a set with more facets raises
+        :class:`~setsynth.errors.FacetBoundError` (the frame construction,
+        :mod:`setsynth.synthesis.frame`, bounds them).
     progress : callable(j, T_j), optional
         Called after every set.
     """
@@ -102,6 +109,10 @@ def controllable_family(T0: Polytope, A, B, U: Zonotope, W: Zonotope, Xc: Polyto
             Tj = one_step_set(sets[-1], A, B, U, W, Xc, tol, log)
         except EmptySetError:
             break
+        if max_facets is not None and Tj.n_facets > max_facets:
+            raise FacetBoundError(f"T_{len(sets)} of the exact recursion has {Tj.n_facets} facets > max_facets = "
+                                  f"{max_facets} (the model has no per-axis form, so the bounded frame "
+                                  f"construction does not apply); raise corridors[].max_facets")
         paths.append(",".join(sorted({r.path for r in log if hasattr(r, "path")})))
         prev = sets[-1]
         sets.append(Tj)
