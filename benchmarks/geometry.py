@@ -1,6 +1,8 @@
-"""Per-step time of the robust one-step recursion and of the inscribed ellipsoid, against naive baselines.
+"""Per-step time of the robust one-step recursion and of the inscribed ellipsoid, against naive baselines;
+the frame construction against the exact recursion on rotated corridors.
 
-    python benchmarks/geometry.py [--steps 60] [--rot-steps 30]
+    python benchmarks/geometry.py [--steps 60] [--rot-steps 30] [--angles 0 15 30 45] [--exact-budget 120]
+    python benchmarks/geometry.py --only-angles            # just the rotated-corridor comparison
 
 Ours: setsynth.synthesis.one_step_set (Qhull first, fallback chain, minimal H-form).
 Baseline 1 (as a plain pycddlib pipeline would do it, e.g. pycvxset's): every conversion by cddlib in
@@ -95,11 +97,73 @@ def ms(xs):
     return f"median {1e3 * statistics.median(xs):7.1f} ms, max {1e3 * max(xs):7.1f} ms" if xs else "no step"
 
 
+def rotated_comparison(angles, exact_budget: float, dim: int = 2):
+    """Frame construction (docs/method.md §1.1) against the exact recursion, corridors of C1's length.
+
+    For each angle: the frame build (families, certificates: what `setsynth build` does), and the
+    exact recursion from the exact terminal set until it covers the entrance or ``exact_budget``
+    seconds are used. "volume kept" is vol(frame T_j) / vol(exact T_j) at the last j both reached
+    (both families are nested and start from their own T_0; the exact one is the largest possible).
+    """
+    import tempfile
+    from setsynth.generate import corridor_scenario
+    from setsynth.geometry import volume
+    from setsynth.pipeline import build_corridor
+    from setsynth.synthesis import controllable_family  # noqa: F401  (the exact recursion's driver)
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        for ang in angles:
+            p = Path(d) / f"r{ang}.yaml"
+            p.write_text(corridor_scenario(ang, dim=dim))
+            sc = load_scenario(p)
+            t = time.perf_counter()
+            cf = build_corridor(sc, 0, volume_ratios="none")
+            t_frame = time.perf_counter() - t
+            row = {"angle": ang, "frame_sets": len(cf.sets) - 1, "frame_stop": cf.family.stop_reason,
+                   "frame_facets": max(T.n_facets for T in cf.sets), "frame_s": t_frame,
+                   "frame_cert": cf.certificate.passed, "cert_s": cf.timings["certificates"]}
+            if dim == 2:
+                _, Xc, T = corridor_problem(p)
+                ex_sets, t = [T], time.perf_counter()
+                x_in = sc.corridors[0].entrance
+                while time.perf_counter() - t < exact_budget and not ex_sets[-1].contains(x_in) \
+                        and len(ex_sets) <= 80:
+                    ex_sets.append(one_step_set(ex_sets[-1], sc.model.A, sc.model.B, input_set(sc),
+                                                disturbance_set(sc), Xc))
+                row.update({"exact_sets": len(ex_sets) - 1, "exact_s": time.perf_counter() - t,
+                            "exact_covered": bool(ex_sets[-1].contains(x_in)),
+                            "exact_facets": max(S.n_facets for S in ex_sets)})
+                j = min(len(ex_sets), len(cf.sets)) - 1
+                row["kept_j"] = j
+                row["kept"] = cf.family.volumes[j] / volume(ex_sets[j])
+            rows.append(row)
+            print(_row_text(row), flush=True)
+    return rows
+
+
+def _row_text(r):
+    out = (f"  {r['angle']:>5}°  frame: {r['frame_sets']:>2} sets, {r['frame_stop']}, <= {r['frame_facets']} facets, "
+           f"{r['frame_s']:.2f} s with certificates ({r['cert_s']:.2f} s), certified {r['frame_cert']}")
+    if "exact_sets" in r:
+        out += (f"\n          exact: {r['exact_sets']:>2} sets in {r['exact_s']:.1f} s, "
+                f"{'covered' if r['exact_covered'] else 'NOT covered (budget)'}, up to {r['exact_facets']} facets; "
+                f"volume kept at T_{r['kept_j']}: {r['kept']:.3f}")
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--rot-steps", type=int, default=30)
+    ap.add_argument("--angles", type=float, nargs="*", default=[0, 15, 30, 45])
+    ap.add_argument("--exact-budget", type=float, default=120.0, help="seconds for each exact recursion")
+    ap.add_argument("--only-angles", action="store_true")
+    ap.add_argument("--dim", type=int, default=2, help="3: frame builds of 3-D corridors (no exact recursion)")
     a = ap.parse_args()
+    print(f"rotated corridors of C1's length (21.5 m), dim {a.dim}: frame construction vs exact recursion")
+    rotated_comparison(a.angles, a.exact_budget, a.dim)
+    if a.only_angles:
+        return
     for label, path, steps in (("C1 (axis-aligned)", DATA / "corridor_c1.yaml", a.steps),
                                ("R45 (45 degrees)", DATA / "corridor_rot45.yaml", a.rot_steps)):
         sc, Xc, T0 = corridor_problem(path)

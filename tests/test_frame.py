@@ -241,3 +241,27 @@ def test_three_dimensional_frame_family_is_certified():
     cert = certify_family(fd)
     assert cert.method == "product" and cert.passed, cert.details
     assert not certify_family(_grown(fd, len(fam.sets) - 2, 0.3)).passed
+
+
+@pytest.mark.parametrize("method", ["product", "vertices"])
+def test_a_family_built_for_a_smaller_disturbance_is_refused(method):
+    A, B = double_integrator(2)
+    Q = rot(0.5)
+    corners = np.array([[x, y] for x in (-1.5, 9.5) for y in (-1.0, 1.0)]) @ Q.T
+    P, _ = hull(corners)
+    ent, ex = np.r_[Q[:, 0] * 8.0, 0, 0], np.zeros(4)
+    Xc = Polytope(np.vstack([np.hstack([P.A, np.zeros((P.n_facets, 2))]),
+                             np.hstack([np.zeros((4, 2)), np.vstack([np.eye(2), -np.eye(2)])])]),
+                  np.r_[P.b, np.full(4, 2.0)])
+
+    def data(d_build, d_check):
+        F, fam, _, _ = frame_family(axis_form(A, B), B, np.full(2, d_build), np.full(2, 0.5), np.full(2, 2.0), P,
+                                    ent, ex, Qw=np.eye(4), Rw=10 * np.eye(2))
+        ells = [inscribed_ellipsoid(T) for T in fam.sets]
+        return FamilyData(A=A, B=B, Bd=B, d_box=np.full(2, d_check), u_box=np.full(2, 0.5), Xc=(Xc.A, Xc.b), F=F,
+                          exit=ex, sets=[(T.A, T.b) for T in fam.sets], centers=np.array([E.center for E in ells]),
+                          shapes=np.array([E.shape for E in ells]))
+
+    assert certify_family(data(0.05, 0.05), method=method).passed
+    bad = certify_family(data(0.005, 0.05), method=method)
+    assert not bad.passed and "one_step" in bad.failures and "rpi" in bad.failures, bad.failures
