@@ -15,6 +15,7 @@ import numpy as np
 from .knowledge import Knowledge
 from .messages import Message
 from .modes import Modes, closest_point
+from .obstacles import obstacle_row
 from .separation import bounds, certify_rows, motion_rows
 
 
@@ -73,14 +74,9 @@ class Agent:
                 raise RuntimeError(f"UAV {self.id}: reference {self.r} inside obstacles[{k}]")
             if np.linalg.norm(v) > T.R:
                 continue
-            # the separating direction with the most room at r(t−1), among the obstacle's edge normals,
-            # the tube's axis and diagonal directions (one of them separates two disjoint convex
-            # polygons) and the closest-point normal; touching is allowed (no margin)
-            W = np.vstack([T.ob_normals[k], T.shape.W, v / np.linalg.norm(v)])
-            off = np.max(W @ T.obstacles[k].T, axis=1) + T.shape.support(-W)
-            best = int(np.argmax(W @ self.r - off))
-            rows.append(-W[best][None, :])
-            rhs.append(np.array([-off[best]]))
+            n, off = obstacle_row(T.obstacles[k], T.ob_normals[k], T.shape, self.r, v / np.linalg.norm(v))
+            rows.append(-n[None, :])
+            rhs.append(np.array([-off]))
         if self.modes.mode in ("grid", "depart", "done"):
             # liveness only: keep a corridor exit clear while a team member has still to come out
             # (a row the current reference already violates is left out: safety never needs it)

@@ -114,27 +114,27 @@ def _departure(c, scenario) -> np.ndarray:
 
 
 def _poly_dist(vertices, region) -> float:
-    """Distance between an obstacle polygon (vertices) and a region {A p <= b} (0 if they touch)."""
+    """Distance between an obstacle (vertices, or 3-D points) and a region {A p <= b} (0 if they touch)."""
     from scipy.optimize import linprog
     V = np.asarray(vertices)
     A, b = region
-    k = len(V)
-    # min ‖q − p‖_inf  with q ∈ conv(V), p ∈ region:  variables (λ (k), p (2), s)
-    c = np.r_[np.zeros(k + 2), 1.0]
+    k, dim = V.shape
+    # min ‖q − p‖_inf  with q ∈ conv(V), p ∈ region:  variables (λ (k), p (dim), s)
+    c = np.r_[np.zeros(k + dim), 1.0]
     rows, rhs = [], []
     for sgn in (1, -1):
-        for d in range(2):
-            r = np.zeros(k + 3)
+        for d in range(dim):
+            r = np.zeros(k + dim + 1)
             r[:k] = sgn * V[:, d]
             r[k + d] = -sgn
             r[-1] = -1
             rows.append(r)
             rhs.append(0.0)
     for a, bb in zip(A, b):
-        r = np.zeros(k + 3)
-        r[k:k + 2] = a
+        r = np.zeros(k + dim + 1)
+        r[k:k + dim] = a
         rows.append(r)
         rhs.append(bb)
-    res = linprog(c, A_ub=np.array(rows), b_ub=np.array(rhs), A_eq=np.r_[np.ones(k), 0, 0, 0][None, :], b_eq=[1.0],
-                  bounds=[(0, None)] * k + [(None, None)] * 3, method="highs")
+    res = linprog(c, A_ub=np.array(rows), b_ub=np.array(rhs), A_eq=np.r_[np.ones(k), np.zeros(dim + 1)][None, :],
+                  b_eq=[1.0], bounds=[(0, None)] * k + [(None, None)] * (dim + 1), method="highs")
     return float(res.fun) if res.status == 0 else np.inf

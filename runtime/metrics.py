@@ -7,7 +7,11 @@ from setsynth.formation import right_of
 
 
 def polygon_depth(poly, P):
-    """Penetration depth of points P (k, 2) into a convex CCW polygon (0 outside)."""
+    """Penetration depth of points P (k, 2) into a convex CCW polygon (0 outside); in 3-D (k, 3)
+    into the convex hull of the obstacle's points."""
+    if np.asarray(poly).shape[1] == 3:
+        from .obstacles import depth
+        return depth(poly, P)
     a, b = poly, np.roll(poly, -1, axis=0)
     e = b - a
     nrm = np.column_stack([e[:, 1], -e[:, 0]]) / np.linalg.norm(e, axis=1)[:, None]   # outward normals

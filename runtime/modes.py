@@ -27,7 +27,11 @@ def _topology(order: tuple, sizes: tuple) -> dict:
 
 
 def closest_point(poly: np.ndarray, p: np.ndarray):
-    """Closest point of a convex polygon (CCW vertices) to p, and whether p is inside."""
+    """Closest point of a convex polygon (CCW vertices) to p, and whether p is inside; in 3-D of
+    the convex hull of the points (:func:`setsynth.runtime.obstacles.closest_point_3d`)."""
+    if poly.shape[1] == 3:
+        from .obstacles import closest_point_3d
+        return closest_point_3d(poly, p)
     a, b = poly, np.roll(poly, -1, axis=0)
     e = b - a
     t = np.clip(np.sum((p - a) * e, axis=1) / np.sum(e * e, axis=1), 0.0, 1.0)
@@ -139,6 +143,8 @@ class Modes:
         c = self.next_corridor()
         tgt = T.corridors[c].entrance[:d] if c >= 0 else T.goal[:d]
         v = tgt - x[:d]
+        if d == 3:                      # the grid keeps to the horizontal plane: a horizontal heading
+            v = v * np.array([1.0, 1.0, 0.0])
         if np.linalg.norm(v) > 0.5:
             self.heading = v / np.linalg.norm(v)
         return tgt

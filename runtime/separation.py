@@ -45,6 +45,14 @@ class Shape:
         self.radius = float(np.max(np.linalg.norm(self.V, axis=1)))
         #: σ_max: the diameter of P Ξ_0 (max over all unit n of σ(n)), used by the "no row" case of §7.3
         self.diameter = float(np.max(np.linalg.norm(self.V[:, None] - self.V[None], axis=2)))
+        #: the vertices of P Ξ_0 itself (Qhull; all the points when they do not span a full hull)
+        self.hull_vertices = self.V
+        if self.d >= 2 and len(self.V) > self.d:
+            from scipy.spatial import ConvexHull, QhullError
+            try:
+                self.hull_vertices = np.ascontiguousarray(self.V[ConvexHull(self.V).vertices])
+            except QhullError:
+                pass
 
     def support(self, N) -> np.ndarray:
         """h(n) for each row n of N (k, d) -> (k,)."""

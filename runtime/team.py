@@ -84,8 +84,12 @@ class Team:
 
 
 def _edge_normals(poly) -> np.ndarray:
-    """Outward unit normals of a convex polygon's edges (either vertex order), (k, 2)."""
+    """Outward unit normals of a convex polygon's edges (either vertex order), (k, 2); of a convex
+    polyhedron's facets in 3-D, (k, 3)."""
     P = np.asarray(poly, float)
+    if P.shape[1] == 3:
+        from .obstacles import facet_normals
+        return facet_normals(P)
     if P.shape[1] != 2:
         return np.zeros((0, P.shape[1]))
     e = np.roll(P, -1, axis=0) - P

@@ -38,6 +38,28 @@ def polygon_polytope(V: np.ndarray) -> Polytope:
     return Polytope(N, np.sum(N * V, axis=1))
 
 
+def region_polytope(points: np.ndarray, tol: Tolerance | None = None) -> Polytope:
+    """H-form of a corridor region or obstacle as the scenario stores it.
+
+    Parameters
+    ----------
+    points : ndarray, shape (k, 2) or (k, 3)
+        2-D: the polygon's vertices, counter-clockwise; 3-D: points whose convex hull is the set.
+    tol : Tolerance, optional
+
+    Returns
+    -------
+    Polytope
+        2-D: :func:`polygon_polytope` (one row per edge); 3-D: the hull's facets (Qhull, coplanar
+        triangles merged), unit rows.
+    """
+    V = np.asarray(points, float)
+    if V.shape[1] == 2:
+        return polygon_polytope(V)
+    from .geometry import hull
+    return hull(V, tol)[0]
+
+
 def lift_positions(P: Polytope, n: int) -> Polytope:
     """``P × R^(n − dim)``: a position-space set as a state-space set (velocity unconstrained).
 
@@ -120,7 +142,7 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
     cor = sc.corridors[ci]
     m = sc.model
     t0 = time.perf_counter()
-    region = polygon_polytope(cor.region)
+    region = region_polytope(cor.region, tol)
     Xc = intersection(state_box(sc), lift_positions(region, m.n))
     U = input_set(sc)
     W = disturbance_set(sc)

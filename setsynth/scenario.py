@@ -174,7 +174,7 @@ class Corridor:
     R_in, R_fin : float
         Radii of the entrance and exit balls, m.
     region : ndarray, shape (k, dim)
-        Vertices of O_free, counter-clockwise.
+        O_free: in 2-D its vertices, counter-clockwise; in 3-D points whose convex hull it is.
     max_sets : int
     """
 
@@ -235,7 +235,8 @@ class Scenario:
     disturbance: Disturbance
     terminal: Terminal
     corridors: tuple
-    obstacles: tuple          # of read-only ndarray, shape (k, dim): vertices, counter-clockwise
+    obstacles: tuple          # of read-only ndarray, shape (k, dim): vertices, counter-clockwise (2-D);
+    #                           points whose convex hull is the obstacle (3-D)
     team: Team | None
     grid: Grid
     alpha_min: float
@@ -430,8 +431,9 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
     corridors = _corridors(ctx, doc, model, cons)
     obs = doc.get("obstacles")
     if obs is not None and not isinstance(obs, list):
-        ctx.fail(doc, "obstacles", "obstacles", "must be a list of polygons")
-    obstacles = tuple(_polygon(ctx, obs, i, f"obstacles[{i}]", model.dim) for i in range(len(obs or [])))
+        ctx.fail(doc, "obstacles", "obstacles", "must be a list of polygons" if model.dim == 2 else
+                 "must be a list of point lists (convex polyhedra)")
+    obstacles = tuple(_region(ctx, obs, i, f"obstacles[{i}]", model.dim) for i in range(len(obs or [])))
     team = _team(ctx, doc["team"], model, cons) if doc.get("team") is not None else None
     grid = _grid(ctx, _section(ctx, doc, "grid"), model)
     coord = _section(ctx, doc, "coordination")
@@ -649,11 +651,18 @@ def _check_start(ctx, node, team, obstacles, amin):
     from scipy.spatial import cKDTree
     st = node["start"]
     ids = sorted(team.start)
-    P = np.array([team.start[u][:2] for u in ids])
+    d = len(team.goal) // 2
+    P = np.array([team.start[u][:d] for u in ids])
     for k, ob in enumerate(obstacles):
-        e = np.roll(ob, -1, axis=0) - ob                         # counter-clockwise edges
-        cross = e[None, :, 0] * (P[:, None, 1] - ob[None, :, 1]) - e[None, :, 1] * (P[:, None, 0] - ob[None, :, 0])
-        inside = np.flatnonzero(np.all(cross > 0, axis=1))
+        if d == 2:
+            e = np.roll(ob, -1, axis=0) - ob                     # counter-clockwise edges
+            cross = (e[None, :, 0] * (P[:, None, 1] - ob[None, :, 1])
+                     - e[None, :, 1] * (P[:, None, 0] - ob[None, :, 0]))
+            inside = np.flatnonzero(np.all(cross > 0, axis=1))
+        else:                                                    # strictly inside the hull
+            from scipy.spatial import ConvexHull
+            E = ConvexHull(ob).equations
+            inside = np.flatnonzero(np.all(P @ E[:, :d].T + E[:, d] < 0, axis=1))
         if inside.size:
             u = ids[inside[0]]
             ctx.fail(st, u, f"team.start.{u}", f"position {P[inside[0]].tolist()} is inside obstacles[{k}]")
@@ -675,6 +684,35 @@ def _grid(ctx, node, model):
     pb = (_array(ctx, node, "position_box", "grid.position_box", (model.dim,), positive=True)
           if "position_box" in node else np.full(model.dim, 0.6))
     return Grid(Q, R, pb)
+
+
+def _region(ctx, parent, idx, path, dim):
+    """A convex set of the position space: a polygon (dim 2) or a polyhedron (dim 3)."""
+    if dim == 3:
+        return _polyhedron(ctx, parent, idx, path)
+    return _polygon(ctx, parent, idx, path, dim)
+
+
+def _polyhedron(ctx, parent, idx, path):
+    """A convex polyhedron, the convex hull of >= 4 points of R^3 that span a volume; shape (k, 3).
+
+    The points are kept as given (the set is their hull; interior points are allowed)."""
+    V = _array(ctx, parent, idx, path, (None, 3))
+    if len(V) < 4:
+        ctx.fail(parent, idx, path, f"a 3-D region needs at least 4 points (their convex hull), got {len(V)}")
+    scale = max(1.0, float(np.abs(V).max()))
+    sv = np.linalg.svd(V - V.mean(axis=0), compute_uv=False)
+    flat = sv[2] <= 1e-9 * scale
+    if not flat:
+        from scipy.spatial import ConvexHull, QhullError
+        try:
+            flat = ConvexHull(V).volume <= 1e-12 * scale ** 3
+        except QhullError:
+            flat = True
+    if flat:
+        ctx.fail(parent, idx, path, "the points span no volume (all on one plane or line): the convex hull of a "
+                                    "3-D region must be a solid")
+    return V
 
 
 def _polygon(ctx, parent, idx, path, dim):
@@ -712,7 +750,7 @@ def _corridors(ctx, doc, model, cons):
         names.add(name)
         xin = _array(ctx, c, "entrance", f"{p}.entrance", (model.n,))
         xfin = _array(ctx, c, "exit", f"{p}.exit", (model.n,))
-        region = _polygon(ctx, c, "region", f"{p}.region", model.dim)
+        region = _region(ctx, c, "region", f"{p}.region", model.dim)
         Rin = _pos(ctx, c, "R_in", f"{p}.R_in", default=1.0)
         Rfin = _pos(ctx, c, "R_fin", f"{p}.R_fin", default=1.0)
         max_sets = _int(ctx, c, "max_sets", f"{p}.max_sets", default=60, minimum=1)

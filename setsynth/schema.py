@@ -6,9 +6,9 @@ an entrance inside its region, a feasible start — only :func:`setsynth.scenari
 Everything the validator accepts, the schema accepts (``tests/test_schema.py`` checks this over
 every file in ``data/`` and checks that mutations the validator rejects are rejected here too).
 
-Beyond what the validator accepts today, the schema already describes the contract's
-heterogeneous teams (``types``, ``team.types``) and 3-D regions and obstacles given as point lists
-(``model.dim: 3``); the validator rejects those until the engine supports them.
+3-D regions and obstacles are point lists (``model.dim: 3``; the set is their convex hull). Beyond
+what the validator accepts today, the schema already describes the contract's heterogeneous teams
+(``types``, ``team.types``); the validator rejects those until the engine supports them.
 
 YAML allows integer mapping keys (``team.start: {1: [...]}``); JSON does not. Validate
 ``json_compatible(doc)``, which turns keys into strings.

@@ -152,8 +152,8 @@ def test_linear_model_needs_both_matrices_in_both():
 
 def test_contract_extensions_the_validator_does_not_take_yet():
     """The schema describes the contract's heterogeneous teams and 3-D point-list regions; the
-    validator rejects them until the engine supports them. When it does, this test fails: move
-    these documents to ACCEPTED."""
+    validator rejected both until the engine supported them. 3-D regions are accepted now; the
+    heterogeneous document still waits (when it is accepted, this test fails: move it to ACCEPTED)."""
     het = copy.deepcopy(REF)
     het["types"] = {"heavy": {"constraints": {"input_box": [0.3, 0.3]}, "disturbance": {"box": [0.08, 0.08]}}}
     het["team"]["types"] = {2: "heavy", 3: "heavy"}
@@ -166,7 +166,8 @@ def test_contract_extensions_the_validator_does_not_take_yet():
     c["entrance"], c["exit"] = [-4.3, -21.5, 5, 0, 0, 0], [-4.3, 0, 5, 0, 0, 0]
     c["region"] = [[x, y, z] for x in (-5.3, -3.3) for y in (-23, 1.5) for z in (3, 7)]
     d3["terminal"] = {"kind": "max_rpi"}
-    for doc in (het, d3):
+    assert schema_ok(d3) and validator_ok(d3)
+    for doc in (het,):
         assert schema_ok(doc), [e.message for e in CHECK.iter_errors(json_compatible(doc))]
         assert not validator_ok(doc)
 
