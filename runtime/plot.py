@@ -3,7 +3,10 @@
 The figure has a map (obstacles, corridor regions, position projections of the sets T_j,
 entrance and exit, the goal, the paths with time ticks, the start and the final formation) and,
 on the time axis: the mode of every UAV (grid, approach, platoon, …), the set index j(t) of the
-platoon UAVs (when a platoon was formed) and the distances (linear, with α_min).
+platoon UAVs (when a platoon was formed) and the distances (linear, with α_min). A 3-D mission
+(``model.dim: 3``) gets three orthographic views instead of the map: the top view x–y, the front
+view x–z below it and the side view z–y beside it (the sets and obstacles as their projections
+onto each plane).
 
 Only these fields of a run are used: ``scenario, time, state, mode, set_index, level, events,
 metrics``; ``level``, ``set_index``, ``events`` and ``metrics`` may be missing.
@@ -165,35 +168,43 @@ def position_projection(H, h, dims=(0, 1), tol=None):
         return None
 
 
-def set_outline(corridor, j: int):
-    """Position projection of the j-th set of a corridor family, cached per (corridor, j)."""
+def set_outline(corridor, j: int, dims=(0, 1)):
+    """Projection of the j-th set of a corridor family onto the coordinates ``dims`` (default the
+    positions x, y), cached per (corridor, j, dims)."""
     H, h = corridor.sets[j]
-    key = (corridor.name, j, H.shape, hash(np.asarray(h).tobytes()))
+    key = (corridor.name, j, tuple(dims), H.shape, hash(np.asarray(h).tobytes()))
     if key not in _PROJ:
-        _PROJ[key] = position_projection(H, h)
+        _PROJ[key] = position_projection(H, h, tuple(dims))
     return _PROJ[key]
 
 
-def polygon_of(A, b):
-    """CCW vertices of a 2-D polygon ``{p : A p <= b}`` (bounded, non-empty).
+def polygon_of(A, b, dims=(0, 1)):
+    """CCW vertices of a 2-D polygon ``{p : A p <= b}`` (bounded, non-empty); of a 3-D polyhedron's
+    projection onto ``dims``.
 
     Parameters
     ----------
-    A : ndarray, shape (m, 2)
+    A : ndarray, shape (m, 2) or (m, 3)
     b : ndarray, shape (m,)
+    dims : tuple of int, length 2
 
     Returns
     -------
     ndarray, shape (k, 2)
     """
-    return position_projection(A, b)
+    return position_projection(A, b, tuple(dims))
 
 
-def obstacle_polygon(ob):
-    """An obstacle's outline in the x–y plane (the convex hull of its vertices' x, y)."""
+def obstacle_polygon(ob, dims=(0, 1)):
+    """An obstacle's outline in a coordinate plane (default x–y): the convex hull of its points'
+    coordinates ``dims``, (k, 2)."""
     from scipy.spatial import ConvexHull
-    V = np.asarray(ob, float)[:, :2]
+    V = np.asarray(ob, float)[:, list(dims)]
     return V[ConvexHull(V).vertices]
+
+
+#: axis names of the position coordinates
+AXES = ("x", "y", "z")
 
 
 def corridor_at(corridors, ci):
@@ -224,44 +235,54 @@ def check_output(path, suffixes=None) -> Path:
 
 
 # ----------------------------------------------------------------------------- map
-def draw_background(ax, run, corridors, sets="few"):
+def draw_background(ax, run, corridors, sets="few", dims=(0, 1), labels=True):
     """Arena, obstacles, corridor regions, set outlines, entrances, exits and the goal.
 
-    ``sets``: "few" (T_0 and a few T_j), "terminal" (T_0 only) or "none".
+    ``sets``: "few" (T_0 and a few T_j), "terminal" (T_0 only) or "none". ``dims``: the position
+    coordinates shown (horizontal, vertical); in 3-D every set is drawn as its projection onto them
+    (overlapping obstacles then show darker). ``labels``: the corridor names.
     Returns a list of legend handles.
     """
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch, Polygon
     sc = run.scenario
-    lo, hi = np.asarray(sc.constraints.arena_lower)[:2], np.asarray(sc.constraints.arena_upper)[:2]
+    dims = list(dims)
+    lo, hi = np.asarray(sc.constraints.arena_lower)[dims], np.asarray(sc.constraints.arena_upper)[dims]
     ax.add_patch(Polygon([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]], fill=False,
                          lw=1.0, ec="k", zorder=1))
+    # 3-D: stacked projections show darker, outlines show the windows between the pieces of a wall
+    alpha, ec = (0.85, "none") if sc.model.dim == 2 else (0.3, "0.25")
     for ob in sc.obstacles:
-        ax.add_patch(Polygon(obstacle_polygon(ob), fc=OBSTACLE_COLOR, ec="none", alpha=0.85, zorder=1))
+        ax.add_patch(Polygon(obstacle_polygon(ob, dims), fc=OBSTACLE_COLOR, ec=ec, lw=0.5, alpha=alpha, zorder=1))
     handles = [Patch(fc=OBSTACLE_COLOR, alpha=0.85, label="obstacle")]
     if corridors:
         handles.append(Patch(fc=REGION_COLOR, ec=SET_COLOR, lw=0.5, label="corridor region $O_{free}$"))
     drew_j = False
     for c in corridors:
-        V = polygon_of(*c.region)
+        V = polygon_of(*c.region, dims)
         if V is not None:
             ax.add_patch(Polygon(V, fc=REGION_COLOR, ec=SET_COLOR, lw=0.5, zorder=1.5))
         N = len(c.sets) - 1
         if sets == "few" and N > 0:
             for j in sorted(set(np.linspace(N, 0, 5).round().astype(int)) - {0}):
-                V = set_outline(c, j)
+                V = set_outline(c, j, dims)
                 if V is not None:
                     ax.add_patch(Polygon(V, fill=False, ec=SET_COLOR, lw=0.6, ls=(0, (3, 2)), alpha=0.8, zorder=2))
                     drew_j = True
         if sets != "none":
-            V = set_outline(c, 0)
+            V = set_outline(c, 0, dims)
             if V is not None:
                 ax.add_patch(Polygon(V, fc=SET_COLOR, ec=SET_COLOR, alpha=0.35, lw=1.0, zorder=2))
-        ax.plot(*c.entrance[:2], marker="^", color=SET_COLOR, mec="k", mew=0.6, ms=8, ls="none", zorder=6)
-        ax.plot(*c.exit[:2], marker="v", color="w", mec=SET_COLOR, mew=1.5, ms=8, ls="none", zorder=6)
-        mid = (np.asarray(c.entrance[:2], float) + np.asarray(c.exit[:2], float)) / 2
-        ax_ = np.asarray(getattr(c, "axis", None) if getattr(c, "axis", None) is not None else [1.0, 0.0], float)[:2]
-        side = np.array([ax_[1], -ax_[0]]) / max(np.linalg.norm(ax_), 1e-12)    # right of the axis
+        ent, ext = np.asarray(c.entrance, float)[dims], np.asarray(c.exit, float)[dims]
+        ax.plot(*ent, marker="^", color=SET_COLOR, mec="k", mew=0.6, ms=8, ls="none", zorder=6)
+        ax.plot(*ext, marker="v", color="w", mec=SET_COLOR, mew=1.5, ms=8, ls="none", zorder=6)
+        if not labels:
+            continue
+        mid = (ent + ext) / 2
+        ax_ = np.asarray(getattr(c, "axis", None) if getattr(c, "axis", None) is not None else [1.0, 0.0, 0.0],
+                         float)[dims]
+        side = (np.array([ax_[1], -ax_[0]]) / np.linalg.norm(ax_) if np.linalg.norm(ax_) > 1e-9
+                else np.array([1.0, 0.0]))                                     # right of the axis
         ax.annotate(c.name, mid, xytext=tuple(14 * side), textcoords="offset points", color=SET_COLOR,
                     fontsize=9, fontweight="bold", ha="center", va="center", zorder=7,
                     bbox=dict(boxstyle="round,pad=0.15", fc="w", ec="none", alpha=0.8))
@@ -272,21 +293,21 @@ def draw_background(ax, run, corridors, sets="few"):
     if corridors:
         handles += [Line2D([], [], marker="^", color=SET_COLOR, mec="k", mew=0.6, ms=8, ls="none", label="entrance"),
                     Line2D([], [], marker="v", color="w", mec=SET_COLOR, mew=1.5, ms=8, ls="none", label="exit")]
-    goal = np.asarray(sc.team.goal)[:2]
+    goal = np.asarray(sc.team.goal)[dims]
     ax.plot(*goal, marker="*", color="#d62728", mec="k", mew=0.5, ms=15, ls="none", zorder=6.8)
     handles.append(Line2D([], [], marker="*", color="#d62728", mec="k", mew=0.5, ms=13, ls="none",
                           label="goal (leader)"))
     ax.set_xlim(lo[0] - 1, hi[0] + 1)
     ax.set_ylim(lo[1] - 1, hi[1] + 1)
     ax.set_aspect("equal")
-    ax.set_xlabel("$p_x$ [m]")
-    ax.set_ylabel("$p_y$ [m]")
+    ax.set_xlabel(f"$p_{AXES[dims[0]]}$ [m]")
+    ax.set_ylabel(f"$p_{AXES[dims[1]]}$ [m]")
     return handles
 
 
-def _time_ticks(ax, run, colors, every=10.0, label_every=50.0):
+def _time_ticks(ax, run, colors, every=10.0, label_every=50.0, dims=(0, 1), labels=True):
     """Dots every ``every`` seconds on each path; a few labelled times, none overlapping."""
-    t, P = run.time, run.state[:, :, :2]
+    t, P = run.time, run.state[:, :, list(dims)]
     L = P.shape[1]
     Ts = float(t[1] - t[0]) if len(t) > 1 else 1.0
     step = max(1, int(round(every / Ts)))
@@ -296,6 +317,8 @@ def _time_ticks(ax, run, colors, every=10.0, label_every=50.0):
     ms = 3.0 if L <= MAX_LABELLED else 1.2
     for k in range(L):
         ax.plot(P[idx, k, 0], P[idx, k, 1], "o", ms=ms, mfc=colors[k], mec="w", mew=0.4, ls="none", zorder=5)
+    if not labels:
+        return
     # labels: the greedy pass keeps a label only if it is far (in points) from every kept one
     lstep = max(1, int(round(label_every / Ts)))
     trans = ax.transData
@@ -311,11 +334,13 @@ def _time_ticks(ax, run, colors, every=10.0, label_every=50.0):
                             bbox=dict(boxstyle="round,pad=0.1", fc="w", ec="none", alpha=0.7))
 
 
-def draw_paths(ax, run, colors):
-    """Paths coloured by UAV with time ticks, start and final formations. Returns legend handles."""
+def draw_paths(ax, run, colors, dims=(0, 1), detail=True):
+    """Paths coloured by UAV with time ticks, start and final formations, projected onto the
+    position coordinates ``dims``. ``detail``: time labels, formation links and UAV numbers (the
+    main view). Returns legend handles."""
     from matplotlib.collections import LineCollection
     from matplotlib.lines import Line2D
-    P = run.state[:, :, :2]
+    P = run.state[:, :, list(dims)]
     L = P.shape[1]
     many = L > MAX_LABELLED
     # widest first: where paths coincide (single file in a corridor) they show as nested stripes
@@ -323,9 +348,10 @@ def draw_paths(ax, run, colors):
     for k in range(L):
         ax.plot(P[:, k, 0], P[:, k, 1], color=colors[k], lw=widths[k], alpha=0.8 if many else 1.0,
                 zorder=4, solid_capstyle="round")
-    _time_ticks(ax, run, colors)
+    _time_ticks(ax, run, colors, dims=dims, labels=detail)
     reach = 3.0 * float(getattr(run.scenario.team, "spacing", 2.0) or 2.0)     # a grid link is ~√2 spacing
-    for k_step, style in ((0, dict(colors="0.4", lw=0.7, linestyles=(0, (2, 2)))), (-1, dict(colors="k", lw=0.9))):
+    links = ((0, dict(colors="0.4", lw=0.7, linestyles=(0, (2, 2)))), (-1, dict(colors="k", lw=0.9)))
+    for k_step, style in links if detail else ():
         segs = formation_links(P[k_step], levels_at(run, k_step if k_step >= 0 else len(P) - 1), reach)
         if segs:
             ax.add_collection(LineCollection(segs, zorder=5.5, **style))
@@ -333,7 +359,7 @@ def draw_paths(ax, run, colors):
     ax.scatter(P[0, :, 0], P[0, :, 1], s=ms ** 2, c=colors, edgecolors="k", linewidths=0.5, marker="o", zorder=7)
     ax.scatter(P[-1, :, 0], P[-1, :, 1], s=(ms + 1) ** 2, c=colors, edgecolors="k", linewidths=0.8, marker="s",
                zorder=7)
-    if not many:
+    if not many and detail:
         for k, uid in enumerate(uav_ids(run)):
             ax.annotate(str(uid), P[0, k], xytext=(0, -10), textcoords="offset points", ha="center", fontsize=7,
                         color=colors[k], fontweight="bold")
@@ -530,6 +556,51 @@ def figure_layout(run, ratios, *, height=8.2, width=12.0, side=6.0, box=None):
     return fig, ax, tax, tall
 
 
+def figure_layout_3d(run, ratios, *, height=9.0, side=6.0):
+    """Three orthographic views and the time panels: the top view x–y, the front view x–z below it
+    (same x), the side view z–y beside it (same y), the time panels on the right; the fourth cell
+    (below the side view) holds the legend.
+
+    Parameters
+    ----------
+    run : RunResult
+        Of a 3-D scenario.
+    ratios : list of float
+        Relative heights of the time panels, top to bottom.
+    height : float
+        Figure height, inches.
+    side : float
+        Width of the time panels, inches.
+
+    Returns
+    -------
+    fig, views (dict "xy", "xz", "zy" -> axes), list of time axes, legend axes
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    sc = run.scenario
+    ext = np.asarray(sc.constraints.arena_upper, float) - np.asarray(sc.constraints.arena_lower, float) + 2.0
+    X, Y, Z = ext
+    Z = max(Z, 0.12 * max(X, Y))                          # a flat arena still gets readable side views
+    scale = 0.8 * height / (Y + Z)                         # inches per metre
+    fig = Figure(figsize=((X + Z) * scale + side + 1.4, height), layout="constrained")
+    gs = fig.add_gridspec(2, 3, width_ratios=[X, Z, side / scale], height_ratios=[Y, Z])
+    views = {"xy": fig.add_subplot(gs[0, 0]), "zy": fig.add_subplot(gs[0, 1]), "xz": fig.add_subplot(gs[1, 0])}
+    leg = fig.add_subplot(gs[1, 1])
+    leg.axis("off")
+    sub = gs[:, 2].subgridspec(len(ratios), 1, height_ratios=ratios)
+    tax = [fig.add_subplot(sub[i]) for i in range(len(ratios))]
+    FigureCanvasAgg(fig)
+    for a in tax[1:]:
+        a.sharex(tax[0])
+    for a in tax[:-1]:
+        a.tick_params(labelbottom=False)
+    return fig, views, tax, leg
+
+
+#: the orthographic views of a 3-D figure: (horizontal, vertical) position coordinates
+VIEWS = {"xy": (0, 1), "xz": (0, 2), "zy": (2, 1)}
+
 
 def plot_run(run, corridors, path, *, dpi=130):
     """Write the mission figure (PNG, PDF or SVG by the suffix of ``path``).
@@ -558,11 +629,23 @@ def plot_run(run, corridors, path, *, dpi=130):
     palette = mode_palette(names)
     panels = time_panels(run)
     heights = {"modes": 0.9 if L <= MAX_LABELLED else 1.6, "set_index": 1.2, "distance": 1.5}
-    fig, ax, tax, tall = figure_layout(run, [heights[p] for p in panels])
+    three = run.scenario.model.dim == 3
+    if three:
+        fig, views, tax, leg = figure_layout_3d(run, [heights[p] for p in panels])
+        ax, tall = views["xy"], None
+        for name, dims in VIEWS.items():
+            h1 = draw_background(views[name], run, corridors, dims=dims, labels=name == "xy")
+            h2 = draw_paths(views[name], run, colors, dims=dims, detail=name == "xy")
+            views[name].set_title({"xy": "top view", "xz": "front view", "zy": "side view"}[name], fontsize=8,
+                                  loc="left")
+    else:
+        fig, ax, tax, tall = figure_layout(run, [heights[p] for p in panels])
+        h1 = draw_background(ax, run, corridors)
+        h2 = draw_paths(ax, run, colors)
     tax = dict(zip(panels, tax))
-    h1 = draw_background(ax, run, corridors)
-    h2 = draw_paths(ax, run, colors)
-    if tall:
+    if three:
+        leg.legend(handles=h1 + h2, loc="upper left", fontsize=6.5, frameon=False, borderaxespad=0.0)
+    elif tall:
         fig.legend(handles=h1 + h2, loc="outside lower center", ncol=(len(h1 + h2) + 1) // 2, fontsize=7.5,
                    frameon=False, columnspacing=1.2)
     else:

@@ -12,10 +12,9 @@ from ruamel.yaml import YAML
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
+from conftest import DATA
 from setsynth.errors import ScenarioError
 from setsynth.scenario import load_scenario, validate
-
-from conftest import DATA
 
 
 # ------------------------------------------------------------------ exact distances, written apart
@@ -138,8 +137,8 @@ def _random_polytope(rng, centre, scale, k=9):
 
 
 def test_closest_point_and_depth_of_a_polyhedron():
-    from setsynth.runtime.obstacles import closest_point_3d, depth
     from setsynth.runtime.modes import closest_point
+    from setsynth.runtime.obstacles import closest_point_3d, depth
     rng = np.random.default_rng(3)
     for _ in range(60):
         O = _random_polytope(rng, np.zeros(3), 1.0)
@@ -335,9 +334,9 @@ def test_window3d_families_are_6d_and_certified(window3d):
 
 
 def test_window3d_mission_is_safe_and_complete(window3d, tmp_path):
-    from setsynth.runtime import simulate
-
     from test_protocol import check_run_file
+
+    from setsynth.runtime import simulate
     sc = window3d.scenario
     out = tmp_path / "w.run.h5"
     run = simulate(sc, window3d, seed=2, delay=1, drop=0.2, output=out)
@@ -350,3 +349,38 @@ def test_window3d_mission_is_safe_and_complete(window3d, tmp_path):
     wall = (run.state[:, :, 1] > 0.0) & (run.state[:, :, 1] < 2.0)
     P = run.state[:, :, :3][wall]
     assert len(P) and np.all(np.abs(P[:, 0]) < 1.0) and np.all((P[:, 2] > 4.0) & (P[:, 2] < 6.0))
+
+
+# ------------------------------------------------------------------ the figure in 3-D
+def test_3d_figure_has_three_orthographic_views(window3d, tmp_path):
+    pytest.importorskip("matplotlib")
+    from matplotlib.patches import Polygon
+
+    from setsynth.runtime import plot, simulate
+    from setsynth.runtime.families import load_runtime_families
+    sc = window3d.scenario
+    run = simulate(sc, window3d, seed=0, steps=60)
+    cors, _, _ = load_runtime_families(window3d.path, sc)
+    fig, views, tax, leg = plot.figure_layout_3d(run, [1.0, 1.5])
+    assert set(views) == {"xy", "xz", "zy"} and len(tax) == 2
+    for name, dims in plot.VIEWS.items():
+        ax = views[name]
+        plot.draw_background(ax, run, cors, dims=dims)
+        lines = plot.draw_paths(ax, run, plot.uav_colors(3), dims=dims, detail=name == "xy")
+        assert lines
+        polys = [np.asarray(p.get_xy())[:-1] for p in ax.patches if isinstance(p, Polygon)]
+        for ob in sc.obstacles:                     # every obstacle drawn as its projection on the view
+            want = np.asarray(ob)[:, list(dims)]
+            assert any(len(P) == 4 and np.allclose(sorted(map(tuple, P)), sorted(set(map(tuple, want))))
+                       for P in polys), (name, want)
+        # the paths drawn are the logged positions' coordinates of the view
+        xy = [np.asarray(ln.get_xydata()) for ln in ax.get_lines() if len(ln.get_xydata()) == len(run.time)]
+        assert any(np.allclose(L_, run.state[:, 0, list(dims)]) for L_ in xy)
+        assert ax.get_xlabel() == f"$p_{'xyz'[dims[0]]}$ [m]" and ax.get_ylabel() == f"$p_{'xyz'[dims[1]]}$ [m]"
+    # T_0 in the front view lies inside the window (the region's x–z projection)
+    c = cors[0]
+    V = plot.set_outline(c, 0, (0, 2))
+    assert V is not None and np.all(np.abs(V[:, 0]) <= 1 + 1e-9)
+    assert np.all((V[:, 1] >= 4 - 1e-9) & (V[:, 1] <= 6 + 1e-9))
+    out = plot.plot_run(run, cors, tmp_path / "w.png")
+    assert out.stat().st_size > 20_000
