@@ -333,13 +333,18 @@ def test_window3d_families_are_6d_and_certified(window3d):
     assert c.region.dim == 3
 
 
-def test_window3d_mission_is_safe_and_complete(window3d, tmp_path):
-    from test_protocol import check_run_file
-
+@pytest.fixture(scope="module")
+def window3d_run(window3d, tmp_path_factory):
+    """The window mission flown once under delays and losses: (run, run file)."""
     from setsynth.runtime import simulate
+    out = tmp_path_factory.mktemp("w3drun") / "w.run.h5"
+    return simulate(window3d.scenario, window3d, seed=2, delay=1, drop=0.2, output=out), out
+
+
+def test_window3d_mission_is_safe_and_complete(window3d, window3d_run):
+    from test_protocol import check_run_file
     sc = window3d.scenario
-    out = tmp_path / "w.run.h5"
-    run = simulate(sc, window3d, seed=2, delay=1, drop=0.2, output=out)
+    run, out = window3d_run
     assert run.metrics["safe"] and run.metrics["complete"], run.metrics
     check_run_file(out, sc)
     z = run.state[:, :, 2]
@@ -352,14 +357,14 @@ def test_window3d_mission_is_safe_and_complete(window3d, tmp_path):
 
 
 # ------------------------------------------------------------------ the figure in 3-D
-def test_3d_figure_has_three_orthographic_views(window3d, tmp_path):
+def test_3d_figure_has_three_orthographic_views(window3d, window3d_run, tmp_path):
     pytest.importorskip("matplotlib")
     from matplotlib.patches import Polygon
 
-    from setsynth.runtime import plot, simulate
+    from setsynth.runtime import plot
     from setsynth.runtime.families import load_runtime_families
     sc = window3d.scenario
-    run = simulate(sc, window3d, seed=0, steps=60)
+    run = window3d_run[0]
     cors, _, _ = load_runtime_families(window3d.path, sc)
     fig, views, tax, leg = plot.figure_layout_3d(run, [1.0, 1.5])
     assert set(views) == {"xy", "xz", "zy"} and len(tax) == 2
