@@ -106,8 +106,10 @@ def coordination_data(sc: Scenario, cor: Corridor, region: Polytope) -> dict:
     if d == 2:
         perp = np.array([-axis[1], axis[0]])
         width = float(support(region, perp) + support(region, -perp))
-    else:
-        width = float(np.max(support(region, np.vstack([np.eye(d), -np.eye(d)]))) * 2)
+    else:       # the diameter of the region's projection onto the plane normal to the axis
+        Q = np.asarray(cor.region, float)
+        Q = Q - np.outer(Q @ axis, axis)
+        width = float(np.max(np.linalg.norm(Q[:, None] - Q[None], axis=2)))
     gap = sc.alpha_min + 2.0 * margin
     axial_max = float(np.sqrt(max(sc.alpha_max ** 2 - width ** 2, 0.0)))
     return {"axis": axis, "margin": margin, "gap": gap, "alpha_min": sc.alpha_min, "alpha_max": sc.alpha_max,
