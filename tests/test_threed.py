@@ -389,3 +389,19 @@ def test_3d_figure_has_three_orthographic_views(window3d, window3d_run, tmp_path
     assert np.all((V[:, 1] >= 4 - 1e-9) & (V[:, 1] <= 6 + 1e-9))
     out = plot.plot_run(run, cors, tmp_path / "w.png")
     assert out.stat().st_size > 20_000
+
+
+@pytest.mark.slow
+def test_paper3d_mission_flies_safe_and_complete(tmp_path):
+    """The 3-D reference mission: `setsynth build` and `setsynth run` exit 0, and the run file
+    passes the outside check (about 30 s)."""
+    from test_protocol import check_run_file
+    fam, out = tmp_path / "p3.h5", tmp_path / "p3.run.h5"
+    exe = [sys.executable, "-m", "setsynth.cli.main"]
+    r = subprocess.run(exe + ["build", str(DATA / "paper3d.yaml"), "-o", str(fam)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "C1: 22 sets" in r.stdout and "C2: 21 sets" in r.stdout and "covered" in r.stdout
+    r = subprocess.run(exe + ["run", str(DATA / "paper3d.yaml"), "--families", str(fam), "-o", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    check_run_file(out, load_scenario(DATA / "paper3d.yaml"))
