@@ -405,3 +405,33 @@ def test_paper3d_mission_flies_safe_and_complete(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
     check_run_file(out, load_scenario(DATA / "paper3d.yaml"))
+
+
+def test_3d_assumptions_and_penetration_are_checked(window3d, window3d_run):
+    """(A3) in 3-D: a region overlapping a wall piece, a start whose hold set reaches into a wall are
+    refused before flight; a logged position inside a 3-D obstacle makes the run unsafe."""
+    import copy as _copy
+    import dataclasses
+
+    from setsynth.runtime.assumptions import check_mission
+    from setsynth.runtime.families import load_runtime_families
+    from setsynth.runtime.metrics import compute_metrics
+    from setsynth.runtime.team import Team
+    sc = window3d.scenario
+    cors, grid, _ = load_runtime_families(window3d.path, sc)
+    check_mission(sc, Team(sc, cors, grid))                     # the file itself passes
+    low = np.array(sc.corridors[0].region, float) - [0, 0, 0.5]   # the window's tunnel 0.5 m too low
+    bad = dataclasses.replace(sc, corridors=(dataclasses.replace(sc.corridors[0], region=low),))
+    with pytest.raises(ScenarioError, match="overlaps obstacles"):
+        check_mission(bad, Team(bad, cors, grid))
+    start = dict(sc.team.start)
+    start[1] = np.array([0.0, -0.4, 3.0, 0, 0, 0])              # 0.4 m from the wall: the hold set reaches in
+    bad = dataclasses.replace(sc, team=dataclasses.replace(sc.team, start=start))
+    with pytest.raises(ScenarioError, match="meets obstacles"):
+        check_mission(bad, Team(bad, cors, grid))
+    run = _copy.copy(window3d_run[0])
+    assert run.metrics["obstacle_penetration"] == 0.0
+    run.state = run.state.copy()
+    run.state[10, 0, :3] = [5.0, 1.0, 3.0]                       # inside wall piece 1, 1 m from its faces y = 0, 2
+    m = compute_metrics(run, cors)
+    assert m["obstacle_penetration"] == pytest.approx(1.0) and not m["safe"]
