@@ -124,8 +124,9 @@ class _Scene:
         self.dmin, _ = distances(run.state[:, :, : sc.model.dim])
 
         lo, hi = mission_box(run, corridors)
-        fig, ax, tax, tall = figure_layout(run, [1.0 if not self.many else 1.6, 1.0], height=8.6, width=9.0,
-                                           side=3.0, box=(lo, hi))
+        three = sc.model.dim == 3                  # 3-D: the top view, and the altitudes on the time axis
+        ratios = [1.0 if not self.many else 1.6, 1.0] + ([1.0] if three else [])
+        fig, ax, tax, tall = figure_layout(run, ratios, height=8.6, width=9.0, side=3.0, box=(lo, hi))
         self.fig, self.ax = fig, ax
         h1 = draw_background(ax, run, corridors, sets="terminal")
         ax.set_xlim(lo[0], hi[0])
@@ -156,6 +157,14 @@ class _Scene:
         d.set_xlabel("time [s]")
         d.grid(alpha=0.3)
         d.set_xlim(self.t[0], self.t[-1])
+        if three:
+            z = tax[2]
+            for i in range(L):
+                z.plot(self.t, run.state[:, i, 2], color=self.colors[i], lw=0.6 if self.many else 1.0)
+            z.set_ylabel("altitude $p_z$ [m]")
+            z.set_xlabel("time [s]")
+            z.grid(alpha=0.3)
+            d.set_xlabel("")
         self.cursors = [a.axvline(self.t[0], color="k", lw=1.2) for a in tax]
         self.dnow = d.plot([self.t[0]], [self.dmin[0]], "o", color="k", ms=4)[0] \
             if np.all(np.isfinite(self.dmin)) else None

@@ -435,3 +435,23 @@ def test_3d_assumptions_and_penetration_are_checked(window3d, window3d_run):
     run.state[10, 0, :3] = [5.0, 1.0, 3.0]                       # inside wall piece 1, 1 m from its faces y = 0, 2
     m = compute_metrics(run, cors)
     assert m["obstacle_penetration"] == pytest.approx(1.0) and not m["safe"]
+
+
+def test_3d_animation_has_an_altitude_panel(window3d, window3d_run, tmp_path):
+    pytest.importorskip("matplotlib")
+    from setsynth.runtime import animate as anim
+    from setsynth.runtime.families import load_runtime_families
+    run = window3d_run[0]
+    cors, _, _ = load_runtime_families(window3d.path, window3d.scenario)
+    scene = anim._Scene(run, cors, trail=10.0)
+    try:
+        axes = scene.fig.axes
+        zax = [a for a in axes if a.get_ylabel() == "altitude $p_z$ [m]"]
+        assert len(zax) == 1
+        assert any(np.allclose(ln.get_ydata(), run.state[:, 0, 2]) for ln in zax[0].get_lines())
+        scene.update(len(run.time) // 2)
+        assert np.allclose(scene.dots.get_offsets(), run.state[len(run.time) // 2, :, :2])   # the top view
+    finally:
+        scene.close()
+    n = anim.animate_run(run, cors, tmp_path / "w.gif", max_frames=4)
+    assert n == 4 and (tmp_path / "w.gif").stat().st_size > 0
