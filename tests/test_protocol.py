@@ -30,6 +30,11 @@ def check_run_file(path, sc, *, expect_complete=True):
     T, L = P.shape[:2]
     D = np.linalg.norm(P[:, :, None] - P[:, None, :], axis=3) + np.eye(L)[None] * 1e9
     assert D.min() >= sc.alpha_min, D.min()
+    # no position inside an obstacle (the hull of its points, 2-D or 3-D), touching allowed
+    for ob in sc.obstacles:
+        Eo = ConvexHull(np.asarray(ob, float)).equations
+        depth = -np.min(np.max(P.reshape(-1, d) @ Eo[:, :d].T + Eo[:, d], axis=1))
+        assert depth <= 1e-9, ("inside an obstacle", depth)
     # tube: p(t+1) - r(t) inside P Ξ_0 (hull of the vertices' positions)
     hull = ConvexHull(V)
     E = hull.equations
