@@ -39,6 +39,28 @@ def polygon_polytope(V: np.ndarray) -> Polytope:
     return Polytope(N, np.sum(N * V, axis=1))
 
 
+def region_polytope(points: np.ndarray, tol: Tolerance | None = None) -> Polytope:
+    """H-form of a corridor region or obstacle as the scenario stores it.
+
+    Parameters
+    ----------
+    points : ndarray, shape (k, 2) or (k, 3)
+        2-D: the polygon's vertices, counter-clockwise; 3-D: points whose convex hull is the set.
+    tol : Tolerance, optional
+
+    Returns
+    -------
+    Polytope
+        2-D: :func:`polygon_polytope` (one row per edge); 3-D: the hull's facets (Qhull, coplanar
+        triangles merged), unit rows.
+    """
+    V = np.asarray(points, float)
+    if V.shape[1] == 2:
+        return polygon_polytope(V)
+    from .geometry import hull
+    return hull(V, tol)[0]
+
+
 def lift_positions(P: Polytope, n: int) -> Polytope:
     """``P × R^(n − dim)``: a position-space set as a state-space set (velocity unconstrained).
 
@@ -85,8 +107,10 @@ def coordination_data(sc: Scenario, cor: Corridor, region: Polytope) -> dict:
     if d == 2:
         perp = np.array([-axis[1], axis[0]])
         width = float(support(region, perp) + support(region, -perp))
-    else:
-        width = float(np.max(support(region, np.vstack([np.eye(d), -np.eye(d)]))) * 2)
+    else:       # the diameter of the region's projection onto the plane normal to the axis
+        Q = np.asarray(cor.region, float)
+        Q = Q - np.outer(Q @ axis, axis)
+        width = float(np.max(np.linalg.norm(Q[:, None] - Q[None], axis=2)))
     gap = sc.alpha_min + 2.0 * margin
     axial_max = float(np.sqrt(max(sc.alpha_max ** 2 - width ** 2, 0.0)))
     return {"axis": axis, "margin": margin, "gap": gap, "alpha_min": sc.alpha_min, "alpha_max": sc.alpha_max,
@@ -125,7 +149,7 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
     cor = sc.corridors[ci]
     m = sc.model
     t0 = time.perf_counter()
-    region = polygon_polytope(cor.region)
+    region = region_polytope(cor.region, tol)
     Xc = intersection(state_box(sc), lift_positions(region, m.n))
     U = input_set(sc)
     W = disturbance_set(sc)
