@@ -1,12 +1,13 @@
 """The frame construction of docs/method.md §1.1 and the product certificate of §3."""
 from pathlib import Path
 
+import independent
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial import ConvexHull
 
-import independent
 from setsynth.certify import FamilyData, certify_family
 from setsynth.errors import ScenarioError
 from setsynth.generate import corridor_scenario
@@ -14,8 +15,7 @@ from setsynth.geometry import contains_polytope, inscribed_ellipsoid, vertices
 from setsynth.geometry.conversion import hull
 from setsynth.pipeline import build, family_data
 from setsynth.sets import Polytope
-from setsynth.synthesis.frame import (axis_form, corridor_frame, frame_family, inner_box, reduce_polygon,
-                                      region_box)
+from setsynth.synthesis.frame import axis_form, corridor_frame, frame_family, inner_box, reduce_polygon, region_box
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 TS = 0.5
