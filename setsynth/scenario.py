@@ -25,12 +25,14 @@ import numpy as np
 from .errors import ScenarioError
 
 TOP_KEYS = {"name", "model", "constraints", "disturbance", "terminal", "corridors", "obstacles", "team",
-            "coordination", "perception", "communication", "simulation", "grid"}
+            "coordination", "perception", "communication", "simulation", "grid", "types"}
 REQUIRED_TOP = {"model", "constraints", "disturbance", "terminal", "corridors"}
 #: Sections of the canonical data that the corridor families and the grid terminal set depend on
 #: (everything :func:`setsynth.pipeline.build` reads). The rest (team, obstacles, perception,
 #: communication, simulation, name) is run-only: changing it does not invalidate a families file.
-OFFLINE_KEYS = ("model", "constraints", "disturbance", "terminal", "corridors", "grid", "coordination")
+#: ``types`` (heterogeneous teams) is offline too, and is left out of the data when there are none, so
+#: a file without types keeps its hash.
+OFFLINE_KEYS = ("model", "constraints", "disturbance", "terminal", "corridors", "grid", "coordination", "types")
 
 
 # ---------------------------------------------------------------- frozen objects
@@ -204,12 +206,16 @@ class Team:
         The leader's target.
     spacing : float
         Grid slot offset scale, m.
+    types : dict int -> str
+        UAV id -> the name of its type (heterogeneous teams, :class:`UavType`); a UAV not in it
+        flies the top-level model.
     """
 
     levels: tuple
     start: dict
     goal: np.ndarray
     spacing: float
+    types: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
         _freeze(self)
@@ -219,6 +225,28 @@ class Team:
             a.setflags(write=False)
             start[int(k)] = a
         object.__setattr__(self, "start", start)
+        object.__setattr__(self, "types", {int(k): str(v) for k, v in sorted(self.types.items())})
+
+
+@dataclass(frozen=True)
+class UavType:
+    """One UAV type of a heterogeneous team (CONTRACT.md ``types``), every key resolved.
+
+    Attributes
+    ----------
+    name : str
+    model : Model
+        Same ``dim``, ``Ts`` and input dimension ``m`` as the top-level model.
+    constraints : Constraints
+        The type's input and velocity boxes; the arena is the top level's.
+    disturbance : Disturbance
+        Same number ``q`` of disturbance inputs as the top level.
+    """
+
+    name: str
+    model: Model
+    constraints: Constraints
+    disturbance: Disturbance
 
 
 @dataclass(frozen=True)
@@ -250,6 +278,8 @@ class Scenario:
     reference_step: float | None = None
     relay_radius: float | None = None
     relay_age: int = 20
+    #: heterogeneous teams: the UAV types (:class:`UavType`), sorted by name; () for none
+    types: tuple = ()
     source: str = dataclasses.field(default="", compare=False)
 
     def __post_init__(self):
@@ -260,6 +290,36 @@ class Scenario:
             obs.append(a)
         object.__setattr__(self, "obstacles", tuple(obs))
         object.__setattr__(self, "corridors", tuple(self.corridors))
+        object.__setattr__(self, "types", tuple(sorted(self.types, key=lambda ty: ty.name)))
+
+    # -- heterogeneous teams
+    def type_names(self) -> list:
+        """Names of the UAV types, sorted ([] for a homogeneous team)."""
+        return [ty.name for ty in self.types]
+
+    def uav_type(self, name: str) -> UavType:
+        """The :class:`UavType` called ``name`` (KeyError if there is none)."""
+        for ty in self.types:
+            if ty.name == name:
+                return ty
+        raise KeyError(name)
+
+    def type_of(self, uid: int) -> str | None:
+        """The type name of UAV ``uid``, None when it flies the top-level model."""
+        return None if self.team is None else self.team.types.get(int(uid))
+
+    def type_view(self, name: str | None) -> Scenario:
+        """The scenario as UAVs of type ``name`` see it: its model, boxes and disturbance in place of
+        the top level's (everything else shared), without types. ``None``: the top level.
+
+        The offline engine builds a type's families and grid terminal set by calling the
+        unchanged single-model functions on this view.
+        """
+        if name is None:
+            return dataclasses.replace(self, types=())
+        ty = self.uav_type(name)
+        return dataclasses.replace(self, model=ty.model, constraints=ty.constraints, disturbance=ty.disturbance,
+                                   types=())
 
     # -- canonical forms, all derived from the fields above
     def to_data(self) -> dict:
@@ -274,8 +334,7 @@ class Scenario:
         m, c, d, t, g = self.model, self.constraints, self.disturbance, self.terminal, self.grid
         data = {
             "name": self.name,
-            "model": ({"kind": m.kind, "dim": m.dim, "Ts": m.Ts} if m.kind == "double_integrator" else
-                      {"kind": m.kind, "dim": m.dim, "Ts": m.Ts, "A": m.A.tolist(), "B": m.B.tolist()}),
+            "model": _model_data(m),
             "constraints": {"input_box": c.input_box.tolist(), "velocity_box": c.velocity_box.tolist(),
                             "arena": {"lower": c.arena_lower.tolist(), "upper": c.arena_upper.tolist()}},
             "disturbance": {"Bd": d.Bd.tolist(), "box": d.box.tolist()},
@@ -292,17 +351,26 @@ class Scenario:
             "simulation": {"steps": self.steps, "seed": self.seed},
             "grid": {"Q": _weight_data(g.Q), "R": _weight_data(g.R), "position_box": g.position_box.tolist()},
         }
+        if self.types:
+            data["types"] = {ty.name: {"model": _model_data(ty.model),
+                                       "constraints": {"input_box": ty.constraints.input_box.tolist(),
+                                                       "velocity_box": ty.constraints.velocity_box.tolist()},
+                                       "disturbance": {"Bd": ty.disturbance.Bd.tolist(),
+                                                       "box": ty.disturbance.box.tolist()}}
+                             for ty in self.types}
         if self.team is not None:
             tm = self.team
             data["team"] = {"levels": [list(lv) for lv in tm.levels],
                             "start": {str(k): v.tolist() for k, v in sorted(tm.start.items())},
                             "goal": tm.goal.tolist(), "spacing": tm.spacing}
+            if tm.types:
+                data["team"]["types"] = {str(k): v for k, v in sorted(tm.types.items())}
         return json.dumps(data, sort_keys=True, separators=(",", ":"))
 
     def offline_data(self) -> dict:
         """The part of :meth:`to_data` the families depend on (the sections in ``OFFLINE_KEYS``)."""
         data = self.to_data()
-        return {k: data[k] for k in OFFLINE_KEYS}
+        return {k: data[k] for k in OFFLINE_KEYS if k in data}
 
     def canonical_yaml(self) -> str:
         """:meth:`to_data` as YAML text (the ``/scenario`` dataset of families and run files)."""
@@ -313,6 +381,8 @@ class Scenario:
         data = self.to_data()
         if "team" in data:      # integer UAV ids, as a user writes them
             data["team"]["start"] = {int(k): v for k, v in data["team"]["start"].items()}
+            if "types" in data["team"]:
+                data["team"]["types"] = {int(k): v for k, v in data["team"]["types"].items()}
         y.dump(data, buf)
         return buf.getvalue()
 
@@ -328,6 +398,11 @@ class Scenario:
         """
         text = json.dumps(self.offline_data(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _model_data(m: Model) -> dict:
+    return ({"kind": m.kind, "dim": m.dim, "Ts": m.Ts} if m.kind == "double_integrator" else
+            {"kind": m.kind, "dim": m.dim, "Ts": m.Ts, "A": m.A.tolist(), "B": m.B.tolist()})
 
 
 def _weight_data(M):
@@ -432,7 +507,8 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
     if obs is not None and not isinstance(obs, list):
         ctx.fail(doc, "obstacles", "obstacles", "must be a list of polygons")
     obstacles = tuple(_polygon(ctx, obs, i, f"obstacles[{i}]", model.dim) for i in range(len(obs or [])))
-    team = _team(ctx, doc["team"], model, cons) if doc.get("team") is not None else None
+    types = _types(ctx, doc, model, cons, dist)
+    team = _team(ctx, doc["team"], model, cons, types) if doc.get("team") is not None else None
     grid = _grid(ctx, _section(ctx, doc, "grid"), model)
     coord = _section(ctx, doc, "coordination")
     _keys(ctx, coord, "coordination", {"alpha_min", "alpha_max", "comm_radius"}, set())
@@ -469,7 +545,7 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
     if not isinstance(name, str) or not name:
         ctx.fail(doc, "name", "name", "must be a non-empty string")
     return Scenario(name, model, cons, dist, term, corridors, obstacles, team, grid, amin, amax, comm, R, steps,
-                    seed, max_delay, ref_step, relay_r, relay_age, source=file)
+                    seed, max_delay, ref_step, relay_r, relay_age, types, source=file)
 
 
 # ---------------------------------------------------------------- helpers
@@ -569,25 +645,26 @@ def _short(v):
 
 
 # ---------------------------------------------------------------- sections
-def _model(ctx, node):
-    _keys(ctx, node, "model", {"kind", "dim", "Ts", "A", "B"}, {"Ts"})
-    Ts = _pos(ctx, node, "Ts", "model.Ts")
+def _model(ctx, node, pre=""):
+    _keys(ctx, node, f"{pre}model", {"kind", "dim", "Ts", "A", "B"}, {"Ts"})
+    Ts = _pos(ctx, node, "Ts", f"{pre}model.Ts")
     kind = node.get("kind", "double_integrator" if "A" not in node else "linear")
     if kind not in ("double_integrator", "linear"):
-        ctx.fail(node, "kind", "model.kind", f"must be double_integrator or linear, got {kind!r}")
-    dim = _int(ctx, node, "dim", "model.dim", default=2, minimum=1)
+        ctx.fail(node, "kind", f"{pre}model.kind", f"must be double_integrator or linear, got {kind!r}")
+    dim = _int(ctx, node, "dim", f"{pre}model.dim", default=2, minimum=1)
     if kind == "double_integrator":
         if "A" in node or "B" in node:
-            ctx.fail(node, "A" if "A" in node else "B", "model", "A and B are computed for kind double_integrator")
+            ctx.fail(node, "A" if "A" in node else "B", f"{pre}model",
+                     "A and B are computed for kind double_integrator")
         I = np.eye(dim)
         A = np.block([[I, Ts * I], [np.zeros((dim, dim)), I]])
         B = np.vstack([Ts ** 2 / 2 * I, Ts * I])
     else:
         for k in ("A", "B"):
             if k not in node:
-                ctx.fail(node, None, f"model.{k}", "missing required key for kind linear")
-        A = _array(ctx, node, "A", "model.A", (2 * dim, 2 * dim))
-        B = _array(ctx, node, "B", "model.B", (2 * dim, None))
+                ctx.fail(node, None, f"{pre}model.{k}", "missing required key for kind linear")
+        A = _array(ctx, node, "A", f"{pre}model.A", (2 * dim, 2 * dim))
+        B = _array(ctx, node, "B", f"{pre}model.B", (2 * dim, None))
     return Model(kind, dim, Ts, A, B)
 
 
@@ -604,18 +681,27 @@ def _constraints(ctx, node, model):
     return Constraints(ub, vb, lo, hi)
 
 
-def _disturbance(ctx, node, model):
-    _keys(ctx, node, "disturbance", {"Bd", "box"}, {"box"})
-    bd = node.get("Bd", "input")
-    if bd == "input":
+def _disturbance(ctx, node, model, pre="", default=None):
+    """``default`` (a type's disturbance): (raw top-level Bd, top-level Disturbance) for missing keys."""
+    _keys(ctx, node, f"{pre}disturbance", {"Bd", "box"}, {"box"} if default is None else set())
+    bd = node.get("Bd", "input" if default is None else default[0])
+    if isinstance(bd, str) and bd == "input":
         Bd = model.B
     elif isinstance(bd, str):
-        ctx.fail(node, "Bd", "disturbance.Bd", f"must be 'input' or a matrix, got {bd!r}")
+        ctx.fail(node, "Bd", f"{pre}disturbance.Bd", f"must be 'input' or a matrix, got {bd!r}")
+    elif "Bd" not in node:
+        Bd = default[1].Bd
     else:
-        Bd = _array(ctx, node, "Bd", "disturbance.Bd", (model.n, None))
-    box = _array(ctx, node, "box", "disturbance.box", (Bd.shape[1],))
+        Bd = _array(ctx, node, "Bd", f"{pre}disturbance.Bd", (model.n, None))
+    if "box" in node:
+        box = _array(ctx, node, "box", f"{pre}disturbance.box", (Bd.shape[1],))
+    else:
+        box = default[1].box
+        if box.shape != (Bd.shape[1],):
+            ctx.fail(node, "Bd", f"{pre}disturbance.Bd", f"has {Bd.shape[1]} columns, the top-level box "
+                                                          f"{len(box)} entries: give disturbance.box")
     if np.any(box < 0):
-        ctx.fail(node, "box", "disturbance.box", f"entries must be >= 0, got {box.tolist()}")
+        ctx.fail(node, "box", f"{pre}disturbance.box", f"entries must be >= 0, got {box.tolist()}")
     return Disturbance(Bd, box)
 
 
@@ -732,8 +818,47 @@ def _corridors(ctx, doc, model, cons):
     return tuple(out)
 
 
-def _team(ctx, node, model, cons):
-    _keys(ctx, node, "team", {"levels", "start", "goal", "spacing"}, {"levels", "start", "goal"})
+def _types(ctx, doc, model, cons, dist):
+    """``types: {NAME: {model, constraints: {input_box, velocity_box}, disturbance: {Bd, box}}}``,
+    each key defaulting to the top level's (CONTRACT.md); a tuple of :class:`UavType`."""
+    node = doc.get("types")
+    if node is None:
+        return ()
+    if not isinstance(node, dict) or not node:
+        ctx.fail(doc, "types", "types", f"must be a non-empty mapping of type names, got {_short(node)}")
+    raw_bd = doc["disturbance"].get("Bd", "input") if isinstance(doc["disturbance"], dict) else "input"
+    out = []
+    for name, t in node.items():
+        p = f"types.{name}"
+        if not isinstance(name, str) or not name.isidentifier():
+            ctx.fail(node, name, p, f"a type name must be an identifier, got {name!r}")
+        if t is None:
+            t = {}
+        _keys(ctx, t, p, {"model", "constraints", "disturbance"}, set())
+        if "model" in t:
+            tm = _model(ctx, t["model"], f"{p}.")
+            for attr, what in (("dim", "model.dim"), ("Ts", "model.Ts"), ("m", "the input dimension")):
+                if getattr(tm, attr) != getattr(model, attr):
+                    ctx.fail(t, "model", f"{p}.model", f"must have the top level's {what} "
+                                                       f"({getattr(model, attr)}), got {getattr(tm, attr)}")
+        else:
+            tm = model
+        cn = _section(ctx, t, "constraints")
+        _keys(ctx, cn, f"{p}.constraints", {"input_box", "velocity_box"}, set())
+        ub = (_array(ctx, cn, "input_box", f"{p}.constraints.input_box", (tm.m,), positive=True)
+              if "input_box" in cn else cons.input_box)
+        vb = (_array(ctx, cn, "velocity_box", f"{p}.constraints.velocity_box", (tm.dim,), positive=True)
+              if "velocity_box" in cn else cons.velocity_box)
+        td = _disturbance(ctx, _section(ctx, t, "disturbance"), tm, f"{p}.", (raw_bd, dist))
+        if td.Bd.shape[1] != dist.Bd.shape[1]:
+            ctx.fail(t, "disturbance", f"{p}.disturbance.Bd", f"must have the top level's number of disturbance "
+                                                              f"inputs ({dist.Bd.shape[1]}), got {td.Bd.shape[1]}")
+        out.append(UavType(name, tm, Constraints(ub, vb, cons.arena_lower, cons.arena_upper), td))
+    return tuple(out)
+
+
+def _team(ctx, node, model, cons, types=()):
+    _keys(ctx, node, "team", {"levels", "start", "goal", "spacing", "types"}, {"levels", "start", "goal"})
     lv = node["levels"]
     if not isinstance(lv, list) or not lv or not all(isinstance(l, list) and l for l in lv):
         ctx.fail(node, "levels", "team.levels", "must be a non-empty list of non-empty lists of UAV ids")
@@ -743,7 +868,7 @@ def _team(ctx, node, model, cons):
     if len(lv[0]) != 1:
         ctx.fail(node, "levels", "team.levels", "the first level must hold exactly one leader")
     st = node["start"]
-    if not isinstance(st, dict) or sorted(st, key=str) != sorted(ids, key=str):
+    if not isinstance(st, dict) or sorted(map(str, st)) != sorted(map(str, ids)):
         ctx.fail(node, "start", "team.start", f"must give a start for each UAV id 1..{len(ids)}")
     start = {}
     for u in sorted(st):
@@ -757,4 +882,23 @@ def _team(ctx, node, model, cons):
         start[int(u)] = p
     goal = _array(ctx, node, "goal", "team.goal", (model.n,))
     spacing = _pos(ctx, node, "spacing", "team.spacing", default=2.0)
-    return Team(tuple(tuple(l) for l in lv), start, goal, spacing)
+    tt = {}
+    if node.get("types") is not None:
+        tn = node["types"]
+        if not isinstance(tn, dict):
+            ctx.fail(node, "types", "team.types", f"must be a mapping UAV id -> type name, got {_short(tn)}")
+        names = {ty.name for ty in types}
+        for u, name in tn.items():
+            try:
+                uid = int(u)
+            except (TypeError, ValueError):
+                uid = None
+            if uid is None or isinstance(u, bool) or str(uid) != str(u).strip() or uid not in start:
+                ctx.fail(tn, u, f"team.types.{u}", f"is not a UAV id of the team (1..{len(ids)})")
+            if uid in tt:
+                ctx.fail(tn, u, f"team.types.{u}", "UAV id given twice")
+            if not isinstance(name, str) or name not in names:
+                ctx.fail(tn, u, f"team.types.{u}", f"unknown type {name!r} (types: "
+                                                   f"{', '.join(sorted(names)) or 'none defined'})")
+            tt[uid] = name
+    return Team(tuple(tuple(l) for l in lv), start, goal, spacing, tt)

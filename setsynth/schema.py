@@ -6,9 +6,9 @@ an entrance inside its region, a feasible start — only :func:`setsynth.scenari
 Everything the validator accepts, the schema accepts (``tests/test_schema.py`` checks this over
 every file in ``data/`` and checks that mutations the validator rejects are rejected here too).
 
-Beyond what the validator accepts today, the schema already describes the contract's
-heterogeneous teams (``types``, ``team.types``) and 3-D regions and obstacles given as point lists
-(``model.dim: 3``); the validator rejects those until the engine supports them.
+The contract's heterogeneous teams (``types``, ``team.types``) are described and validated.
+Beyond what the validator accepts today, the schema already describes 3-D regions and obstacles
+given as point lists (``model.dim: 3``); the validator rejects those until the engine supports them.
 
 YAML allows integer mapping keys (``team.start: {1: [...]}``); JSON does not. Validate
 ``json_compatible(doc)``, which turns keys into strings.
@@ -141,13 +141,18 @@ _SCHEMA = {
             },
         },
         "types": {
-            "type": "object",
-            "description": "heterogeneous teams: per type, the model, boxes and disturbance that differ from "
-                           "the top level",
+            "type": "object", "minProperties": 1, "propertyNames": {"pattern": "^[A-Za-z_][A-Za-z0-9_]*$"},
+            "description": "heterogeneous teams: per type (an identifier), the model, boxes and disturbance "
+                           "that differ from the top level (each key optional; the model must have the top "
+                           "level's dim, Ts and input dimension)",
             "additionalProperties": {
-                "type": "object", "additionalProperties": False,
+                "type": ["object", "null"], "additionalProperties": False,
                 "properties": {"model": {"$ref": "#/$defs/model"}, "constraints": {"$ref": "#/$defs/input_velocity"},
-                               "disturbance": {"$ref": "#/$defs/disturbance"}},
+                               "disturbance": {
+                                   "type": ["object", "null"], "additionalProperties": False,
+                                   "description": "default: the top level's (Bd: input means the type's B)",
+                                   "properties": {"Bd": {"anyOf": [{"const": "input"}, {"$ref": "#/$defs/matrix"}]},
+                                                  "box": {"type": "array", "items": _NONNEG, "minItems": 1}}}},
             },
         },
         "coordination": {

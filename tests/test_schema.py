@@ -150,13 +150,42 @@ def test_linear_model_needs_both_matrices_in_both():
     assert not validator_ok(lin) and not schema_ok(lin)
 
 
+HET = {"heavy": {"constraints": {"input_box": [0.3, 0.3]}, "disturbance": {"box": [0.08, 0.08]}}}
+HET_REJECTED = [
+    (("types",), {}),                                                  # empty
+    (("types",), {"1heavy": {}}),                                      # not an identifier
+    (("types", "heavy", "mass"), 2.0),                                 # unknown key
+    (("types", "heavy", "constraints", "arena"), {"lower": [0, 0], "upper": [1, 1]}),   # arena is shared
+    (("types", "heavy", "constraints", "input_box"), [0.3, -0.3]),
+    (("types", "heavy", "disturbance", "box"), [0.08, -0.08]),
+    (("types", "heavy", "disturbance", "Bd"), "output"),
+    (("types", "heavy", "model"), {"kind": "double_integrator"}),      # Ts missing
+    (("team", "types"), {0: "heavy"}),                                 # not a UAV id
+]
+
+
+@pytest.mark.parametrize("path, value", HET_REJECTED, ids=lambda v: str(v)[:40])
+def test_bad_types_are_rejected_by_both(path, value):
+    doc = copy.deepcopy(REF)
+    doc["types"] = copy.deepcopy(HET)
+    doc["team"]["types"] = {2: "heavy", 3: "heavy"}
+    assert validator_ok(doc) and schema_ok(doc)
+    node = doc
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+    assert not validator_ok(doc)
+    assert not schema_ok(doc)
+
+
 def test_contract_extensions_the_validator_does_not_take_yet():
-    """The schema describes the contract's heterogeneous teams and 3-D point-list regions; the
-    validator rejects them until the engine supports them. When it does, this test fails: move
-    these documents to ACCEPTED."""
+    """The schema describes the contract's heterogeneous teams (accepted by both) and 3-D
+    point-list regions; the validator rejects the latter until the engine supports them. When it
+    does, this test fails: move that document to ACCEPTED."""
     het = copy.deepcopy(REF)
-    het["types"] = {"heavy": {"constraints": {"input_box": [0.3, 0.3]}, "disturbance": {"box": [0.08, 0.08]}}}
+    het["types"] = copy.deepcopy(HET)
     het["team"]["types"] = {2: "heavy", 3: "heavy"}
+    assert schema_ok(het) and validator_ok(het)
     d3 = load(DATA / "corridor_c1.yaml")
     d3["model"]["dim"] = 3
     d3["constraints"] = {"input_box": [0.5] * 3, "velocity_box": [2.0] * 3,
@@ -166,9 +195,8 @@ def test_contract_extensions_the_validator_does_not_take_yet():
     c["entrance"], c["exit"] = [-4.3, -21.5, 5, 0, 0, 0], [-4.3, 0, 5, 0, 0, 0]
     c["region"] = [[x, y, z] for x in (-5.3, -3.3) for y in (-23, 1.5) for z in (3, 7)]
     d3["terminal"] = {"kind": "max_rpi"}
-    for doc in (het, d3):
-        assert schema_ok(doc), [e.message for e in CHECK.iter_errors(json_compatible(doc))]
-        assert not validator_ok(doc)
+    assert schema_ok(d3), [e.message for e in CHECK.iter_errors(json_compatible(d3))]
+    assert not validator_ok(d3)
 
 
 def test_cli_schema_prints_the_schema():
