@@ -43,3 +43,4 @@ types:
   heavy:
     constraints: {input_box: [0.4, 0.4]}      # |u_j| <= 0.4 m/s^2 (a heavier airframe)
     disturbance: {box: [0.07, 0.07]}           # stronger gusts: |d_j| <= 0.07 m/s^2
+    grid: {position_box: [0.8, 0.8]}           # a wider tube Xi_0 (setsynth extension)

@@ -92,6 +92,30 @@ class GridTerminal:
 
 
 @dataclass
+class TypeFamilies:
+    """The families of one UAV type (heterogeneous teams): per corridor and the grid terminal pair,
+    built with the type's own model, boxes and disturbance (:meth:`Scenario.type_view
+    <setsynth.scenario.Scenario.type_view>`).
+
+    Attributes
+    ----------
+    name : str
+    corridors : dict str -> CorridorFamilies
+        ``Xc``, ``F``, the family, ellipsoids and certificate are the type's; the region, entrance
+        and exit are the corridor's.
+    grid : GridTerminal
+        The type's own grid gain K and RPI set Ξ_0.
+    """
+
+    name: str
+    corridors: dict
+    grid: GridTerminal
+
+    def __getitem__(self, name: str) -> CorridorFamilies:
+        return self.corridors[name]
+
+
+@dataclass
 class Families:
     """The result of :func:`setsynth.pipeline.build`: per-corridor families, and where they are stored.
 
@@ -107,6 +131,8 @@ class Families:
         True when an up-to-date file was reused.
     timings : dict
         Seconds per stage.
+    types : dict str -> TypeFamilies
+        Heterogeneous teams: the families of each UAV type ({} without types).
     """
 
     scenario: Scenario
@@ -115,6 +141,14 @@ class Families:
     path: Path | None = None
     cache_hit: bool = False
     timings: dict = field(default_factory=dict)
+    types: dict = field(default_factory=dict)
+
+    def all_corridor_families(self):
+        """``(type name or None, CorridorFamilies)`` of every family: the top level's, then each type's."""
+        out = [(None, cf) for cf in self.corridors.values()]
+        for name, tf in self.types.items():
+            out += [(name, cf) for cf in tf.corridors.values()]
+        return out
 
     def __getitem__(self, name: str) -> CorridorFamilies:
         return self.corridors[name]

@@ -101,6 +101,17 @@ def _run(path, f):
         raise StoreError(f"{path}: corrupt run file ({type(exc).__name__}: {exc})") from None
 
 
+def _family_summary(c) -> dict:
+    """Set count, facets, volumes and certificate flags of a ``chain/<k>`` or ``types/<TYPE>`` group."""
+    sets = c["sets"]
+    facets = [int(sets[s].attrs["n_facets"]) for s in sorted(sets)]
+    vols = [float(sets[s].attrs["volume"]) for s in sorted(sets)]
+    ca = {a: _value(v) for a, v in c["certificates"].attrs.items()
+          if a not in ("residuals", "description", "units") and not a.startswith("residual_")}
+    return {"n_sets": len(facets), "facets_min": min(facets), "facets_max": max(facets),
+            "volume_T0": vols[0], "volume_TN": vols[-1], "certificates": ca}
+
+
 def _families(path, f):
     try:
         out = {"file": str(path), "schema": "setsynth.families", "schema_version": int(f.attrs["schema_version"]),
@@ -112,20 +123,18 @@ def _families(path, f):
         for name, g in f["corridors"].items():
             chains = {}
             for k in sorted(g["chain"], key=int):
-                c = g["chain"][k]
                 link = g["chain"].get(k, getlink=True)
-                target = getattr(link, "path", None)
-                sets = c["sets"]
-                facets = [int(sets[s].attrs["n_facets"]) for s in sorted(sets)]
-                vols = [float(sets[s].attrs["volume"]) for s in sorted(sets)]
-                ca = {a: _value(v) for a, v in c["certificates"].attrs.items()
-                      if a not in ("residuals", "description", "units") and not a.startswith("residual_")}
-                chains[k] = {"n_sets": len(facets), "facets_min": min(facets), "facets_max": max(facets),
-                             "volume_T0": vols[0], "volume_TN": vols[-1], "certificates": ca,
-                             "shares": target}
+                chains[k] = {**_family_summary(g["chain"][k]), "shares": getattr(link, "path", None)}
             first = chains["1"]
             out["corridors"][name] = {"stop_reason": str(g.attrs["stop_reason"]),
                                       "entrance_depth": float(g.attrs["entrance_depth"]), "chain": chains}
+            types = {}
+            for tname in sorted(g["types"]) if "types" in g else []:
+                tg = g["types"][tname]
+                types[tname] = {**_family_summary(tg), "stop_reason": str(tg.attrs["stop_reason"]),
+                                "entrance_depth": float(tg.attrs["entrance_depth"])}
+            if types:
+                out["corridors"][name]["types"] = types
             cert = first["certificates"]
             ok = all(cert[k] for k in ("rpi", "inside_Xc", "one_step", "nested", "ellipsoid_inside"))
             lines.append(f"  {name}: {first['n_sets']} sets (T_0..T_{first['n_sets'] - 1}), stop {g.attrs['stop_reason']}, "
@@ -133,6 +142,14 @@ def _families(path, f):
                          f"T_N {first['volume_TN']:.4g}, certificates {'pass' if ok else 'FAIL'} "
                          f"(max residual {cert['max_residual']:.2g}, exact {'yes' if cert['exact'] else 'no'}), "
                          f"chain positions {len(chains)} (shared family)")
+            for tname, ty in types.items():
+                cert = ty["certificates"]
+                ok = all(cert[k] for k in ("rpi", "inside_Xc", "one_step", "nested", "ellipsoid_inside"))
+                lines.append(f"    type {tname}: {ty['n_sets']} sets (T_0..T_{ty['n_sets'] - 1}), stop "
+                             f"{ty['stop_reason']}, facets {ty['facets_min']}-{ty['facets_max']}, volume T_0 "
+                             f"{ty['volume_T0']:.4g} T_N {ty['volume_TN']:.4g}, certificates "
+                             f"{'pass' if ok else 'FAIL'} (max residual {cert['max_residual']:.2g}, exact "
+                             f"{'yes' if cert['exact'] else 'no'})")
         return out, "\n".join(lines)
     except (KeyError, ValueError, TypeError) as exc:
         raise StoreError(f"{path}: corrupt families file ({type(exc).__name__}: {exc})") from None

@@ -11,7 +11,7 @@ import numpy as np
 from . import __version__
 from .certify import FamilyData, certify_family
 from .errors import CertificateError, EmptySetError, MissingDependencyError, ScenarioError, StoreError
-from .family_types import CorridorFamilies, Families, GridTerminal, state_box
+from .family_types import CorridorFamilies, Families, GridTerminal, TypeFamilies, state_box
 from .geometry import contains_polytope, inscribed_ellipsoid, intersection, support, translate
 from .scenario import Corridor, Scenario, load_scenario
 from .sets import Polytope, Zonotope
@@ -216,6 +216,45 @@ def build_grid(sc: Scenario, tol: Tolerance | None = None) -> GridTerminal:
     return GridTerminal(K, O, vertices(O, tol))
 
 
+def build_type(sc: Scenario, name: str, tol: Tolerance | None = None, progress=None) -> TypeFamilies:
+    """Every corridor family and the grid terminal pair of UAV type ``name`` (heterogeneous teams).
+
+    The type's view of the scenario (:meth:`Scenario.type_view`: its model, boxes and disturbance
+    in place of the top level's) goes through the unchanged :func:`build_corridor` and
+    :func:`build_grid`, so a type's families are built and certified exactly as the top level's.
+
+    Parameters
+    ----------
+    sc : Scenario
+    name : str
+        A name in ``sc.types``.
+    tol : Tolerance, optional
+    progress : callable(str), optional
+
+    Returns
+    -------
+    TypeFamilies
+
+    Raises
+    ------
+    ScenarioError
+        A set of the type is empty; the key names the type (``types.NAME.disturbance.box``, …).
+    CertificateError
+        A set of the type failed its certificate.
+    """
+    view = sc.type_view(name)
+    report = (lambda msg: progress(f"[{name}] {msg}")) if progress else None
+    try:
+        corridors = {cor.name: build_corridor(view, ci, tol, report) for ci, cor in enumerate(view.corridors)}
+        grid = build_grid(view, tol)
+    except ScenarioError as exc:
+        raise ScenarioError(f"type {name}: {exc.reason}", file=sc.source,
+                            key=f"types.{name}.{exc.key}" if exc.key else f"types.{name}") from None
+    except CertificateError as exc:
+        raise CertificateError(f"type {name}: {exc}") from None
+    return TypeFamilies(name, corridors, grid)
+
+
 # ------------------------------------------------------------------ cache and entry point
 #: Python modules of the ``engine`` extra (pip name in parentheses) that a build needs.
 ENGINE_MODULES = {"cdd": "pycddlib", "cvxpy": "cvxpy", "clarabel": "clarabel", "highspy": "highspy"}
@@ -316,7 +355,7 @@ def build(scenario, output=None, *, force: bool = False, exact: bool = False, pr
     if not force and path.exists():
         try:
             fams = read_families(path, expect_offline_sha=sc.offline_sha256())
-            if (not exact or all(c.certificate.exact for c in fams.corridors.values())):
+            if (not exact or all(c.certificate.exact for _, c in fams.all_corridor_families())):
                 fams.cache_hit = True
                 fams.scenario = sc
                 return fams
@@ -327,20 +366,26 @@ def build(scenario, output=None, *, force: bool = False, exact: bool = False, pr
     corridors = {}
     for ci, cor in enumerate(sc.corridors):
         corridors[cor.name] = build_corridor(sc, ci, tol, progress)
+    types = {name: build_type(sc, name, tol, progress) for name in sc.type_names()}
     if exact:
         from .certify.exact import certify_exact
-        for cf in corridors.values():
+        views = {name: sc.type_view(name) for name in types}
+        families = [(None, cf) for cf in corridors.values()] + [(n, cf) for n, tf in types.items()
+                                                                 for cf in tf.corridors.values()]
+        for tname, cf in families:
             te = time.perf_counter()
+            what = cf.name if tname is None else f"{cf.name} [{tname}]"
             if progress:
-                progress(f"{cf.name}: exact re-check (cdd GMP)")
-            ok, resid = certify_exact(family_data(sc, cf.Xc, cf.F, cf.exit, cf.sets, cf.ellipsoids))
+                progress(f"{what}: exact re-check (cdd GMP)")
+            ok, resid = certify_exact(family_data(views.get(tname, sc), cf.Xc, cf.F, cf.exit, cf.sets,
+                                                  cf.ellipsoids))
             cf.timings["exact"] = time.perf_counter() - te
             if not ok:
-                raise CertificateError(f"corridor {cf.name}: exact certificate failed (worst residuals {resid})")
+                raise CertificateError(f"corridor {what}: exact certificate failed (worst residuals {resid})")
             cf.certificate.exact = True
             cf.certificate.details.update({f"exact_{k}": v for k, v in resid.items()})
     if progress:
         print(file=sys.stderr)
-    fams = Families(sc, corridors, build_grid(sc, tol), path, False, {"total": time.perf_counter() - t})
+    fams = Families(sc, corridors, build_grid(sc, tol), path, False, {"total": time.perf_counter() - t}, types)
     write_families(path, fams)
     return fams

@@ -241,12 +241,16 @@ class UavType:
         The type's input and velocity boxes; the arena is the top level's.
     disturbance : Disturbance
         Same number ``q`` of disturbance inputs as the top level.
+    grid : Grid
+        The type's grid governor (extension: ``types.NAME.grid``, default the top level's): its
+        ``position_box`` sizes the type's tube Ξ_0.
     """
 
     name: str
     model: Model
     constraints: Constraints
     disturbance: Disturbance
+    grid: Grid
 
 
 @dataclass(frozen=True)
@@ -319,7 +323,7 @@ class Scenario:
             return dataclasses.replace(self, types=())
         ty = self.uav_type(name)
         return dataclasses.replace(self, model=ty.model, constraints=ty.constraints, disturbance=ty.disturbance,
-                                   types=())
+                                   grid=ty.grid, types=())
 
     # -- canonical forms, all derived from the fields above
     def to_data(self) -> dict:
@@ -356,7 +360,9 @@ class Scenario:
                                        "constraints": {"input_box": ty.constraints.input_box.tolist(),
                                                        "velocity_box": ty.constraints.velocity_box.tolist()},
                                        "disturbance": {"Bd": ty.disturbance.Bd.tolist(),
-                                                       "box": ty.disturbance.box.tolist()}}
+                                                       "box": ty.disturbance.box.tolist()},
+                                       "grid": {"Q": _weight_data(ty.grid.Q), "R": _weight_data(ty.grid.R),
+                                                "position_box": ty.grid.position_box.tolist()}}
                              for ty in self.types}
         if self.team is not None:
             tm = self.team
@@ -507,9 +513,9 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
     if obs is not None and not isinstance(obs, list):
         ctx.fail(doc, "obstacles", "obstacles", "must be a list of polygons")
     obstacles = tuple(_polygon(ctx, obs, i, f"obstacles[{i}]", model.dim) for i in range(len(obs or [])))
-    types = _types(ctx, doc, model, cons, dist)
-    team = _team(ctx, doc["team"], model, cons, types) if doc.get("team") is not None else None
     grid = _grid(ctx, _section(ctx, doc, "grid"), model)
+    types = _types(ctx, doc, model, cons, dist, grid)
+    team = _team(ctx, doc["team"], model, cons, types) if doc.get("team") is not None else None
     coord = _section(ctx, doc, "coordination")
     _keys(ctx, coord, "coordination", {"alpha_min", "alpha_max", "comm_radius"}, set())
     amin = _pos(ctx, coord, "alpha_min", "coordination.alpha_min", default=0.5)
@@ -818,9 +824,10 @@ def _corridors(ctx, doc, model, cons):
     return tuple(out)
 
 
-def _types(ctx, doc, model, cons, dist):
+def _types(ctx, doc, model, cons, dist, grid):
     """``types: {NAME: {model, constraints: {input_box, velocity_box}, disturbance: {Bd, box}}}``,
-    each key defaulting to the top level's (CONTRACT.md); a tuple of :class:`UavType`."""
+    each key defaulting to the top level's (CONTRACT.md), and (extension) ``grid: {Q, R,
+    position_box}``, each key defaulting to the top level's; a tuple of :class:`UavType`."""
     node = doc.get("types")
     if node is None:
         return ()
@@ -834,7 +841,7 @@ def _types(ctx, doc, model, cons, dist):
             ctx.fail(node, name, p, f"a type name must be an identifier, got {name!r}")
         if t is None:
             t = {}
-        _keys(ctx, t, p, {"model", "constraints", "disturbance"}, set())
+        _keys(ctx, t, p, {"model", "constraints", "disturbance", "grid"}, set())
         if "model" in t:
             tm = _model(ctx, t["model"], f"{p}.")
             for attr, what in (("dim", "model.dim"), ("Ts", "model.Ts"), ("m", "the input dimension")):
@@ -853,7 +860,13 @@ def _types(ctx, doc, model, cons, dist):
         if td.Bd.shape[1] != dist.Bd.shape[1]:
             ctx.fail(t, "disturbance", f"{p}.disturbance.Bd", f"must have the top level's number of disturbance "
                                                               f"inputs ({dist.Bd.shape[1]}), got {td.Bd.shape[1]}")
-        out.append(UavType(name, tm, Constraints(ub, vb, cons.arena_lower, cons.arena_upper), td))
+        gn = _section(ctx, t, "grid")
+        _keys(ctx, gn, f"{p}.grid", {"Q", "R", "position_box"}, set())
+        tg = Grid(_weight(ctx, gn, "Q", tm.n, f"{p}.grid") if "Q" in gn else grid.Q,
+                  _weight(ctx, gn, "R", tm.m, f"{p}.grid") if "R" in gn else grid.R,
+                  _array(ctx, gn, "position_box", f"{p}.grid.position_box", (tm.dim,), positive=True)
+                  if "position_box" in gn else grid.position_box)
+        out.append(UavType(name, tm, Constraints(ub, vb, cons.arena_lower, cons.arena_upper), td, tg))
     return tuple(out)
 
 

@@ -152,7 +152,12 @@ _SCHEMA = {
                                    "type": ["object", "null"], "additionalProperties": False,
                                    "description": "default: the top level's (Bd: input means the type's B)",
                                    "properties": {"Bd": {"anyOf": [{"const": "input"}, {"$ref": "#/$defs/matrix"}]},
-                                                  "box": {"type": "array", "items": _NONNEG, "minItems": 1}}}},
+                                                  "box": {"type": "array", "items": _NONNEG, "minItems": 1}}},
+                               "grid": {"type": ["object", "null"], "additionalProperties": False,
+                                        "description": "the type's grid governor (default: the top level's)",
+                                        "properties": {"Q": {"$ref": "#/$defs/weight"},
+                                                       "R": {"$ref": "#/$defs/weight"},
+                                                       "position_box": {"$ref": "#/$defs/positive_vector"}}}},
             },
         },
         "coordination": {

@@ -17,7 +17,7 @@ import numpy as np
 
 from . import __version__
 from .errors import OutputPathError, ScenarioError, StoreError
-from .family_types import CorridorFamilies, Families, GridTerminal, state_box
+from .family_types import CorridorFamilies, Families, GridTerminal, TypeFamilies, state_box
 
 SCHEMA = "setsynth.families"
 SCHEMA_VERSION = 1
@@ -166,33 +166,78 @@ def write_families(path, fams: Families) -> None:
                                        "offline_sha256 hashes the part of the scenario they depend on"})
         f.create_dataset("scenario", data=sc.canonical_yaml())
         f["scenario"].attrs["description"] = "the validated scenario, canonical YAML"
-        mg = f.create_group("model")
-        mg.attrs.update({"Ts": sc.model.Ts, "Ts_units": "s", "kind": sc.model.kind, "state_units": ux,
-                         "input_units": uu, "description": "x+ = A x + B u + Bd d"})
-        _ds(mg, "A", sc.model.A, "state matrix A of x+ = A x + B u + Bd d", "1 (per step)")
-        _ds(mg, "B", sc.model.B, "input matrix B of x+ = A x + B u + Bd d", f"x ({ux}) per u ({uu})")
-        _ds(mg, "Bd", sc.disturbance.Bd, "disturbance matrix Bd of x+ = A x + B u + Bd d", f"x ({ux}) per d ({uu})")
-        _hrep(mg, "X", state_box(sc), "state constraints X", ux)
-        e = np.eye(sc.model.m)
-        _hrep(mg, "U", Polytope(np.vstack([e, -e]), np.tile(sc.constraints.input_box, 2)), "input constraints U", uu)
-        ed = np.eye(len(sc.disturbance.box))
-        _hrep(mg, "D", Polytope(np.vstack([ed, -ed]), np.tile(sc.disturbance.box, 2)), "disturbance set D", uu)
+        _write_model(f, sc, ux, uu)
         gg = f.create_group("grid")
         gg.attrs["description"] = ("grid command governor: u = K (x − x̄), x − x̄ ∈ Xi0 (robust positively "
                                    "invariant for A + BK), x̄ an equilibrium (zero velocity)")
-        _ds(gg, "K", fams.grid.K, "grid gain, u = K (x − x̄)", f"u ({uu}) per x ({ux})")
-        xi = _hrep(gg, "Xi0", fams.grid.Xi0, "grid terminal set Ξ_0 (deviation coordinates)", ux)
-        _ds(xi, "vertices", fams.grid.vertices, "vertices of Ξ_0, one per row", ux)
+        _write_grid(gg, fams.grid, ux, uu)
+        if fams.types:
+            tg = gg.create_group("types")
+            tg.attrs["description"] = "heterogeneous teams: each UAV type's own grid gain K and Ξ_0"
+            for tname, tf in fams.types.items():
+                _write_grid(tg.create_group(tname), tf.grid, ux, uu)
         cg = f.create_group("corridors")
         cg.attrs["description"] = "one group per corridor of the scenario"
         for name, cf in fams.corridors.items():
-            _write_corridor(cg, name, cf, ux, uu, un["p"], h5py)
+            g = _write_corridor(cg, name, cf, ux, uu, un["p"], h5py)
+            if fams.types:
+                tg = g.create_group("types")
+                tg.attrs["description"] = ("heterogeneous teams: the family of UAVs of each type, built with the "
+                                           "type's own model, boxes and disturbance")
+                for tname, tf in fams.types.items():
+                    _write_type(tg, tname, sc.type_view(tname), tf.corridors[name], ux, uu)
 
     atomic_h5(Path(path), writer)
 
 
+def _write_model(parent, sc, ux, uu):
+    """``model/{A, B, Bd, X, U, D}`` of a scenario (or of a type's view of it)."""
+    from .sets import Polytope
+    mg = parent.create_group("model")
+    mg.attrs.update({"Ts": sc.model.Ts, "Ts_units": "s", "kind": sc.model.kind, "state_units": ux,
+                     "input_units": uu, "description": "x+ = A x + B u + Bd d"})
+    _ds(mg, "A", sc.model.A, "state matrix A of x+ = A x + B u + Bd d", "1 (per step)")
+    _ds(mg, "B", sc.model.B, "input matrix B of x+ = A x + B u + Bd d", f"x ({ux}) per u ({uu})")
+    _ds(mg, "Bd", sc.disturbance.Bd, "disturbance matrix Bd of x+ = A x + B u + Bd d", f"x ({ux}) per d ({uu})")
+    _hrep(mg, "X", state_box(sc), "state constraints X", ux)
+    e = np.eye(sc.model.m)
+    _hrep(mg, "U", Polytope(np.vstack([e, -e]), np.tile(sc.constraints.input_box, 2)), "input constraints U", uu)
+    ed = np.eye(len(sc.disturbance.box))
+    _hrep(mg, "D", Polytope(np.vstack([ed, -ed]), np.tile(sc.disturbance.box, 2)), "disturbance set D", uu)
+    return mg
+
+
+def _write_grid(gg, grid, ux, uu):
+    _ds(gg, "K", grid.K, "grid gain, u = K (x − x̄)", f"u ({uu}) per x ({ux})")
+    xi = _hrep(gg, "Xi0", grid.Xi0, "grid terminal set Ξ_0 (deviation coordinates)", ux)
+    _ds(xi, "vertices", grid.vertices, "vertices of Ξ_0, one per row", ux)
+
+
+def _family_attrs(g, cf, ux):
+    g.attrs.update({"stop_reason": cf.family.stop_reason, "n_sets": len(cf.sets),
+                    "entrance_depth": cf.family.entrance_depth})
+    _attr_group(g, "terminal", cf.terminal_info, "how T_0 was computed (kind, k_star: determination index)")
+    _attr_group(g, "timings", cf.timings, "wall-clock seconds per build stage", "s")
+    _hrep(g, "Xc", cf.Xc, "corridor state constraints X ∩ O_free", ux)
+    _attr_group(g, "coordination", cf.coordination,
+                "platoon separation, linear along the corridor axis: a follower keeps "
+                "axis·(p_pre − p) >= gap = alpha_min + 2 margin (docs/method.md)",
+                "m (axis: unit vector)")
+
+
+def _write_type(tg, tname, view, cf, ux, uu):
+    """``/corridors/<c>/types/<TYPE>/``: the content of ``chain/<k>/`` for the type's family, plus
+    its own ``model/{A, B, Bd, U, D}`` (and X) and ``Xc``, and (extensions) the family's attributes."""
+    g = tg.create_group(tname)
+    g.attrs["description"] = (f"UAVs of type {tname}: T_0 ⊆ … ⊆ T_N of this corridor built with the type's "
+                              f"model, input box, velocity box and disturbance")
+    g.attrs["units"] = "entrance_depth: m"
+    _write_model(g, view, ux, uu)
+    _family_attrs(g, cf, ux)
+    _write_family(g, cf, ux, uu)
+
+
 def _write_corridor(cg, name, cf, ux, uu, up, h5py):
-    from .geometry import chebyshev_center, volume
     g = cg.create_group(name)
     g.attrs.update({"entrance": cf.entrance, "exit": cf.exit, "R_in": cf.R_in, "R_fin": cf.R_fin,
                     "stop_reason": cf.family.stop_reason, "n_sets": len(cf.sets),
@@ -210,7 +255,15 @@ def _write_corridor(cg, name, cf, ux, uu, up, h5py):
     del co
     ch = g.create_group("chain")
     ch.attrs["description"] = "platoon chain positions 1 (head), 2, …; all share one family (soft links to 1)"
-    k1 = ch.create_group("1")
+    _write_family(ch.create_group("1"), cf, ux, uu)
+    for k in range(2, cf.n_chain + 1):
+        ch[str(k)] = h5py.SoftLink(f"/corridors/{name}/chain/1")
+    return g
+
+
+def _write_family(k1, cf, ux, uu):
+    """F, sets/<j>, ellipsoids and certificates of one family (the content of ``chain/<k>/``)."""
+    from .geometry import chebyshev_center, volume
     _ds(k1, "F", cf.F, "terminal gain, u = F (x − exit)", f"u ({uu}) per x ({ux})")
     sg = k1.create_group("sets")
     sg.attrs["description"] = "T_j = {x : A x <= b}, j = 0 … N (zero-padded names); 00 is the terminal set"
@@ -233,8 +286,6 @@ def _write_corridor(cg, name, cf, ux, uu, up, h5py):
                                       "worst residual (<= 0 or within tolerance: passed)",
                        "units": "residuals in state units (row-normalised)"})
     cert.attrs.update({f"residual_{k}": float(v) for k, v in c.details.items()})
-    for k in range(2, cf.n_chain + 1):
-        ch[str(k)] = h5py.SoftLink(f"/corridors/{name}/chain/1")
 
 
 def open_h5(path):
@@ -331,34 +382,70 @@ def read_families(path, expect_offline_sha: str | None = None) -> Families:
             corridors = {c.name: _read_corridor(f, c, path, Polytope, Ellipsoid, Certificate, Family)
                          for c in sc.corridors}
             gg = _req(f, "grid", path)
-            grid = GridTerminal(gg["K"][()], Polytope(gg["Xi0/A"][()], gg["Xi0/b"][()]), gg["Xi0/vertices"][()])
-            return Families(sc, corridors, grid, path, False)
+            grid = _read_grid(gg, Polytope)
+            types = {}
+            for tname in sc.type_names():
+                view = sc.type_view(tname)
+                tgrid = _read_grid(_req(gg, f"types/{tname}", f"{path}:/grid"), Polytope)
+                tcors = {c.name: _read_type(f, c, tname, view, path, Polytope, Ellipsoid, Certificate, Family)
+                         for c in sc.corridors}
+                types[tname] = TypeFamilies(tname, tcors, tgrid)
+            return Families(sc, corridors, grid, path, False, types=types)
         except StoreError:
             raise
         except (KeyError, ValueError, TypeError, OSError, json.JSONDecodeError) as exc:
             raise StoreError(f"{path}: corrupt families file ({type(exc).__name__}: {exc})") from None
 
 
-def _read_corridor(f, c, path, Polytope, Ellipsoid, Certificate, Family) -> CorridorFamilies:
+def _read_grid(gg, Polytope) -> GridTerminal:
+    return GridTerminal(gg["K"][()], Polytope(gg["Xi0/A"][()], gg["Xi0/b"][()]), gg["Xi0/vertices"][()])
+
+
+def _read_type(f, c, tname, view, path, Polytope, Ellipsoid, Certificate, Family) -> CorridorFamilies:
+    where = f"{path}:/corridors/{c.name}/types/{tname}"
     g = _req(f, f"corridors/{c.name}", path)
-    k1 = _req(g, "chain/1", f"{path}:/corridors/{c.name}")
-    names = sorted(_req(k1, "sets", path).keys())
+    tg = _req(g, f"types/{tname}", f"{path}:/corridors/{c.name}")
+    for key, want in (("A", view.model.A), ("B", view.model.B), ("Bd", view.disturbance.Bd)):
+        if not np.array_equal(_req(tg, f"model/{key}", where)[()], want):
+            raise StoreError(f"{where}/model/{key}: differs from type {tname} of /scenario")
+    sets, ells, cert, paths, F = _read_family(tg, where, Polytope, Ellipsoid, Certificate)
+    fam = Family(sets, str(tg.attrs["stop_reason"]), paths, float(tg.attrs.get("entrance_depth", np.nan)))
+    coord = {k: (np.array(v) if np.ndim(v) else float(v)) for k, v in tg["coordination"].attrs.items()
+             if k not in ("description", "units")}
+    return CorridorFamilies(
+        c.name, np.array(g.attrs["entrance"]), np.array(g.attrs["exit"]), float(g.attrs["R_in"]),
+        float(g.attrs["R_fin"]), Polytope(g["region/A"][()], g["region/b"][()]),
+        Polytope(tg["Xc/A"][()], tg["Xc/b"][()]), F, fam, ells, cert, coord, 1,
+        _json_or_attrs(tg, "terminal", "terminal"), _json_or_attrs(tg, "timings_s", "timings"))
+
+
+def _read_family(k1, where, Polytope, Ellipsoid, Certificate):
+    """(sets, ellipsoids, certificate, conversion paths, F) of a ``chain/<k>`` or ``types/<TYPE>`` group."""
+    names = sorted(_req(k1, "sets", where).keys())
     sets = [Polytope(k1["sets"][n]["A"][()], k1["sets"][n]["b"][()]) for n in names]
     paths = [str(k1["sets"][n].attrs.get("conversion_path", "")) for n in names]
     ctr, shp = k1["ellipsoids/center"][()], k1["ellipsoids/shape"][()]
     if len(ctr) != len(sets) or len(shp) != len(sets):
-        raise StoreError(f"{path}:/corridors/{c.name}/chain/1/ellipsoids: {len(ctr)} ellipsoids for {len(sets)} sets")
+        raise StoreError(f"{where}/ellipsoids: {len(ctr)} ellipsoids for {len(sets)} sets")
     ells = [Ellipsoid(a, b) for a, b in zip(ctr, shp)]
     ca = k1["certificates"].attrs
     cert = Certificate(bool(ca["rpi"]), bool(ca["inside_Xc"]), bool(ca["one_step"]), bool(ca["nested"]),
                        bool(ca["ellipsoid_inside"]), float(ca["max_residual"]), bool(ca["exact"]), _residuals(ca))
     if not cert.passed:
-        raise StoreError(f"{path}:/corridors/{c.name}/chain/1/certificates: a certificate failed")
+        raise StoreError(f"{where}/certificates: a certificate failed")
+    return sets, ells, cert, paths, k1["F"][()]
+
+
+def _read_corridor(f, c, path, Polytope, Ellipsoid, Certificate, Family) -> CorridorFamilies:
+    g = _req(f, f"corridors/{c.name}", path)
+    k1 = _req(g, "chain/1", f"{path}:/corridors/{c.name}")
+    sets, ells, cert, paths, F = _read_family(k1, f"{path}:/corridors/{c.name}/chain/1", Polytope, Ellipsoid,
+                                              Certificate)
     fam = Family(sets, str(g.attrs["stop_reason"]), paths, float(g.attrs.get("entrance_depth", np.nan)))
     coord = {k: (np.array(v) if np.ndim(v) else float(v)) for k, v in g["coordination"].attrs.items()
              if k not in ("description", "units")}
     return CorridorFamilies(
         c.name, np.array(g.attrs["entrance"]), np.array(g.attrs["exit"]), float(g.attrs["R_in"]),
         float(g.attrs["R_fin"]), Polytope(g["region/A"][()], g["region/b"][()]),
-        Polytope(g["Xc/A"][()], g["Xc/b"][()]), k1["F"][()], fam, ells, cert, coord, len(g["chain"]),
+        Polytope(g["Xc/A"][()], g["Xc/b"][()]), F, fam, ells, cert, coord, len(g["chain"]),
         _json_or_attrs(g, "terminal", "terminal"), _json_or_attrs(g, "timings_s", "timings"))

@@ -23,6 +23,22 @@ def load(path, corridor):
         }
 
 
+def load_type(path, corridor, tname):
+    """The family of UAV type ``tname`` (``/corridors/<c>/types/<TYPE>/``, with its own model,
+    U, D and Xc), in the same form as :func:`load`."""
+    with h5py.File(path, "r") as f:
+        g = f[f"corridors/{corridor}"]
+        t = g[f"types/{tname}"]
+        sets = [(t["sets"][n]["A"][()], t["sets"][n]["b"][()]) for n in sorted(t["sets"])]
+        return {
+            "A": t["model/A"][()], "B": t["model/B"][()], "Bd": t["model/Bd"][()],
+            "U": (t["model/U/A"][()], t["model/U/b"][()]), "D": (t["model/D/A"][()], t["model/D/b"][()]),
+            "Xc": (t["Xc/A"][()], t["Xc/b"][()]), "F": t["F"][()], "exit": g.attrs["exit"],
+            "entrance": g.attrs["entrance"], "sets": sets,
+            "centers": t["ellipsoids/center"][()], "shapes": t["ellipsoids/shape"][()],
+        }
+
+
 def sample(H, h, k, rng):
     n = H.shape[1]
     lo, hi = np.empty(n), np.empty(n)

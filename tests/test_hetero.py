@@ -76,3 +76,105 @@ def test_canonical_form_round_trips(tmp_path):
     again = validate(YAML(typ="safe", pure=True).load(sc.canonical_yaml()))
     assert again.sha256() == sc.sha256() and again.team.types == sc.team.types
     assert validate(sc.to_data()).sha256() == sc.sha256()        # string UAV ids (JSON) too
+
+
+# ------------------------------------------------------------------ offline: families per (corridor, type)
+@pytest.fixture(scope="module")
+def mixed(tmp_path_factory):
+    from setsynth.pipeline import build
+    out = tmp_path_factory.mktemp("mixed") / "mixed.h5"
+    return build(DATA / "mixed.yaml", out, progress=None)
+
+
+def test_type_families_are_stored_as_the_contract_lays_out(mixed):
+    import h5py
+    with h5py.File(mixed.path, "r") as f:
+        for c in ("C1", "C2"):
+            t = f[f"corridors/{c}/types/heavy"]
+            for k in ("F", "sets/00", "ellipsoids/center", "ellipsoids/shape", "certificates",
+                      "model/A", "model/B", "model/Bd", "model/U/A", "model/U/b", "model/D/A", "model/D/b",
+                      "Xc/A", "Xc/b"):
+                assert k in t, (c, k)
+            assert np.allclose(t["model/U/b"][()], 0.4) and np.allclose(t["model/D/b"][()], 0.07)
+            assert np.allclose(f["model/U/b"][()], 0.5) and np.allclose(f["model/D/b"][()], 0.05)
+            assert all(bool(t["certificates"].attrs[a]) for a in ("rpi", "inside_Xc", "one_step", "nested",
+                                                                 "ellipsoid_inside"))
+            assert sorted(f[f"corridors/{c}/chain"], key=int) == ["1", "2", "3", "4", "5"]
+        g = f["grid/types/heavy"]
+        assert {"K", "Xi0"} <= set(g) and "vertices" in g["Xi0"]
+        assert np.max(np.abs(g["Xi0/vertices"][()][:, :2])) > np.max(np.abs(f["grid/Xi0/vertices"][()][:, :2]))
+
+
+def test_type_families_round_trip(mixed):
+    from setsynth.store import read_families
+    back = read_families(mixed.path, expect_offline_sha=mixed.scenario.offline_sha256())
+    assert list(back.types) == ["heavy"]
+    for c in ("C1", "C2"):
+        a, b = mixed.types["heavy"][c], back.types["heavy"][c]
+        assert len(a.sets) == len(b.sets) and a.family.stop_reason == b.family.stop_reason
+        for P, Q in zip(a.sets, b.sets):
+            assert np.array_equal(P.A, Q.A) and np.array_equal(P.b, Q.b)
+        assert np.array_equal(a.F, b.F) and np.array_equal(a.Xc.b, b.Xc.b)
+        assert np.allclose([E.center for E in a.ellipsoids], [E.center for E in b.ellipsoids])
+        assert b.certificate.passed and b.certificate.max_residual == a.certificate.max_residual
+        # the type's family is its own: other input box, other sets
+        assert len(b.sets) != len(back[c].sets) or not np.array_equal(b.sets[0].b, back[c].sets[0].b)
+    ga, gb = mixed.types["heavy"].grid, back.types["heavy"].grid
+    assert np.array_equal(ga.K, gb.K) and np.array_equal(ga.Xi0.b, gb.Xi0.b)
+
+
+def test_a_file_without_types_is_unchanged(reference):
+    import h5py
+    with h5py.File(reference.path, "r") as f:
+        assert "types" not in f["grid"] and all("types" not in f[f"corridors/{c}"] for c in ("C1", "C2"))
+    assert reference.types == {}
+
+
+def test_a_tampered_type_model_is_refused(mixed, tmp_path):
+    import shutil
+
+    import h5py
+
+    from setsynth.errors import StoreError
+    from setsynth.store import read_families
+    p = tmp_path / "t.h5"
+    shutil.copy(mixed.path, p)
+    with h5py.File(p, "a") as f:
+        f["corridors/C2/types/heavy/model/B"][0, 0] = 0.2
+    with pytest.raises(StoreError, match="types/heavy/model/B"):
+        read_families(p)
+
+
+@pytest.mark.parametrize("corridor", ["C1", pytest.param("C2", marks=pytest.mark.slow)])
+def test_type_families_pass_the_sampling_oracle(mixed, corridor):
+    """The sampling oracle of tests/independent.py on each type's family (its own model and boxes)."""
+    import independent
+    worst = independent.check(independent.load_type(mixed.path, corridor, "heavy"), k=20)
+    assert all(v <= 1e-7 for v in worst.values()), worst
+
+
+@pytest.mark.parametrize("corridor", ["C1", "C2"])
+def test_type_families_pass_the_certificates(mixed, corridor):
+    """The certificates (setsynth.certify) re-run on the stored arrays of each type's family, with
+    the type's own model, U, D and Xc read from its group."""
+    import independent
+
+    from setsynth.certify import certify_family
+    from setsynth.certify.checks import FamilyData
+    fam = independent.load_type(mixed.path, corridor, "heavy")
+    data = FamilyData(A=fam["A"], B=fam["B"], Bd=fam["Bd"], d_box=independent.box_half(fam["D"]),
+                      u_box=independent.box_half(fam["U"]), Xc=fam["Xc"], F=fam["F"], exit=fam["exit"],
+                      sets=fam["sets"], centers=fam["centers"], shapes=fam["shapes"])
+    assert certify_family(data).passed
+    # the same sets do not pass with the top level's (larger) input box swapped for a smaller one:
+    # the check depends on the type's data
+    small = FamilyData(**{**data.__dict__, "u_box": 0.5 * data.u_box})
+    assert not certify_family(small).passed
+
+
+def test_an_empty_type_terminal_set_names_the_type(tmp_path):
+    from setsynth.pipeline import build_type
+    _, sc = _load(tmp_path, MIXED.replace("disturbance: {box: [0.07, 0.07]}", "disturbance: {box: [0.45, 0.45]}"))
+    with pytest.raises(ScenarioError) as e:
+        build_type(sc, "heavy")
+    assert e.value.key == "types.heavy.disturbance.box" and "type heavy" in str(e.value), str(e.value)
