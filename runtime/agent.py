@@ -31,9 +31,24 @@ class Agent:
     ASSUMED_HORIZON = 12
 
     def __init__(self, uid: int, team, x0):
+        # heterogeneous teams (docs §7.6): the agent flies its own type's model, tube and families
+        team = team.view(uid) if hasattr(team, "view") else team
         self.id, self.T = uid, team
         d = team.model.dim
         self.know = Knowledge(uid, team.starts)
+        # against each other UAV (rows of the knowledge table): its δ_j, its tube radius, and the
+        # pair shapes by its type (one group, the own shape, in a homogeneous team)
+        if hasattr(team, "pair_constants"):
+            self._delta_j, self._radius_j, self._groups = team.pair_constants(uid, self.know.ids)
+        else:
+            k = len(self.know.ids)
+            self._delta_j, self._radius_j = np.full(k, team.delta), np.full(k, team.shape.radius)
+            self._groups = [(team.shape, team.delta, np.ones(k, bool))]
+        # Knowledge.near's filter: with the larger of the two δ and the largest pair reach (the
+        # view's) it keeps every UAV that can constrain a move (scalars for a homogeneous team)
+        self._near = (team.delta, team.reach)
+        if getattr(team, "heterogeneous", False):
+            self._near = (np.maximum(self._delta_j, team.delta), np.full(len(self.know.ids), team.reach))
         self.modes = Modes(uid, team)
         self.r = np.asarray(x0, float)[:d].copy()
         self.t = 0
@@ -48,8 +63,8 @@ class Agent:
     def _rows(self):
         """Separation rows (C) and motion rows (M) on r; the disks used, for the evidence."""
         T = self.T
-        ids, C, a, rows = self.know.near(self.t, self.r, T.delta, T.reach)
-        Gs, gs, N, Q = certify_rows(T.shape, self.r, C, a, T.alpha_min, T.delta, self.know.sides(self.t, rows))
+        ids, C, a, rows = self.know.near(self.t, self.r, *self._near)
+        Gs, gs, N, Q = self._certify(C, a, rows, self.know.sides(self.t, rows))
         Gm, gm = motion_rows(self.r, T.delta)
         G, g = [Gs, Gm], [gs, gm]
         self.sides = [p for p in self.sides if p[2] >= self.t]
@@ -57,6 +72,27 @@ class Agent:
             G.append(-axis[None, :])
             g.append(np.array([-b]))
         return (np.vstack(G), np.concatenate(g)), (ids, N, Q, a)
+
+    def _certify(self, C, a, rows, sides):
+        """(C) against the UAVs of the given knowledge-table rows, one call per type of the others:
+        the pair shape (σ_ij) and the other's δ_j (docs §7.6)."""
+        k, d = len(rows), len(self.r)
+        G, g, N, Q = np.zeros((k, d)), np.zeros(k), np.zeros((k, d)), np.zeros(k)
+        for sh, dl, sel in self._groups:
+            m = sel[rows]
+            if m.any():
+                sd = None if sides is None else tuple(np.asarray(x)[m] for x in sides)
+                G[m], g[m], N[m], Q[m] = certify_rows(sh, self.r, C[m], a[m], self.T.alpha_min, dl, sd)
+        return G, g, N, Q
+
+    def _bounds(self, r, rows, N, Q):
+        """The certified next-step distance bounds ``n·r − q − σ_ij(n)``, with each pair's σ_ij."""
+        b = np.zeros(len(rows))
+        for sh, _, sel in self._groups:
+            m = sel[rows]
+            if m.any():
+                b[m] = bounds(sh, r, N[m], Q[m])
+        return b
 
     def _free_options(self):
         """Convex pieces of the free space, as rows on r (already tightened by P Ξ_0)."""
@@ -121,18 +157,19 @@ class Agent:
         # the bound is recomputed from the knowledge (not taken from the rows): q is the largest n·ρ
         # over the other's set U — the disk's, or the side promise's when the row used its axis
         rows = np.searchsorted(self.know.ids, ids)
-        Q = np.sum(N * self.know.C[rows], axis=1) + T.delta * a
+        Q = np.sum(N * self.know.C[rows], axis=1) + self._delta_j[rows] * a
         Sa, Sb, valid = self.know.sides(self.t, rows)
         use = valid & np.all(np.isclose(N, -Sa), axis=1) if len(rows) else np.zeros(0, bool)
         Q = np.where(use, np.minimum(Q, -Sb), Q)
-        b = bounds(T.shape, r_new, N, Q)
+        b = self._bounds(r_new, rows, N, Q)
         aa = self.know.ages(self.t)
-        far = np.linalg.norm(self.know.C - r_new, axis=1) <= T.comm + 2 * T.shape.radius + 1.0 + T.delta * aa
+        far = (np.linalg.norm(self.know.C - r_new, axis=1)
+               <= T.comm + (T.shape.radius + self._radius_j) + 1.0 + self._delta_j * aa)
         far &= ~np.isin(self.know.ids, ids)
         Cf, af = self.know.C[far], aa[far]
         D = r_new[None, :] - Cf
         E = D / np.maximum(np.linalg.norm(D, axis=1), 1e-12)[:, None]
-        bf = bounds(T.shape, r_new, E, np.sum(E * Cf, axis=1) + T.delta * af)
+        bf = self._bounds(r_new, np.flatnonzero(far), E, np.sum(E * Cf, axis=1) + self._delta_j[far] * af)
         return {"ids": np.concatenate([ids, self.know.ids[far]]), "bound": np.concatenate([b, bf]),
                 "ages": np.concatenate([a, af])}
 
@@ -153,7 +190,7 @@ class Agent:
         if self.t <= self.frozen or target is None:
             return
         ids, N, Q, a = disks
-        slack = bounds(T.shape, self.r, N, Q) - T.alpha_min
+        slack = self._bounds(self.r, np.searchsorted(self.know.ids, ids), N, Q) - T.alpha_min
         C = self.know.C[np.searchsorted(self.know.ids, ids)] if len(ids) else np.zeros((0, len(self.r)))
         D = C - self.r
         g = np.asarray(target, float) - self.r

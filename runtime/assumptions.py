@@ -72,14 +72,23 @@ def check_mission(sc, team) -> None:
     def fail(msg, key):
         raise ScenarioError(msg, file=sc.source, key=key)
 
-    tb, sh = team.tube, team.shape
     d = sc.model.dim
-    if not np.array_equal(sc.model.A @ tb.S, tb.S):
-        fail("the coordination protocol needs every position at rest to be an equilibrium (A [p; 0] = [p; 0])",
-             "model")
-    if team.R <= sh.radius + team.delta + 1e-6:
-        fail(f"must exceed the tube radius plus the reference step ({sh.radius + team.delta:.3f} m): obstacles "
-             f"farther than R are not constrained", "perception.radius")
+    kinds = getattr(team, "kinds", {None: team})        # heterogeneous teams: every type (docs §7.6)
+    for name, k in kinds.items():
+        where = "model" if name is None else f"types.{name}.model"
+        if not np.array_equal(k.model.A @ k.tube.S, k.tube.S):
+            fail("the coordination protocol needs every position at rest to be an equilibrium (A [p; 0] = [p; 0])",
+                 where)
+        if team.R <= k.shape.radius + k.delta + 1e-6:
+            fail(f"must exceed the tube radius plus the reference step ({k.shape.radius + k.delta:.3f} m"
+                 f"{'' if name is None else f', type {name}'}): obstacles farther than R are not constrained",
+                 "perception.radius")
+        if len(kinds) > 1:
+            # the pair widths σ_ij(n) = ½(σ_i(n) + σ_j(n)) need every Ξ_0 centrally symmetric (§7.6)
+            sym = float(np.max(k.tube.H0 @ (-k.tube.vertices.T) - k.tube.h0[:, None]))
+            if sym > 1e-9:
+                fail(f"the tube Xi_0{'' if name is None else f' of type {name}'} is not centrally symmetric "
+                     f"(by {sym:.3g}): the per-pair widths of docs/method.md 7.6 need it", "grid")
     lo, hi = sc.constraints.arena_lower, sc.constraints.arena_upper
     obs = [_hrep(np.asarray(o, float)) for o in sc.obstacles]
     ids = sorted(sc.team.start)
@@ -88,6 +97,7 @@ def check_mission(sc, team) -> None:
         if len(s) > d and np.any(s[d:] != 0):
             fail(f"UAV {u} must start at rest (velocity {s[d:].tolist()}): the protocol's first reference is "
                  f"its start", f"team.start.{u}")
+        sh = team.kind(u).shape if hasattr(team, "kind") else team.shape
         H = s[:d] + sh.V
         if np.any(H < lo - 1e-12) or np.any(H > hi + 1e-12):
             fail(f"UAV {u}'s hold set around its start leaves the arena", f"team.start.{u}")
@@ -115,8 +125,12 @@ def check_start_pairs(sc, team) -> None:
     ids = sorted(sc.team.start)
     sh = team.shape
     # only pairs closer than σ_max + α_min can fail (the Euclidean direction certifies the others):
-    # the same verdict in O(L log L + pairs) instead of all L² pairs
-    ev = Evidence(ids, team.starts, sh, sh.diameter + sc.alpha_min)
+    # the same verdict in O(L log L + pairs) instead of all L² pairs. Heterogeneous teams: each
+    # pair's own shape, and the largest pair diameter (the team shape's diameter bounds it)
+    if getattr(team, "heterogeneous", False):
+        ev = Evidence(ids, team.starts, sh, sh.diameter + sc.alpha_min, pair_shape=team.pair_shape_of)
+    else:
+        ev = Evidence(ids, team.starts, sh, sh.diameter + sc.alpha_min)
     for (a, b), (bound, _, _) in ev.last.items():
         if bound < sc.alpha_min:
             raise ScenarioError(f"UAVs {ids[a]} and {ids[b]} start too close for the certified protocol: their "

@@ -64,13 +64,69 @@ def load_runtime_families(path, scenario):
     return out
 
 
+_LOADED_TYPES: dict = {}
+
+
+def load_runtime_types(path, scenario) -> dict:
+    """Heterogeneous teams: ``{type name: (corridors: list[CorridorData], grid: GridData)}``, each
+    read from ``/corridors/<c>/types/<TYPE>/`` and ``/grid/types/<TYPE>/`` and tightened with the
+    type's own disturbance; ``{}`` for a scenario without types. Loaded once per process and file,
+    like :func:`load_runtime_families` (which checks the file's offline hash)."""
+    if not scenario.types:
+        return {}
+    import os
+    try:
+        st = os.stat(path)
+        key = (os.path.abspath(str(path)), st.st_size, st.st_mtime_ns, scenario.sha256())
+    except OSError:
+        key = None
+    if key is not None and key in _LOADED_TYPES:
+        return _LOADED_TYPES[key]
+    from setsynth.errors import StoreError
+    from setsynth.store import open_h5
+    out = {}
+    with open_h5(str(path)) as f:
+        try:
+            for name in scenario.type_names():
+                view = scenario.type_view(name)
+                cors = _read(f, view, lambda c, name=name: f"corridors/{c}/types/{name}")
+                gg = f[f"grid/types/{name}"]
+                out[name] = (cors, GridData(gg["K"][()], (gg["Xi0/A"][()], gg["Xi0/b"][()]), gg["Xi0/vertices"][()]))
+        except KeyError as exc:
+            raise StoreError(f"{path}: incomplete families file (missing {exc}; a type's families)") from None
+    if key is not None:
+        _LOADED_TYPES.clear()
+        _LOADED_TYPES[key] = out
+    return out
+
+
+def _read(f, scenario, family_group) -> list:
+    """CorridorData of every corridor: geometry from ``/corridors/<c>``, the family from
+    ``family_group(c)``, tightened with ``scenario``'s disturbance."""
+    Bd, dbox = scenario.disturbance.Bd, scenario.disturbance.box
+    out = []
+    for ci, c in enumerate(scenario.corridors):
+        g = f[f"corridors/{c.name}"]
+        k1 = f[family_group(c.name)]
+        sets = [(k1["sets"][n]["A"][()], k1["sets"][n]["b"][()]) for n in sorted(k1["sets"])]
+        tight = [(H, h - np.abs(H @ Bd) @ dbox) for H, h in sets]
+        shapes = k1["ellipsoids/shape"][()]
+        reg = (g["region/A"][()], g["region/b"][()])
+        walls = [k for k, ob in enumerate(scenario.obstacles) if _poly_dist(ob, reg) <= 0.1]
+        out.append(CorridorData(c.name, ci, g.attrs["entrance"], g.attrs["exit"], float(g.attrs["R_in"]),
+                                float(g.attrs["R_fin"]), reg, k1["F"][()], sets, tight,
+                                k1["ellipsoids/center"][()], np.linalg.inv(shapes),
+                                np.array(g["coordination"].attrs["axis"]), walls))
+        out[-1].departure = _departure(out[-1], scenario)
+    return out
+
+
 def _load(path, scenario):
     import hashlib
 
     from setsynth.errors import StoreError
     from setsynth.store import open_h5
     path = str(path)
-    Bd, dbox = scenario.disturbance.Bd, scenario.disturbance.box
     with open_h5(path) as f:
         if f.attrs.get("schema") != "setsynth.families":
             raise StoreError(f"{path}: @schema is {f.attrs.get('schema')!r}: not a setsynth families file")
@@ -79,20 +135,7 @@ def _load(path, scenario):
                              f"disturbance, terminal, corridors, grid or coordination changed); rebuild with "
                              f"`setsynth build {scenario.source or 'SCENARIO.yaml'} -o {path}`")
         try:
-            out = []
-            for ci, c in enumerate(scenario.corridors):
-                g = f[f"corridors/{c.name}"]
-                k1 = g["chain/1"]
-                sets = [(k1["sets"][n]["A"][()], k1["sets"][n]["b"][()]) for n in sorted(k1["sets"])]
-                tight = [(H, h - np.abs(H @ Bd) @ dbox) for H, h in sets]
-                shapes = k1["ellipsoids/shape"][()]
-                reg = (g["region/A"][()], g["region/b"][()])
-                walls = [k for k, ob in enumerate(scenario.obstacles) if _poly_dist(ob, reg) <= 0.1]
-                out.append(CorridorData(c.name, ci, g.attrs["entrance"], g.attrs["exit"], float(g.attrs["R_in"]),
-                                        float(g.attrs["R_fin"]), reg, k1["F"][()], sets, tight,
-                                        k1["ellipsoids/center"][()], np.linalg.inv(shapes),
-                                        np.array(g["coordination"].attrs["axis"]), walls))
-                out[-1].departure = _departure(out[-1], scenario)
+            out = _read(f, scenario, lambda c: f"corridors/{c}/chain/1")
             gg = f["grid"]
             grid = GridData(gg["K"][()], (gg["Xi0/A"][()], gg["Xi0/b"][()]), gg["Xi0/vertices"][()])
         except KeyError as exc:

@@ -63,8 +63,9 @@ def compute_metrics(run, corridors=None) -> dict:
     I, J = np.triu_indices(L, 1)
     dist = np.linalg.norm(P[:, I] - P[:, J], axis=2)
     min_pair = float(dist.min()) if dist.size else np.inf
-    uv = float(np.max(np.abs(U) - sc.constraints.input_box)) if U.size else -np.inf
-    vv = float(np.max(np.abs(X[:, :, d:]) - sc.constraints.velocity_box))
+    _, ubox, vbox = sc.uav_boxes()           # each UAV's own boxes (heterogeneous teams: its type's)
+    uv = float(np.max(np.abs(U) - ubox[None])) if U.size else -np.inf
+    vv = float(np.max(np.abs(X[:, :, d:]) - vbox[None]))
     av = float(max(np.max(P - sc.constraints.arena_upper), np.max(sc.constraints.arena_lower - P)))
     pen = 0.0
     flat = P.reshape(-1, d)

@@ -26,6 +26,9 @@ def write_run(path, run) -> None:
         f.create_dataset("time", data=run.time).attrs.update({"units": "s", "description": "time of each logged row"})
         g = f.create_group("uav")
         g.attrs["ids"] = np.array(sorted(sc.team.start))
+        proto_data = dict(getattr(run, "protocol", None) or {})
+        if "uav_types" in proto_data:         # heterogeneous teams: every UAV's type ("" = top level)
+            g.attrs["types"] = [str(t) for t in proto_data.pop("uav_types")]
         gz = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
         g.create_dataset("state", data=run.state, **gz).attrs.update(
             {"units": "m, m, m/s, m/s", "description": "row k is UAV k+1: [p_x, p_y, v_x, v_y]"})
@@ -66,8 +69,17 @@ def write_run(path, run) -> None:
                 "units": "bound: m",
                 "alpha_min": float(sc.alpha_min)})
         proto = f.create_group("protocol")
-        for k, v in (getattr(run, "protocol", None) or {}).items():
-            if isinstance(v, np.ndarray):
+        for k, v in proto_data.items():
+            if k == "types":                  # heterogeneous teams: each type's tube and δ (docs §7.6)
+                tg = proto.create_group("types")
+                tg.attrs["description"] = "per UAV type: its tube cross-section and reference step"
+                for name, val in v.items():
+                    ty = tg.create_group(name)
+                    ty.create_dataset("tube_vertices", data=val["tube_vertices"]).attrs["description"] = \
+                        f"positions of the vertices of type {name}'s Xi_0 (m)"
+                    ty.attrs["reference_step"] = float(val["reference_step"])
+                    ty.attrs["units"] = "reference_step: m per step"
+            elif isinstance(v, np.ndarray):
                 proto.create_dataset(k, data=v).attrs["description"] = \
                     "positions of the vertices of Xi_0: the tube cross-section P Xi_0 is their hull (m)"
             else:
@@ -105,6 +117,11 @@ def read_run(path) -> dict:
                 out["protocol"] = dict(f["protocol"].attrs)
                 if "tube_vertices" in f["protocol"]:
                     out["protocol"]["tube_vertices"] = f["protocol/tube_vertices"][()]
+                if "types" in f["protocol"]:
+                    out["protocol"]["types"] = {k: {"tube_vertices": v["tube_vertices"][()], **dict(v.attrs)}
+                                                for k, v in f["protocol/types"].items()}
+            if "types" in f["uav"].attrs:
+                out["uav_types"] = [str(t) for t in f["uav"].attrs["types"]]
             out["events"] = [(float(t), int(u), k.decode(), c.decode()) for t, u, k, c in f["events"][()]]
             out["metrics"] = dict(f["metrics"].attrs)
             out["attrs"] = dict(f.attrs)

@@ -22,7 +22,9 @@ DTYPE = [("t", "i4"), ("uav_i", "i4"), ("uav_j", "i4"), ("bound", "f8"), ("by", 
 class Evidence:
     """Builds the /safety rows step by step."""
 
-    def __init__(self, ids, starts, shape, radius: float, enabled: bool = True):
+    def __init__(self, ids, starts, shape, radius: float, enabled: bool = True, pair_shape=None):
+        """``pair_shape(a, b)`` (ids -> Shape), heterogeneous teams: the pair's shape (docs §7.6)
+        for the bounds at the starts; default ``shape`` for every pair."""
         self.ids = list(ids)
         self.radius, self.enabled, self.shape = radius, enabled, shape
         self.last: dict = {}
@@ -30,6 +32,8 @@ class Evidence:
         S = np.array([starts[i] for i in self.ids])
         for a, b in cKDTree(S).query_pairs(radius + 1.0, output_type="ndarray").tolist():
             D = S[a] - S[b]
+            if pair_shape is not None:
+                shape = pair_shape(self.ids[a], self.ids[b])
             n = D / max(np.linalg.norm(D), 1e-12)
             W = np.vstack([shape.W, n])
             gap = W @ D - shape.width(W)

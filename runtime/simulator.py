@@ -8,7 +8,7 @@ import numpy as np
 
 from .agent import Agent
 from .assumptions import check_mission
-from .families import load_runtime_families
+from .families import load_runtime_families, load_runtime_types
 from .messages import MODES
 from .metrics import compute_metrics, formation_ok, tube_box
 from .network import Network
@@ -109,7 +109,7 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         raise ScenarioError("a mission needs a team section", file=sc.source, key="team")
     path = getattr(families, "path", families)
     corridors, grid, sha = load_runtime_families(path, sc)
-    team = Team(sc, corridors, grid)
+    team = Team(sc, corridors, grid, load_runtime_types(path, sc))
     check_mission(sc, team)
     seed = sc.seed if seed is None else int(seed)
     steps = sc.steps if steps is None else int(steps)
@@ -126,8 +126,14 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     rng = np.random.default_rng(seed)
     D = disturbances(rng, disturbance, steps, L, sc.disturbance.box)
     net = Network(ids, team.comm, drop, delay, np.random.default_rng([seed, 1]))
-    ev = Evidence(ids, team.starts, team.shape, team.comm, enabled=safety_log)
+    ev = Evidence(ids, team.starts, team.shape, team.comm, enabled=safety_log,
+                  pair_shape=team.pair_shape_of if team.heterogeneous else None)
     A, B, Bd = sc.model.A, sc.model.B, sc.disturbance.Bd
+    if team.heterogeneous:           # every UAV's own plant and disturbance box (docs §7.6)
+        kinds = [team.kind(i).model for i in ids]
+        Ak, Bk, Bdk = (np.array([getattr(k, a) for k in kinds]) for a in ("A", "B", "Bd"))
+        dbox = np.array([k.d_box for k in kinds])
+        D = disturbances(np.random.default_rng(seed), disturbance, steps, L, np.ones(dbox.shape[1])) * dbox
     S, U, R, act = [x.copy()], [], [x[:, :d].copy()], []
     log = {k: [] for k in ("mode", "j", "level", "chain", "corridor", "pre", "lat", "heading")}
     events, st = [], []
@@ -166,7 +172,12 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         net.send(t, P, out)
         if disturbance == "worst":
             D[t] = worst_disturbance(x, sc)
-        x = x @ A.T + u @ B.T + D[t] @ Bd.T
+            if team.heterogeneous:
+                D[t] = np.sign(D[t]) * dbox
+        if team.heterogeneous:
+            x = np.einsum("kij,kj->ki", Ak, x) + np.einsum("kij,kj->ki", Bk, u) + np.einsum("kij,kj->ki", Bdk, D[t])
+        else:
+            x = x @ A.T + u @ B.T + D[t] @ Bd.T
         S.append(x.copy())
         U.append(u)
         R.append(np.array([a.r for a in agents]))
@@ -195,6 +206,12 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
                     "tube_vertices": team.shape.V, "within_guarantee": bool(delay <= team.max_delay),
                     "delay": int(delay), "drop": float(drop),
                     "alpha_max": sc.alpha_max, "alpha_max_bound": alpha_max_bound(sc)}
+    if team.heterogeneous:           # every type's tube and δ, and every UAV's type (docs §7.6)
+        res.protocol["types"] = {k.name: {"tube_vertices": k.shape.V, "reference_step": k.delta}
+                                 for k in team.kinds.values() if k.name is not None}
+        res.protocol["top_tube_vertices"] = team.kinds[None].shape.V
+        res.protocol["top_reference_step"] = team.kinds[None].delta
+        res.protocol["uav_types"] = [team.type_of(i) or "" for i in ids]
     res.metrics = compute_metrics(res, corridors)
     return res
 

@@ -1,28 +1,106 @@
-"""Public, static mission data every agent holds (from the scenario and the families file)."""
+"""Public, static mission data every agent holds (from the scenario and the families file).
+
+Heterogeneous teams (docs/method.md §7.6): every UAV type has its own :class:`Kind` (model, tube
+Ξ_0, gain K, δ, families); which UAV has which type and every type's Ξ_0 and δ are public, so an
+agent knows, for every other UAV, the δ_j and the pair shape it certifies against.
+"""
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 
 from .controllers import Governor, Model, PlatoonStep, Tube
+from .separation import Shape
 
 
-class Team:
-    """Everything an agent may know without a message: the scenario, the families, the protocol's
-    constants (docs/method.md §7)."""
+class Kind:
+    """The controllers and constants of one UAV type (``name`` None: the top-level model).
 
-    def __init__(self, scenario, corridors, grid):
-        sc = scenario
-        self.sc, self.corridors = sc, corridors
+    Attributes
+    ----------
+    name : str or None
+    model : Model
+    tube : Tube
+        Ξ_0 and K of the type's grid pair.
+    shape : Shape
+        PΞ_0, the tube's position cross-section.
+    governor : Governor
+    platoon : list of PlatoonStep
+        One per corridor, on the type's own families.
+    corridors : list of CorridorData
+        The type's families (the geometry is the corridor's).
+    delta : float
+        δ, the motion bound of the type's references (m per step).
+    """
+
+    def __init__(self, name, sc, corridors, grid, path="families file"):
         m = sc.model
+        self.name, self.corridors = name, corridors
         self.model = Model(m.A, m.B, sc.disturbance.Bd, sc.constraints.input_box, sc.disturbance.box, m.dim,
                            sc.constraints.arena_lower, sc.constraints.arena_upper, sc.constraints.velocity_box,
                            m.Ts)
         self.tube = Tube(self.model, grid.K, grid.Xi0, grid.vertices)
         from .assumptions import check_tube
-        check_tube(self.tube)
+        check_tube(self.tube, path if name is None else f"{path} (type {name})")
         self.shape = self.tube.shape
         self.governor = Governor(self.tube)
         self.platoon = [PlatoonStep(self.tube, c) for c in corridors]
+        com = communication(sc)
+        #: δ: the scenario's, else 0.95 Ts × the smallest per-axis speed of Ξ_0 (a reference moving
+        #: faster than the tube's velocity extent could not be followed)
+        vmax = float(np.min(np.max(np.abs(self.tube.vertices[:, m.dim:]), axis=0)))
+        self.delta = com["reference_step"] if com["reference_step"] is not None else 0.95 * m.Ts * vmax
+
+
+def pair_shape(a: Shape, b: Shape) -> Shape:
+    """The pair shape ``½(PΞ_a ⊕ PΞ_b)``: for centrally symmetric tubes its width along n is
+    ``h_a(−n) + h_b(n)``, the pair's σ_ab(n), and its diameter the pair's σ_max (docs §7.6)."""
+    if a is b:
+        return a
+    from scipy.spatial import ConvexHull, QhullError
+
+    def hull(V):
+        try:
+            return V[ConvexHull(V).vertices]
+        except (QhullError, ValueError):
+            return V
+    Va, Vb = hull(a.V), hull(b.V)
+    return Shape(hull(0.5 * (Va[:, None, :] + Vb[None, :, :]).reshape(-1, Va.shape[1])))
+
+
+class Team:
+    """Everything an agent may know without a message: the scenario, the families, the protocol's
+    constants (docs/method.md §7).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    corridors : list of CorridorData
+        The top-level families.
+    grid : GridData
+    types : dict, optional
+        Heterogeneous teams: type name -> (corridors, grid) of that type
+        (:func:`~.families.load_runtime_types`).
+    """
+
+    def __init__(self, scenario, corridors, grid, types=None):
+        sc = scenario
+        self.sc, self.corridors = sc, corridors
+        m = sc.model
+        top = Kind(None, sc, corridors, grid)
+        self.model, self.tube, self.shape, self.governor, self.platoon = \
+            top.model, top.tube, top.shape, top.governor, top.platoon
+        types = types or {}
+        missing = sorted(set(sc.type_names()) - set(types))
+        if missing:
+            from setsynth.errors import StoreError
+            raise StoreError(f"families file: no families for UAV type(s) {', '.join(missing)}")
+        #: the kind of every UAV type (None: the top level)
+        self.kinds = {None: top, **{n: Kind(n, sc.type_view(n), c, g) for n, (c, g) in sorted(types.items())}}
+        self.heterogeneous = len(self.kinds) > 1
+        self._pairs: dict = {}
+        self._views: dict = {}
         self.sizes = [len(lv) for lv in sc.team.levels]
         #: DMPC-P_F horizon cap: N = min(level − 1, max_horizon). The paper's N = level − 1 makes a
         #: follower's QP grow with its depth; the safety argument (docs §7) never uses N.
@@ -42,10 +120,7 @@ class Team:
         self.alpha_min, self.R, self.comm = sc.alpha_min, sc.perception_radius, sc.comm_radius
         self.goal = sc.team.goal
         com = communication(sc)
-        #: δ: the scenario's, else 0.95 Ts × the smallest per-axis speed of Ξ_0 (a reference moving
-        #: faster than the tube's velocity extent could not be followed)
-        vmax = float(np.min(np.max(np.abs(self.tube.vertices[:, m.dim:]), axis=0)))
-        self.delta = com["reference_step"] if com["reference_step"] is not None else 0.95 * m.Ts * vmax
+        self.delta = top.delta
         self.max_delay = com["max_delay"]
         self.relay_radius = com["relay_radius"]
         self.relay_age = com["relay_age"]
@@ -55,13 +130,76 @@ class Team:
         #: a UAV held by a higher-priority one promises to hold this many more steps (§7.4)
         self.yield_steps = 3 + 2 * self.max_delay
         # formation spacing: the scenario's, raised to what the protocol can hold at rest under the
-        # delay bound (a follower's slot meets (C) against its predecessor with age 1 + max_delay)
-        sig = self.shape.diameter
-        need = sig + sc.alpha_min + self.delta * (1 + self.max_delay) + 0.05
+        # delay bound (a follower's slot meets (C) against its predecessor with age 1 + max_delay);
+        # heterogeneous: the largest over ordered pairs (i behind j: σ_max,ij and j's δ), one number
+        # for the team so that every UAV computes the same slots (docs §7.6)
+        present = sorted({sc.type_of(u) for u in sc.team.start}, key=str)
+        pairs = [(a, b) for a in present for b in present]
+        need = max(self.pair_shape(a, b).diameter + sc.alpha_min + self.kinds[b].delta * (1 + self.max_delay) + 0.05
+                   for a, b in pairs)
         self.spacing = max(sc.team.spacing, need)
-        self.queue_spacing = sig + sc.alpha_min + self.delta * (2 + self.max_delay) + 0.2
+        self.queue_spacing = max(self.pair_shape(a, b).diameter + sc.alpha_min
+                                 + self.kinds[b].delta * (2 + self.max_delay) + 0.2 for a, b in pairs)
         # a disk beyond this distance (after the disk's growth) cannot constrain a move
-        self.reach = sig + sc.alpha_min + 1e-3
+        self.reach = self.shape.diameter + sc.alpha_min + 1e-3
+        if self.heterogeneous:        # the team-level shape (figures, formation check): every type's tube
+            self.shape = Shape(np.vstack([k.shape.V for k in self.kinds.values()]))
+
+    # ---------------------------------------------------------------- heterogeneous teams
+    def type_of(self, uid):
+        """The type name of UAV ``uid`` (None: the top level)."""
+        return self.sc.type_of(uid)
+
+    def kind(self, uid) -> Kind:
+        """The :class:`Kind` UAV ``uid`` flies."""
+        return self.kinds[self.type_of(uid)]
+
+    def pair_shape(self, ta, tb) -> Shape:
+        """The pair shape of types ``ta`` and ``tb`` (names or None), cached; σ_ab(n) is its width."""
+        key = (ta, tb) if str(ta) <= str(tb) else (tb, ta)
+        if key not in self._pairs:
+            self._pairs[key] = pair_shape(self.kinds[key[0]].shape, self.kinds[key[1]].shape)
+        return self._pairs[key]
+
+    def pair_shape_of(self, a: int, b: int) -> Shape:
+        """The pair shape of UAVs ``a`` and ``b`` (ids)."""
+        return self.pair_shape(self.type_of(a), self.type_of(b))
+
+    def view(self, uid):
+        """The team as UAV ``uid`` sees itself in it: its own model, tube, shape, governor, platoon
+        steps, families and δ in place of the top level's (everything else shared). A homogeneous
+        team is its own view."""
+        if not self.heterogeneous:
+            return self
+        t = self.type_of(uid)
+        if t not in self._views:
+            k = self.kinds[t]
+            v = copy.copy(self)
+            v.model, v.tube, v.shape, v.governor, v.platoon, v.corridors, v.delta = \
+                k.model, k.tube, k.shape, k.governor, k.platoon, k.corridors, k.delta
+            v.reach = max(self.pair_shape(t, o).diameter for o in self.kinds) + self.alpha_min + 1e-3
+            self._views[t] = v
+        return self._views[t]
+
+    def pair_constants(self, uid, ids):
+        """What UAV ``uid`` uses against the UAVs ``ids`` (rows of its knowledge table).
+
+        Returns
+        -------
+        delta : ndarray, shape (k,)
+            Each other UAV's δ_j.
+        radius : ndarray, shape (k,)
+            Each other UAV's tube radius max‖Pξ‖.
+        groups : list of (Shape, float, ndarray of bool, shape (k,))
+            Per type of the others: the pair shape, that type's δ, which rows have it.
+        """
+        me = self.type_of(uid)
+        tj = [self.type_of(j) for j in ids]
+        delta = np.array([self.kinds[t].delta for t in tj], float)
+        radius = np.array([self.kinds[t].shape.radius for t in tj], float)
+        groups = [(self.pair_shape(me, t), self.kinds[t].delta, np.array([x == t for x in tj], bool))
+                  for t in sorted(set(tj), key=str)]
+        return delta, radius, groups
 
     def dmpc(self, N: int):
         """A fresh DMPC-P_F solver of horizon N. Each agent owns its solvers: OSQP keeps state

@@ -312,6 +312,21 @@ class Scenario:
         """The type name of UAV ``uid``, None when it flies the top-level model."""
         return None if self.team is None else self.team.types.get(int(uid))
 
+    def uav_boxes(self):
+        """Every UAV's own input and velocity boxes (its type's, else the top level's).
+
+        Returns
+        -------
+        ids : list of int
+            Sorted UAV ids (row k is UAV ``ids[k]``).
+        input_box : ndarray, shape (L, m)
+        velocity_box : ndarray, shape (L, dim)
+        """
+        ids = sorted(self.team.start)
+        cons = [self.constraints if self.type_of(u) is None else self.uav_type(self.type_of(u)).constraints
+                for u in ids]
+        return ids, np.array([c.input_box for c in cons]), np.array([c.velocity_box for c in cons])
+
     def type_view(self, name: str | None) -> Scenario:
         """The scenario as UAVs of type ``name`` see it: its model, boxes and disturbance in place of
         the top level's (everything else shared), without types. ``None``: the top level.
