@@ -178,3 +178,92 @@ def test_an_empty_type_terminal_set_names_the_type(tmp_path):
     with pytest.raises(ScenarioError) as e:
         build_type(sc, "heavy")
     assert e.value.key == "types.heavy.disturbance.box" and "type heavy" in str(e.value), str(e.value)
+
+
+# ------------------------------------------------------------------ runtime: the mixed mission
+def test_each_uav_flies_its_own_type(mixed):
+    from setsynth.runtime.agent import Agent
+    from setsynth.runtime.families import load_runtime_families, load_runtime_types
+    from setsynth.runtime.team import Team
+    sc = mixed.scenario
+    cors, grid, _ = load_runtime_families(mixed.path, sc)
+    team = Team(sc, cors, grid, load_runtime_types(mixed.path, sc))
+    light, heavy = Agent(1, team, sc.team.start[1]), Agent(4, team, sc.team.start[4])
+    assert np.allclose(light.T.model.u_box, 0.5) and np.allclose(heavy.T.model.u_box, 0.4)
+    assert np.allclose(heavy.T.model.d_box, 0.07)
+    assert np.array_equal(heavy.T.tube.K, mixed.types["heavy"].grid.K)
+    assert np.array_equal(light.T.tube.K, mixed.grid.K)
+    assert len(heavy.T.corridors[0].sets) == len(mixed.types["heavy"]["C1"].sets) != len(light.T.corridors[0].sets)
+    assert heavy.T.delta > light.T.delta and heavy.T.shape.diameter > light.T.shape.diameter
+    # against UAV 4 (heavy), UAV 1 uses 4's δ and the pair shape, whose widths are the averages
+    row = list(light.know.ids).index(4)
+    assert light._delta_j[row] == heavy.T.delta
+    pair = team.pair_shape_of(1, 4)
+    n = np.random.default_rng(0).normal(size=(50, 2))
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    assert np.allclose(pair.width(n), 0.5 * (light.T.shape.width(n) + heavy.T.shape.width(n)))
+    # the formation spacing is the largest pair's
+    assert team.spacing >= pair.diameter + sc.alpha_min + heavy.T.delta * (1 + team.max_delay)
+
+
+def _fly(mixed, tmp_path, **kw):
+    from setsynth.runtime import simulate
+    out = tmp_path / "mixed.run.h5"
+    run = simulate(mixed.scenario, mixed, output=out, **kw)
+    return run, out
+
+
+def test_mixed_mission_safe_complete_and_checked_from_its_run_file(mixed, tmp_path):
+    import sys
+
+    import h5py
+    sys.path.insert(0, str(DATA.parent / "tests"))
+    from test_protocol import check_run_file
+    run, out = _fly(mixed, tmp_path, seed=0, delay=1, drop=0.1)
+    assert run.metrics["safe"] and run.metrics["complete"], run.metrics
+    check_run_file(out, mixed.scenario)
+    with h5py.File(out, "r") as f:
+        assert [str(t) for t in f["uav"].attrs["types"]] == ["", "", "", "heavy", "heavy"]
+        assert np.max(np.abs(f["protocol/types/heavy/tube_vertices"][()])) > np.max(
+            np.abs(f["protocol/top_tube_vertices"][()]))
+    # the heavy UAVs' inputs stay in their own (smaller) box, and they used it
+    U = run.input
+    assert np.max(np.abs(U[:, 3:5])) <= 0.4 + 1e-9 and np.max(np.abs(U[:, :3])) <= 0.5 + 1e-9
+
+
+def test_one_sigma_for_every_uav_is_caught_by_the_evidence(mixed, tmp_path, monkeypatch):
+    """Break the per-pair margin — every pair certified with the top level's tube, as if every UAV
+    were light — and the outside check of the run file sees bounds larger than the true distance
+    between the tubes (the heavy UAVs' tubes are wider)."""
+    import sys
+    sys.path.insert(0, str(DATA.parent / "tests"))
+    from test_protocol import bound_excess, check_run_file
+
+    from setsynth.runtime.team import Team
+    _, ok = _fly(mixed, tmp_path, seed=2, steps=200)
+    assert bound_excess(ok) <= 1e-9
+    monkeypatch.setattr(Team, "pair_shape", lambda self, a, b: self.kinds[None].shape)
+    _, bad = _fly(mixed, tmp_path, seed=2, steps=200)
+    assert bound_excess(bad) > 0.05
+    with pytest.raises(AssertionError):
+        check_run_file(bad, mixed.scenario, expect_complete=False)
+
+
+def test_own_delta_for_every_uav_is_caught_by_the_evidence(mixed, tmp_path, monkeypatch):
+    """Break the other's motion bound — certify against every UAV's disk with one's own δ, so a
+    light UAV under-estimates how far a heavy one (larger δ) may have moved — and the outside
+    check sees bounds larger than the true distance between the tubes."""
+    import sys
+    sys.path.insert(0, str(DATA.parent / "tests"))
+    from test_protocol import bound_excess
+
+    from setsynth.runtime.team import Team
+    orig = Team.pair_constants
+
+    def own_delta(self, uid, ids):
+        delta, radius, groups = orig(self, uid, ids)
+        me = self.kind(uid).delta
+        return np.full_like(delta, me), radius, [(sh, me, sel) for sh, _, sel in groups]
+    monkeypatch.setattr(Team, "pair_constants", own_delta)
+    _, bad = _fly(mixed, tmp_path, seed=1, steps=250, delay=2, drop=0.3)
+    assert bound_excess(bad) > 1e-3

@@ -9,16 +9,69 @@ from setsynth.runtime import simulate
 
 
 # ------------------------------------------------------------------ an outside check of a run file
+def uav_tubes(f):
+    """Every UAV's tube vertices (positions), from a run file: its type's
+    (``/protocol/types/<TYPE>/tube_vertices``, ``/uav@types``) or the team's."""
+    L = len(f["uav"].attrs["ids"])
+    V = f["protocol/tube_vertices"][()]
+    if "types" not in f["uav"].attrs:
+        return [V] * L
+    top = f["protocol/top_tube_vertices"][()]
+    return [top if not t else f[f"protocol/types/{t}/tube_vertices"][()] for t in f["uav"].attrs["types"]]
+
+
+def _hull_distance(Q, H):
+    """Signed distance of points Q (k, 2) to the convex polygon with vertices H (counter-clockwise):
+    > 0 outside (Euclidean distance), <= 0 inside."""
+    E = np.roll(H, -1, axis=0) - H
+    t = np.clip(np.einsum("kvd,vd->kv", Q[:, None, :] - H[None], E) / np.sum(E * E, axis=1), 0, 1)
+    seg = np.linalg.norm(Q[:, None, :] - (H[None] + t[..., None] * E[None]), axis=2).min(axis=1)
+    cross = E[None, :, 0] * (Q[:, None, 1] - H[None, :, 1]) - E[None, :, 1] * (Q[:, None, 0] - H[None, :, 0])
+    return np.where(np.all(cross >= 0, axis=1), -seg, seg)
+
+
+def bound_excess(path):
+    """max over /safety rows of (bound − the true distance between the two tubes r_i(t) + PΞ_0^i and
+    r_j(t) + PΞ_0^j): <= 0 for honest bounds (a bound is a lower bound on the distance of any two
+    points of the tubes); 2-D only, computed apart from the runtime (Minkowski differences)."""
+    with h5py.File(path, "r") as f:
+        R = f["uav/reference"][()]
+        sf = f["safety"][()]
+        ids = list(f["uav"].attrs["ids"])
+        tubes = uav_tubes(f)
+    row = {u: k for k, u in enumerate(ids)}
+    sf = sf[sf["t"] + 1 < len(R)]
+    a = np.array([row[u] for u in sf["uav_i"]])
+    b = np.array([row[u] for u in sf["uav_j"]])
+    worst = -np.inf
+    keys = {}
+    for k, (i, j) in enumerate(zip(a, b)):
+        keys.setdefault((id(tubes[i]), id(tubes[j])), []).append(k)
+    for rows in keys.values():
+        rows = np.array(rows)
+        Vi, Vj = tubes[a[rows[0]]], tubes[b[rows[0]]]
+        M = (Vi[:, None, :] - Vj[None, :, :]).reshape(-1, 2)
+        H = M[ConvexHull(M).vertices]                               # counter-clockwise
+        D = R[sf["t"][rows] + 1, a[rows]] - R[sf["t"][rows] + 1, b[rows]]
+        dist = _hull_distance(-D, H)                                # origin to D + H
+        worst = max(worst, float(np.max(sf["bound"][rows] - dist)))
+    return worst
+
+
 def check_run_file(path, sc, *, expect_complete=True):
     """Everything an outside check can confirm from the run file alone, with code written apart
-    from the runtime: no pair below α_min; every /safety bound >= α_min and <= the realised distance
-    at t+1; the tube p(t+1) ∈ r(t) + PΞ_0; every UAV crossed every corridor; the team ends in
-    formation at the goal (leader in B(x_f, 1), followers within 1 m of their slots, speeds <= 0.2)."""
+    from the runtime: no pair below α_min; every /safety bound >= α_min, <= the realised distance
+    at t+1 and (2-D) <= the distance of the two tubes; every UAV's tube p(t+1) ∈ r(t) + PΞ_0^i (its
+    type's, heterogeneous teams) and input in its own box; every UAV crossed every corridor; the
+    team ends in formation at the goal (leader in B(x_f, 1), followers within 1 m of their slots,
+    speeds <= 0.2)."""
     with h5py.File(path, "r") as f:
         X = f["uav/state"][()]
+        Uin = f["uav/input"][()]
         R = f["uav/reference"][()]
         sf = f["safety"][()]
         V = f["protocol/tube_vertices"][()]
+        tubes = uav_tubes(f)
         spacing = float(f["protocol"].attrs["spacing"])
         level, pre, lat = f["uav/level"][-1], f["uav/predecessor"][-1], f["uav/lateral"][-1]
         heading = f["uav/heading"][-1]
@@ -30,11 +83,18 @@ def check_run_file(path, sc, *, expect_complete=True):
     T, L = P.shape[:2]
     D = np.linalg.norm(P[:, :, None] - P[:, None, :], axis=3) + np.eye(L)[None] * 1e9
     assert D.min() >= sc.alpha_min, D.min()
-    # tube: p(t+1) - r(t) inside P Ξ_0 (hull of the vertices' positions)
-    hull = ConvexHull(V)
-    E = hull.equations
-    off = (P[1:] - R[1:]).reshape(-1, d)
-    assert np.max(off @ E[:, :d].T + E[:, d]) <= 1e-7
+    # tube: p(t+1) - r(t) inside P Ξ_0^i (hull of the vertices' positions), each UAV its own
+    for k in range(L):
+        E = ConvexHull(tubes[k]).equations
+        off = P[1:, k] - R[1:, k]
+        assert np.max(off @ E[:, :d].T + E[:, d]) <= 1e-7, ids[k]
+    # inputs: each UAV in its own box (its type's)
+    for k, u in enumerate(ids):
+        t = sc.type_of(u)
+        box = sc.constraints.input_box if t is None else sc.uav_type(t).constraints.input_box
+        assert np.max(np.abs(Uin[:, k]) - box) <= 1e-9, u
+    if d == 2:
+        assert bound_excess(path) <= 1e-9
     # evidence
     assert len(sf) > 0
     assert np.all(sf["bound"] >= sc.alpha_min), sf["bound"].min()
