@@ -148,6 +148,8 @@ def build(scenario, output, force, exact):
     dt = time.perf_counter() - t
     state = "cache hit, reused" if fams.cache_hit else "built"
     parts = [f"{n}: {_sets_phrase(len(c.sets))}, stop {c.family.stop_reason}" for n, c in fams.corridors.items()]
+    parts += [f"{n} [{tn}]: {_sets_phrase(len(c.sets))}, stop {c.family.stop_reason}"
+              for tn, tf in fams.types.items() for n, c in tf.corridors.items()]      # heterogeneous teams
     click.echo(f"{fams.path}: {state} in {dt:.2f} s; " + "; ".join(parts))
 
 

@@ -80,10 +80,36 @@ def test_canonical_form_round_trips(tmp_path):
 
 # ------------------------------------------------------------------ offline: families per (corridor, type)
 @pytest.fixture(scope="module")
-def mixed(tmp_path_factory):
-    from setsynth.pipeline import build
+def mixed(tmp_path_factory, reference):
+    """The mixed team's families. Its top level is the reference's (same offline data but the
+    types), so only the heavy type is built here (``pipeline.build_type``, as ``build`` does);
+    ``test_cli_builds_and_flies_the_mixed_mission`` (slow) runs the whole ``setsynth build``."""
+    from setsynth.family_types import Families
+    from setsynth.pipeline import build_type
+    from setsynth.store import read_families, write_families
+    sc = load_scenario(DATA / "mixed.yaml")
+    assert sc.type_view(None).offline_sha256() == reference.scenario.offline_sha256()
     out = tmp_path_factory.mktemp("mixed") / "mixed.h5"
-    return build(DATA / "mixed.yaml", out, progress=None)
+    write_families(out, Families(sc, reference.corridors, reference.grid, out, False, {},
+                                 {"heavy": build_type(sc, "heavy")}))
+    return read_families(out, expect_offline_sha=sc.offline_sha256())
+
+
+@pytest.mark.slow
+def test_cli_builds_and_flies_the_mixed_mission(tmp_path):
+    """`setsynth build` then `setsynth run` on data/mixed.yaml: certified, safe and complete, exit 0."""
+    import subprocess
+    import sys
+    fam, run = tmp_path / "m.h5", tmp_path / "m.run.h5"
+    r = subprocess.run([sys.executable, "-m", "setsynth.cli.main", "build", str(DATA / "mixed.yaml"), "-o", str(fam)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([sys.executable, "-m", "setsynth.cli.main", "run", str(DATA / "mixed.yaml"), "--families",
+                        str(fam), "-o", str(run)], capture_output=True, text=True)
+    assert r.returncode == 0 and "safe and complete" in r.stdout, (r.stdout, r.stderr)
+    sys.path.insert(0, str(DATA.parent / "tests"))
+    from test_protocol import check_run_file
+    check_run_file(run, load_scenario(DATA / "mixed.yaml"))
 
 
 def test_type_families_are_stored_as_the_contract_lays_out(mixed):
