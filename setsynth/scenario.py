@@ -381,11 +381,12 @@ class Scenario:
                              for ty in self.types}
         if self.team is not None:
             tm = self.team
-            data["team"] = {"levels": [list(lv) for lv in tm.levels],
-                            "start": {str(k): v.tolist() for k, v in sorted(tm.start.items())},
-                            "goal": tm.goal.tolist(), "spacing": tm.spacing}
+            team: dict[str, Any] = {"levels": [list(lv) for lv in tm.levels],
+                                    "start": {str(k): v.tolist() for k, v in sorted(tm.start.items())},
+                                    "goal": tm.goal.tolist(), "spacing": tm.spacing}
             if tm.types:
-                data["team"]["types"] = {str(k): v for k, v in sorted(tm.types.items())}
+                team["types"] = {str(k): v for k, v in sorted(tm.types.items())}
+            data["team"] = team
         return json.dumps(data, sort_keys=True, separators=(",", ":"))
 
     def offline_data(self) -> dict:

@@ -153,7 +153,6 @@ def write_families(path, fams: Families) -> None:
         As returned by :func:`setsynth.pipeline.build`.
     """
     import h5py
-    from .sets import Polytope
     sc = fams.scenario
     un = _units(sc)
     ux, uu = un["x"], un["u"]
