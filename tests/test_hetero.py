@@ -252,9 +252,16 @@ def test_mixed_mission_safe_complete_and_checked_from_its_run_file(mixed, tmp_pa
         assert [str(t) for t in f["uav"].attrs["types"]] == ["", "", "", "heavy", "heavy"]
         assert np.max(np.abs(f["protocol/types/heavy/tube_vertices"][()])) > np.max(
             np.abs(f["protocol/top_tube_vertices"][()]))
-    # the heavy UAVs' inputs stay in their own (smaller) box, and they used it
-    U = run.input
+    # the heavy UAVs' inputs stay in their own (smaller) box
+    U, X, sc = run.input, run.state, mixed.scenario
     assert np.max(np.abs(U[:, 3:5])) <= 0.4 + 1e-9 and np.max(np.abs(U[:, :3])) <= 0.5 + 1e-9
+    # the plants: the disturbance each UAV really got, recovered from its states and inputs, lies in
+    # its own box, and the heavy ones got the stronger gusts (uniform in |d| <= 0.07)
+    A, B = sc.model.A, sc.model.B
+    W = X[1:] - X[:-1] @ A.T - U @ B.T                          # = Bd d, (T-1, L, n)
+    dist = np.linalg.lstsq(B, W.reshape(-1, 4).T, rcond=None)[0].T.reshape(len(U), 5, 2)
+    assert np.allclose(np.einsum("ij,tkj->tki", B, dist), W, atol=1e-12)
+    assert np.max(np.abs(dist[:, :3])) <= 0.05 + 1e-9 and 0.06 < np.max(np.abs(dist[:, 3:])) <= 0.07 + 1e-9
 
 
 def test_one_sigma_for_every_uav_is_caught_by_the_evidence(mixed, tmp_path, monkeypatch):
