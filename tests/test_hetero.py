@@ -300,3 +300,23 @@ def test_own_delta_for_every_uav_is_caught_by_the_evidence(mixed, tmp_path, monk
     monkeypatch.setattr(Team, "pair_constants", own_delta)
     _, bad = _fly(mixed, tmp_path, seed=1, steps=250, delay=2, drop=0.3)
     assert bound_excess(bad) > 1e-3
+
+
+def test_start_pairs_are_checked_with_each_pairs_tubes(mixed):
+    """(A3) per pair: UAVs 4 and 5 side by side 2 m apart are fine as light UAVs (tubes 1.2 m
+    wide: 0.8 m apart) and refused as heavy ones (1.6 m wide: 0.4 m < alpha_min)."""
+    import dataclasses
+
+    from setsynth.runtime.assumptions import check_mission
+    from setsynth.runtime.families import load_runtime_families, load_runtime_types
+    from setsynth.runtime.team import Team
+    sc = mixed.scenario
+    start = dict(sc.team.start)
+    start[5] = np.array([-6.3, -42.0])
+    cors, grid, _ = load_runtime_families(mixed.path, sc)
+    types = load_runtime_types(mixed.path, sc)
+    light = dataclasses.replace(sc, team=dataclasses.replace(sc.team, start=start, types={}))
+    check_mission(light, Team(light, cors, grid, types))
+    heavy = dataclasses.replace(sc, team=dataclasses.replace(sc.team, start=start))
+    with pytest.raises(ScenarioError, match="UAVs 4 and 5 start too close"):
+        check_mission(heavy, Team(heavy, cors, grid, types))
