@@ -179,7 +179,7 @@ def test_type_families_pass_the_sampling_oracle(mixed, corridor):
     assert all(v <= 1e-7 for v in worst.values()), worst
 
 
-@pytest.mark.parametrize("corridor", ["C1", "C2"])
+@pytest.mark.parametrize("corridor", ["C1", pytest.param("C2", marks=pytest.mark.slow)])
 def test_type_families_pass_the_certificates(mixed, corridor):
     """The certificates (setsynth.certify) re-run on the stored arrays of each type's family, with
     the type's own model, U, D and Xc read from its group."""
