@@ -107,7 +107,6 @@ def rotated_comparison(angles, exact_budget: float, dim: int = 2):
     """
     import tempfile
     from setsynth.generate import corridor_scenario
-    from setsynth.geometry import volume
     from setsynth.pipeline import build_corridor
     from setsynth.synthesis import controllable_family  # noqa: F401  (the exact recursion's driver)
     rows = []
@@ -123,22 +122,55 @@ def rotated_comparison(angles, exact_budget: float, dim: int = 2):
                    "frame_facets": max(T.n_facets for T in cf.sets), "frame_s": t_frame,
                    "frame_cert": cf.certificate.passed, "cert_s": cf.timings["certificates"]}
             if dim == 2:
-                _, Xc, T = corridor_problem(p)
-                ex_sets, t = [T], time.perf_counter()
-                x_in = sc.corridors[0].entrance
-                while time.perf_counter() - t < exact_budget and not ex_sets[-1].contains(x_in) \
-                        and len(ex_sets) <= 80:
-                    ex_sets.append(one_step_set(ex_sets[-1], sc.model.A, sc.model.B, input_set(sc),
-                                                disturbance_set(sc), Xc))
-                row.update({"exact_sets": len(ex_sets) - 1, "exact_s": time.perf_counter() - t,
-                            "exact_covered": bool(ex_sets[-1].contains(x_in)),
-                            "exact_facets": max(S.n_facets for S in ex_sets)})
-                j = min(len(ex_sets), len(cf.sets)) - 1
+                steps = _exact_in_subprocess(str(p), exact_budget)       # [(seconds, facets, volume, covered)]
+                row.update({"exact_sets": len(steps), "exact_s": sum(st[0] for st in steps),
+                            "exact_covered": bool(steps and steps[-1][3]),
+                            "exact_facets": max((st[1] for st in steps), default=0)})
+                j = min(len(steps), len(cf.sets) - 1)
                 row["kept_j"] = j
-                row["kept"] = cf.family.volumes[j] / volume(ex_sets[j])
+                row["kept"] = cf.family.volumes[j] / steps[j - 1][2] if j else float("nan")
             rows.append(row)
             print(_row_text(row), flush=True)
     return rows
+
+
+def _exact_worker(path, q):
+    sc = load_scenario(path)
+    _, Xc, T = corridor_problem(path)
+    from setsynth.geometry import volume
+    x_in = sc.corridors[0].entrance
+    for _ in range(80):
+        t = time.perf_counter()
+        T = one_step_set(T, sc.model.A, sc.model.B, input_set(sc), disturbance_set(sc), Xc)
+        dt = time.perf_counter() - t
+        cov = bool(T.contains(x_in))
+        q.put((dt, T.n_facets, volume(T), cov))
+        if cov:
+            break
+    q.put(None)
+
+
+def _exact_in_subprocess(path, budget):
+    """The exact recursion's steps, in a process killed after ``budget`` s (one step may take minutes)."""
+    import multiprocessing as mp
+    import queue
+    q = mp.Queue()
+    pr = mp.Process(target=_exact_worker, args=(path, q), daemon=True)
+    pr.start()
+    steps, end = [], time.perf_counter() + budget
+    while True:
+        try:
+            item = q.get(timeout=max(0.05, end - time.perf_counter()))
+        except queue.Empty:
+            break
+        if item is None:
+            break
+        steps.append(item)
+        if time.perf_counter() > end:
+            break
+    pr.kill()
+    pr.join()
+    return steps
 
 
 def _row_text(r):
@@ -146,7 +178,8 @@ def _row_text(r):
            f"{r['frame_s']:.2f} s with certificates ({r['cert_s']:.2f} s), certified {r['frame_cert']}")
     if "exact_sets" in r:
         out += (f"\n          exact: {r['exact_sets']:>2} sets in {r['exact_s']:.1f} s, "
-                f"{'covered' if r['exact_covered'] else 'NOT covered (budget)'}, up to {r['exact_facets']} facets; "
+                f"{'covered' if r['exact_covered'] else 'NOT covered (killed at the budget)'}, "
+                f"up to {r['exact_facets']} facets; "
                 f"volume kept at T_{r['kept_j']}: {r['kept']:.3f}")
     return out
 

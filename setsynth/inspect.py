@@ -126,8 +126,13 @@ def _families(path, f):
                 link = g["chain"].get(k, getlink=True)
                 chains[k] = {**_family_summary(g["chain"][k]), "shares": getattr(link, "path", None)}
             first = chains["1"]
+            sets = g["chain/1/sets"]
+            ratios = [float(sets[s].attrs.get("volume_ratio", np.nan)) for s in sorted(sets)]
+            known = [r for r in ratios[1:] if np.isfinite(r)]
             out["corridors"][name] = {"stop_reason": str(g.attrs["stop_reason"]),
-                                      "entrance_depth": float(g.attrs["entrance_depth"]), "chain": chains}
+                                      "entrance_depth": float(g.attrs["entrance_depth"]), "chain": chains,
+                                      "synthesis": str(g.attrs.get("synthesis", "exact")),
+                                      "volume_ratio_min": min(known) if known else None}
             types = {}
             for tname in sorted(g["types"]) if "types" in g else []:
                 tg = g["types"][tname]
@@ -141,7 +146,9 @@ def _families(path, f):
                          f"facets {first['facets_min']}-{first['facets_max']}, volume T_0 {first['volume_T0']:.4g} "
                          f"T_N {first['volume_TN']:.4g}, certificates {'pass' if ok else 'FAIL'} "
                          f"(max residual {cert['max_residual']:.2g}, exact {'yes' if cert['exact'] else 'no'}), "
-                         f"chain positions {len(chains)} (shared family)")
+                         f"chain positions {len(chains)} (shared family), synthesis "
+                         f"{out['corridors'][name]['synthesis']}"
+                         + (f" (volume ratio >= {min(known):.3f})" if known else ""))
             for tname, ty in types.items():
                 cert = ty["certificates"]
                 ok = all(cert[k] for k in ("rpi", "inside_Xc", "one_step", "nested", "ellipsoid_inside"))

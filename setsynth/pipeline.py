@@ -167,12 +167,39 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
     try:
         if form is not None:
             arena = Polytope.box(sc.constraints.arena_lower, sc.constraints.arena_upper)
-            F, fam, info, frame = frame_family(
-                form, sc.disturbance.Bd, sc.disturbance.box, sc.constraints.input_box, sc.constraints.velocity_box,
-                intersection(region, arena), cor.entrance, cor.exit, Qw=sc.terminal.Q, Rw=sc.terminal.R,
-                terminal_kind=sc.terminal.kind, epsilon=sc.terminal.epsilon, max_sets=cor.max_sets,
-                max_facets=cor.max_facets, tol=tol, progress=report)
+            try:
+                F, fam, info, frame = frame_family(
+                    form, sc.disturbance.Bd, sc.disturbance.box, sc.constraints.input_box,
+                    sc.constraints.velocity_box, intersection(region, arena), cor.entrance, cor.exit,
+                    Qw=sc.terminal.Q, Rw=sc.terminal.R, terminal_kind=sc.terminal.kind,
+                    epsilon=sc.terminal.epsilon, max_sets=cor.max_sets, max_facets=cor.max_facets, tol=tol,
+                    progress=report)
+            except EmptySetError as exc:                 # (a facet bound the frame cannot keep, the
+                if cor.synthesis == "frame":             # exact recursion cannot either: no fallback)
+                    raise
+                fam, why = None, str(exc)
+            else:
+                why = f"the frame family stopped {fam.stop_reason} without covering the entrance"
             t1 = t2 = time.perf_counter()
+            if cor.synthesis == "auto" and (fam is None or fam.stop_reason != "covered"):
+                # auto: the frame's inner boxes may be too small for this region (or its terminal
+                # set empty): the exact recursion may still cover; it is tried, and the reason kept
+                frame_result = (F, fam, info, frame) if fam is not None else None
+                try:
+                    F2, O, info2 = _terminal_exact(sc, cor, Xc, W, tol)
+                    t1 = time.perf_counter()
+                    fam2 = controllable_family(translate(O, cor.exit), m.A, m.B, U, W, Xc, cor.entrance,
+                                               max_sets=cor.max_sets, max_facets=cor.max_facets, tol=tol,
+                                               progress=report)
+                except (EmptySetError, FacetBoundError):
+                    if frame_result is None:
+                        raise
+                    fam2 = None
+                t2 = time.perf_counter()
+                if fam2 is not None and (frame_result is None or fam2.stop_reason == "covered"):
+                    F, fam, info, frame = F2, fam2, {**info2, "frame_fallback": why}, None
+                else:
+                    F, fam, info, frame = frame_result
         else:
             F, O, info = _terminal_exact(sc, cor, Xc, W, tol)
             t1 = time.perf_counter()

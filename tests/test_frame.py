@@ -265,3 +265,21 @@ def test_a_family_built_for_a_smaller_disturbance_is_refused(method):
     assert certify_family(data(0.05, 0.05), method=method).passed
     bad = certify_family(data(0.005, 0.05), method=method)
     assert not bad.passed and "one_step" in bad.failures and "rpi" in bad.failures, bad.failures
+
+
+def test_auto_falls_back_to_the_exact_recursion_when_the_frame_does_not_cover(tmp_path, monkeypatch):
+    import setsynth.pipeline as pipeline
+    real = pipeline.frame_family
+
+    def short(*args, **kw):                          # a frame family that stops before the entrance
+        return real(*args, **{**kw, "max_sets": 3})
+
+    monkeypatch.setattr(pipeline, "frame_family", short)
+    text = (DATA / "corridor_c1.yaml").read_text().replace("entrance: [-4.3, -21.5, 0, 0]",
+                                                            "entrance: [-4.3, -9, 0, 0]")
+    cf = build(_write(tmp_path, text), tmp_path / "a.h5", progress=None)["C1"]
+    assert cf.frame is None and cf.family.stop_reason == "covered" and cf.certificate.passed
+    assert "frame_fallback" in cf.terminal_info and "max_sets" in cf.terminal_info["frame_fallback"]
+    forced = build(_write(tmp_path, text.replace("max_sets: 60", "max_sets: 60\n    synthesis: frame"), "f.yaml"),
+                   tmp_path / "f.h5", progress=None)["C1"]
+    assert forced.frame is not None and forced.family.stop_reason == "max_sets" and len(forced.sets) == 4
