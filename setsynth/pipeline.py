@@ -180,7 +180,8 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
                 fam, why = None, str(exc)
             else:
                 why = f"the frame family stopped {fam.stop_reason} without covering the entrance"
-            t1 = t2 = time.perf_counter()
+            t2 = time.perf_counter()
+            t1 = t2 - (frame.seconds["families"] if frame is not None else 0.0)
             if cor.synthesis == "auto" and (fam is None or fam.stop_reason != "covered"):
                 # auto: the frame's inner boxes may be too small for this region (or its terminal
                 # set empty): the exact recursion may still cover; it is tried, and the reason kept

@@ -19,7 +19,8 @@ the family stays nested. The proof is in docs/method.md §1.1.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -266,6 +267,7 @@ class FrameData:
     w_gen: list
     dropped: list
     exact_constraints: bool = False
+    seconds: dict = field(default_factory=dict)       # "terminal", "families": wall time of each stage
 
     def exact_step(self, j: int) -> bool:
         """True when ``T_j`` is, by construction, the exact one-step set of ``T_{j−1}``."""
@@ -349,6 +351,7 @@ def frame_family(form: AxisForm, Bd, d_box, u_box, v_box, pos_set: Polytope, ent
         The facet bound cannot be met without losing ``T_{j−1}``.
     """
     tol = get_tolerance(tol)
+    t_start = time.perf_counter()
     d = form.d
     e = np.asarray(exit_, float)
     x_in = np.asarray(entrance, float)
@@ -379,6 +382,7 @@ def frame_family(form: AxisForm, Bd, d_box, u_box, v_box, pos_set: Polytope, ent
         T0k.append(O)
     frame = FrameData(Q, uh, vh, lo, hi, [W.generators for W in Wk], [0],
                       _exact_constraints(Q, M, pos_set, e[:d], lo, hi, tol))
+    frame.seconds["terminal"] = time.perf_counter() - t_start
     sets = [world_product(T0k, Q, e)]
     volumes = [product_volume(T0k)]
     paths = ["frame"]
@@ -401,6 +405,7 @@ def frame_family(form: AxisForm, Bd, d_box, u_box, v_box, pos_set: Polytope, ent
         elif saturated:
             reason = "saturated"
     fam = Family(sets, reason, paths, depth(sets[-1], x_in), volumes)
+    frame.seconds["families"] = time.perf_counter() - t_start - frame.seconds["terminal"]
     return np.kron(F1, np.eye(d)), fam, info, frame
 
 
