@@ -162,7 +162,8 @@ def _gusty(tmp_path):
 
 
 @pytest.mark.parametrize("name", [pytest.param("eastward_3levels.yaml", marks=pytest.mark.slow), "diagonal.yaml",
-                                  pytest.param("gusty", marks=pytest.mark.slow)])
+                                  pytest.param("gusty", marks=pytest.mark.slow),
+                                  pytest.param("rot30_nine.yaml", marks=pytest.mark.slow)])
 def test_unseen_scenarios(tmp_path, name):
     """Geometry and sizes the runtime was not tuned on: an east-west corridor with six UAVs on
     three levels, a corridor at 45 degrees, and the reference with twice the disturbance."""
@@ -172,6 +173,21 @@ def test_unseen_scenarios(tmp_path, name):
     for seed in range(3):
         run = simulate(sc, fams, seed=seed, output=tmp_path / f"r{seed}.h5")
         assert_mission_ok(tmp_path / f"r{seed}.h5", sc, run)
+
+
+MISSIONS = sorted(p.name for p in DATA.glob("*.yaml") if "\nteam:" in p.read_text())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", MISSIONS)
+def test_every_shipped_mission_passes_the_preflight_checks(tmp_path, name):
+    """Each mission in data/ builds and starts (the assumptions of docs/method.md §7.3 hold); a data
+    file that drifted from a check added later (a region touching a wall by rounding) fails here."""
+    from setsynth.pipeline import build
+    sc = load_scenario(DATA / name)
+    fams = build(sc, tmp_path / "f.h5", progress=None)
+    run = simulate(sc, fams, seed=0, steps=2, output=tmp_path / "r.h5")
+    assert run.metrics["min_pairwise_distance"] >= sc.alpha_min
 
 
 def test_run_is_deterministic_and_seed_matters(reference):
