@@ -18,6 +18,10 @@ class EmptySetError(GeometryError):
     """A set that must be non-empty (or full-dimensional) is not."""
 
 
+class RegionBoxError(EmptySetError):
+    """No frame-aligned box fits in a corridor's region around its exit and entrance."""
+
+
 class UnboundedSetError(GeometryError):
     """A set that must be bounded is not."""
 

@@ -10,7 +10,15 @@ import numpy as np
 
 from . import __version__
 from .certify import FamilyData, certify_family
-from .errors import CertificateError, EmptySetError, FacetBoundError, MissingDependencyError, ScenarioError, StoreError
+from .errors import (
+    CertificateError,
+    EmptySetError,
+    FacetBoundError,
+    MissingDependencyError,
+    RegionBoxError,
+    ScenarioError,
+    StoreError,
+)
 from .family_types import CorridorFamilies, Families, GridTerminal, TypeFamilies, state_box
 from .geometry import contains_polytope, inscribed_ellipsoid, intersection, support, translate
 from .scenario import Corridor, Scenario, load_scenario
@@ -207,7 +215,15 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
             fam = controllable_family(translate(O, cor.exit), m.A, m.B, U, W, Xc, cor.entrance,
                                       max_sets=cor.max_sets, max_facets=cor.max_facets, tol=tol, progress=report)
             t2 = time.perf_counter()
+    except RegionBoxError as exc:
+        raise ScenarioError(f"corridor {cor.name}: {exc} (synthesis: frame; synthesis: exact uses the whole "
+                            f"region)", file=sc.source, key=f"corridors[{ci}].region") from None
     except EmptySetError as exc:
+        if frame is None and form is not None and cor.synthesis == "frame":
+            raise ScenarioError(f"terminal set of corridor {cor.name} is empty in its frame (inner input and "
+                                f"velocity boxes, outer disturbance: docs/method.md §1.1): {exc}; "
+                                f"synthesis: exact may still have one", file=sc.source,
+                                key=f"corridors[{ci}].synthesis") from None
         raise ScenarioError(f"terminal set of corridor {cor.name} is empty: {exc} "
                             f"(disturbance too large for the constraints)", file=sc.source,
                             key="disturbance.box") from None

@@ -889,6 +889,9 @@ def _corridors(ctx, doc, model, cons):
                 ctx.fail(c, key, f"{p}.{key}", f"position {x[:d].tolist()} is outside the arena")
             if np.any(np.abs(x[d:]) > cons.velocity_box):
                 ctx.fail(c, key, f"{p}.{key}", f"velocity {x[d:].tolist()} exceeds velocity_box")
+        if np.linalg.norm(xin[:d] - xfin[:d]) <= 1e-9 * max(1.0, float(np.abs(xfin[:d]).max())):
+            ctx.fail(c, "entrance", f"{p}.entrance", "position must differ from the exit's (the two define the "
+                     "corridor's axis)")
         if np.linalg.norm(model.A @ xfin - xfin) > 1e-9 * max(1.0, np.abs(xfin).max()):
             ctx.fail(c, "exit", f"{p}.exit", "must be an equilibrium with zero input (A x = x: zero velocity)")
         out.append(Corridor(name, xin, xfin, Rin, Rfin, region, max_sets, max_facets, synthesis))

@@ -49,14 +49,20 @@ def h_box_image(dirs: np.ndarray, M: np.ndarray, half: np.ndarray) -> np.ndarray
     return np.abs(dirs @ M) @ half
 
 
-def cdd_vertices(H: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """Vertices of ``{x : H x <= h}`` by cddlib: float first, GMP rationals if float fails."""
+def cdd_vertices(H: np.ndarray, h: np.ndarray, exact: bool = False) -> np.ndarray:
+    """Vertices of ``{x : H x <= h}`` by cddlib: float first, GMP rationals if float fails.
+
+    cddlib in float mode may also return an incomplete list without an error (thin sets of many
+    facets); callers check completeness and call again with ``exact=True``.
+    """
     import cdd
     rows = np.hstack([h[:, None], -H])
     try:
+        if exact:
+            raise RuntimeError("exact arithmetic asked for")
         mat = cdd.matrix_from_array(rows.tolist(), rep_type=cdd.RepType.INEQUALITY)
         G = np.array(cdd.copy_generators(cdd.polyhedron_from_matrix(mat)).array, dtype=float)
-    except RuntimeError:   # "numerical inconsistency": redo exactly
+    except RuntimeError:   # "numerical inconsistency" (or exact asked for): redo exactly
         from fractions import Fraction
         import cdd.gmp
         mat = cdd.gmp.matrix_from_array([[Fraction(float(v)) for v in r] for r in rows],
@@ -69,9 +75,10 @@ def cdd_vertices(H: np.ndarray, h: np.ndarray) -> np.ndarray:
 
 def vertex_completeness(H, h, V) -> float:
     """Worst ``max_{x∈P} g·x − γ`` over the facets (g, γ) of conv(V): <= 0 iff P ⊆ conv(V)."""
-    hull = ConvexHull(V)
+    c = V.mean(axis=0)                                       # hull about the centroid: rounding does not
+    hull = ConvexHull(V - c)                                 # grow with the distance from the origin
     eq = np.unique(np.round(hull.equations, 9), axis=0)      # merge Qhull's simplicial pieces of one facet
-    G, gam = eq[:, :-1], -eq[:, -1]
+    G, gam = eq[:, :-1], -eq[:, -1] + eq[:, :-1] @ c
     k, n = G.shape
     # one block LP: max Σ g_i·x_i over x_i ∈ P (separable, so each block is its own optimum)
     Aub = kron(identity(k, format="csr"), csr_matrix(H), format="csr")
@@ -105,6 +112,8 @@ def _vertex_checks(fam: FamilyData, norm: list, Xh, Xb, worst: dict) -> None:
     verts = []
     for j, (H, h) in enumerate(norm):
         V = cdd_vertices(H, h)
+        if vertex_completeness(H, h, V) > 1e-9:          # cddlib float lost vertices silently: redo in GMP
+            V = cdd_vertices(H, h, exact=True)
         worst.setdefault("vertices_in_set", -np.inf)
         worst["vertices_in_set"] = max(worst["vertices_in_set"], float(np.max(V @ H.T - h)))
         worst.setdefault("vertex_completeness", -np.inf)

@@ -119,6 +119,8 @@ class _Factored:
             Hk, hk = H[lab == k], h[lab == k]
             Hl = Hk @ E                                       # rows in factor coordinates
             V = cdd_vertices(Hl, hk)
+            if E.shape[1] > 1 and vertex_completeness(Hl, hk, V) > 1e-9:     # float lost some: GMP
+                V = cdd_vertices(Hl, hk, exact=True)
             self.worst_in = max(self.worst_in, float(np.max(V @ Hl.T - hk)))
             self.worst_complete = max(self.worst_complete, vertex_completeness(Hl, hk, V) if E.shape[1] > 1
                                       else _interval_completeness(Hl, hk, V))
@@ -165,6 +167,18 @@ def certify_product(fam, worst: dict, cdd_vertices, vertex_completeness, h_box_i
         return None
     sets = [_Factored(H, h, bases, lab, cdd_vertices, vertex_completeness)
             for (H, h), lab in zip(fam.sets, labs)]
+    # The factors use the rows' projections E_kᵀa; the part r_a = a − E_kE_kᵀa they drop moves any
+    # a·x, x in a set or its image, by at most ‖r_a‖·‖x‖. Such a family is a product only to
+    # rounding: accept it when that is below 1e-10 m, and add the bound (times the largest gain
+    # of the maps the checks apply) to every residual, so that no verdict depends on it.
+    R = max(np.sqrt(sum(float(np.max(np.sum(V ** 2, axis=1))) for V in s.verts)) for s in sets)
+    R = max(R, float(np.linalg.norm(fam.exit)))
+    drift = max(float(np.max([np.linalg.norm(a - bases[k] @ (bases[k].T @ a)) for a, k in zip(H, lab)]))
+                for (H, _), lab in zip(fam.sets, labs))
+    eps = drift * 3.0 * R
+    if eps > 1e-10:
+        return None
+    eps *= 1.0 + float(np.linalg.norm(fam.A, 2)) + float(np.linalg.norm(AK, 2))
     worst["vertices_in_set"] = max(s.worst_in for s in sets)
     worst["vertex_completeness"] = max(s.worst_complete for s in sets)
     # RPI of T_0 under u = F (x − exit), per factor; |F(x − exit)| at sums of factor extremes
@@ -187,6 +201,9 @@ def certify_product(fam, worst: dict, cdd_vertices, vertex_completeness, h_box_i
                            for j in range(1, len(sets))], default=-np.inf)
     worst["one_step"] = max([_one_step_lp(fam, sets[j], sets[j - 1], bases, g, h_box_image)
                              for j in range(1, len(sets))], default=-np.inf)
+    for key in ("vertices_in_set", "vertex_completeness", "rpi", "inside_Xc", "nested", "one_step"):
+        worst[key] = float(worst[key]) + eps
+    worst["product_drift"] = eps
     return worst
 
 

@@ -111,8 +111,8 @@ def controllable_family(T0: Polytope, A, B, U: Zonotope, W: Zonotope, Xc: Polyto
             break
         if max_facets is not None and Tj.n_facets > max_facets:
             raise FacetBoundError(f"T_{len(sets)} of the exact recursion has {Tj.n_facets} facets > max_facets = "
-                                  f"{max_facets} (the model has no per-axis form, so the bounded frame "
-                                  f"construction does not apply); raise corridors[].max_facets")
+                                  f"{max_facets} (the exact recursion has no bounded form; synthesis: frame "
+                                  f"bounds the facets for models of per-axis form); raise corridors[].max_facets")
         paths.append(",".join(sorted({r.path for r in log if hasattr(r, "path")})))
         prev = sets[-1]
         sets.append(Tj)

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import EmptySetError, FacetBoundError, GeometryError
+from ..errors import EmptySetError, FacetBoundError, RegionBoxError
 from ..geometry import contains_polytope, depth, vertices, volume
 from ..sets import Polytope, Zonotope
 from ..tolerance import Tolerance, get_tolerance
@@ -74,7 +74,8 @@ def corridor_frame(entrance_p, exit_p) -> np.ndarray:
     """Orthogonal ``Q`` (d × d) whose first column points from the exit to the entrance.
 
     In 3-D the third column is the vertical's component across the axis (the world ``x`` axis's
-    for a vertical corridor); in 2-D the second column is the first turned by +90°.
+    for a vertical corridor); in 2-D the second column is the first turned by +90°. When the two
+    positions coincide (an entrance that differs from the exit by its velocity only), the world axes.
 
     Parameters
     ----------
@@ -87,8 +88,8 @@ def corridor_frame(entrance_p, exit_p) -> np.ndarray:
     a = np.asarray(entrance_p, float) - np.asarray(exit_p, float)
     d = len(a)
     nrm = np.linalg.norm(a)
-    if nrm == 0:
-        raise GeometryError("corridor frame: entrance and exit positions coincide")
+    if nrm <= 1e-12 * max(1.0, float(np.abs(exit_p).max())):
+        return np.eye(d)                     # entrance and exit at one position: the world axes
     a = a / nrm
     if d == 1:
         return a[:, None]
@@ -104,20 +105,26 @@ def corridor_frame(entrance_p, exit_p) -> np.ndarray:
 
 
 def _solve_log_volume(n_var: int, rows: np.ndarray, rhs: np.ndarray, width, what: str) -> np.ndarray:
-    """argmax Σ log(width(z)) s.t. rows z <= rhs (cvxpy, Clarabel); ``width`` maps z to widths."""
+    """argmax Σ log(width(z)) s.t. rows z <= rhs (cvxpy, Clarabel, SCS as fallback).
+
+    ``width`` maps z to the widths. The result is only a candidate: callers check it.
+    """
     import cvxpy as cp
     z = cp.Variable(n_var)
     prob = cp.Problem(cp.Maximize(cp.sum(cp.log(width(z)))), [rows @ z <= rhs])
     try:
         prob.solve(solver=cp.CLARABEL)
     except cp.error.SolverError:
-        prob.solve(solver=cp.SCS)
+        try:
+            prob.solve(solver=cp.SCS)
+        except cp.error.SolverError:
+            pass
     if prob.status not in ("optimal", "optimal_inaccurate") or z.value is None:
-        raise EmptySetError(f"{what}: no frame-aligned box fits ({prob.status})")
+        raise RegionBoxError(f"{what}: no frame-aligned box fits ({prob.status})")
     return np.asarray(z.value, float)
 
 
-def inner_box(Q: np.ndarray, half: np.ndarray) -> np.ndarray:
+def inner_box(Q: np.ndarray, half: np.ndarray, at_least=None) -> np.ndarray:
     """Half-widths ``h`` of the largest-volume box with ``Q · box(h) ⊆ box(half)``.
 
     ``|Q| h <= half`` (entrywise absolute values) is the exact condition; the result is shrunk by
@@ -127,21 +134,40 @@ def inner_box(Q: np.ndarray, half: np.ndarray) -> np.ndarray:
     ----------
     Q : ndarray, shape (d, d), orthogonal
     half : ndarray, shape (d,)
+    at_least : ndarray, shape (d,), optional
+        Wanted lower bounds on ``h`` (e.g. the entrance velocity in the frame); kept when some
+        box meets them, ignored otherwise.
 
     Returns
     -------
     ndarray, shape (d,)
     """
     M = np.abs(Q)
-    if np.allclose(M @ M.T, np.eye(len(half)), atol=1e-12):        # a signed permutation: exact
+    d = len(half)
+    if np.allclose(M @ M.T, np.eye(d), atol=1e-12):               # a signed permutation: exact
         return np.abs(Q.T) @ half
-    h = _solve_log_volume(len(half), M, half, lambda z: z, "inner box")
+    h = None
+    if at_least is not None and np.any(np.asarray(at_least) > 0):
+        lb = np.asarray(at_least, float) * (1 + 1e-9)
+        try:
+            h = _solve_log_volume(d, np.vstack([M, -np.eye(d)]), np.r_[half, -lb], lambda z: z, "inner box")
+            if np.any(h < lb * (1 - 1e-6)) or np.any(M @ h > half * (1 + 1e-6)):
+                h = None
+        except RegionBoxError:
+            h = None
+    if h is None:
+        h = _solve_log_volume(d, M, half, lambda z: z, "inner box")
     h = h * min(1.0, float(np.min(half / np.maximum(M @ h, 1e-300))))
     return h * (1 - 1e-12)
 
 
 def region_box(Q, p0, P: Polytope, points) -> tuple[np.ndarray, np.ndarray]:
-    """The largest-volume box ``{p0 + Q s : lo <= s <= hi}`` inside ``P`` holding ``points``.
+    """The largest-volume box ``{p0 + Q s : lo <= s <= hi}`` inside ``P`` holding ``points`` and room.
+
+    The room is the cube of half-width 0.9 ρ about ``p0`` (the exit), ρ the half-width of the
+    largest frame-aligned cube about it inside ``P``: a box that only touches the exit would leave
+    no room for the terminal set. The result is checked: it lies in ``P`` and holds the points
+    (within 1e-9 m), else :class:`~setsynth.errors.RegionBoxError`.
 
     Parameters
     ----------
@@ -168,17 +194,24 @@ def region_box(Q, p0, P: Polytope, points) -> tuple[np.ndarray, np.ndarray]:
         return lo_b, hi_b
     rows = [np.hstack([-neg, pos])]                                 # z = [lo, hi]
     rhs = [br]
+    # the exit's room: ρ = min over rows of b'/‖a'‖₁ (the cube [−ρ, ρ]^d inside every row)
+    rho = float(np.min(br / np.maximum(np.abs(Ar).sum(axis=1), 1e-300)))
+    if rho <= 0:
+        raise RegionBoxError("region box: the exit lies on the region's boundary")
+    S = np.vstack([S, np.full(d, 0.9 * rho), np.full(d, -0.9 * rho)])
     for s in S:                                                     # lo <= s <= hi
         rows += [np.hstack([np.eye(d), np.zeros((d, d))]), np.hstack([np.zeros((d, d)), -np.eye(d)])]
         rhs += [s, -s]
     z = _solve_log_volume(2 * d, np.vstack(rows), np.concatenate(rhs), lambda z: z[d:] - z[:d], "region box")
     lo, hi = z[:d], z[d:]
     lo_pts, hi_pts = S.min(axis=0), S.max(axis=0)
+    lo, hi = np.minimum(lo, lo_pts), np.maximum(hi, hi_pts)      # a solver result must hold the points
     for eps in (0.0, 1e-12, 1e-9, 1e-6, 1e-3):                    # back inside in floating point
         lo_e, hi_e = lo_pts + (lo - lo_pts) * (1 - eps), hi_pts + (hi - hi_pts) * (1 - eps)
         if np.all(pos @ hi_e - neg @ lo_e - br <= 0):
             return lo_e, hi_e
-    raise EmptySetError("region box: the exit and the entrance do not fit in a box inside the region")
+    raise RegionBoxError("region box: the exit (with room for the terminal set) and the entrance do not fit "
+                         "in one box of the corridor's frame inside the region")
 
 
 # ------------------------------------------------------------------ planar facet bound
@@ -357,7 +390,7 @@ def frame_family(form: AxisForm, Bd, d_box, u_box, v_box, pos_set: Polytope, ent
     x_in = np.asarray(entrance, float)
     Q = corridor_frame(x_in[:d], e[:d])
     uh = inner_box(Q, np.asarray(u_box, float))
-    vh = inner_box(Q, np.asarray(v_box, float))
+    vh = inner_box(Q, np.asarray(v_box, float), at_least=np.abs(Q.T @ (x_in[d:] - e[d:])))
     lo, hi = region_box(Q, e[:d], pos_set, np.vstack([e[:d], x_in[:d]]))
     Qb = np.kron(np.eye(2), Q)
     M = Qb.T @ np.asarray(Bd, float) * np.asarray(d_box, float)[None, :]   # frame disturbance generators
