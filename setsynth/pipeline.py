@@ -208,6 +208,7 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
                 if fam2 is not None and (frame_result is None or fam2.stop_reason == "covered"):
                     F, fam, info, frame = F2, fam2, {**info2, "frame_fallback": why}, None
                 else:
+                    assert frame_result is not None          # (fam2 is None only when frame_result is not)
                     F, fam, info, frame = frame_result
         else:
             F, O, info = _terminal_exact(sc, cor, Xc, W, tol)
