@@ -183,14 +183,14 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
                     epsilon=sc.terminal.epsilon, max_sets=cor.max_sets, max_facets=cor.max_facets, tol=tol,
                     progress=report)
             except EmptySetError as exc:                 # (a facet bound the frame cannot keep, the
-                if cor.synthesis == "frame":             # exact recursion cannot either: no fallback)
-                    raise
+                if cor.synthesis == "frame" or m.n > 4:  # exact recursion cannot either: no fallback;
+                    raise                                # nor in 3-D, where it takes hours)
                 fam, why = None, str(exc)
             else:
                 why = f"the frame family stopped {fam.stop_reason} without covering the entrance"
             t2 = time.perf_counter()
             t1 = t2 - (frame.seconds["families"] if frame is not None else 0.0)
-            if cor.synthesis == "auto" and (fam is None or fam.stop_reason != "covered"):
+            if cor.synthesis == "auto" and (fam is None or fam.stop_reason != "covered") and m.n <= 4:
                 # auto: the frame's inner boxes may be too small for this region (or its terminal
                 # set empty): the exact recursion may still cover; it is tried, and the reason kept
                 frame_result = (F, fam, info, frame) if fam is not None else None
@@ -386,9 +386,10 @@ def build_type(sc: Scenario, name: str, tol: Tolerance | None = None, progress=N
         corridors = {cor.name: build_corridor(view, ci, tol, report, volume_ratios)
                      for ci, cor in enumerate(view.corridors)}
         grid = build_grid(view, tol)
-    except ScenarioError as exc:
-        raise ScenarioError(f"type {name}: {exc.reason}", file=sc.source,
-                            key=f"types.{name}.{exc.key}" if exc.key else f"types.{name}") from None
+    except ScenarioError as exc:               # corridor keys are shared by every type: keep them as they are
+        key = exc.key if exc.key and exc.key.startswith("corridors") else \
+            (f"types.{name}.{exc.key}" if exc.key else f"types.{name}")
+        raise ScenarioError(f"type {name}: {exc.reason}", file=sc.source, key=key) from None
     except CertificateError as exc:
         raise CertificateError(f"type {name}: {exc}") from None
     return TypeFamilies(name, corridors, grid)

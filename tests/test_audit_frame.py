@@ -299,3 +299,50 @@ def test_max_sets_one_gives_a_certified_short_family(tmp_path):
     assert fams["R"].certificate.passed
     worst = independent.check(independent.load(out, "R"), k=20)
     assert all(v <= 1e-6 for v in worst.values()), worst
+
+
+def test_the_facet_bound_holds_for_the_terminal_set(tmp_path):
+    # max_facets = 8 against a 16-facet T_0: refused, naming the key (T_0 is not approximated)
+    text = scenario(ROT30, [1.0, 0.577, 0, 0], [0, 0, 0, 0]).replace("    max_sets: 80\n",
+                                                                     "    max_sets: 80\n    max_facets: 8\n")
+    with pytest.raises(ScenarioError, match="T_0 has 16 facets > max_facets = 8") as err:
+        build(_load(tmp_path, text), tmp_path / "f.h5", progress=None)
+    assert err.value.key == "corridors[0].max_facets"
+
+
+@pytest.mark.parametrize("bound", [16, 20, 24, 28])
+def test_a_facet_bound_that_t0_meets_never_stops_the_build(tmp_path, bound):
+    # C1's length at 30 degrees: T_0 has 16 facets. Every bound T_0 meets is kept by every set
+    # (an axis that cannot be reduced keeps T_(j-1)^k: nested, one-step, bounded).
+    sc = load_scenario(_load(tmp_path, scenario(ROT30, [18.62, 10.75, 0, 0], [0, 0, 0, 0], max_sets=40)))
+    cor, m, c = sc.corridors[0], sc.model, sc.constraints
+    P = intersection(region_polytope(cor.region), Polytope.box(c.arena_lower, c.arena_upper))
+    F, fam, _, _ = frame_family(axis_form(m.A, m.B), sc.disturbance.Bd, sc.disturbance.box, c.input_box,
+                                c.velocity_box, P, cor.entrance, cor.exit, Qw=sc.terminal.Q, Rw=sc.terminal.R,
+                                max_sets=cor.max_sets, max_facets=bound)
+    assert all(T.n_facets <= bound for T in fam.sets)
+    from setsynth.geometry import inscribed_ellipsoid
+    from setsynth.pipeline import lift_positions, state_box
+    ells = [inscribed_ellipsoid(T) for T in fam.sets]
+    Xc = intersection(state_box(sc), lift_positions(region_polytope(cor.region), 4))
+    fd = FamilyData(A=m.A, B=m.B, Bd=sc.disturbance.Bd, d_box=sc.disturbance.box, u_box=c.input_box,
+                    Xc=(Xc.A, Xc.b), F=F, exit=cor.exit, sets=[(T.A, T.b) for T in fam.sets],
+                    centers=np.array([E.center for E in ells]), shapes=np.array([E.shape for E in ells]))
+    assert certify_family(fd).passed
+
+
+@pytest.mark.slow
+def test_a_type_error_names_a_key_that_exists(tmp_path):
+    # A mixed team in 3-D (62 degrees azimuth, 25 elevation); with the default bound it builds (every
+    # set within 64 facets) and every family passes the independent check. With a bound below the
+    # heavy type's T_0, the error names corridors[0].max_facets (a key of the file), not a key
+    # under types.heavy that a type cannot have.
+    text = corridor_scenario(62, dim=3, elevation_deg=25) + (
+        "types:\n  heavy:\n    constraints: {input_box: [0.45, 0.4, 0.5], velocity_box: [1.8, 1.9, 1.5]}\n"
+        "    disturbance: {box: [0.05, 0.04, 0.06]}\n  light: {}\n")
+    fams = build(_load(tmp_path, text), tmp_path / "f.h5", progress=None)
+    assert all(T.n_facets <= 64 for tf in fams.types.values() for cf in tf.corridors.values() for T in cf.sets)
+    small = text.replace("    max_sets: 80\n", "    max_sets: 80\n    max_facets: 12\n")
+    with pytest.raises(ScenarioError) as err:
+        build(_load(tmp_path, small, "small.yaml"), tmp_path / "g.h5", progress=None)
+    assert err.value.key == "corridors[0].max_facets", err.value.key

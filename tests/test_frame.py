@@ -156,7 +156,7 @@ def test_facet_bound_drops_vertices_and_stays_certified(tmp_path):
 
 def test_a_facet_bound_that_cannot_hold_is_a_one_line_error(tmp_path):
     text = corridor_scenario(30, length=10.0).replace("max_sets: 80", "max_sets: 80\n    max_facets: 8")
-    with pytest.raises(ScenarioError, match=r"corridors\[0\]\.max_facets.*cannot keep T_j within max_facets = 8"):
+    with pytest.raises(ScenarioError, match=r"corridors\[0\]\.max_facets.*T_0 has 16 facets > max_facets = 8"):
         build(_write(tmp_path, text), tmp_path / "x.h5", progress=None)
     assert not (tmp_path / "x.h5").exists()
 

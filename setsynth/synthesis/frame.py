@@ -109,16 +109,20 @@ def _solve_log_volume(n_var: int, rows: np.ndarray, rhs: np.ndarray, width, what
 
     ``width`` maps z to the widths. The result is only a candidate: callers check it.
     """
+    import warnings
+
     import cvxpy as cp
     z = cp.Variable(n_var)
     prob = cp.Problem(cp.Maximize(cp.sum(cp.log(width(z)))), [rows @ z <= rhs])
-    try:
-        prob.solve(solver=cp.CLARABEL)
-    except cp.error.SolverError:
+    with warnings.catch_warnings():                   # an inaccurate solve is judged by the caller's check
+        warnings.simplefilter("ignore")
         try:
-            prob.solve(solver=cp.SCS)
+            prob.solve(solver=cp.CLARABEL)
         except cp.error.SolverError:
-            pass
+            try:
+                prob.solve(solver=cp.SCS)
+            except cp.error.SolverError:
+                pass
     if prob.status not in ("optimal", "optimal_inaccurate") or z.value is None:
         raise RegionBoxError(f"{what}: no frame-aligned box fits ({prob.status})")
     return np.asarray(z.value, float)
@@ -381,7 +385,7 @@ def frame_family(form: AxisForm, Bd, d_box, u_box, v_box, pos_set: Polytope, ent
     EmptySetError
         An empty terminal set or one-step set, or no box fits in the region.
     FacetBoundError
-        The facet bound cannot be met without losing ``T_{j−1}``.
+        ``T_0`` alone has more than ``max_facets`` facets (every later set then meets the bound).
     """
     tol = get_tolerance(tol)
     t_start = time.perf_counter()
@@ -416,6 +420,9 @@ def frame_family(form: AxisForm, Bd, d_box, u_box, v_box, pos_set: Polytope, ent
     frame = FrameData(Q, uh, vh, lo, hi, [W.generators for W in Wk], [0],
                       _exact_constraints(Q, M, pos_set, e[:d], lo, hi, tol))
     frame.seconds["terminal"] = time.perf_counter() - t_start
+    if sum(O.n_facets for O in T0k) > max_facets:
+        raise FacetBoundError(f"T_0 has {sum(O.n_facets for O in T0k)} facets > max_facets = {max_facets} (the "
+                              f"terminal set is not approximated); raise corridors[].max_facets")
     sets = [world_product(T0k, Q, e)]
     volumes = [product_volume(T0k)]
     paths = ["frame"]
@@ -461,7 +468,12 @@ def _exact_constraints(Q, M, pos_set: Polytope, p0, lo, hi, tol) -> bool:
 
 
 def _bound_facets(polys, prev, max_facets: int, tol):
-    """Drop vertices (largest axis first) until the axes' edges total at most ``max_facets``."""
+    """Keep the axes' edges at most ``max_facets`` in total (``prev`` is within it).
+
+    First vertices are dropped (largest axis first, :func:`reduce_polygon`); if that is not
+    enough, axes keep their previous polygon ``T_{j−1}^k`` — always admissible (docs/method.md §1.1:
+    ``T_{j−1}^k ⊆ Pre_k(T_{j−2}^k) ⊆ Pre_k(T_{j−1}^k)``) — the axis that grows least first.
+    """
     polys = list(polys)
     total = sum(P.n_facets for P in polys)
     dropped = 0
@@ -478,8 +490,13 @@ def _bound_facets(polys, prev, max_facets: int, tol):
         polys[k] = R
         dropped += n
     if total > max_facets:
-        raise FacetBoundError(f"cannot keep T_j within max_facets = {max_facets} ({total} facets) without "
-                            f"losing T_(j-1); raise corridors[].max_facets")
+        gain = [volume(P) / max(volume(Q), 1e-300) for P, Q in zip(polys, prev)]
+        for k in np.argsort(gain):
+            if total <= max_facets:
+                break
+            total += prev[k].n_facets - polys[k].n_facets
+            polys[k] = prev[k]
+            dropped += 1
     return polys, dropped
 
 
