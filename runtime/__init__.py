@@ -12,7 +12,8 @@ from __future__ import annotations
 
 
 def simulate(scenario, families=None, *, seed=None, steps=None, disturbance="uniform", drop=0.0, delay=0,
-             output=None, plot=None, animate=None, progress=None, order=None, safety_log=True):
+             output=None, plot=None, animate=None, progress=None, order=None, safety_log=True,
+             batched=True):
     """Fly the mission of a scenario; return a :class:`~setsynth.runtime.simulator.RunResult`.
 
     Parameters
@@ -29,6 +30,9 @@ def simulate(scenario, families=None, *, seed=None, steps=None, disturbance="uni
         The order in which the simulator calls the agents (it changes nothing: a test checks it).
     safety_log : bool
         Record the ``/safety`` evidence table (turn off for very large teams).
+    batched : bool
+        The batched path (default; inbox merges of all agents in one vectorised pass) or the
+        agent-by-agent one; both give bit-identical runs.
     output : str or Path, optional
         Write the run file there.
     plot : str or Path, optional
@@ -50,7 +54,7 @@ def simulate(scenario, families=None, *, seed=None, steps=None, disturbance="uni
         from setsynth.pipeline import build
         families = build(sc)
     run = _simulate(sc, families, seed=seed, steps=steps, disturbance=disturbance, drop=drop, delay=delay,
-                    progress=progress, order=order, safety_log=safety_log)
+                    progress=progress, order=order, safety_log=safety_log, batched=batched)
     if output is not None:
         run.write(output)
     if plot is not None or animate is not None:

@@ -3,12 +3,103 @@
 Nothing here is ever assumed fresh. A reference known from step ``t_s`` may have moved by at most
 ``δ`` per step since (the protocol's motion bound), so at step ``t`` the other's reference lies in
 the disk ``B(c, δ (t − t_s))`` — docs/method.md §7, (K).
+
+Layout (issue 9): the table is a structure of arrays, one row per other UAV (sorted ids), and an
+inbox is merged in one vectorised freshest-wins pass (:func:`freshest`) — the same result as
+merging its entries one by one in the order (sender, step), own entry before the relayed ones.
+The rows of every agent can live in one team-wide array (:class:`Store`, the simulator's batched
+path); an agent's table is then a view of its row and the batched merge writes all of them at once.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .messages import Message
+from .messages import Message, Relay
+
+#: at most this many relayed entries per message (a rotating window over the eligible ones, so
+#: that every eligible entry goes out within ``ceil(n / RELAY_MAX)`` steps): a message's size, and
+#: the work of merging an inbox, do not grow with the team (relays are for liveness only, §7)
+RELAY_MAX = 16
+
+_START_CACHE: dict = {}
+
+
+def _starts_array(starts: dict):
+    """(ids (L,), positions (L, d)) of a public starts dict, computed once per dict."""
+    key = id(starts)
+    hit = _START_CACHE.get(key)
+    if hit is None or hit[0] is not starts:
+        ids = np.array(sorted(int(k) for k in starts), dtype=int)
+        P = np.array([np.asarray(starts[k], float) for k in ids], float).reshape(len(ids), -1)
+        hit = (starts, ids, P)
+        _START_CACHE.clear()
+        _START_CACHE[key] = hit
+    return hit[1], hit[2]
+
+
+def freshest(key, ts, cur_ts):
+    """Indices of the entries a freshest-wins merge keeps, and their keys.
+
+    Entries are given in merge order. For each key the entry with the largest step wins if that
+    step is larger than the table's (``cur_ts[key]``); among equal steps the first (the strict ``>``
+    of a sequential merge).
+
+    Parameters
+    ----------
+    key : ndarray (E,) int    table cell of each entry (>= 0)
+    ts : ndarray (E,) int     step of each entry
+    cur_ts : ndarray (K,) int the table's steps, indexed by key
+
+    Returns
+    -------
+    sel : ndarray (k,) int    entry indices, at most one per key
+    """
+    if not len(key):
+        return np.zeros(0, int)
+    live = np.flatnonzero(ts > cur_ts[key])           # older entries can never win
+    if not len(live):
+        return live
+    k, s = key[live], ts[live]
+    o = np.lexsort((live, -s, k))                     # by key, newest first, then merge order
+    ko = k[o]
+    first = np.ones(len(o), bool)
+    first[1:] = ko[1:] != ko[:-1]
+    return live[o[first]]
+
+
+class Store:
+    """The knowledge tables of a whole team in team-wide arrays (row a: agent a's table).
+
+    Parameters
+    ----------
+    ids : sequence of int (L,)   sorted UAV ids; agent row a is ids[a]
+    P : ndarray (L, d)           public starts
+    """
+
+    def __init__(self, ids, P):
+        ids = np.asarray(ids, int)
+        L, d = np.asarray(P).reshape(len(ids), -1).shape
+        self.ids, self.L = ids, L
+        self.row_of_uid = np.full(int(ids.max()) + 2 if L else 1, -1, np.int64)
+        self.row_of_uid[ids] = np.arange(L)
+        # column c of agent a's table is the UAV of row c + (c >= a)
+        cols = np.arange(max(L - 1, 0))
+        self.col_uid_row = cols[None, :] + (cols[None, :] >= np.arange(L)[:, None])     # (L, L-1)
+        self.C = np.asarray(P, float)[self.col_uid_row].reshape(L, L - 1, d).copy()
+        self.ts = np.full((L, L - 1), -1, dtype=np.int64)
+        self.fz = np.full((L, L - 1), -1, dtype=np.int64)
+        self.sa = np.zeros((L, L - 1, d))
+        self.sb = np.zeros((L, L - 1))
+        self.su = np.full((L, L - 1), -1, dtype=np.int64)
+        self.lt = np.full((L, L - 1), -1, dtype=np.int64)
+        self.lm = np.empty((L, L - 1), dtype=object)
+        self.sn = np.zeros((L, L - 1), dtype=np.int64)
+
+    FIELDS = ("C", "ts", "fz", "sa", "sb", "su", "lt", "lm", "sn")
+
+    def cell(self, agent_row, uid_row):
+        """Flat cell index (into the (L, L−1) arrays) of UAV row ``uid_row`` in agent ``agent_row``'s table."""
+        return agent_row * (self.L - 1) + uid_row - (uid_row > agent_row)
 
 
 class Knowledge:
@@ -24,57 +115,96 @@ class Knowledge:
     """
 
     def __init__(self, me: int, starts: dict):
-        self.me = me
-        self.ids = np.array(sorted(k for k in starts if k != me), dtype=int)
-        self._row = {int(k): i for i, k in enumerate(self.ids)}
-        self.C = np.array([starts[k] for k in self.ids], float).reshape(len(self.ids), -1)
-        self.ts = np.full(len(self.ids), -1, dtype=int)
-        k, d = self.C.shape
-        self.fz = np.full(k, -1, dtype=int)             # promised to hold up to this step
-        self.sa = np.zeros((k, d))                      # side commitment: sa·r >= sb up to step su
-        self.sb = np.zeros(k)
-        self.su = np.full(k, -1, dtype=int)
-        self.latest: dict[int, Message] = {}
+        self.me = int(me)
+        all_ids, P = _starts_array(starts)
+        mine = all_ids == self.me
+        self.ids = all_ids[~mine]
+        top = int(all_ids.max()) if len(all_ids) else 0
+        self._rowof = np.full(top + 2, -1, dtype=np.int64)     # uid -> table row (−1: me / unknown)
+        self._rowof[self.ids] = np.arange(len(self.ids))
+        k, d = len(self.ids), P.shape[1] if P.ndim == 2 else 0
+        self._bind(P[~mine].copy(), np.full(k, -1, np.int64), np.full(k, -1, np.int64), np.zeros((k, d)),
+                   np.zeros(k), np.full(k, -1, np.int64), np.full(k, -1, np.int64), np.empty(k, dtype=object),
+                   np.zeros(k, np.int64))
         self.detected: set = set()
         self.aggregated: dict = {}          # corridor -> {uid: chain position}
         self.exited: dict = {}              # corridor -> {uid: exit order}
+        self.log: list = []                 # every event known, in the order learned (append-only)
+        self._log_t: tuple = ()
+
+    def _bind(self, C, ts, fz, sa, sb, su, lt, lm, sn):
+        """The table's arrays, row k: UAV ids[k] — reference C (k, d), its step ts, hold promise fz,
+        side promise sa (k, d), sb, su; the latest message's step lt and the message lm; the number
+        of the sender's events already applied sn."""
+        self.C, self.ts, self.fz, self.sa, self.sb, self.su = C, ts, fz, sa, sb, su
+        self.lt, self.lm, self.sn = lt, lm, sn
+
+    def attach(self, store: Store, row: int) -> None:
+        """Move this table into row ``row`` of a team-wide :class:`Store` (its arrays become views)."""
+        for name in Store.FIELDS:
+            getattr(store, name)[row] = getattr(self, name)
+        self._bind(*(getattr(store, n)[row] for n in Store.FIELDS))
 
     # ---------------------------------------------------------------- input
     def read(self, inbox) -> None:
         """Merge an inbox (messages sent at earlier steps, in any order): freshest wins."""
-        for msg in sorted(inbox, key=lambda m: (m.sender, m.t)):
-            if msg.sender == self.me:
-                continue
-            self._ref(msg.sender, msg.ref, msg.t, msg.frozen, msg.side)
-            old = self.latest.get(msg.sender)
-            if old is None or msg.t > old.t:
-                self.latest[msg.sender] = msg
-            for uid, r, ts, fz, side in msg.relay:
-                if uid != self.me:
-                    self._ref(uid, r, ts, fz, side)
-            for ev in msg.events:
-                self._apply(ev)
+        msgs = sorted((m for m in inbox if m.sender != self.me), key=lambda m: (m.sender, m.t))
+        if not msgs:
+            return
+        self.merge(entries(msgs, self._rowof))
+        self.merge_latest(msgs)
+        for m in msgs:
+            self.merge_events(m)
 
-    def _ref(self, uid, r, ts, fz=-1, side=None):
-        """A fresher entry replaces the whole entry: reference, promise, side commitment (the
-        sender's latest commitments supersede its earlier ones, see Agent)."""
-        k = self._row.get(int(uid))
-        if k is not None and ts > self.ts[k]:
-            self.C[k] = r
-            self.ts[k] = ts
-            self.fz[k] = fz
-            if side is None:
-                self.su[k] = -1
-            else:
-                self.sa[k], self.sb[k], self.su[k] = side[0], side[1], side[2]
+    def merge(self, e) -> None:
+        """Freshest-wins merge of entries (rows, ref, ts, fz, sa, sb, su) from :func:`entries`."""
+        rows, ref, ts, fz, sa, sb, su = e
+        sel = freshest(rows, ts, self.ts)
+        if len(sel):
+            R = rows[sel]
+            self.C[R], self.ts[R], self.fz[R] = ref[sel], ts[sel], fz[sel]
+            self.sa[R], self.sb[R], self.su[R] = sa[sel], sb[sel], su[sel]
 
-    def _apply(self, ev):
+    def merge_latest(self, msgs) -> None:
+        """Keep each sender's latest message (``msgs`` sorted by (sender, t))."""
+        rows = self._rowof[np.fromiter((m.sender for m in msgs), np.int64, len(msgs))]
+        t = np.fromiter((m.t for m in msgs), np.int64, len(msgs))
+        sel = freshest(rows, t, self.lt)
+        if len(sel):
+            self.lt[rows[sel]] = t[sel]
+            for k in sel.tolist():
+                self.lm[rows[k]] = msgs[k]
+
+    def merge_events(self, msg) -> None:
+        """Apply the part of the sender's event log not applied yet. The log is append-only and the
+        events commute (a set and two maps whose values are fixed by their key), so this is the
+        same as applying every event of every message."""
+        n, k = len(msg.events), self._rowof[msg.sender]
+        if n > self.sn[k]:
+            for ev in msg.events[self.sn[k]:]:
+                self.note(ev)
+            self.sn[k] = n
+
+    def note(self, ev) -> None:
+        """Learn one topology event (this agent's own or heard): ("detect", c) |
+        ("aggregate", c, chain, uid) | ("disaggregate", c, order, uid)."""
         if ev[0] == "detect":
+            if ev[1] in self.detected:
+                return
             self.detected.add(ev[1])
         elif ev[0] == "aggregate":
-            self.aggregated.setdefault(ev[1], {})[ev[3]] = ev[2]
+            m = self.aggregated.setdefault(ev[1], {})
+            if ev[3] in m:
+                return
+            m[ev[3]] = ev[2]
         elif ev[0] == "disaggregate":
-            self.exited.setdefault(ev[1], {})[ev[3]] = ev[2]
+            m = self.exited.setdefault(ev[1], {})
+            if ev[3] in m:
+                return
+            m[ev[3]] = ev[2]
+        else:
+            return
+        self.log.append(tuple(ev))
 
     # ---------------------------------------------------------------- queries
     def ages(self, t: int) -> np.ndarray:
@@ -96,29 +226,70 @@ class Knowledge:
         """Side commitments (axis (k, d), b (k,), valid (k,) bool) of the given table rows at step t."""
         return self.sa[rows], self.sb[rows], self.su[rows] >= t
 
-    def relay(self, t: int, r, radius: float, max_age: int) -> tuple:
-        """Entries for other UAVs' tables: fresh references (age <= max_age) within ``radius``."""
+    def relay(self, t: int, r, radius: float, max_age: int) -> Relay:
+        """Entries for other UAVs' tables: fresh references (age <= max_age) within ``radius``, at most
+        :data:`RELAY_MAX` of them (a window that rotates with t over the eligible ones, by id)."""
         a = t - self.ts
-        keep = (a <= max_age) & (np.linalg.norm(self.C - r, axis=1) <= radius)
-        return tuple((int(self.ids[k]), self.C[k].copy(), int(self.ts[k]), int(self.fz[k]),
-                      None if self.su[k] < 0 else (self.sa[k].copy(), float(self.sb[k]), int(self.su[k])))
-                     for k in np.flatnonzero(keep))
+        keep = np.flatnonzero((a <= max_age) & (np.linalg.norm(self.C - r, axis=1) <= radius))
+        if len(keep) > RELAY_MAX:
+            off = (t * RELAY_MAX) % len(keep)
+            keep = np.sort(np.roll(keep, -off)[:RELAY_MAX])
+        return Relay.pack(self.ids[keep], self.C[keep], self.ts[keep], self.fz[keep], self.sa[keep],
+                          self.sb[keep], self.su[keep])
 
     def reference(self, uid):
         """The freshest known reference of ``uid`` (d,)."""
-        return self.C[self._row[int(uid)]].copy()
+        return self.C[self._rowof[int(uid)]].copy()
 
     def message(self, uid):
-        return self.latest.get(uid)
+        """The latest message received from ``uid`` (None before any)."""
+        k = self._rowof[int(uid)] if uid is not None and 0 <= int(uid) < len(self._rowof) else -1
+        return self.lm[k] if k >= 0 else None
 
     def known(self, t: int, max_age: int):
         """Latest messages not older than ``max_age`` steps (for liveness decisions only)."""
-        return {u: m for u, m in self.latest.items() if t - m.t <= max_age}
+        k = np.flatnonzero((self.lt >= 0) & (t - self.lt <= max_age))
+        return {int(self.ids[i]): self.lm[i] for i in k.tolist()}
 
     def events(self) -> tuple:
-        """Everything known of the topology, for gossip."""
-        return tuple([("detect", c) for c in sorted(self.detected)]
-                     + [("aggregate", c, k, u) for c in sorted(self.aggregated)
-                        for u, k in sorted(self.aggregated[c].items())]
-                     + [("disaggregate", c, k, u) for c in sorted(self.exited)
-                        for u, k in sorted(self.exited[c].items())])
+        """Everything known of the topology, for gossip: the log, in the order learned."""
+        if len(self._log_t) != len(self.log):
+            self._log_t = tuple(self.log)
+        return self._log_t
+
+
+def entries(msgs, rowof):
+    """The entries of messages (each sender's own reference, then its relayed ones), in merge order,
+    as arrays ``(rows (E,), ref (E, d), ts, fz, sa (E, d), sb, su)``; entries about UAVs without a row
+    in the table (``rowof`` −1: the owner) are left out.
+
+    Parameters
+    ----------
+    msgs : list of Message    in merge order
+    rowof : ndarray (max id + 2,) int   uid -> table row
+    """
+    d = len(msgs[0].ref)
+    parts = []
+    for m in msgs:
+        parts.append(m._own.M)
+        rl = m.relay
+        if not isinstance(rl, Relay):
+            rl = Relay.of(rl, d)
+        if len(rl):
+            parts.append(rl.M)
+    return unpack(np.concatenate(parts), rowof)
+
+
+def unpack(M, rowof):
+    """Columns of packed entries (see :class:`~.messages.Relay`) with their table rows; entries
+    about UAVs without a row (``rowof`` −1) are left out."""
+    d = (M.shape[1] - 5) // 2
+    rows = rowof[M[:, 0].astype(np.int64)]
+    ok = rows >= 0
+    if not ok.all():
+        M, rows = M[ok], rows[ok]
+    return (rows, M[:, 4:4 + d], M[:, 1].astype(np.int64), M[:, 2].astype(np.int64), M[:, 4 + d:4 + 2 * d],
+            M[:, -1], M[:, 3].astype(np.int64))
+
+
+__all__ = ["Knowledge", "Store", "entries", "freshest", "RELAY_MAX", "Message"]

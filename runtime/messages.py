@@ -4,6 +4,7 @@ Also the mode codes of the run file (``MODES``): the names a message carries in 
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,11 +31,13 @@ class Message:
     level : int           grid level (0 in the platoon)
     heading : ndarray (d,) unit direction of travel its followers build their slots in
     events : tuple        ("detect", c) | ("aggregate", c, chain, uid) | ("disaggregate", c, order, uid):
-                          every topology change the sender knows of, re-sent every step (gossip)
+                          every topology change the sender knows of, in the order it learned them
+                          (append-only: a receiver applies only what is beyond the part of the
+                          sender's log it has applied, see Knowledge.merge_events)
     assumed : ndarray     (k, d) its assumed future positions (16), for its grid followers' slots
-    relay : tuple         ((uid, ref, t, frozen, axis, b, until), …): the freshest entries the sender
-                          knows of other UAVs near it, with their commitments (multi-hop knowledge;
-                          never needed for safety, see §7)
+    relay : Relay         the freshest entries the sender knows of other UAVs near it, with their
+                          commitments (multi-hop knowledge; never needed for safety, see §7), at
+                          most knowledge.RELAY_MAX; a tuple of (uid, ref, t, frozen, side) is accepted
     frozen : int          the sender promises to hold ``ref`` up to this step (−1: no promise)
     side : tuple | None   (axis (d,), b, until): the sender promises ``axis·r >= b`` for its reference at
                           every step up to ``until`` (platoon members: never back along the corridor)
@@ -52,6 +55,83 @@ class Message:
     heading: np.ndarray
     events: tuple = field(default_factory=tuple)
     assumed: np.ndarray | None = None
-    relay: tuple = field(default_factory=tuple)
+    relay: object = field(default_factory=tuple)
     frozen: int = -1
     side: tuple | None = None
+
+    @functools.cached_property
+    def _own(self) -> Relay:
+        """The sender's own entry as a one-row :class:`Relay` (for the vectorised merge)."""
+        d = len(self.ref)
+        row = np.empty((1, 5 + 2 * d))
+        row[0, :4] = self.sender, self.t, self.frozen, -1
+        row[0, 4:4 + d] = self.ref
+        if self.side is None:
+            row[0, 4 + d:] = 0.0
+        else:
+            row[0, 3] = self.side[2]
+            row[0, 4 + d:-1] = self.side[0]
+            row[0, -1] = self.side[1]
+        return Relay(row)
+
+
+    @functools.cached_property
+    def _block(self) -> np.ndarray:
+        """The packed entries of this message, own first then the relayed ones: (1 + k, 5 + 2d)."""
+        rl = self.relay if isinstance(self.relay, Relay) else Relay.of(self.relay, len(self.ref))
+        return np.concatenate([self._own.M, rl.M]) if len(rl) else self._own.M
+
+
+class Relay:
+    """Relayed entries as one packed array (row k: one other UAV's freshest entry), columns
+    ``uid, ts, fz, su, ref (d), sa (d), sb`` — ids and steps are integers, exact in float64.
+
+    Attributes (views)
+    ------------------
+    uid : (k,) int    whose reference;  ts : (k,) int   the step it was chosen at
+    fz : (k,) int     its hold promise (−1: none)
+    ref : (k, d)      the reference r_uid(ts)
+    sa, sb, su : (k, d), (k,), (k,) int   its side promise sa·r >= sb up to step su (−1: none)
+    """
+
+    __slots__ = ("M",)
+
+    def __init__(self, M):
+        self.M = M
+
+    @classmethod
+    def pack(cls, uid, ref, ts, fz, sa, sb, su) -> Relay:
+        k, d = np.shape(ref)
+        M = np.empty((k, 5 + 2 * d))
+        M[:, 0], M[:, 1], M[:, 2], M[:, 3] = uid, ts, fz, su
+        M[:, 4:4 + d], M[:, 4 + d:4 + 2 * d], M[:, -1] = ref, sa, sb
+        return cls(M)
+
+    @property
+    def d(self) -> int:
+        return (self.M.shape[1] - 5) // 2
+
+    uid = property(lambda self: self.M[:, 0].astype(np.int64))
+    ts = property(lambda self: self.M[:, 1].astype(np.int64))
+    fz = property(lambda self: self.M[:, 2].astype(np.int64))
+    su = property(lambda self: self.M[:, 3].astype(np.int64))
+    ref = property(lambda self: self.M[:, 4:4 + self.d])
+    sa = property(lambda self: self.M[:, 4 + self.d:4 + 2 * self.d])
+    sb = property(lambda self: self.M[:, -1])
+
+    def __len__(self) -> int:
+        return len(self.M)
+
+    @classmethod
+    def of(cls, items, d: int) -> Relay:
+        """From a tuple of ``(uid, ref, ts, frozen, side)`` (side: (axis, b, until) or None)."""
+        items = list(items)
+        k = len(items)
+        sa, sb, su = np.zeros((k, d)), np.zeros(k), np.full(k, -1, np.int64)
+        for i, it in enumerate(items):
+            if it[4] is not None:
+                sa[i], sb[i], su[i] = it[4][0], it[4][1], it[4][2]
+        return cls.pack(np.array([int(it[0]) for it in items], np.int64),
+                        np.array([np.asarray(it[1], float) for it in items]).reshape(k, d),
+                        np.array([int(it[2]) for it in items], np.int64),
+                        np.array([int(it[3]) for it in items], np.int64), sa, sb, su)

@@ -54,15 +54,24 @@ def formation_ok(x, level, pre, lat, heading, ids, sc, spacing, box=None, tol: f
     return bool(np.all(err <= tol) and np.all(np.linalg.norm(x[:, d:], axis=1) <= vmax))
 
 
+def min_pairwise_distance(P) -> float:
+    """The smallest distance between two UAVs over all steps: P (T, L, d) -> float (inf if L < 2).
+
+    A k-d tree per step (nearest other UAV of every UAV): O(T L log L), no (T, L²) pair array."""
+    from scipy.spatial import cKDTree
+    T, L = P.shape[:2]
+    if L < 2:
+        return np.inf
+    return float(min(cKDTree(p).query(p, k=2)[0][:, 1].min() for p in P))
+
+
 def compute_metrics(run, corridors=None) -> dict:
     sc = run.scenario
     X, U = run.state, run.input
     d = sc.model.dim
     P = X[:, :, :d]
     T, L = P.shape[:2]
-    I, J = np.triu_indices(L, 1)
-    dist = np.linalg.norm(P[:, I] - P[:, J], axis=2)
-    min_pair = float(dist.min()) if dist.size else np.inf
+    min_pair = min_pairwise_distance(P)
     uv = float(np.max(np.abs(U) - sc.constraints.input_box)) if U.size else -np.inf
     vv = float(np.max(np.abs(X[:, :, d:]) - sc.constraints.velocity_box))
     av = float(max(np.max(P - sc.constraints.arena_upper), np.max(sc.constraints.arena_lower - P)))

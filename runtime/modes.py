@@ -101,7 +101,7 @@ class Modes:
         nxt = self.next_corridor()
         if self.mode == "grid" and self.level == 1 and nxt >= 0 and nxt not in know.detected \
                 and self._walls_near(nxt, x[:d]):
-            know.detected.add(nxt)
+            know.note(("detect", nxt))
             log.append((t, "detect", nxt))
         if self.mode == "depart" and self.dep_axis @ (x[:d] - self.depart_to) >= -1.0:
             self.mode = "grid"
@@ -111,7 +111,7 @@ class Modes:
             cor = T.corridors[self.corridor]
             if np.linalg.norm(x - cor.entrance) <= cor.R_in and cor.index_of(x) >= 0:
                 self.chain = len(know.aggregated.get(self.corridor, {})) + 1
-                know.aggregated.setdefault(self.corridor, {})[self.id] = self.chain
+                know.note(("aggregate", self.corridor, self.chain, self.id))
                 log.append((t, "aggregate", self.corridor))
                 self.mode, self.level = "platoon", 0
         if self.mode == "platoon":
@@ -119,7 +119,7 @@ class Modes:
             if np.linalg.norm(x - cor.exit) <= cor.R_fin:
                 c = self.corridor
                 self.my_exit = len(know.exited.get(c, {}))
-                know.exited.setdefault(c, {})[self.id] = self.my_exit
+                know.note(("disaggregate", c, self.my_exit, self.id))
                 log.append((t, "disaggregate", c))
                 self.crossed.add(c)
                 self.set_topology(self._order(know))

@@ -27,7 +27,8 @@ class Network:
         self.ids = list(ids)
         self.radius, self.drop, self.delay = float(radius), float(drop), int(delay)
         self.rng = rng if rng is not None else np.random.default_rng(0)
-        self.pending: dict = {}            # step -> {receiver row: [messages]}
+        self.pending: dict = {}            # due step -> [(sending step, sender rows, receiver rows)]
+        self.sent: dict = {}               # sending step -> outbox (object array, row k: row k's message)
         self.delivered = 0                 # deliveries made (for the benchmarks)
 
     def pairs(self, P) -> np.ndarray:
@@ -45,15 +46,51 @@ class Network:
         n = len(pr)
         lost = self.rng.random(n) < self.drop if self.drop > 0 else np.zeros(n, bool)
         lag = self.rng.integers(0, self.delay + 1, n) if self.delay > 0 else np.zeros(n, int)
-        for (s, r), gone, k in zip(pr.tolist(), lost.tolist(), lag.tolist()):
-            if not gone:
-                self.pending.setdefault(t + 1 + k, {}).setdefault(r, []).append(outbox[s])
+        keep = ~lost
+        pr, lag = pr[keep], lag[keep]
+        box = np.empty(len(outbox), object)
+        for i, o in enumerate(outbox):           # element by element: a message may be a tuple
+            box[i] = o
+        self.sent[t] = box
+        for k in np.unique(lag).tolist():
+            sel = lag == k
+            self.pending.setdefault(t + 1 + k, []).append((t, pr[sel, 0], pr[sel, 1]))
+
+    def due(self, t: int):
+        """Deliveries due at step t as arrays (removed from the queue): receiver rows, sender rows and
+        sending steps, each (k,), sorted by receiver, then sender, then sending step. The message of
+        a delivery is ``self.sent[step][sender]``."""
+        chunks = self.pending.pop(t, [])
+        for old in [s for s in self.sent if s < t - 1 - self.delay]:
+            del self.sent[old]
+        if not chunks:
+            self.delivered = 0
+            z = np.zeros(0, np.int64)
+            return z, z, z
+        S = np.concatenate([c[1] for c in chunks]).astype(np.int64)
+        R = np.concatenate([c[2] for c in chunks]).astype(np.int64)
+        TS = np.concatenate([np.full(len(c[1]), c[0], np.int64) for c in chunks])
+        o = np.lexsort((TS, S, R))
+        self.delivered = len(S)
+        return R[o], S[o], TS[o]
+
+    def messages(self, S, TS) -> np.ndarray:
+        """The messages of deliveries (sender rows S, sending steps TS): object array (k,)."""
+        out = np.empty(len(S), object)
+        for ts in np.unique(TS).tolist():
+            sel = TS == ts
+            out[sel] = self.sent[ts][S[sel]]
+        return out
 
     def inboxes(self, t: int) -> dict:
         """Deliveries due at step t: {receiver row: [messages]} (removed from the queue)."""
-        box = self.pending.pop(t, {})
-        self.delivered = sum(len(v) for v in box.values())
-        return box
+        R, S, TS = self.due(t)
+        if not len(R):
+            return {}
+        M = self.messages(S, TS)
+        cut = np.flatnonzero(np.diff(R)) + 1
+        starts = np.concatenate([[0], cut])
+        return {int(R[a]): list(m) for a, m in zip(starts.tolist(), np.split(M, cut))}
 
 
 def brute_force_pairs(P, radius: float) -> np.ndarray:

@@ -19,51 +19,102 @@ from scipy.spatial import cKDTree
 DTYPE = [("t", "i4"), ("uav_i", "i4"), ("uav_j", "i4"), ("bound", "f8"), ("by", "i4"), ("age", "i4")]
 
 
+def _latest_per_key(key, *vals):
+    """For keys given in priority order (later wins), the last entry of each key: (keys sorted, vals)."""
+    o = np.argsort(key, kind="stable")
+    k = key[o]
+    last = np.ones(len(k), bool)
+    last[:-1] = k[1:] != k[:-1]
+    sel = o[last]
+    return (key[sel],) + tuple(v[sel] for v in vals)
+
+
 class Evidence:
-    """Builds the /safety rows step by step."""
+    """Builds the /safety rows step by step (vectorised: per step O(pairs log pairs)).
+
+    The last bound of every pair is kept as sorted arrays of pair keys ``a·L + b`` (a < b, rows)
+    with the bound, the certifying UAV and the age.
+    """
 
     def __init__(self, ids, starts, shape, radius: float, enabled: bool = True):
-        self.ids = list(ids)
+        self.ids = np.asarray(list(ids), int)
+        self.L = len(self.ids)
         self.radius, self.enabled, self.shape = radius, enabled, shape
-        self.last: dict = {}
         self.rows: list = []
-        S = np.array([starts[i] for i in self.ids])
-        for a, b in cKDTree(S).query_pairs(radius + 1.0, output_type="ndarray").tolist():
-            D = S[a] - S[b]
-            n = D / max(np.linalg.norm(D), 1e-12)
-            W = np.vstack([shape.W, n])
-            gap = W @ D - shape.width(W)
-            self.last[(a, b)] = (float(np.max(gap)), 0, 0)
+        S = np.array([starts[i] for i in self.ids.tolist()], float).reshape(self.L, -1)
+        pr = cKDTree(S).query_pairs(radius + 1.0, output_type="ndarray") if self.L > 1 else np.zeros((0, 2), int)
+        pr = np.sort(pr, axis=1)
+        D = S[pr[:, 0]] - S[pr[:, 1]]
+        n = D / np.maximum(np.linalg.norm(D, axis=1), 1e-12)[:, None]
+        gapW = D @ shape.W.T - shape.sigW[None, :]
+        gapE = np.sum(n * D, axis=1) - shape.width(n) if len(pr) else np.zeros(0)
+        gap = np.maximum(gapW.max(axis=1), gapE) if len(pr) else np.zeros(0)
+        key = pr[:, 0] * self.L + pr[:, 1]
+        o = np.argsort(key)
+        self.key, self.bound = key[o].astype(np.int64), gap[o]
+        self.by, self.age = np.zeros(len(o), np.int64), np.zeros(len(o), np.int64)
+
+    @property
+    def last(self) -> dict:
+        """{(row a, row b): (bound, by, age)} of every pair recorded so far (a < b, in key order)."""
+        a, b = self.key // self.L, self.key % self.L
+        return {(int(x), int(y)): (float(v), int(w), int(g)) for x, y, v, w, g in
+                zip(a.tolist(), b.tolist(), self.bound.tolist(), self.by.tolist(), self.age.tolist())}
 
     def step(self, t: int, P, records) -> None:
         """``records[k]`` is agent row k's ``last`` dict (action, ids, bound, ages)."""
         if not self.enabled:
             return
-        rowof = {u: k for k, u in enumerate(self.ids)}
-        cert, moved = {}, set()
-        for k, rec in enumerate(records):
-            if rec.get("action") == "hold":
-                continue
-            moved.add(k)
-            uid = self.ids[k]
-            for o, b, a in zip(rec["ids"].tolist(), rec["bound"].tolist(), rec["ages"].tolist()):
-                key = tuple(sorted((k, rowof[o])))
-                if key not in cert or b > cert[key][0]:
-                    cert[key] = (b, uid, a)
-        for key, v in cert.items():
-            self.last[key] = v
-        pr = cKDTree(P).query_pairs(self.radius, output_type="ndarray")
-        for a, b in pr.tolist():
-            key = (a, b) if a < b else (b, a)
-            if key in cert:
-                bound, by, age = cert[key]
-            elif a in moved or b in moved:  # a move without a certificate for this pair: no bound
-                bound, by, age = -np.inf, -1, -1
-                self.last[key] = (bound, by, age)
-            else:                           # both held: the bound of their unchanged references
-                bound, _, age = self.last.get(key, (-np.inf, -1, -1))
-                by = 0
-            self.rows.append((t, self.ids[key[0]], self.ids[key[1]], bound, by, age))
+        rowof = np.full(int(self.ids.max()) + 2, -1, np.int64)
+        rowof[self.ids] = np.arange(self.L)
+        moved = np.array([rec.get("action") != "hold" for rec in records], bool)
+        mk = np.flatnonzero(moved)
+        if len(mk):
+            lens = np.array([len(records[k]["ids"]) for k in mk.tolist()], np.int64)
+            me = np.repeat(mk, lens)
+            other = rowof[np.concatenate([np.asarray(records[k]["ids"], np.int64) for k in mk.tolist()])]
+            b = np.concatenate([np.asarray(records[k]["bound"], float) for k in mk.tolist()])
+            ag = np.concatenate([np.asarray(records[k]["ages"], np.int64) for k in mk.tolist()])
+        else:
+            me = other = ag = np.zeros(0, np.int64)
+            b = np.zeros(0)
+        ck = np.minimum(me, other) * self.L + np.maximum(me, other)
+        # the largest bound per pair (ties: the first, in the order of rows then records)
+        o = np.lexsort((np.arange(len(ck)), -b, ck))
+        first = np.ones(len(o), bool)
+        first[1:] = ck[o][1:] != ck[o][:-1]
+        sel = o[first]
+        ck, cb, cby, cage = ck[sel], b[sel], self.ids[me[sel]], ag[sel]       # sorted by key
+        pr = cKDTree(P).query_pairs(self.radius, output_type="ndarray") if self.L > 1 else np.zeros((0, 2), int)
+        pr = np.sort(pr.reshape(-1, 2), axis=1)
+        pk = np.sort(pr[:, 0] * self.L + pr[:, 1])
+        i, j = pk // self.L, pk % self.L
+        # certified this step
+        pos = np.searchsorted(ck, pk)
+        inc = (pos < len(ck)) & (ck[np.minimum(pos, max(len(ck) - 1, 0))] == pk) if len(ck) else np.zeros(len(pk), bool)
+        # previously recorded (inherited when both held)
+        lp = np.searchsorted(self.key, pk)
+        inl = (lp < len(self.key)) & (self.key[np.minimum(lp, max(len(self.key) - 1, 0))] == pk) \
+            if len(self.key) else np.zeros(len(pk), bool)
+        lpc = np.minimum(lp, max(len(self.key) - 1, 0))
+        anymove = moved[i] | moved[j]
+        bound = np.where(inl, self.bound[lpc] if len(self.key) else 0.0, -np.inf)
+        age = np.where(inl, self.age[lpc] if len(self.key) else 0, -1)
+        by = np.zeros(len(pk), np.int64)
+        nocert = anymove & ~inc                     # a move without a certificate for this pair: no bound
+        bound[nocert], by[nocert], age[nocert] = -np.inf, -1, -1
+        pc = np.minimum(pos, max(len(ck) - 1, 0))
+        if len(ck):
+            bound[inc], by[inc], age[inc] = cb[pc[inc]], cby[pc[inc]], cage[pc[inc]]
+        # the pair memory: old, then the certificates, then the uncertified moves (later wins)
+        self.key, self.bound, self.by, self.age = _latest_per_key(
+            np.concatenate([self.key, ck, pk[nocert]]), np.concatenate([self.bound, cb, bound[nocert]]),
+            np.concatenate([self.by, cby, by[nocert]]), np.concatenate([self.age, cage, age[nocert]]))
+        if len(pk):
+            blk = np.zeros(len(pk), dtype=DTYPE)
+            blk["t"], blk["uav_i"], blk["uav_j"] = t, self.ids[i], self.ids[j]
+            blk["bound"], blk["by"], blk["age"] = bound, by, age
+            self.rows.append(blk)
 
     def table(self) -> np.ndarray:
-        return np.array(self.rows, dtype=DTYPE)
+        return np.concatenate(self.rows) if self.rows else np.zeros(0, dtype=DTYPE)

@@ -89,7 +89,7 @@ def worst_disturbance(x, sc):
 
 def simulate(scenario, families, *, seed: int | None = None, steps: int | None = None,
              disturbance: str = "uniform", drop: float = 0.0, delay: int = 0, progress=None,
-             order=None, safety_log: bool = True) -> RunResult:
+             order=None, safety_log: bool = True, batched: bool = True) -> RunResult:
     """Fly the mission. ``families`` is a families file path (or a Families from ``setsynth.build``).
 
     All agents act at the same time: at step t each one sees only messages sent at t−1 or before
@@ -98,6 +98,11 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     delays of up to K extra steps, ``drop`` loses each delivery with that probability; a ``delay``
     above the scenario's ``communication.max_delay`` is outside the guarantee (reported in
     ``protocol["within_guarantee"]``).
+
+    ``batched`` (default) selects the batched path: the inbox merge of every agent is done in one
+    vectorised pass on team-wide tables (:mod:`~.batch`) before the agents step; ``batched=False``
+    has every agent merge its own inbox in its step. The two give bit-identical runs (a test
+    compares states, references, /safety rows and events).
     """
     if not 0.0 <= drop < 1.0:
         raise ValueError(f"drop must be in [0, 1), got {drop}")
@@ -123,6 +128,13 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         if progress and (k == 0 or k % 100 == 99):   # the caller throttles (cli: at most twice a second)
             progress(f"setting up UAV {k + 1}/{L}")
     visit = list(range(L)) if order is None else [ids.index(i) for i in order]
+    store = None
+    if batched:
+        from .batch import merge_inboxes
+        from .knowledge import Store
+        store = Store(ids, np.array([team.starts[i] for i in ids], float))
+        for k, a in enumerate(agents):
+            a.know.attach(store, k)
     rng = np.random.default_rng(seed)
     D = disturbances(rng, disturbance, steps, L, sc.disturbance.box)
     net = Network(ids, team.comm, drop, delay, np.random.default_rng([seed, 1]))
@@ -147,7 +159,12 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     snapshot()
     box = tube_box(sc, team.shape.V)
     for t in range(steps):
-        boxes = net.inboxes(t)
+        if batched:
+            Rr, Sr, TSr = net.due(t)
+            merge_inboxes(store, [a.know for a in agents], Rr, Sr, TSr, net.messages(Sr, TSr))
+            boxes = {}
+        else:
+            boxes = net.inboxes(t)
         u = np.zeros((L, m))
         times = np.zeros(L)
         out = [None] * L

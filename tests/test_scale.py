@@ -1,0 +1,222 @@
+"""Scale (issue 9): the batched path, the vectorised merges and their sequential oracles."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from setsynth.runtime import simulate
+
+
+def _same(a, b):
+    assert np.array_equal(a.state, b.state)
+    assert np.array_equal(a.reference, b.reference)
+    assert np.array_equal(a.input, b.input)
+    assert np.array_equal(a.safety, b.safety)
+    assert a.events == b.events
+    assert np.array_equal(a.action, b.action) and np.array_equal(a.mode, b.mode)
+
+
+# ------------------------------------------------------------------ batched == agent by agent
+def test_batched_path_is_identical_to_agent_by_agent(reference):
+    """Delays, losses and a shuffled order: the batched inbox merge changes no bit of the run."""
+    sc = reference.scenario
+    a = simulate(sc, reference, seed=3, steps=160, delay=1, drop=0.2, batched=True)
+    b = simulate(sc, reference, seed=3, steps=160, delay=1, drop=0.2, batched=False)
+    _same(a, b)
+    order = list(np.random.default_rng(4).permutation(sorted(sc.team.start)))
+    c = simulate(sc, reference, seed=3, steps=160, delay=1, drop=0.2, batched=True, order=order)
+    _same(a, c)
+    assert len(a.events) and len(a.safety)
+
+
+def test_batched_path_is_identical_on_a_big_team_with_relays(tmp_path):
+    """30 UAVs in one relay radius: relay windows are full (RELAY_MAX), deliveries many."""
+    from setsynth.generate import grid_scenario
+    from setsynth.pipeline import build
+    from setsynth.runtime.knowledge import RELAY_MAX
+    p = tmp_path / "g30.yaml"
+    p.write_text(grid_scenario(30, 5, corridor=False, steps=12))
+    fams = build(p, tmp_path / "f.h5", progress=None)
+    a = simulate(fams.scenario, fams, steps=12, delay=2, drop=0.1, batched=True)
+    b = simulate(fams.scenario, fams, steps=12, delay=2, drop=0.1, batched=False)
+    _same(a, b)
+    assert 29 > RELAY_MAX
+
+
+# ------------------------------------------------------------------ the freshest-wins merge
+def _sequential_read(know_ts, entries):
+    """The merge as it was written before issue 9: entry by entry, a strictly fresher one replaces."""
+    ts = know_ts.copy()
+    win = {}
+    for i, (k, t) in enumerate(entries):
+        if t > ts[k]:
+            ts[k] = t
+            win[k] = i
+    return ts, win
+
+
+def test_freshest_equals_the_sequential_merge():
+    from setsynth.runtime.knowledge import freshest
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        K = int(rng.integers(1, 8))
+        cur = rng.integers(-1, 5, K)
+        E = int(rng.integers(0, 30))
+        key = rng.integers(0, K, E)
+        ts = rng.integers(-1, 7, E)
+        ts_seq, win = _sequential_read(cur, list(zip(key.tolist(), ts.tolist())))
+        sel = freshest(key, ts, cur)
+        assert sorted(sel.tolist()) == sorted(win.values())
+        got = cur.copy()
+        got[key[sel]] = ts[sel]
+        assert np.array_equal(got, ts_seq)
+
+
+def _msg(s, t, r, relay=(), frozen=-1, side=None, events=()):
+    from setsynth.runtime.messages import Message
+    return Message(s, t, np.zeros(4), np.asarray(r, float), "grid", -1, 0, -1, 1, np.array([0, 1.0]),
+                   events=events, relay=relay, frozen=frozen, side=side)
+
+
+def test_knowledge_read_matches_an_entry_by_entry_merge():
+    """Random inboxes with relays, promises and sides: the table equals the one-by-one merge."""
+    from setsynth.runtime.knowledge import Knowledge
+    rng = np.random.default_rng(1)
+    ids = list(range(1, 8))
+    starts = {u: rng.uniform(0, 10, 2) for u in ids}
+    k = Knowledge(3, starts)
+    ref = {u: (starts[u].copy(), -1, -1, None) for u in ids if u != 3}
+    for step in range(40):
+        inbox = []
+        for _ in range(int(rng.integers(0, 6))):
+            s = int(rng.choice([u for u in ids if u != 3]))
+            t = int(rng.integers(max(0, step - 4), step + 1))
+            relay = tuple((int(u), rng.uniform(0, 10, 2), int(rng.integers(-1, step + 1)), int(rng.integers(-1, 3)),
+                           None if rng.random() < 0.5 else (rng.normal(size=2), float(rng.normal()), step + 5))
+                          for u in rng.choice(ids, int(rng.integers(0, 4)), replace=False))
+            side = None if rng.random() < 0.5 else (rng.normal(size=2), float(rng.normal()), step + 3)
+            inbox.append(_msg(s, t, rng.uniform(0, 10, 2), relay, int(rng.integers(-1, step + 2)), side))
+        k.read(inbox)
+        for m in sorted(inbox, key=lambda m: (m.sender, m.t)):
+            for uid, r, ts, fz, sd in ((m.sender, m.ref, m.t, m.frozen, m.side),) + tuple(m.relay):
+                if uid != 3 and ts > ref[uid][1]:
+                    ref[uid] = (np.asarray(r, float), ts, fz, sd)
+        for row, u in enumerate(k.ids.tolist()):
+            c, ts, fz, sd = ref[u]
+            assert np.array_equal(k.C[row], c) and k.ts[row] == ts and k.fz[row] == fz
+            if sd is None:
+                assert k.su[row] == -1
+            else:
+                assert k.su[row] == sd[2] and np.array_equal(k.sa[row], sd[0]) and k.sb[row] == sd[1]
+
+
+def test_events_are_applied_once_and_a_late_old_log_changes_nothing():
+    from setsynth.runtime.knowledge import Knowledge
+    k = Knowledge(1, {1: np.zeros(2), 2: np.ones(2), 3: np.full(2, 3.0)})
+    log = (("detect", 0), ("aggregate", 0, 1, 2), ("aggregate", 0, 2, 3))
+    k.read([_msg(2, 5, [1, 1], events=log[:2])])
+    assert k.detected == {0} and k.aggregated == {0: {2: 1}} and k.sn[0] == 2
+    k.read([_msg(2, 7, [1, 1], events=log), _msg(2, 4, [1, 1], events=log[:1])])   # a late, shorter log
+    assert k.aggregated == {0: {2: 1, 3: 2}} and k.sn[0] == 3
+    assert k.events() == log
+    k.read([_msg(3, 8, [3, 3], events=(log[2], log[0]))])    # another order: nothing new to learn
+    assert k.events() == log and k.sn[1] == 2
+
+
+def test_relays_are_bounded_and_every_eligible_entry_goes_out():
+    from setsynth.runtime.knowledge import RELAY_MAX, Knowledge
+    n = 3 * RELAY_MAX + 5
+    starts = {u: np.array([float(u), 0.0]) for u in range(1, n + 2)}
+    k = Knowledge(1, starts)
+    k.ts[:] = 10                                           # all fresh
+    seen = set()
+    rounds = -(-n // RELAY_MAX)
+    for t in range(10, 10 + rounds):
+        rl = k.relay(t, np.zeros(2), 1e9, 100)
+        assert len(rl) == RELAY_MAX and len(set(rl.uid.tolist())) == RELAY_MAX
+        seen |= set(rl.uid.tolist())
+    assert seen == set(range(2, n + 2))
+    assert len(k.relay(10, np.zeros(2), 5.5, 100)) == 4      # fewer eligible (UAVs 2-5) than the bound: all
+
+
+# ------------------------------------------------------------------ network, evidence, metrics
+def test_network_due_is_sorted_and_matches_the_inboxes():
+    from setsynth.runtime.network import Network
+    rng = np.random.default_rng(2)
+    P = rng.uniform(0, 20, size=(12, 2))
+    a = Network(list(range(12)), 9.0, drop=0.2, delay=2, rng=np.random.default_rng(7))
+    b = Network(list(range(12)), 9.0, drop=0.2, delay=2, rng=np.random.default_rng(7))
+    for t in range(8):
+        out = [("m", k, t) for k in range(12)]
+        a.send(t, P, out)
+        b.send(t, P, out)
+        R, S, TS = a.due(t + 1)
+        M = a.messages(S, TS)
+        assert np.all(np.diff(R * 10 ** 6 + S * 10 ** 3 + TS) > 0)
+        assert all(m == ("m", s, ts) for m, s, ts in zip(M, S.tolist(), TS.tolist()))
+        box = b.inboxes(t + 1)
+        assert {r: sorted(v) for r, v in box.items()} == \
+            {r: sorted(M[R == r].tolist()) for r in np.unique(R).tolist()}
+
+
+def _evidence_oracle(ids, last, t, P, records, radius):
+    """The /safety rows as written before issue 9 (dicts, pair by pair)."""
+    from scipy.spatial import cKDTree
+    rowof = {u: k for k, u in enumerate(ids)}
+    cert, moved, rows = {}, set(), []
+    for k, rec in enumerate(records):
+        if rec.get("action") == "hold":
+            continue
+        moved.add(k)
+        for o, b, a in zip(rec["ids"].tolist(), rec["bound"].tolist(), rec["ages"].tolist()):
+            key = tuple(sorted((k, rowof[o])))
+            if key not in cert or b > cert[key][0]:
+                cert[key] = (b, ids[k], a)
+    last.update(cert)
+    for a, b in cKDTree(P).query_pairs(radius, output_type="ndarray").tolist():
+        key = (min(a, b), max(a, b))
+        if key in cert:
+            v = cert[key]
+        elif a in moved or b in moved:
+            v = (-np.inf, -1, -1)
+            last[key] = v
+        else:
+            bd, _, age = last.get(key, (-np.inf, -1, -1))
+            v = (bd, 0, age)
+        rows.append((t, ids[key[0]], ids[key[1]]) + tuple(v))
+    return sorted(rows)
+
+
+def test_vectorised_evidence_equals_the_pair_by_pair_rows():
+    from setsynth.runtime.safety import Evidence
+    from setsynth.runtime.separation import Shape
+    rng = np.random.default_rng(3)
+    sh = Shape(np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]))
+    ids = [2, 3, 5, 7, 11, 13, 17, 19]
+    starts = {u: rng.uniform(0, 12, 2) for u in ids}
+    ev = Evidence(ids, starts, sh, 6.0)
+    last = dict(ev.last)
+    for t in range(25):
+        P = rng.uniform(0, 12, size=(len(ids), 2))
+        recs = []
+        for k in range(len(ids)):
+            if rng.random() < 0.3:
+                recs.append({"action": "hold"})
+                continue
+            o = rng.choice([u for u in ids if u != ids[k]], int(rng.integers(0, 5)), replace=False)
+            recs.append({"action": "governor", "ids": np.asarray(o, int),
+                         "bound": np.round(rng.uniform(0, 3, len(o)), 1), "ages": rng.integers(0, 4, len(o))})
+        want = _evidence_oracle(ids, last, t, P, recs, 6.0)
+        n0 = sum(len(r) for r in ev.rows)
+        ev.step(t, P, recs)
+        got = sorted(tuple(r) for r in ev.table()[n0:].tolist())
+        assert got == want
+
+
+def test_min_pairwise_distance_equals_all_pairs():
+    from setsynth.runtime.metrics import min_pairwise_distance
+    rng = np.random.default_rng(4)
+    P = rng.uniform(0, 5, size=(6, 30, 2))
+    D = np.linalg.norm(P[:, :, None] - P[:, None, :], axis=3) + np.eye(30) * 1e9
+    assert min_pairwise_distance(P) == pytest.approx(D.min(), rel=0, abs=1e-12)
+    assert min_pairwise_distance(P[:, :1]) == np.inf
