@@ -1,30 +1,34 @@
-"""Scale: the online runtime with L = 10, 100, 1000 UAVs (issue 9), far from any corridor.
+"""Scale: the online runtime with L = 10, 100, 1000 (3000) UAVs (issue 9), far from any corridor.
 
     python benchmarks/scale.py [--sizes 10,100,1000] [--steps 40] [--png scale.png] [--profile]
-                               [--big 3000 --big-steps 5] [--no-reference]
+                               [--big 3000 --big-steps 5] [--no-reference] [--json out.json]
 
 For every L, a generated mission (``setsynth.generate.grid_scenario(L, round(√L), corridor=False)``:
-a leader, levels about √L wide, the corridor 1000 m ahead) flies ``--steps`` steps in its own
-process (so that the peak resident memory, ``ru_maxrss``, is that of this L alone). Measured in the
-same run:
+a leader, levels about √L wide, the corridor 1000 m ahead) flies ``--steps`` steps, once on the
+**batched** path (``simulate(batched=True)``: every inbox merged in one vectorised pass) and once
+**agent by agent** (``batched=False``), each in its own process (so that the peak resident memory,
+``ru_maxrss``, is that of this L and path alone). Measured in the same run:
 
-* wall and CPU time per step and per UAV per step of ``simulate`` (everything: agents, network,
-  evidence, metrics), and the split: agent steps (the agent-by-agent path, the only one the runtime
-  has — there is no batched path to compare), message delivery (k-d tree, ``runtime/network.py``),
-  the ``/safety`` evidence, the metrics;
+* wall and CPU time per step and per UAV per step of the stepping loop (``simulate`` minus its
+  set-up: loading the families, the assumption checks, building the agents — reported apart), and
+  the split: agent steps, the batched inbox merge, message delivery (k-d tree), the ``/safety``
+  evidence, the metrics;
+* the two paths' runs must be bit-identical (states, references, /safety, events): the benchmark
+  compares them (a hash of each run, computed in each child);
 * baselines on the same positions: the brute-force O(L²) delivery ``network.brute_force_pairs``
-  against the k-d tree ``Network.pairs`` (timed on sampled steps; the pair sets must be equal), and
-  the run without the safety log (the evidence time; for L <= 100 also a second full run with
-  ``safety_log=False``, whose states must equal the first run's bit for bit);
+  against the k-d tree ``Network.pairs`` (timed on sampled steps; the pair sets must be equal);
 * messages delivered per step (``Network.delivered``), the smallest pairwise distance (k-d tree, every
   logged step) against α_min, and the fallbacks by kind (``run.metrics``).
 
-Also: the wall time of the reference mission (data/paper_fig3.yaml, seed 0), and with ``--profile``
-the cProfile top hot spots of L = 1000 (5 steps). The figure (log-log) needs matplotlib.
+Also: the wall and CPU time of the reference mission (data/paper_fig3.yaml, seed 0) on both paths,
+and with ``--profile`` the cProfile top hot spots of L = 1000 (5 steps, batched). The figure
+(log-log) needs matplotlib. The machine's load is printed: other jobs inflate wall times, so
+compare CPU times when it is high.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import os
@@ -38,9 +42,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+PATHS = ("batched", "agent")
 
 
-# ------------------------------------------------------------------ one L, in its own process
+# ------------------------------------------------------------------ one (L, path), in its own process
 class Timers:
     """Accumulated wall time of wrapped functions, by label."""
 
@@ -59,12 +64,20 @@ class Timers:
         setattr(owner, name, timed)
 
 
-def one(L: int, steps: int, profile: bool, compare_off: bool, brute_samples: int) -> dict:
+def run_hash(run) -> str:
+    h = hashlib.sha256()
+    for a in (run.state, run.reference, run.input, run.safety):
+        h.update(np.ascontiguousarray(a).tobytes())
+    h.update(repr(run.events).encode())
+    return h.hexdigest()[:16]
+
+
+def one(L: int, steps: int, path: str, profile: bool, brute_samples: int) -> dict:
     from scipy.spatial import cKDTree
 
     import setsynth
     from setsynth.generate import grid_scenario
-    from setsynth.runtime import agent, network, safety, simulator
+    from setsynth.runtime import agent, batch, network, safety, simulator
     from setsynth.scenario import load_scenario
     width = max(1, round(math.sqrt(L)))
     with tempfile.TemporaryDirectory() as d:
@@ -78,42 +91,50 @@ def one(L: int, steps: int, profile: bool, compare_off: bool, brute_samples: int
         tm = Timers()
         delivered = []
         tm.wrap(agent.Agent, "step", "agents")
+        tm.wrap(batch, "merge_inboxes", "merge")
         tm.wrap(network.Network, "send", "network")
-        inb = network.Network.inboxes
+        tm.wrap(network.Network, "messages", "network")
+        due = network.Network.due
 
-        def inboxes(self, t):
+        def timed_due(self, t):
             t0 = time.perf_counter()
-            box = inb(self, t)
+            out = due(self, t)
             tm.t["network"] = tm.t.get("network", 0.0) + time.perf_counter() - t0
             delivered.append(self.delivered)
-            return box
-        network.Network.inboxes = inboxes
+            return out
+        network.Network.due = timed_due
         tm.wrap(safety.Evidence, "step", "evidence")
         tm.wrap(simulator, "compute_metrics", "metrics")
-        tm.wrap(simulator, "_check_starts", "start_check")
+        marks: dict = {}
+
+        def progress(msg):                 # first call of the loop: "step 0/…, UAV 1/L"
+            if msg.startswith("step ") and "loop0" not in marks:
+                marks["loop0"] = (time.perf_counter(), time.process_time())
+            if msg.startswith("step ") and "UAV" not in msg:
+                marks["loop1"] = (time.perf_counter(), time.process_time())
         prof = None
         if profile:
             import cProfile
             prof = cProfile.Profile()
             prof.enable()
         w0, c0 = time.perf_counter(), time.process_time()
-        run = simulator.simulate(sc, fams.path, seed=0, steps=steps)
-        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        run = simulator.simulate(sc, fams.path, seed=0, steps=steps, progress=progress, batched=path == "batched")
+        w1, c1 = time.perf_counter(), time.process_time()
         if prof is not None:
             prof.disable()
         rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         T = len(run.state) - 1
         P = run.state[:, :, :sc.model.dim]
-        # safety from the states alone: nearest other UAV of every UAV at every logged step
         dmin = min(float(cKDTree(p).query(p, k=2)[0][:, 1].min()) for p in P) if L > 1 else math.inf
-        out = {"L": L, "width": width, "steps": T, "wall": wall, "cpu": cpu, "load_scenario": t_load,
+        (lw0, lc0), (lw1, lc1) = marks["loop0"], marks["loop1"]
+        out = {"L": L, "width": width, "path": path, "steps": T, "wall_total": w1 - w0, "cpu_total": c1 - c0,
+               "setup": lw0 - w0, "wall": lw1 - lw0, "cpu": lc1 - lc0, "load_scenario": t_load,
                "timers": dict(tm.t), "delivered_per_step": float(np.mean(delivered[1:])) if len(delivered) > 1 else 0.0,
                "rss_before_mb": rss0 / 1024, "rss_peak_mb": rss1 / 1024, "min_distance": dmin,
-               "alpha_min": sc.alpha_min, "safe": bool(run.metrics["safe"]),
+               "alpha_min": sc.alpha_min, "safe": bool(run.metrics["safe"]), "hash": run_hash(run),
                "fallbacks": {k: int(run.metrics[k]) for k in
                              ("fallbacks_hold", "fallbacks_governor", "fallbacks_dmpc", "infeasible_solves")},
                "safety_rows": int(len(run.safety)), "spacing": float(run.protocol["spacing"])}
-        # baseline 1: brute-force delivery on the same positions
         net = network.Network(list(range(L)), run.protocol["comm_radius"])
         ks = np.unique(np.linspace(0, T - 1, max(1, brute_samples)).astype(int)) if brute_samples else []
         tk, tb, same = 0.0, 0.0, True
@@ -127,12 +148,6 @@ def one(L: int, steps: int, profile: bool, compare_off: bool, brute_samples: int
             same &= {tuple(r) for r in a.tolist()} == {tuple(r) for r in b.tolist()}
         if len(ks):
             out.update(pairs_kdtree=tk / len(ks), pairs_brute=tb / len(ks), pairs_equal=bool(same))
-        # baseline 2: the same run without the safety log (states must not change)
-        if compare_off:
-            w0 = time.perf_counter()
-            off = simulator.simulate(sc, fams.path, seed=0, steps=steps, safety_log=False)
-            out["wall_safety_off"] = time.perf_counter() - w0
-            out["safety_off_same_states"] = bool(np.array_equal(off.state, run.state))
     if prof is not None:
         import io
         import pstats
@@ -142,42 +157,41 @@ def one(L: int, steps: int, profile: bool, compare_off: bool, brute_samples: int
     return out
 
 
-def reference_wall() -> dict:
+def reference(path: str) -> dict:
     import setsynth
     from setsynth.runtime import simulate
     fams = setsynth.build(ROOT / "data" / "paper_fig3.yaml", progress=None)
     w0, c0 = time.perf_counter(), time.process_time()
-    run = simulate(fams.scenario, fams, seed=0)
-    return {"wall": time.perf_counter() - w0, "cpu": time.process_time() - c0, "steps": len(run.state) - 1,
-            "ok": bool(run.ok)}
+    run = simulate(fams.scenario, fams, seed=0, batched=path == "batched")
+    return {"path": path, "wall": time.perf_counter() - w0, "cpu": time.process_time() - c0,
+            "steps": len(run.state) - 1, "ok": bool(run.ok), "hash": run_hash(run)}
 
 
 # ------------------------------------------------------------------ the driver
-def child(args) -> dict:
-    cmd = [sys.executable, __file__, "--one", str(args[0]), "--steps", str(args[1])]
-    cmd += ["--profile"] * args[2] + ["--compare-off"] * args[3] + ["--brute-samples", str(args[4])]
+def child(*args) -> dict:
+    cmd = [sys.executable, __file__, "--one", json.dumps(args)]
     res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1",
                                                                    "OPENBLAS_NUM_THREADS": "1"})
     if res.returncode != 0:
-        raise RuntimeError(f"L={args[0]} failed:\n{res.stderr[-3000:]}")
+        raise RuntimeError(f"{args} failed:\n{res.stderr[-3000:]}")
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
 def table(rows) -> str:
-    hd = (f"{'L':>5} {'w':>3} {'steps':>5} {'ms/step':>9} {'ms/UAV/step':>11} {'cpu ms/UAV/st':>13} "
-          f"{'agents':>7} {'net':>6} {'evid':>6} {'metr':>6} {'deliv/step':>10} {'kd ms':>7} {'brute ms':>9} "
-          f"{'peak MB':>8} {'min dist':>8}  fallbacks (hold/gov/dmpc)")
+    hd = (f"{'L':>5} {'w':>3} {'path':>8} {'steps':>5} {'ms/step':>9} {'ms/UAV/st':>9} {'cpu ms/UAV':>10} "
+          f"{'setup s':>7} {'agents':>6} {'merge':>6} {'net':>5} {'evid':>5} {'deliv/step':>10} "
+          f"{'kd ms':>6} {'brute ms':>8} {'peak MB':>7} {'min dist':>8}  fallbacks h/g/d")
     out = [hd]
     for r in rows:
         n, L = r["steps"], r["L"]
         tt = r["timers"]
-        pct = {k: 100 * tt.get(k, 0.0) / r["wall"] for k in ("agents", "network", "evidence", "metrics")}
+        pct = {k: 100 * tt.get(k, 0.0) / r["wall"] for k in ("agents", "merge", "network", "evidence")}
         f = r["fallbacks"]
-        out.append(f"{L:>5} {r['width']:>3} {n:>5} {1e3 * r['wall'] / n:>9.1f} {1e3 * r['wall'] / n / L:>11.3f} "
-                   f"{1e3 * r['cpu'] / n / L:>13.3f} {pct['agents']:>6.0f}% {pct['network']:>5.1f}% "
-                   f"{pct['evidence']:>5.1f}% {pct['metrics']:>5.1f}% {r['delivered_per_step']:>10.0f} "
-                   f"{1e3 * r.get('pairs_kdtree', math.nan):>7.2f} {1e3 * r.get('pairs_brute', math.nan):>9.1f} "
-                   f"{r['rss_peak_mb']:>8.0f} {r['min_distance']:>8.3f}  "
+        out.append(f"{L:>5} {r['width']:>3} {r['path']:>8} {n:>5} {1e3 * r['wall'] / n:>9.1f} "
+                   f"{1e3 * r['wall'] / n / L:>9.3f} {1e3 * r['cpu'] / n / L:>10.3f} {r['setup']:>7.1f} "
+                   f"{pct['agents']:>5.0f}% {pct['merge']:>5.1f}% {pct['network']:>4.1f}% {pct['evidence']:>4.1f}% "
+                   f"{r['delivered_per_step']:>10.0f} {1e3 * r.get('pairs_kdtree', math.nan):>6.2f} "
+                   f"{1e3 * r.get('pairs_brute', math.nan):>8.1f} {r['rss_peak_mb']:>7.0f} {r['min_distance']:>8.3f}  "
                    f"{f['fallbacks_hold']}/{f['fallbacks_governor']}/{f['fallbacks_dmpc']}")
     return "\n".join(out)
 
@@ -186,34 +200,36 @@ def plot(rows, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    L = np.array([r["L"] for r in rows], float)
-    n = np.array([r["steps"] for r in rows], float)
-    g = lambda k: np.array([r["timers"].get(k, 0.0) for r in rows]) / n   # noqa: E731
-    wall = np.array([r["wall"] for r in rows]) / n
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.5))
-    a = ax[0]
-    a.loglog(L, 1e3 * wall, "o-", label="simulate, total")
-    a.loglog(L, 1e3 * g("agents"), "s-", label="agent steps (agent-by-agent)")
-    a.loglog(L, 1e3 * g("network"), "^-", label="delivery, k-d tree (in the run)")
-    if all("pairs_brute" in r for r in rows):
-        a.loglog(L, 1e3 * np.array([r["pairs_brute"] for r in rows]), "v--", label="pair search, brute force O(L²)")
-        a.loglog(L, 1e3 * np.array([r["pairs_kdtree"] for r in rows]), "v-", label="pair search, k-d tree")
-    a.loglog(L, 1e3 * g("evidence"), "d-", label="/safety evidence")
-    a.axhline(50, color="grey", ls=":", label="aim: 50 ms/step at L=1000")
-    a.set(xlabel="UAVs L", ylabel="ms per step", title="wall time per step")
-    a.legend(fontsize=7)
-    a = ax[1]
-    a.loglog(L, 1e3 * wall / L, "o-", label="total, wall")
-    a.loglog(L, 1e3 * np.array([r["cpu"] for r in rows]) / n / L, "o--", label="total, CPU")
-    a.loglog(L, 1e3 * g("agents") / L, "s-", label="agent steps")
-    a.loglog(L, 2e3 * wall[0] / L[0] * np.ones_like(L), ":", color="grey", label="2× the L=10 cost")
-    a.set(xlabel="UAVs L", ylabel="ms per UAV per step", title="cost per UAV per step")
-    a.legend(fontsize=7)
-    a = ax[2]
-    a.loglog(L, [max(r["delivered_per_step"], 1) for r in rows], "o-", label="messages delivered / step")
-    a.loglog(L, [r["rss_peak_mb"] for r in rows], "s-", label="peak RSS (MB)")
-    a.set(xlabel="UAVs L", title="deliveries and memory")
-    a.legend(fontsize=7)
+    for pth, ls in (("batched", "-"), ("agent", "--")):
+        rr = [r for r in rows if r["path"] == pth]
+        if not rr:
+            continue
+        L = np.array([r["L"] for r in rr], float)
+        n = np.array([r["steps"] for r in rr], float)
+        wall = np.array([r["wall"] for r in rr]) / n
+        cpu = np.array([r["cpu"] for r in rr]) / n
+        g = lambda k, rr=rr, n=n: np.array([r["timers"].get(k, 0.0) for r in rr]) / n   # noqa: E731
+        ax[0].loglog(L, 1e3 * wall, "o" + ls, label=f"{pth}: step, wall")
+        ax[0].loglog(L, 1e3 * g("agents"), "s" + ls, label=f"{pth}: agent steps")
+        if pth == "batched":
+            ax[0].loglog(L, 1e3 * g("merge"), "x" + ls, label="batched: inbox merge (all agents)")
+            ax[0].loglog(L, 1e3 * g("network"), "^" + ls, label="delivery, k-d tree")
+            ax[0].loglog(L, 1e3 * g("evidence"), "d" + ls, label="/safety evidence")
+            if all("pairs_brute" in r for r in rr):
+                ax[0].loglog(L, 1e3 * np.array([r["pairs_brute"] for r in rr]), "v:", label="pair search, brute O(L²)")
+        ax[1].loglog(L, 1e3 * wall / L, "o" + ls, label=f"{pth}: wall")
+        ax[1].loglog(L, 1e3 * cpu / L, "s" + ls, label=f"{pth}: CPU")
+        if pth == "batched":
+            ax[1].loglog(L, 2e3 * cpu[0] / L[0] * np.ones_like(L), ":", color="grey", label="2× the L=10 CPU cost")
+        ax[2].loglog(L, [max(r["delivered_per_step"], 1) for r in rr], "o" + ls, label=f"{pth}: deliveries / step")
+        ax[2].loglog(L, [r["rss_peak_mb"] for r in rr], "s" + ls, label=f"{pth}: peak RSS (MB)")
+    ax[0].axhline(50, color="grey", ls=":", label="aim: 50 ms/step at L=1000")
+    ax[0].set(xlabel="UAVs L", ylabel="ms per step", title="time per step (stepping loop)")
+    ax[1].set(xlabel="UAVs L", ylabel="ms per UAV per step", title="cost per UAV per step")
+    ax[2].set(xlabel="UAVs L", title="deliveries and memory")
+    for a in ax:
+        a.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -225,44 +241,45 @@ def main():
     ap.add_argument("--big", type=int, default=0, help="also this L (e.g. 3000) with --big-steps steps")
     ap.add_argument("--big-steps", type=int, default=5)
     ap.add_argument("--png", default="scale.png")
-    ap.add_argument("--profile", action="store_true", help="cProfile of L = 1000, 5 steps")
+    ap.add_argument("--profile", action="store_true", help="cProfile of L = 1000, 5 steps, batched")
     ap.add_argument("--no-reference", action="store_true")
     ap.add_argument("--json", default=None, help="also write the raw measurements here")
-    # internal: one L in this process
-    ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
-    ap.add_argument("--compare-off", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--brute-samples", type=int, default=3, help=argparse.SUPPRESS)
+    ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one is not None:
-        print(json.dumps(one(a.one, a.steps, a.profile, a.compare_off, a.brute_samples)))
+        args = json.loads(a.one)
+        print(json.dumps(reference(args[1]) if args[0] == "reference" else one(*args)))
         return
-    sizes = [int(s) for s in a.sizes.split(",")]
+    print(f"load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores", flush=True)
+    sizes = [(int(s), a.steps) for s in a.sizes.split(",")] + ([(a.big, a.big_steps)] if a.big else [])
     rows = []
-    for L in sizes:
-        print(f"L = {L} ...", file=sys.stderr, flush=True)
-        rows.append(child((L, a.steps, False, L <= 100, 3 if L <= 1000 else 1)))
-    if a.big:
-        print(f"L = {a.big} ({a.big_steps} steps) ...", file=sys.stderr, flush=True)
-        rows.append(child((a.big, a.big_steps, False, False, 1)))
+    for L, n in sizes:
+        for pth in PATHS:
+            print(f"L = {L}, {pth}, {n} steps ...", file=sys.stderr, flush=True)
+            rows.append(child(L, n, pth, False, 3 if L <= 1000 else 1))
     print(table(rows))
+    for L, _ in sizes:
+        b, g = (next(r for r in rows if r["L"] == L and r["path"] == p) for p in PATHS)
+        print(f"L={L}: batched == agent-by-agent (states, references, inputs, /safety, events): "
+              f"{b['hash'] == g['hash']}; speed-up of the loop {g['wall'] / b['wall']:.2f}x wall, "
+              f"{g['cpu'] / b['cpu']:.2f}x CPU; set-up {b['setup']:.1f} s (load {b['load_scenario']:.2f} s); "
+              f"min distance {b['min_distance']:.3f} >= alpha_min {b['alpha_min']}: "
+              f"{b['min_distance'] >= b['alpha_min']}; /safety rows {b['safety_rows']}; "
+              f"k-d pairs == brute-force pairs: {b.get('pairs_equal')}")
+    base = next(r for r in rows if r["path"] == "batched")
     for r in rows:
-        extra = []
-        if "pairs_equal" in r:
-            extra.append(f"k-d pairs == brute-force pairs: {r['pairs_equal']}")
-        if "wall_safety_off" in r:
-            extra.append(f"safety log off: {1e3 * r['wall_safety_off'] / r['steps']:.1f} ms/step "
-                         f"(states identical: {r['safety_off_same_states']})")
-        extra.append(f"min distance {r['min_distance']:.3f} >= alpha_min {r['alpha_min']}: "
-                     f"{r['min_distance'] >= r['alpha_min']}; /safety rows {r['safety_rows']}; "
-                     f"start check {r['timers'].get('start_check', 0):.2f} s, load {r['load_scenario']:.2f} s")
-        print(f"L={r['L']}: " + "; ".join(extra))
+        if r["path"] == "batched" and r is not base:
+            print(f"per-UAV CPU cost, batched, L={r['L']} / L={base['L']}: "
+                  f"{(r['cpu'] / r['steps'] / r['L']) / (base['cpu'] / base['steps'] / base['L']):.2f}x")
     if a.profile:
-        p = child((1000, 5, True, False, 0))
-        print("\ncProfile, L = 1000, 5 steps (sorted by own time):\n" + p["profile"])
+        p = child(1000, 5, "batched", True, 0)
+        print("\ncProfile, L = 1000, 5 steps, batched (sorted by own time):\n" + p["profile"])
     if not a.no_reference:
-        ref = reference_wall()
-        print(f"reference mission (paper_fig3, seed 0): {ref['steps']} steps, wall {ref['wall']:.2f} s, "
-              f"CPU {ref['cpu']:.2f} s, safe and complete: {ref['ok']}")
+        for pth in PATHS:
+            ref = child("reference", pth)
+            print(f"reference mission (paper_fig3, seed 0), {pth}: {ref['steps']} steps, wall {ref['wall']:.2f} s, "
+                  f"CPU {ref['cpu']:.2f} s, safe and complete: {ref['ok']}, run hash {ref['hash']}")
+    print(f"load average at the end: {os.getloadavg()[0]:.2f}")
     try:
         plot(rows, a.png)
         print(f"figure: {a.png}")

@@ -30,9 +30,7 @@ def merge_inboxes(store, knows, R, S, TS, messages) -> None:
     L = store.L
     # the distinct messages of the step and their packed entries (own first, then relayed)
     mid = TS * L + S
-    um, inv = np.unique(mid, return_inverse=True)
-    first = np.zeros(len(um), np.int64)
-    first[inv[::-1]] = np.arange(len(inv))[::-1]
+    _, first, inv = np.unique(mid, return_index=True, return_inverse=True)
     blocks = [messages[k]._block for k in first.tolist()]
     blen = np.fromiter((len(b) for b in blocks), np.int64, len(blocks))
     B = np.concatenate(blocks)

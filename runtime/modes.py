@@ -52,6 +52,7 @@ class Modes:
         self.my_exit = None
         self.depart_to = None
         self.dep_axis = None
+        self._queue: dict = {}           # corridor -> (queue slots, all on one lane)
 
     def set_topology(self, order):
         self.trail: list = []            # the predecessor's references, as heard (breadcrumbs)
@@ -195,13 +196,98 @@ class Modes:
         return True
 
     def queue_target(self, x, t, know):
-        """The front-runner flies to x_in; the others queue behind it, one free slot back."""
+        """The front-runner flies to x_in; the others queue behind it on the corridor's queue snake
+        (:func:`queue_snake`), in the order of their positions along it (ties: by id)."""
         T = self.T
         cor = T.corridors[self.corridor]
         d = T.model.dim
+        if self.corridor not in self._queue:
+            slots = queue_snake(T, self.corridor)
+            self._queue[self.corridor] = (slots, straight_queue(slots, cor.entrance[:d]))
+        slots, straight = self._queue[self.corridor]
+        others = [(uid, msg.x[:d]) for uid, msg in know.known(t, 2 + T.max_delay).items()
+                  if msg.mode == "approach" and msg.corridor == self.corridor]
         xin = cor.entrance[:d]
-        mine = np.linalg.norm(x[:d] - xin)
-        rank = sum(1 for uid, msg in know.known(t, 2 + T.max_delay).items()
-                   if msg.mode == "approach" and msg.corridor == self.corridor
-                   and (np.linalg.norm(msg.x[:d] - xin), uid) < (mine, self.id))
-        return xin - rank * T.queue_spacing * cor.axis
+        if straight:
+            # the queue fits in one lane: the order is the distance to x_in (the rule before the snake)
+            key = lambda P: np.linalg.norm(P - xin, axis=1)     # noqa: E731
+        else:
+            key = lambda P: snake_position(slots, P)            # noqa: E731
+        mine = key(x[:d][None, :])[0]
+        if others:
+            pos = key(np.array([p for _, p in others]))
+            ids = np.array([u for u, _ in others])
+            rank = int(np.sum((pos < mine) | ((pos == mine) & (ids < self.id))))
+        else:
+            rank = 0
+        if rank == 0:
+            return xin.copy()
+        return slots[min(rank, len(slots) - 1)].copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _snake(key, xin, axis, right, lo, hi, s, n):
+    xin, axis, right, lo, hi = (np.array(v) for v in (xin, axis, right, lo, hi))
+    margin = 0.5
+
+    def inside(p):
+        return bool(np.all(p >= lo + margin) and np.all(p <= hi - margin))
+    depth = 0
+    while depth < n and inside(xin - s * (depth + 1) * axis):
+        depth += 1
+    depth = max(depth, 1)
+    lanes = -(-max(n - 1, 1) // depth)
+
+    def room(sign):
+        return sum(inside(xin - s * axis + sign * j * s * right) for j in range(lanes))
+    sign = 1.0 if room(1.0) >= room(-1.0) else -1.0
+    out = [xin]
+    for m in range(max(n - 1, 0)):
+        j, i = divmod(m, depth)
+        if j % 2:
+            i = depth - 1 - i
+        out.append(np.clip(xin - s * (i + 1) * axis + sign * j * s * right, lo, hi))
+    return np.array(out)
+
+
+def queue_snake(team, c: int) -> np.ndarray:
+    """The queue slots of corridor c, (n_uav, d): slot 0 is the entrance x_in; the others fill lanes
+    parallel to the corridor axis, ``queue_spacing`` apart, each lane as long as the arena allows
+    behind the entrance, folded into a snake (lane 0 backwards from the entrance, lane 1 forwards
+    beside it, …, on the side of the axis with more room), so that when the queue moves up by one
+    every UAV moves to the neighbouring slot. Public data only: every agent computes the same
+    slots. Liveness only (docs §7.4): a target, never a constraint."""
+    T = team
+    d = T.model.dim
+    cor = T.corridors[c]
+    ax = np.asarray(cor.axis[:d], float)
+    ax = ax / np.linalg.norm(ax)
+    lo = T.model.arena_lo + T.shape.support(-np.eye(d))        # the references' box (tube inside the arena)
+    hi = T.model.arena_hi - T.shape.support(np.eye(d))
+    return _snake((id(T), c), tuple(cor.entrance[:d]), tuple(ax), tuple(right_of(ax)), tuple(lo), tuple(hi),
+                  float(T.queue_spacing), int(T.n_uav))
+
+
+def straight_queue(slots, xin) -> bool:
+    """Do all the queue slots lie on one lane (behind x_in along the axis)?"""
+    if len(slots) < 3:
+        return True
+    v = slots[1:] - xin
+    u = v[0] / max(np.linalg.norm(v[0]), 1e-12)
+    return bool(np.all(np.abs(v @ np.array([u[1], -u[0]]) if len(u) == 2 else
+                              np.linalg.norm(v - np.outer(v @ u, u), axis=1)) < 1e-9))
+
+
+def snake_position(slots, P) -> np.ndarray:
+    """Position along the queue snake (arc length in slots: 0 at x_in) of each point of P (k, d),
+    from its closest point on the polyline through the slots: (k,)."""
+    if len(slots) < 2:
+        return np.zeros(len(P))
+    a, b = slots[:-1], slots[1:]
+    e = b - a
+    ee = np.maximum(np.sum(e * e, axis=1), 1e-12)
+    w = P[:, None, :] - a[None]                                           # (k, n-1, d)
+    s = np.clip(np.sum(w * e[None], axis=2) / ee[None], 0.0, 1.0)
+    dist = np.sum((w - s[..., None] * e[None]) ** 2, axis=2)
+    k = np.argmin(dist, axis=1)
+    return k + s[np.arange(len(P)), k]
