@@ -229,8 +229,8 @@ class Knowledge:
     def relay(self, t: int, r, radius: float, max_age: int) -> Relay:
         """Entries for other UAVs' tables: fresh references (age <= max_age) within ``radius``, at most
         :data:`RELAY_MAX` of them (a window that rotates with t over the eligible ones, by id)."""
-        a = t - self.ts
-        keep = np.flatnonzero((a <= max_age) & (np.linalg.norm(self.C - r, axis=1) <= radius))
+        keep = np.flatnonzero(self.ts >= t - max_age)                 # fresh first: few, whatever L
+        keep = keep[np.linalg.norm(self.C[keep] - r, axis=1) <= radius]
         if len(keep) > RELAY_MAX:
             off = (t * RELAY_MAX) % len(keep)
             keep = np.sort(np.roll(keep, -off)[:RELAY_MAX])

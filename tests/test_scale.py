@@ -220,3 +220,87 @@ def test_min_pairwise_distance_equals_all_pairs():
     D = np.linalg.norm(P[:, :, None] - P[:, None, :], axis=3) + np.eye(30) * 1e9
     assert min_pairwise_distance(P) == pytest.approx(D.min(), rel=0, abs=1e-12)
     assert min_pairwise_distance(P[:, :1]) == np.inf
+
+
+# ------------------------------------------------------------------ big runs, checked from the run file alone
+def check_big_run(path, sc, *, alpha_min=None, comm_radius=None):
+    """What an outside check confirms from a big run file, in O(T L log L) (k-d trees, no L² array):
+    no pair below α_min at any logged step; the tube p(t+1) ∈ r(t) + PΞ_0; every /safety bound
+    >= α_min and <= the realised distance at t+1; every pair within communication range at every
+    step t has a /safety row. Returns the smallest pairwise distance."""
+    import h5py
+    from scipy.spatial import ConvexHull, cKDTree
+    with h5py.File(path, "r") as f:
+        X = f["uav/state"][()]
+        R = f["uav/reference"][()]
+        sf = f["safety"][()]
+        V = f["protocol/tube_vertices"][()]
+        ids = np.asarray(f["uav"].attrs["ids"])
+    amin = sc.alpha_min if alpha_min is None else alpha_min
+    rc = sc.comm_radius if comm_radius is None else comm_radius
+    d = sc.model.dim
+    P = X[:, :, :d]
+    T, L = P.shape[:2]
+    dmin = min(float(cKDTree(p).query(p, k=2)[0][:, 1].min()) for p in P)
+    assert dmin >= amin, dmin
+    E = ConvexHull(V).equations
+    off = (P[1:] - R[1:]).reshape(-1, d)
+    assert np.max(off @ E[:, :d].T + E[:, d]) <= 1e-7
+    assert len(sf) and np.all(sf["bound"] >= amin), sf["bound"].min()
+    row = np.full(int(ids.max()) + 1, -1)
+    row[ids] = np.arange(L)
+    ok = sf["t"] + 1 < T
+    a, b = row[sf["uav_i"][ok]], row[sf["uav_j"][ok]]
+    real = np.linalg.norm(P[sf["t"][ok] + 1, a] - P[sf["t"][ok] + 1, b], axis=1)
+    assert np.all(real >= sf["bound"][ok] - 1e-9), np.min(real - sf["bound"][ok])
+    have = set(zip(sf["t"].tolist(), np.minimum(row[sf["uav_i"]], row[sf["uav_j"]]).tolist(),
+                   np.maximum(row[sf["uav_i"]], row[sf["uav_j"]]).tolist()))
+    for t in range(T - 1):
+        for i, j in cKDTree(P[t]).query_pairs(rc, output_type="ndarray").tolist():
+            assert (t, min(i, j), max(i, j)) in have, (t, ids[i], ids[j])
+    return dmin
+
+
+@pytest.mark.slow
+def test_a_generated_1000_uav_team_flies_40_steps_apart(tmp_path):
+    """`setsynth scenario grid --uavs 1000` from outside, flown 40 steps by `setsynth run`; the run file
+    is checked with code written apart from the runtime (k-d trees)."""
+    import subprocess
+    import sys
+
+    from setsynth.scenario import load_scenario
+    exe = [sys.executable, "-m", "setsynth.cli.main"]
+    y = tmp_path / "g1000.yaml"
+    r = subprocess.run(exe + ["scenario", "grid", "--uavs", "1000", "--width", "32", "--no-corridor", "--steps", "40",
+                              "-o", str(y)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "g1000.run.h5"
+    r = subprocess.run(exe + ["run", str(y), "-o", str(out)], capture_output=True, text=True)
+    assert r.returncode in (0, 1), r.stderr                 # 1: not complete (40 steps), never 2
+    sc = load_scenario(y)
+    import h5py
+    with h5py.File(out, "r") as f:
+        assert f["uav/state"].shape[:2] == (41, 1000)
+        assert bool(f["metrics"].attrs["safe"])
+    check_big_run(out, sc)
+
+
+def test_the_big_run_check_passes_a_run_and_catches_a_missing_row(tmp_path):
+    import h5py
+
+    from setsynth.generate import grid_scenario
+    from setsynth.pipeline import build
+    p = tmp_path / "g12.yaml"
+    p.write_text(grid_scenario(12, 4, corridor=False, steps=8))
+    fams = build(p, tmp_path / "f.h5", progress=None)
+    out = tmp_path / "g12.run.h5"
+    simulate(fams.scenario, fams, output=out)
+    assert check_big_run(out, fams.scenario) >= fams.scenario.alpha_min
+    with pytest.raises(AssertionError):                      # a larger α_min than the run's distances
+        check_big_run(out, fams.scenario, alpha_min=10.0)
+    with h5py.File(out, "r+") as f:                           # one /safety row dropped
+        sf = f["safety"][()]
+        del f["safety"]
+        f["safety"] = np.delete(sf, len(sf) // 2)
+    with pytest.raises(AssertionError):
+        check_big_run(out, fams.scenario)
