@@ -157,9 +157,11 @@ class Agent:
         C = self.know.C[np.searchsorted(self.know.ids, ids)] if len(ids) else np.zeros((0, len(self.r)))
         D = C - self.r
         g = np.asarray(target, float) - self.r
-        # in front: within 60 degrees of the direction to the target
+        # in front: within 60 degrees of the direction to the target; or of a smaller id (two UAVs
+        # side by side closer than σ + α_min + δ can neither move while the other's disk grows: the
+        # larger id yields, so that the other moves on exact knowledge — issue 9, §7.6)
         ahead = D @ g > 0.5 * np.linalg.norm(D, axis=1) * np.linalg.norm(g)
-        if np.any((slack < T.delta) & ahead):
+        if np.any((slack < T.delta) & (ahead | (np.asarray(ids) < self.id))):
             self.frozen = self.t + T.yield_steps + self.id % 3
 
     # ------------------------------------------------------------------ the verb

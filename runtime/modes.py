@@ -197,7 +197,9 @@ class Modes:
 
     def queue_target(self, x, t, know):
         """The front-runner flies to x_in; the others queue behind it on the corridor's queue snake
-        (:func:`queue_snake`), in the order of their positions along it (ties: by id)."""
+        (:func:`queue_snake`), in the order of their positions along it (ties: by id). A UAV that
+        is behind its slot along the snake targets the snake's point one slot ahead of its own
+        position (it follows the snake instead of cutting across it)."""
         T = self.T
         cor = T.corridors[self.corridor]
         d = T.model.dim
@@ -220,9 +222,10 @@ class Modes:
             rank = int(np.sum((pos < mine) | ((pos == mine) & (ids < self.id))))
         else:
             rank = 0
-        if rank == 0:
-            return xin.copy()
-        return slots[min(rank, len(slots) - 1)].copy()
+        rank = min(rank, len(slots) - 1)
+        if straight:
+            return xin.copy() if rank == 0 else slots[rank].copy()
+        return snake_point(slots, max(float(rank), mine - 1.0))
 
 
 @functools.lru_cache(maxsize=16)
@@ -233,30 +236,33 @@ def _snake(key, xin, axis, right, lo, hi, s, n):
     def inside(p):
         return bool(np.all(p >= lo + margin) and np.all(p <= hi - margin))
     depth = 0
-    while depth < n and inside(xin - s * (depth + 1) * axis):
+    while depth < n - 1 and inside(xin - s * (depth + 1) * axis):
         depth += 1
-    depth = max(depth, 1)
-    lanes = -(-max(n - 1, 1) // depth)
-
-    def room(sign):
-        return sum(inside(xin - s * axis + sign * j * s * right) for j in range(lanes))
-    sign = 1.0 if room(1.0) >= room(-1.0) else -1.0
-    out = [xin]
-    for m in range(max(n - 1, 0)):
-        j, i = divmod(m, depth)
-        if j % 2:
-            i = depth - 1 - i
-        out.append(np.clip(xin - s * (i + 1) * axis + sign * j * s * right, lo, hi))
-    return np.array(out)
+    if depth >= n - 1:                               # one lane behind the entrance holds everyone
+        return np.array([xin] + [xin - s * (i + 1) * axis for i in range(n - 1)])
+    # a stem of two slots, then rows across the axis, as wide as the arena allows, joined end to end
+    back = xin - 2 * s * axis
+    m = 0
+    while inside(back + (m + 1) * s * right) and inside(back - (m + 1) * s * right):
+        m += 1
+    out = [xin, xin - s * axis]
+    row, j = list(range(0, m + 1)), 0
+    while len(out) < n:
+        c = xin - (2 + j) * s * axis
+        out += [np.clip(c + l * s * right, lo, hi) for l in row]
+        j += 1
+        row = list(range(m, -m - 1, -1)) if j % 2 else list(range(-m, m + 1))
+    return np.array(out[:n])
 
 
 def queue_snake(team, c: int) -> np.ndarray:
-    """The queue slots of corridor c, (n_uav, d): slot 0 is the entrance x_in; the others fill lanes
-    parallel to the corridor axis, ``queue_spacing`` apart, each lane as long as the arena allows
-    behind the entrance, folded into a snake (lane 0 backwards from the entrance, lane 1 forwards
-    beside it, …, on the side of the axis with more room), so that when the queue moves up by one
-    every UAV moves to the neighbouring slot. Public data only: every agent computes the same
-    slots. Liveness only (docs §7.4): a target, never a constraint."""
+    """The queue slots of corridor c, (n_uav, d): slot 0 is the entrance x_in, the others are
+    ``queue_spacing`` apart. If the whole team fits in one lane behind the entrance (inside the
+    references' box: the arena shrunk by PΞ_0), that lane; else a stem of one slot behind the
+    entrance, then rows across the axis, as wide as the arena allows, joined end to end (the first
+    row from the axis to one side, the next across the whole width back, …): a snake, so that when
+    the queue moves up by one every UAV's slot moves to the neighbouring one. Public data only:
+    every agent computes the same slots. Liveness only (docs §7.6): a target, never a constraint."""
     T = team
     d = T.model.dim
     cor = T.corridors[c]
@@ -266,6 +272,15 @@ def queue_snake(team, c: int) -> np.ndarray:
     hi = T.model.arena_hi - T.shape.support(np.eye(d))
     return _snake((id(T), c), tuple(cor.entrance[:d]), tuple(ax), tuple(right_of(ax)), tuple(lo), tuple(hi),
                   float(T.queue_spacing), int(T.n_uav))
+
+
+def snake_point(slots, s: float) -> np.ndarray:
+    """The point at position ``s`` (in slots, 0: x_in) along the polyline through the slots, (d,)."""
+    k = int(np.clip(np.floor(s), 0, len(slots) - 1))
+    if k >= len(slots) - 1:
+        return slots[-1].copy()
+    f = s - k
+    return slots[k] + f * (slots[k + 1] - slots[k])
 
 
 def straight_queue(slots, xin) -> bool:
