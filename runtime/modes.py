@@ -197,9 +197,7 @@ class Modes:
 
     def queue_target(self, x, t, know):
         """The front-runner flies to x_in; the others queue behind it on the corridor's queue snake
-        (:func:`queue_snake`), in the order of their positions along it (ties: by id). A UAV that
-        is behind its slot along the snake targets the snake's point one slot ahead of its own
-        position (it follows the snake instead of cutting across it)."""
+        (:func:`queue_snake`), in the order of their positions along it (ties: by id)."""
         T = self.T
         cor = T.corridors[self.corridor]
         d = T.model.dim
@@ -223,9 +221,23 @@ class Modes:
         else:
             rank = 0
         rank = min(rank, len(slots) - 1)
-        if straight:
-            return xin.copy() if rank == 0 else slots[rank].copy()
-        return snake_point(slots, max(float(rank), mine - 1.0))
+        tgt = xin.copy() if rank == 0 else slots[rank].copy()
+        if straight or not others:
+            return tgt
+        # keep the queue spacing to the UAVs ahead (car following): go only as far towards the slot
+        # as keeps every one of them at least 0.9 queue_spacing away (or no closer than now)
+        ahead = (pos < mine) | ((pos == mine) & (ids < self.id))
+        if not np.any(ahead):
+            return tgt
+        Q = np.array([p for _, p in others])[ahead]
+        p0 = x[:d]
+        now = np.linalg.norm(Q - p0, axis=1)
+        need = np.minimum(0.9 * T.queue_spacing, now)
+        lam = np.linspace(0.0, 1.0, 21)
+        pts = p0[None, :] + lam[:, None] * (tgt - p0)[None, :]
+        ok = np.all(np.linalg.norm(pts[:, None, :] - Q[None], axis=2) >= need[None, :] - 1e-9, axis=1)
+        k = int(np.argmin(ok)) - 1 if not ok.all() else len(lam) - 1
+        return pts[max(k, 0)].copy()
 
 
 @functools.lru_cache(maxsize=16)

@@ -223,7 +223,7 @@ def test_min_pairwise_distance_equals_all_pairs():
 
 
 # ------------------------------------------------------------------ big runs, checked from the run file alone
-def check_big_run(path, sc, *, alpha_min=None, comm_radius=None):
+def check_big_run_safety(path, sc, *, alpha_min=None, comm_radius=None):
     """What an outside check confirms from a big run file, in O(T L log L) (k-d trees, no L² array):
     no pair below α_min at any logged step; the tube p(t+1) ∈ r(t) + PΞ_0; every /safety bound
     >= α_min and <= the realised distance at t+1; every pair within communication range at every
@@ -282,7 +282,7 @@ def test_a_generated_1000_uav_team_flies_40_steps_apart(tmp_path):
     with h5py.File(out, "r") as f:
         assert f["uav/state"].shape[:2] == (41, 1000)
         assert bool(f["metrics"].attrs["safe"])
-    check_big_run(out, sc)
+    check_big_run_safety(out, sc)
 
 
 def test_the_big_run_check_passes_a_run_and_catches_a_missing_row(tmp_path):
@@ -295,12 +295,12 @@ def test_the_big_run_check_passes_a_run_and_catches_a_missing_row(tmp_path):
     fams = build(p, tmp_path / "f.h5", progress=None)
     out = tmp_path / "g12.run.h5"
     simulate(fams.scenario, fams, output=out)
-    assert check_big_run(out, fams.scenario) >= fams.scenario.alpha_min
+    assert check_big_run_safety(out, fams.scenario) >= fams.scenario.alpha_min
     with pytest.raises(AssertionError):                      # a larger α_min than the run's distances
-        check_big_run(out, fams.scenario, alpha_min=10.0)
+        check_big_run_safety(out, fams.scenario, alpha_min=10.0)
     with h5py.File(out, "r+") as f:                           # one /safety row dropped
         sf = f["safety"][()]
         del f["safety"]
         f["safety"] = np.delete(sf, len(sf) // 2)
     with pytest.raises(AssertionError):
-        check_big_run(out, fams.scenario)
+        check_big_run_safety(out, fams.scenario)
