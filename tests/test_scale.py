@@ -304,3 +304,31 @@ def test_the_big_run_check_passes_a_run_and_catches_a_missing_row(tmp_path):
         f["safety"] = np.delete(sf, len(sf) // 2)
     with pytest.raises(AssertionError):
         check_big_run_safety(out, fams.scenario)
+
+
+def test_two_locked_uavs_side_by_side_the_larger_id_yields(reference):
+    """Two UAVs 1.70 m apart across their direction of travel (σ + α_min: neither can move while the
+    other's disk has age 1): the one of larger id promises to hold, the other does not (issue 9)."""
+    from setsynth.runtime.agent import Agent
+    from setsynth.runtime.families import load_runtime_families
+    from setsynth.runtime.team import Team
+    sc = reference.scenario
+    cor, grid, _ = load_runtime_families(reference.path, sc)
+    team = Team(sc, cor, grid)
+    gap = float(team.shape.width(np.array([[1.0, 0.0]]))[0]) + team.alpha_min      # σ(e_x) + α_min
+    p2, p3 = np.array([-5.0, -40.0]), np.array([-5.0 + gap, -40.0])      # open ground behind the corridor
+    target = np.array([-5.0 + gap / 2, -28.0])               # straight ahead of both: neither is "in front"
+    frozen = {}
+    for me, p, other, q in ((2, p2, 3, p3), (3, p3, 2, p2)):
+        a = Agent(me, team, np.concatenate([p, np.zeros(2)]))
+        a.t = 50
+        k = a.know._rowof[other]
+        a.know.C[k], a.know.ts[k] = q, 49
+        a.know.C[a.know.ts < 49] += 1e3                      # the other UAVs far away
+        rows, disks = a._rows()
+        assert other in disks[0].tolist()
+        r = team.governor.move(np.concatenate([p, np.zeros(2)]), a.r, target, a._free_options(), rows)
+        assert r is None                                     # locked: no certified move
+        a._maybe_yield(disks, target)
+        frozen[me] = a.frozen
+    assert frozen[2] == -1 and frozen[3] > 50
