@@ -186,15 +186,12 @@ def test_scenario_grid_command(tmp_path):
 def test_team100_file_is_the_generators_output(tmp_path):
     """data/team100.yaml is what its header command writes (so it can be regenerated)."""
     text = (DATA / "team100.yaml").read_text()
-    assert text == grid_scenario(100, 10, corridor=True, name="team100", comm_radius=100.0, relay_radius=1.0)
+    assert text == grid_scenario(100, 10, corridor=True, name="team100", comm_radius=100.0)
     sc = load_scenario(DATA / "team100.yaml")
     assert len(sc.team.start) == 100 and max(len(lv) for lv in sc.team.levels) == 10
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(run=False, strict=True, reason="known (issue 9): the 100-UAV mission stays safe but deadlocks - "
-                   "the approach queue targets fall outside the arena and disks of UAVs out of range grow; "
-                   "it also takes about an hour, more than CI allows")
 def test_team100_mission_is_safe_and_complete(tmp_path):
     """The 100-UAV mission (a corridor on the route): build, fly, and check the run file from outside."""
     from test_protocol import check_run_file
