@@ -332,3 +332,31 @@ def test_two_locked_uavs_side_by_side_the_larger_id_yields(reference):
         a._maybe_yield(disks, target)
         frozen[me] = a.frozen
     assert frozen[2] == -1 and frozen[3] > 50
+
+
+def test_queue_snake_folds_inside_the_arena_with_neighbouring_slots(tmp_path, reference):
+    """100 UAVs: slots distinct, queue_spacing apart, inside the references' box, each slot next to
+    the one before (the queue moves up one slot at a time); 5 UAVs: the straight lane of before."""
+    from conftest import DATA
+    from setsynth.pipeline import build
+    from setsynth.runtime.families import load_runtime_families
+    from setsynth.runtime.modes import queue_snake, snake_position, straight_queue
+    from setsynth.runtime.team import Team
+    fams = build(DATA / "team100.yaml", tmp_path / "f.h5", progress=None)
+    for f, n, straight in ((fams, 100, False), (reference, 5, True)):
+        sc = f.scenario
+        cor, grid, _ = load_runtime_families(f.path, sc)
+        T = Team(sc, cor, grid)
+        S = queue_snake(T, 0)
+        xin = cor[0].entrance[:2]
+        assert len(S) == n and np.array_equal(S[0], xin) and straight_queue(S, xin) == straight
+        D = np.linalg.norm(S[:, None] - S[None], axis=2) + np.eye(n) * 1e9
+        assert D.min() >= T.queue_spacing - 1e-9
+        step = np.linalg.norm(np.diff(S, axis=0), axis=1)
+        assert np.allclose(step, T.queue_spacing)
+        lo = T.model.arena_lo + T.shape.support(-np.eye(2))
+        hi = T.model.arena_hi - T.shape.support(np.eye(2))
+        assert np.all(S >= lo) and np.all(S <= hi)
+        assert np.allclose(snake_position(S, S), np.arange(n))
+        if not straight:
+            assert np.max(np.linalg.norm(S - xin, axis=1)) < 40.0      # folded, not 100 slots long
