@@ -56,6 +56,7 @@ class Modes:
         self.my_exit = None
         self.depart_to = None
         self.dep_axis = None
+        self._queue: dict = {}           # corridor -> (queue slots, all on one lane)
 
     def set_topology(self, order):
         self.trail: list = []            # the predecessor's references, as heard (breadcrumbs)
@@ -105,7 +106,7 @@ class Modes:
         nxt = self.next_corridor()
         if self.mode == "grid" and self.level == 1 and nxt >= 0 and nxt not in know.detected \
                 and self._walls_near(nxt, x[:d]):
-            know.detected.add(nxt)
+            know.note(("detect", nxt))
             log.append((t, "detect", nxt))
         if self.mode == "depart" and self.dep_axis @ (x[:d] - self.depart_to) >= -1.0:
             self.mode = "grid"
@@ -115,7 +116,7 @@ class Modes:
             cor = T.corridors[self.corridor]
             if np.linalg.norm(x - cor.entrance) <= cor.R_in and cor.index_of(x) >= 0:
                 self.chain = len(know.aggregated.get(self.corridor, {})) + 1
-                know.aggregated.setdefault(self.corridor, {})[self.id] = self.chain
+                know.note(("aggregate", self.corridor, self.chain, self.id))
                 log.append((t, "aggregate", self.corridor))
                 self.mode, self.level = "platoon", 0
         if self.mode == "platoon":
@@ -123,7 +124,7 @@ class Modes:
             if np.linalg.norm(x - cor.exit) <= cor.R_fin:
                 c = self.corridor
                 self.my_exit = len(know.exited.get(c, {}))
-                know.exited.setdefault(c, {})[self.id] = self.my_exit
+                know.note(("disaggregate", c, self.my_exit, self.id))
                 log.append((t, "disaggregate", c))
                 self.crossed.add(c)
                 self.set_topology(self._order(know))
@@ -201,13 +202,125 @@ class Modes:
         return True
 
     def queue_target(self, x, t, know):
-        """The front-runner flies to x_in; the others queue behind it, one free slot back."""
+        """The front-runner flies to x_in; the others queue behind it on the corridor's queue snake
+        (:func:`queue_snake`), in the order of their positions along it (ties: by id)."""
         T = self.T
         cor = T.corridors[self.corridor]
         d = T.model.dim
+        if self.corridor not in self._queue:
+            slots = queue_snake(T, self.corridor)
+            self._queue[self.corridor] = (slots, straight_queue(slots, cor.entrance[:d]))
+        slots, straight = self._queue[self.corridor]
+        others = [(uid, msg.x[:d]) for uid, msg in know.known(t, 2 + T.max_delay).items()
+                  if msg.mode == "approach" and msg.corridor == self.corridor]
         xin = cor.entrance[:d]
-        mine = np.linalg.norm(x[:d] - xin)
-        rank = sum(1 for uid, msg in know.known(t, 2 + T.max_delay).items()
-                   if msg.mode == "approach" and msg.corridor == self.corridor
-                   and (np.linalg.norm(msg.x[:d] - xin), uid) < (mine, self.id))
-        return xin - rank * T.queue_spacing * cor.axis
+        if straight:
+            # the queue fits in one lane: the order is the distance to x_in (the rule before the snake)
+            key = lambda P: np.linalg.norm(P - xin, axis=1)     # noqa: E731
+        else:
+            key = lambda P: snake_position(slots, P)            # noqa: E731
+        mine = key(x[:d][None, :])[0]
+        if others:
+            pos = key(np.array([p for _, p in others]))
+            ids = np.array([u for u, _ in others])
+            rank = int(np.sum((pos < mine) | ((pos == mine) & (ids < self.id))))
+        else:
+            rank = 0
+        rank = min(rank, len(slots) - 1)
+        tgt = xin.copy() if rank == 0 else slots[rank].copy()
+        if straight or not others:
+            return tgt
+        # keep the queue spacing to the UAVs ahead (car following): go only as far towards the slot
+        # as keeps every one of them at least 0.9 queue_spacing away (or no closer than now)
+        ahead = (pos < mine) | ((pos == mine) & (ids < self.id))
+        if not np.any(ahead):
+            return tgt
+        Q = np.array([p for _, p in others])[ahead]
+        p0 = x[:d]
+        now = np.linalg.norm(Q - p0, axis=1)
+        need = np.minimum(0.9 * T.queue_spacing, now)
+        lam = np.linspace(0.0, 1.0, 21)
+        pts = p0[None, :] + lam[:, None] * (tgt - p0)[None, :]
+        ok = np.all(np.linalg.norm(pts[:, None, :] - Q[None], axis=2) >= need[None, :] - 1e-9, axis=1)
+        k = int(np.argmin(ok)) - 1 if not ok.all() else len(lam) - 1
+        return pts[max(k, 0)].copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _snake(key, xin, axis, right, lo, hi, s, n):
+    xin, axis, right, lo, hi = (np.array(v) for v in (xin, axis, right, lo, hi))
+    margin = 0.5
+
+    def inside(p):
+        return bool(np.all(p >= lo + margin) and np.all(p <= hi - margin))
+    depth = 0
+    while depth < n - 1 and inside(xin - s * (depth + 1) * axis):
+        depth += 1
+    if depth >= n - 1:                               # one lane behind the entrance holds everyone
+        return np.array([xin] + [xin - s * (i + 1) * axis for i in range(n - 1)])
+    # a stem of two slots, then rows across the axis, as wide as the arena allows, joined end to end
+    back = xin - 2 * s * axis
+    m = 0
+    while inside(back + (m + 1) * s * right) and inside(back - (m + 1) * s * right):
+        m += 1
+    out = [xin, xin - s * axis]
+    row, j = list(range(0, m + 1)), 0
+    while len(out) < n:
+        c = xin - (2 + j) * s * axis
+        out += [np.clip(c + l * s * right, lo, hi) for l in row]
+        j += 1
+        row = list(range(m, -m - 1, -1)) if j % 2 else list(range(-m, m + 1))
+    return np.array(out[:n])
+
+
+def queue_snake(team, c: int) -> np.ndarray:
+    """The queue slots of corridor c, (n_uav, d): slot 0 is the entrance x_in, the others are
+    ``queue_spacing`` apart. If the whole team fits in one lane behind the entrance (inside the
+    references' box: the arena shrunk by PΞ_0), that lane; else a stem of one slot behind the
+    entrance, then rows across the axis, as wide as the arena allows, joined end to end (the first
+    row from the axis to one side, the next across the whole width back, …): a snake, so that when
+    the queue moves up by one every UAV's slot moves to the neighbouring one. Public data only:
+    every agent computes the same slots. Liveness only (docs §7.8): a target, never a constraint."""
+    T = team
+    d = T.model.dim
+    cor = T.corridors[c]
+    ax = np.asarray(cor.axis[:d], float)
+    ax = ax / np.linalg.norm(ax)
+    lo = T.model.arena_lo + T.shape.support(-np.eye(d))        # the references' box (tube inside the arena)
+    hi = T.model.arena_hi - T.shape.support(np.eye(d))
+    return _snake((id(T), c), tuple(cor.entrance[:d]), tuple(ax), tuple(right_of(ax)), tuple(lo), tuple(hi),
+                  float(T.queue_spacing), int(T.n_uav))
+
+
+def snake_point(slots, s: float) -> np.ndarray:
+    """The point at position ``s`` (in slots, 0: x_in) along the polyline through the slots, (d,)."""
+    k = int(np.clip(np.floor(s), 0, len(slots) - 1))
+    if k >= len(slots) - 1:
+        return slots[-1].copy()
+    f = s - k
+    return slots[k] + f * (slots[k + 1] - slots[k])
+
+
+def straight_queue(slots, xin) -> bool:
+    """Do all the queue slots lie on one lane (behind x_in along the axis)?"""
+    if len(slots) < 3:
+        return True
+    v = slots[1:] - xin
+    u = v[0] / max(np.linalg.norm(v[0]), 1e-12)
+    return bool(np.all(np.abs(v @ np.array([u[1], -u[0]]) if len(u) == 2 else
+                              np.linalg.norm(v - np.outer(v @ u, u), axis=1)) < 1e-9))
+
+
+def snake_position(slots, P) -> np.ndarray:
+    """Position along the queue snake (arc length in slots: 0 at x_in) of each point of P (k, d),
+    from its closest point on the polyline through the slots: (k,)."""
+    if len(slots) < 2:
+        return np.zeros(len(P))
+    a, b = slots[:-1], slots[1:]
+    e = b - a
+    ee = np.maximum(np.sum(e * e, axis=1), 1e-12)
+    w = P[:, None, :] - a[None]                                           # (k, n-1, d)
+    s = np.clip(np.sum(w * e[None], axis=2) / ee[None], 0.0, 1.0)
+    dist = np.sum((w - s[..., None] * e[None]) ** 2, axis=2)
+    k = np.argmin(dist, axis=1)
+    return k + s[np.arange(len(P)), k]
