@@ -211,7 +211,7 @@ class Team:
 
     def clip_slot(self, p):
         """A slot moved into the arena shrunk by the tube's extent (the references' feasible box)."""
-        lo = self.model.arena_lo - self.shape.support(-np.eye(self.model.dim))
+        lo = self.model.arena_lo + self.shape.support(-np.eye(self.model.dim))   # h(−e) = −min: inward
         hi = self.model.arena_hi - self.shape.support(np.eye(self.model.dim))
         return np.clip(p, lo, hi)
 

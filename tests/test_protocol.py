@@ -391,3 +391,15 @@ def test_side_promise_rows_imply_separation():
             hh = ConvexHull(Dv)
             assert not np.all(hh.equations[:, 2] <= 0) and _dist_origin_polygon(Dv[hh.vertices]) >= 0.5 - 1e-9
     assert used > 100                                    # the half-space row was the one chosen
+
+
+def test_clipped_slots_keep_the_whole_tube_inside_the_arena(reference):
+    """A formation target outside the arena is moved in so that the target's hold set r + PΞ_0 lies
+    in the arena (the lower bound once had the tube's extent with the wrong sign)."""
+    sc, team = _team(reference)
+    lo, hi = sc.constraints.arena_lower, sc.constraints.arena_upper
+    V = team.shape.V
+    for p in ([lo[0] - 5.0, lo[1] - 5.0], [hi[0] + 5.0, hi[1] + 5.0], [lo[0] - 1.0, hi[1] + 3.0]):
+        r = team.clip_slot(np.array(p))
+        H = r + V
+        assert np.all(H >= lo - 1e-12) and np.all(H <= hi + 1e-12), (p, r)
