@@ -198,7 +198,8 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
                     F2, O, info2 = _terminal_exact(sc, cor, Xc, W, tol)
                     t1 = time.perf_counter()
                     fam2 = controllable_family(translate(O, cor.exit), m.A, m.B, U, W, Xc, cor.entrance,
-                                               max_sets=cor.max_sets, max_facets=cor.max_facets, tol=tol,
+                                               max_sets=cor.max_sets, max_facets=cor.max_facets or "default",
+                                               tol=tol,
                                                progress=report)
                 except (EmptySetError, FacetBoundError):
                     if frame_result is None:
@@ -214,7 +215,8 @@ def build_corridor(sc: Scenario, ci: int, tol: Tolerance | None = None, progress
             F, O, info = _terminal_exact(sc, cor, Xc, W, tol)
             t1 = time.perf_counter()
             fam = controllable_family(translate(O, cor.exit), m.A, m.B, U, W, Xc, cor.entrance,
-                                      max_sets=cor.max_sets, max_facets=cor.max_facets, tol=tol, progress=report)
+                                      max_sets=cor.max_sets, max_facets=cor.max_facets or "default", tol=tol,
+                                      progress=report)
             t2 = time.perf_counter()
     except RegionBoxError as exc:
         raise ScenarioError(f"corridor {cor.name}: {exc} (synthesis: frame; synthesis: exact uses the whole "

@@ -182,8 +182,9 @@ class Corridor:
     region : ndarray, shape (k, dim)
         O_free: in 2-D its vertices, counter-clockwise; in 3-D points whose convex hull it is.
     max_sets : int
-    max_facets : int
-        Bound on the facets of every ``T_j`` (docs/method.md §1.1).
+    max_facets : int or None
+        Bound on the facets of every ``T_j`` (docs/method.md §1.1); None (the default): 64, or the
+        facets of ``T_0`` when it has more.
     synthesis : {"auto", "frame", "exact"}
         How the family is built: ``frame`` (per-axis, in the corridor's frame; models of per-axis
         form), ``exact`` (the exact recursion), ``auto`` (frame when the model allows it).
@@ -196,7 +197,7 @@ class Corridor:
     R_fin: float
     region: np.ndarray
     max_sets: int
-    max_facets: int = 64
+    max_facets: int | None = None
     synthesis: str = "auto"
 
     def __post_init__(self):
@@ -372,7 +373,8 @@ class Scenario:
             "terminal": {"kind": t.kind, "Q": _weight_data(t.Q), "R": _weight_data(t.R), "epsilon": t.epsilon},
             "corridors": [{"name": k.name, "entrance": k.entrance.tolist(), "exit": k.exit.tolist(),
                            "R_in": k.R_in, "R_fin": k.R_fin, "region": k.region.tolist(), "max_sets": k.max_sets,
-                           "max_facets": k.max_facets, "synthesis": k.synthesis}
+                           **({} if k.max_facets is None else {"max_facets": k.max_facets}),
+                           "synthesis": k.synthesis}
                           for k in self.corridors],
             "obstacles": [o.tolist() for o in self.obstacles],
             "coordination": {"alpha_min": self.alpha_min, "alpha_max": self.alpha_max},
@@ -875,7 +877,8 @@ def _corridors(ctx, doc, model, cons):
         Rin = _pos(ctx, c, "R_in", f"{p}.R_in", default=1.0)
         Rfin = _pos(ctx, c, "R_fin", f"{p}.R_fin", default=1.0)
         max_sets = _int(ctx, c, "max_sets", f"{p}.max_sets", default=60, minimum=1)
-        max_facets = _int(ctx, c, "max_facets", f"{p}.max_facets", default=64, minimum=2 * model.n)
+        max_facets = (_int(ctx, c, "max_facets", f"{p}.max_facets", minimum=2 * model.n)
+                      if "max_facets" in c else None)
         synthesis = c.get("synthesis", "auto")
         if synthesis not in SYNTHESIS:
             ctx.fail(c, "synthesis", f"{p}.synthesis", f"must be one of {', '.join(SYNTHESIS)}, got {synthesis!r}")

@@ -83,8 +83,9 @@ _DEFS = {
             "R_fin": {**_POS, "default": 1.0, "description": "exit ball radius, m"},
             "region": {"$ref": "#/$defs/vertex_list", "description": "O_free, a convex set (position space)"},
             "max_sets": {"type": "integer", "minimum": 1, "default": 60, "description": "largest N"},
-            "max_facets": {"type": "integer", "minimum": 4, "default": 64,
-                           "description": "bound on the facets of every T_j (at least 2 n; docs/method.md §1.1)"},
+            "max_facets": {"type": "integer", "minimum": 4,
+                           "description": "bound on the facets of every T_j (at least 2 n; default: 64, or the "
+                                          "facets of T_0 when it has more; docs/method.md §1.1)"},
             "synthesis": {"enum": ["auto", "frame", "exact"], "default": "auto",
                           "description": "frame: per-axis in the corridor's frame (double integrators); exact: "
                                          "the exact recursion; auto: frame when the model allows it"},

@@ -80,7 +80,7 @@ def _box_rows(Z: Zonotope):
 
 
 def controllable_family(T0: Polytope, A, B, U: Zonotope, W: Zonotope, Xc: Polytope, entrance, *,
-                        max_sets: int = 60, max_facets: int | None = None, tol: Tolerance | None = None,
+                        max_sets: int = 60, max_facets: int | str | None = None, tol: Tolerance | None = None,
                         progress=None) -> Family:
     """Grow ``T_1, T_2, …`` from ``T_0`` until the entrance point is covered.
 
@@ -90,14 +90,17 @@ def controllable_family(T0: Polytope, A, B, U: Zonotope, W: Zonotope, Xc: Polyto
 
     Parameters
     ----------
-    max_facets : int, optional
+    max_facets : int or "default", optional
         The exact recursion has no bounded form: a set with more facets raises
         :class:`~setsynth.errors.FacetBoundError` (the frame construction,
-        :mod:`setsynth.synthesis.frame`, bounds them).
+        :mod:`setsynth.synthesis.frame`, bounds them). ``"default"``: 64, or the facets of
+        ``T_0`` when it has more. None: no limit.
     progress : callable(j, T_j), optional
         Called after every set.
     """
     tol = get_tolerance(tol)
+    if max_facets == "default":
+        max_facets = max(64, T0.n_facets)
     entrance = np.asarray(entrance, float)
     sets, paths = [T0], ["given"]
     reason = "max_sets"

@@ -33,6 +33,10 @@ from .gains import lqr_gain
 from .invariant import max_rpi, min_rpi
 
 
+#: ``corridors[].max_facets`` when not given (or the facets of T_0, when it has more)
+DEFAULT_MAX_FACETS = 64
+
+
 @dataclass(frozen=True)
 class AxisForm:
     """``A = A1 ⊗ I_d``, ``B = B1 ⊗ I_d`` (state ``[p, v]``, ``p ∈ R^d``)."""
@@ -352,7 +356,7 @@ def frame_terminal_gain(form: AxisForm, Qw: np.ndarray, Rw: np.ndarray) -> np.nd
 
 def frame_family(form: AxisForm, Bd, d_box, u_box, v_box, pos_set: Polytope, entrance, exit_, *,
                  Qw, Rw, terminal_kind: str = "max_rpi", epsilon: float = 0.05, max_sets: int = 60,
-                 max_facets: int = 64, tol: Tolerance | None = None, progress=None):
+                 max_facets: int | None = None, tol: Tolerance | None = None, progress=None):
     """The terminal set and controllable family of a corridor, built per axis in its frame.
 
     Parameters
@@ -367,8 +371,9 @@ def frame_family(form: AxisForm, Bd, d_box, u_box, v_box, pos_set: Polytope, ent
     Qw, Rw : ndarray
         Terminal LQR weights, (n, n) and (d, d).
     terminal_kind : {"max_rpi", "min_rpi"}
-    max_facets : int
-        Bound on the facets of every ``T_j`` (all axes together).
+    max_facets : int, optional
+        Bound on the facets of every ``T_j`` (all axes together); default 64, or the facets of
+        ``T_0`` when it has more.
 
     Returns
     -------
@@ -420,6 +425,8 @@ def frame_family(form: AxisForm, Bd, d_box, u_box, v_box, pos_set: Polytope, ent
     frame = FrameData(Q, uh, vh, lo, hi, [W.generators for W in Wk], [0],
                       _exact_constraints(Q, M, pos_set, e[:d], lo, hi, tol))
     frame.seconds["terminal"] = time.perf_counter() - t_start
+    if max_facets is None:
+        max_facets = max(DEFAULT_MAX_FACETS, sum(O.n_facets for O in T0k))
     if sum(O.n_facets for O in T0k) > max_facets:
         raise FacetBoundError(f"T_0 has {sum(O.n_facets for O in T0k)} facets > max_facets = {max_facets} (the "
                               f"terminal set is not approximated); raise corridors[].max_facets")
