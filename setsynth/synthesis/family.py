@@ -99,8 +99,8 @@ def controllable_family(T0: Polytope, A, B, U: Zonotope, W: Zonotope, Xc: Polyto
         Called after every set.
     """
     tol = get_tolerance(tol)
-    if max_facets == "default":
-        max_facets = max(64, T0.n_facets)
+    limit = max(64, T0.n_facets) if max_facets == "default" else max_facets
+    assert limit is None or isinstance(limit, int)
     entrance = np.asarray(entrance, float)
     sets, paths = [T0], ["given"]
     reason = "max_sets"
@@ -112,9 +112,9 @@ def controllable_family(T0: Polytope, A, B, U: Zonotope, W: Zonotope, Xc: Polyto
             Tj = one_step_set(sets[-1], A, B, U, W, Xc, tol, log)
         except EmptySetError:
             break
-        if max_facets is not None and Tj.n_facets > max_facets:
+        if limit is not None and Tj.n_facets > limit:
             raise FacetBoundError(f"T_{len(sets)} of the exact recursion has {Tj.n_facets} facets > max_facets = "
-                                  f"{max_facets} (the exact recursion has no bounded form; synthesis: frame "
+                                  f"{limit} (the exact recursion has no bounded form; synthesis: frame "
                                   f"bounds the facets for models of per-axis form); raise corridors[].max_facets")
         paths.append(",".join(sorted({r.path for r in log if hasattr(r, "path")})))
         prev = sets[-1]

@@ -32,7 +32,6 @@ from .family import Family, one_step_set
 from .gains import lqr_gain
 from .invariant import max_rpi, min_rpi
 
-
 #: ``corridors[].max_facets`` when not given (or the facets of T_0, when it has more)
 DEFAULT_MAX_FACETS = 64
 
