@@ -43,18 +43,23 @@ class GridData:
 _LOADED: dict = {}
 
 
+def _cache_key(path, scenario):
+    """(path, size, modification time, scenario hash) of a families file, None if it cannot be read."""
+    import os
+    try:
+        st = os.stat(path)
+        return (os.path.abspath(str(path)), st.st_size, st.st_mtime_ns, scenario.sha256())
+    except OSError:
+        return None
+
+
 def load_runtime_families(path, scenario):
     """Return (corridors: list[CorridorData], grid: GridData, sha256 of the file).
 
     Loaded once per process for a given file (path, size, modification time) and scenario: a
     campaign worker reads the families file once, whatever the number of runs it is given.
     """
-    import os
-    try:
-        st = os.stat(path)
-        key = (os.path.abspath(str(path)), st.st_size, st.st_mtime_ns, scenario.sha256())
-    except OSError:
-        key = None
+    key = _cache_key(path, scenario)
     if key is not None and key in _LOADED:
         return _LOADED[key]
     out = _load(path, scenario)
@@ -74,12 +79,7 @@ def load_runtime_types(path, scenario) -> dict:
     like :func:`load_runtime_families` (which checks the file's offline hash)."""
     if not scenario.types:
         return {}
-    import os
-    try:
-        st = os.stat(path)
-        key = (os.path.abspath(str(path)), st.st_size, st.st_mtime_ns, scenario.sha256())
-    except OSError:
-        key = None
+    key = _cache_key(path, scenario)
     if key is not None and key in _LOADED_TYPES:
         return _LOADED_TYPES[key]
     from setsynth.errors import StoreError

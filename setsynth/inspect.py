@@ -112,6 +112,16 @@ def _family_summary(c) -> dict:
             "volume_T0": vols[0], "volume_TN": vols[-1], "certificates": ca}
 
 
+def _family_phrase(fs: dict, stop) -> str:
+    """``N sets (T_0..T_N-1), stop …, facets …, volume …, certificates …`` of one family summary."""
+    cert = fs["certificates"]
+    ok = all(cert[k] for k in ("rpi", "inside_Xc", "one_step", "nested", "ellipsoid_inside"))
+    return (f"{fs['n_sets']} sets (T_0..T_{fs['n_sets'] - 1}), stop {stop}, facets {fs['facets_min']}-"
+            f"{fs['facets_max']}, volume T_0 {fs['volume_T0']:.4g} T_N {fs['volume_TN']:.4g}, certificates "
+            f"{'pass' if ok else 'FAIL'} (max residual {cert['max_residual']:.2g}, exact "
+            f"{'yes' if cert['exact'] else 'no'})")
+
+
 def _families(path, f):
     try:
         out = {"file": str(path), "schema": "setsynth.families", "schema_version": int(f.attrs["schema_version"]),
@@ -140,23 +150,12 @@ def _families(path, f):
                                 "entrance_depth": float(tg.attrs["entrance_depth"])}
             if types:
                 out["corridors"][name]["types"] = types
-            cert = first["certificates"]
-            ok = all(cert[k] for k in ("rpi", "inside_Xc", "one_step", "nested", "ellipsoid_inside"))
-            lines.append(f"  {name}: {first['n_sets']} sets (T_0..T_{first['n_sets'] - 1}), stop {g.attrs['stop_reason']}, "
-                         f"facets {first['facets_min']}-{first['facets_max']}, volume T_0 {first['volume_T0']:.4g} "
-                         f"T_N {first['volume_TN']:.4g}, certificates {'pass' if ok else 'FAIL'} "
-                         f"(max residual {cert['max_residual']:.2g}, exact {'yes' if cert['exact'] else 'no'}), "
+            lines.append(f"  {name}: {_family_phrase(first, g.attrs['stop_reason'])}, "
                          f"chain positions {len(chains)} (shared family), synthesis "
                          f"{out['corridors'][name]['synthesis']}"
                          + (f" (volume ratio >= {min(known):.3f})" if known else ""))
             for tname, ty in types.items():
-                cert = ty["certificates"]
-                ok = all(cert[k] for k in ("rpi", "inside_Xc", "one_step", "nested", "ellipsoid_inside"))
-                lines.append(f"    type {tname}: {ty['n_sets']} sets (T_0..T_{ty['n_sets'] - 1}), stop "
-                             f"{ty['stop_reason']}, facets {ty['facets_min']}-{ty['facets_max']}, volume T_0 "
-                             f"{ty['volume_T0']:.4g} T_N {ty['volume_TN']:.4g}, certificates "
-                             f"{'pass' if ok else 'FAIL'} (max residual {cert['max_residual']:.2g}, exact "
-                             f"{'yes' if cert['exact'] else 'no'})")
+                lines.append(f"    type {tname}: {_family_phrase(ty, ty['stop_reason'])}")
         return out, "\n".join(lines)
     except (KeyError, ValueError, TypeError) as exc:
         raise StoreError(f"{path}: corrupt families file ({type(exc).__name__}: {exc})") from None

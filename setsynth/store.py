@@ -427,15 +427,22 @@ def _read_type(f, c, tname, view, path, Polytope, Ellipsoid, Certificate, Family
         if not np.array_equal(_req(tg, f"model/{key}", where)[()], want):
             raise StoreError(f"{where}/model/{key}: differs from type {tname} of /scenario")
     sets, ells, cert, paths, F = _read_family(tg, where, Polytope, Ellipsoid, Certificate)
-    fam = Family(sets, str(tg.attrs["stop_reason"]), paths, float(tg.attrs.get("entrance_depth", np.nan)),
-                 _per_set(tg, "volume"), _per_set(tg, "volume_ratio"))
-    coord = {k: (np.array(v) if np.ndim(v) else float(v)) for k, v in tg["coordination"].attrs.items()
-             if k not in ("description", "units")}
+    fam, coord = _family_and_coordination(tg, tg, sets, paths, Family)
     return CorridorFamilies(
         c.name, np.array(g.attrs["entrance"]), np.array(g.attrs["exit"]), float(g.attrs["R_in"]),
         float(g.attrs["R_fin"]), Polytope(g["region/A"][()], g["region/b"][()]),
         Polytope(tg["Xc/A"][()], tg["Xc/b"][()]), F, fam, ells, cert, coord, 1,
         _json_or_attrs(tg, "terminal", "terminal"), _json_or_attrs(tg, "timings_s", "timings"))
+
+
+def _family_and_coordination(g, k1, sets, paths, Family):
+    """The Family (stop reason and entrance depth of group ``g``, per-set volumes of ``k1``) and the
+    coordination attributes of ``g``: a corridor group with its chain/1, or a types/<TYPE> group."""
+    fam = Family(sets, str(g.attrs["stop_reason"]), paths, float(g.attrs.get("entrance_depth", np.nan)),
+                 _per_set(k1, "volume"), _per_set(k1, "volume_ratio"))
+    coord = {k: (np.array(v) if np.ndim(v) else float(v)) for k, v in g["coordination"].attrs.items()
+             if k not in ("description", "units")}
+    return fam, coord
 
 
 def _per_set(k1, attr: str) -> list:
@@ -466,10 +473,7 @@ def _read_corridor(f, c, path, Polytope, Ellipsoid, Certificate, Family) -> Corr
     k1 = _req(g, "chain/1", f"{path}:/corridors/{c.name}")
     sets, ells, cert, paths, F = _read_family(k1, f"{path}:/corridors/{c.name}/chain/1", Polytope, Ellipsoid,
                                               Certificate)
-    fam = Family(sets, str(g.attrs["stop_reason"]), paths, float(g.attrs.get("entrance_depth", np.nan)),
-                 _per_set(k1, "volume"), _per_set(k1, "volume_ratio"))
-    coord = {k: (np.array(v) if np.ndim(v) else float(v)) for k, v in g["coordination"].attrs.items()
-             if k not in ("description", "units")}
+    fam, coord = _family_and_coordination(g, k1, sets, paths, Family)
     return CorridorFamilies(
         c.name, np.array(g.attrs["entrance"]), np.array(g.attrs["exit"]), float(g.attrs["R_in"]),
         float(g.attrs["R_fin"]), Polytope(g["region/A"][()], g["region/b"][()]),
