@@ -34,6 +34,14 @@ def overlap_depth(A1, b1, A2, b2) -> float:
     return float(-res.fun) if res.status == 0 else -np.inf
 
 
+def may_overlap(lo1, hi1, lo2, hi2) -> bool:
+    """Can two sets with these bounding boxes overlap deeper than :data:`OVERLAP`? A ball of radius
+    ρ inside both lies inside both boxes, so the boxes then share a slab wider than 2ρ on every
+    axis; when they do not, :func:`overlap_depth` is at most OVERLAP and its LP is skipped (the
+    start check runs one LP per UAV and obstacle only where this is True: same verdict)."""
+    return bool(np.all(np.minimum(hi1, hi2) - np.maximum(lo1, lo2) > 2 * OVERLAP))
+
+
 def tube_vertices(H0, h0, stored):
     """Vertices of Ξ_0 recomputed from its H-form (Qhull), joined to the stored ones, so that the
     support function used by the rows (C) is that of the true set, not of a possibly short list."""
@@ -91,6 +99,7 @@ def check_mission(sc, team) -> None:
                      f"(by {sym:.3g}): the per-pair widths of docs/method.md 7.7 need it", "grid")
     lo, hi = sc.constraints.arena_lower, sc.constraints.arena_upper
     obs = [_hrep(np.asarray(o, float)) for o in sc.obstacles]
+    ob_box = [(np.min(o, axis=0), np.max(o, axis=0)) for o in (np.asarray(o, float) for o in sc.obstacles)]
     ids = sorted(sc.team.start)
     for u in ids:
         s = np.asarray(sc.team.start[u], float)
@@ -101,8 +110,13 @@ def check_mission(sc, team) -> None:
         H = s[:d] + sh.V
         if np.any(H < lo - 1e-12) or np.any(H > hi + 1e-12):
             fail(f"UAV {u}'s hold set around its start leaves the arena", f"team.start.{u}")
+        hlo, hhi = H.min(axis=0), H.max(axis=0)
+        cand = [k for k, (olo, ohi) in enumerate(ob_box) if may_overlap(hlo, hhi, olo, ohi)]
+        if not cand:
+            continue
         Ah, bh = _hrep(H)
-        for k, (A, b) in enumerate(obs):
+        for k in cand:
+            A, b = obs[k]
             if overlap_depth(Ah, bh, A, b) > OVERLAP:
                 fail(f"UAV {u}'s hold set around its start (its start plus the tube P Xi_0) meets obstacles[{k}]",
                      f"team.start.{u}")

@@ -403,3 +403,25 @@ def test_clipped_slots_keep_the_whole_tube_inside_the_arena(reference):
         r = team.clip_slot(np.array(p))
         H = r + V
         assert np.all(H >= lo - 1e-12) and np.all(H <= hi + 1e-12), (p, r)
+
+
+def test_start_check_box_prefilter_keeps_the_verdict():
+    """The start check skips an LP when the bounding boxes cannot hold a common ball of radius
+    OVERLAP: on random polygon pairs (many touching or nearly so), whenever ``may_overlap`` says
+    no, the LP's depth is at most OVERLAP."""
+    from setsynth.runtime.assumptions import OVERLAP, _hrep, may_overlap, overlap_depth
+    rng = np.random.default_rng(3)
+    skipped = 0
+    for _ in range(300):
+        P = rng.normal(size=(6, 2))
+        Q = rng.normal(size=(6, 2))
+        # put Q next to P along x, at a gap in [−0.05, 0.05] (negative: overlapping boxes)
+        Q[:, 0] += P[:, 0].max() - Q[:, 0].min() + rng.uniform(-0.05, 0.05)
+        if not may_overlap(P.min(0), P.max(0), Q.min(0), Q.max(0)):
+            skipped += 1
+            assert overlap_depth(*_hrep(P), *_hrep(Q)) <= OVERLAP
+    assert 50 < skipped < 300
+    # two unit squares sharing an edge touch (depth 0) and are skipped; overlapping by 1e-6 are not
+    sq = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    assert not may_overlap(sq.min(0), sq.max(0), sq.min(0) + [1.0, 0.0], sq.max(0) + [1.0, 0.0])
+    assert may_overlap(sq.min(0), sq.max(0), sq.min(0) + [1.0 - 1e-6, 0.0], sq.max(0) + [1.0 - 1e-6, 0.0])
