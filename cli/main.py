@@ -178,7 +178,11 @@ def build(scenario, output, force, exact, volume_ratios):
               help="Write the mission figure (PNG, PDF, SVG) here.")
 @click.option("--animate", type=str, default=None, metavar="FILE.gif|.mp4",
               help="Write the mission animation here (GIF, or MP4 with ffmpeg).")
-def run(scenario, families, output, seed, steps, disturbance, drop, delay, no_safety_log, plot, animate):
+@click.option("--agent-by-agent", "agent_by_agent", is_flag=True,
+              help="Step the agents one by one, each doing all its own work (the reference path: the same "
+                   "run, bit for bit, as the default batched path, slower).")
+def run(scenario, families, output, seed, steps, disturbance, drop, delay, no_safety_log, plot, animate,
+        agent_by_agent):
     """Simulate the mission of SCENARIO.yaml: exit 0 safe and complete, 1 failed, 2 bad input."""
     from pathlib import Path
     from setsynth.runtime import simulate
@@ -205,7 +209,8 @@ def run(scenario, families, output, seed, steps, disturbance, drop, delay, no_sa
         try:
             r = simulate(sc, fams, seed=seed, steps=steps, disturbance=disturbance, drop=drop,
                          delay=sc.max_delay if delay is None else delay, output=out, plot=plot,
-                         animate=animate, progress=prog.callback, safety_log=not no_safety_log)
+                         animate=animate, progress=prog.callback, safety_log=not no_safety_log,
+                         batched=not agent_by_agent)
         finally:
             prog.done()
     m = r.metrics

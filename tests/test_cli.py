@@ -275,3 +275,19 @@ def test_readme_synopsis_lists_exactly_the_options_of_help():
 def test_every_option_has_help_text(cmd):
     table = _help_table(cmd)
     assert table and all(text for text in table.values()), table
+
+
+def test_run_agent_by_agent_writes_the_same_run_file(reference, tmp_path):
+    """``run --agent-by-agent`` selects the agent-by-agent path: the run file's states, references
+    and /safety table are those of the default batched path, bit for bit (40 steps of the reference,
+    long enough for the grid to meet C1's walls)."""
+    import numpy as np
+    files = {}
+    for flag in ((), ("--agent-by-agent",)):
+        out = tmp_path / f"r{len(flag)}.h5"
+        r = cli("run", DATA / "paper_fig3.yaml", "--families", reference.path, "--steps", "40", "-o", out, *flag)
+        assert r.returncode == 1, r.stderr                         # ran; 40 steps do not finish the mission
+        files[len(flag)] = out
+    with h5py.File(files[0]) as a, h5py.File(files[1]) as b:
+        for key in ("uav/state", "uav/reference", "safety"):
+            assert np.array_equal(a[key][()], b[key][()]), key
