@@ -353,6 +353,16 @@ class Scenario:
         return dataclasses.replace(self, model=ty.model, constraints=ty.constraints, disturbance=ty.disturbance,
                                    grid=ty.grid, types=())
 
+    # -- equality: of the content (the fields hold arrays, which a field-by-field ``==`` cannot compare)
+    def __eq__(self, other) -> bool:
+        """Two scenarios are equal when their validated content is (``source`` is not content)."""
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        return self._json == other._json
+
+    def __hash__(self) -> int:
+        return hash(self._json)
+
     # -- canonical forms, all derived from the fields above
     def to_data(self) -> dict:
         """The canonical plain-data form (lists, numbers, strings): what is stored and hashed.

@@ -170,3 +170,17 @@ def test_bad_scenarios(tmp_path, text, line, key, match):
 def test_missing_file(tmp_path):
     with pytest.raises(ScenarioError, match="cannot read file"):
         load_scenario(tmp_path / "nope.yaml")
+
+
+def test_scenarios_compare_by_content(tmp_path):
+    """``==`` compares the validated content (the fields hold arrays: a field-wise ``==`` raised);
+    ``source`` is not content; equal scenarios hash alike."""
+    import dataclasses
+    a = load_scenario(DATA / "paper_fig3.yaml")
+    p = tmp_path / "copy.yaml"
+    p.write_text((DATA / "paper_fig3.yaml").read_text())
+    b = load_scenario(p)
+    assert a.source != b.source and a == b and hash(a) == hash(b) and len({a, b}) == 1
+    assert a != dataclasses.replace(a, seed=a.seed + 1)
+    assert a != dataclasses.replace(a, obstacles=a.obstacles[:-1])
+    assert a != "paper_fig3" and not (a == None)  # noqa: E711
