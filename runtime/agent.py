@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .batch import evidence_pass, rows_pass
 from .knowledge import Knowledge
-from .messages import Message
+from .messages import Message, Relay
 from .modes import Modes, closest_point
 from .obstacles import obstacle_row
-from .separation import bounds, certify_rows, motion_rows
+from .separation import bounds, certify_rows, motion_rows, rowdot, rownorm
 
 
 class Agent:
@@ -59,13 +60,31 @@ class Agent:
         self._qp = {}                    # this agent's own platoon QP workspaces, by corridor
         self.frozen = -1                 # promise: hold r up to this step (§7.2, step 6)
         self.sides: list = []            # promises (axis, b, until): axis·r >= b at every step <= until
+        # a homogeneous team's rows and evidence are computed by the functions of the batched
+        # passes (batch.py) with this one agent; a heterogeneous one's per type of the others here
+        self._homog = not getattr(team, "heterogeneous", False)
+        self._pass = None
+        self._disk_rows = np.zeros(0, int)
 
     # ------------------------------------------------------------------ rows
-    def _rows(self):
-        """Separation rows (C) and motion rows (M) on r; the disks used, for the evidence."""
+    def _rows(self, pre=None):
+        """Separation rows (C) and motion rows (M) on r; the disks used, for the evidence.
+
+        ``pre``: this agent's part of the batched pre-step pass (:meth:`~.batch.Rows.of`), computed
+        by the same function from the same data (its r(t−1), its table, the step); else computed
+        here (a homogeneous team: :func:`~.batch.rows_pass` with this one agent)."""
         T = self.T
-        ids, C, a, rows = self.know.near(self.t, self.r, *self._near)
-        Gs, gs, N, Q = self._certify(C, a, rows, self.know.sides(self.t, rows))
+        if pre is None and self._homog:
+            k = self.know
+            self._pass = rows_pass(self.t, self.r[None], k.ids[None], k.C[None], k.ts[None], k.fz[None],
+                                   k.sa[None], k.sb[None], k.su[None], T.shape, T.delta, T.reach, T.alpha_min)
+            pre = self._pass.of(0)
+        if pre is not None:
+            ids, a, rows, Gs, gs, N, Q = pre
+        else:                                                   # heterogeneous: per type of the others
+            ids, _, a, rows = self.know.near(self.t, self.r, *self._near)
+            Gs, gs, N, Q = self._certify(self.know.C[rows], a, rows, self.know.sides(self.t, rows))
+        self._disk_rows = rows
         Gm, gm = motion_rows(self.r, T.delta)
         G, g = [Gs, Gm], [gs, gm]
         self.sides = [p for p in self.sides if p[2] >= self.t]
@@ -149,23 +168,29 @@ class Agent:
         """Certified next-step distance bounds against every known UAV within the evidence radius:
         with the row's direction for the disks that had a row (C), the Euclidean one otherwise."""
         T = self.T
+        if self._homog:                        # the batched pass's function, with this one agent
+            k = self.know
+            ids, b, a, _ = evidence_pass(self.t, r_new[None], k.ids[None], k.C[None], k.ts[None], k.fz[None],
+                                         k.sa[None], k.sb[None], k.su[None], self._pass, T.shape, T.delta,
+                                         T.shape.radius, T.comm)
+            return {"ids": ids, "bound": b, "ages": a}
         ids, N, _, a = disks
         # the bound is recomputed from the knowledge (not taken from the rows): q is the largest n·ρ
         # over the other's set U — the disk's, or the side promise's when the row used its axis
-        rows = np.searchsorted(self.know.ids, ids)
-        Q = np.sum(N * self.know.C[rows], axis=1) + self._delta_j[rows] * a
+        rows = self._disk_rows
+        Q = rowdot(N, self.know.C[rows]) + self._delta_j[rows] * a
         Sa, Sb, valid = self.know.sides(self.t, rows)
         use = valid & np.all(np.isclose(N, -Sa), axis=1) if len(rows) else np.zeros(0, bool)
         Q = np.where(use, np.minimum(Q, -Sb), Q)
         b = self._bounds(r_new, rows, N, Q)
         aa = self.know.ages(self.t)
-        far = (np.linalg.norm(self.know.C - r_new, axis=1)
+        far = (rownorm(self.know.C - r_new)
                <= T.comm + (T.shape.radius + self._radius_j) + 1.0 + self._delta_j * aa)
-        far &= ~np.isin(self.know.ids, ids)
+        far[rows] = False
         Cf, af = self.know.C[far], aa[far]
         D = r_new[None, :] - Cf
-        E = D / np.maximum(np.linalg.norm(D, axis=1), 1e-12)[:, None]
-        bf = self._bounds(r_new, np.flatnonzero(far), E, np.sum(E * Cf, axis=1) + self._delta_j[far] * af)
+        E = D / np.maximum(rownorm(D), 1e-12)[:, None]
+        bf = self._bounds(r_new, np.flatnonzero(far), E, rowdot(E, Cf) + self._delta_j[far] * af)
         return {"ids": np.concatenate([ids, self.know.ids[far]]), "bound": np.concatenate([b, bf]),
                 "ages": np.concatenate([a, af])}
 
@@ -198,14 +223,21 @@ class Agent:
             self.frozen = self.t + T.yield_steps + self.id % 3
 
     # ------------------------------------------------------------------ the verb
-    def step(self, x, inbox):
-        """One control step. Returns (u (m,), outbox Message)."""
+    def step(self, x, inbox, batch=None):
+        """One control step. Returns (u (m,), outbox Message).
+
+        ``batch`` (the simulator's batched path, homogeneous teams): this agent's part of the
+        pre-step pass (:meth:`~.batch.Rows.of`: its disks and rows (C), computed from its own
+        r(t−1) and table by the function this step would call). The agent then leaves its
+        evidence (``last``: ids, bound, ages) and its message's relay block to the post-step pass
+        (:meth:`~.batch.Step.after`, from its own table and r(t)): the message carries an empty
+        :class:`~.messages.Relay` that the pass fills before the message is sent."""
         T, md = self.T, self.modes
         d = T.model.dim
         x = np.asarray(x, float)
         self.know.read(inbox)
         md.update(self.t, x, self.know, self.log)
-        rows, disks = self._rows()
+        rows, disks = self._rows(batch)
         move, kind, preds, target = None, None, [], None
         if self.t <= self.frozen:
             pass                                        # my promise: hold (§7.2, step 6)
@@ -269,11 +301,16 @@ class Agent:
         if axis is not None:
             self._promise_side(np.asarray(axis, float), float(np.asarray(axis, float) @ r_new))
         # the evidence: certified bounds against every disk considered (docs §7, /safety)
-        self.last = {"action": kind, "ref": r_new.copy(), **self._evidence(disks, r_new)}
+        if batch is None:
+            self.last = {"action": kind, "ref": r_new.copy(), **self._evidence(disks, r_new)}
+            relay = self.know.relay(self.t, r_new, T.relay_radius, T.relay_age)
+        else:                                           # filled by the post-step pass (batch.Step.after)
+            self.last = {"action": kind, "ref": r_new.copy()}
+            relay = Relay(None)
+        self._pass = None
         self.r = r_new
         out = Message(self.id, self.t, x.copy(), r_new.copy(), md.mode, md.corridor, md.chain, md.j, md.level,
-                      md.heading.copy(), self.know.events(), self._assumed(preds, r_new),
-                      self.know.relay(self.t, r_new, T.relay_radius, T.relay_age), self.frozen,
+                      md.heading.copy(), self.know.events(), self._assumed(preds, r_new), relay, self.frozen,
                       self.sides[-1] if self.sides else None)
         self.t += 1
         return u, out

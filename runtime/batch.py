@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .knowledge import freshest
+from .knowledge import Work, ages_of, freshest, near_mask, pack_relays, relay_select, table_dist
+from .separation import bounds, certify_rows, rowdot, rownorm
 
 
 def merge_inboxes(store, knows, R, S, TS, messages) -> None:
@@ -28,37 +29,47 @@ def merge_inboxes(store, knows, R, S, TS, messages) -> None:
     if not len(R):
         return
     L = store.L
-    # the distinct messages of the step and their packed entries (own first, then relayed)
+    d = store.C.shape[2]
+    # the distinct messages of the step and their packed entries (own first, then relayed), padded
+    # to W rows each: slot (message, w); a pad slot is about no UAV (row −1)
     mid = TS * L + S
     _, first, inv = np.unique(mid, return_index=True, return_inverse=True)
     blocks = [messages[k]._block for k in first.tolist()]
     blen = np.fromiter((len(b) for b in blocks), np.int64, len(blocks))
+    W = int(blen.max())
     B = np.concatenate(blocks)
-    boff = np.concatenate([[0], np.cumsum(blen)[:-1]])
-    # every delivery's entries, in merge order (receiver, sender, step, entry)
-    n = blen[inv]
-    E = int(n.sum())
-    start = np.repeat(boff[inv] - np.concatenate([[0], np.cumsum(n)[:-1]]), n)
-    src = start + np.arange(E)
-    rec = np.repeat(R, n)
-    urow = store.row_of_uid[B[src, 0].astype(np.int64)]
-    ok = urow != rec                              # entries about the receiver itself are not kept
-    src, rec, urow = src[ok], rec[ok], urow[ok]
-    cell = rec * (L - 1) + urow - (urow > rec)
-    ts = B[src, 1].astype(np.int64)
-    sel = freshest(cell, ts, store.ts.reshape(-1))
+    slot = np.repeat(np.arange(len(blocks)) * W - np.concatenate([[0], np.cumsum(blen)[:-1]]), blen) + np.arange(len(B))
+    Bp = np.zeros((len(blocks) * W, B.shape[1]))
+    Bp[slot] = B
+    # (int32: half the memory traffic of the (k, W) arrays below; rows, cells and steps fit)
+    urow = np.full(len(blocks) * W, -1, np.int32)
+    urow[slot] = store.row_of_uid[B[:, 0].astype(np.int64)]
+    tsp = np.full(len(blocks) * W, -1, np.int32)
+    tsp[slot] = B[:, 1].astype(np.int64)
+    # every delivery's W slots, in merge order (receiver, sender, step, entry): (k, W)
+    U, Te, Rc = urow.reshape(-1, W)[inv], tsp.reshape(-1, W)[inv], R.astype(np.int32)[:, None]
+    ok = (U >= 0) & (U != Rc)                     # entries about the receiver itself are not kept
+    cell = Rc * np.int32(L - 1)
+    cell = cell + U
+    cell -= U > Rc
+    cell[~ok] = 0
+    cur = store.ts.reshape(-1)
+    live = np.flatnonzero(ok & (Te > cur[cell]))   # older entries can never win
+    cell, Te = cell.reshape(-1), Te.reshape(-1)
+    if store.scratch is None:
+        store.scratch = (np.empty(cur.size, np.int64), np.empty(cur.size, np.int64))
+    sel = freshest(cell, Te, cur, store.scratch, live)
     if len(sel):
-        c, b = cell[sel], B[src[sel]]
-        d = store.C.shape[2]
+        c, b = cell[sel], Bp[inv[sel // W] * W + sel % W]
         store.C.reshape(-1, d)[c] = b[:, 4:4 + d]
-        store.ts.reshape(-1)[c] = b[:, 1].astype(np.int64)
+        store.ts.reshape(-1)[c] = Te[sel]
         store.fz.reshape(-1)[c] = b[:, 2].astype(np.int64)
         store.sa.reshape(-1, d)[c] = b[:, 4 + d:4 + 2 * d]
         store.sb.reshape(-1)[c] = b[:, -1]
         store.su.reshape(-1)[c] = b[:, 3].astype(np.int64)
     # the latest message of each sender
     lc = R * (L - 1) + S - (S > R)
-    sel = freshest(lc, TS, store.lt.reshape(-1))
+    sel = freshest(lc, TS, store.lt.reshape(-1), store.scratch)
     if len(sel):
         store.lt.reshape(-1)[lc[sel]] = TS[sel]
         store.lm.reshape(-1)[lc[sel]] = messages[sel]
@@ -67,3 +78,168 @@ def merge_inboxes(store, knows, R, S, TS, messages) -> None:
     new = np.flatnonzero(nev > store.sn.reshape(-1)[lc])
     for k in new.tolist():
         knows[int(R[k])].merge_events(messages[k])
+
+
+# ------------------------------------------------------------------ the pre-step pass: rows (C)
+class Rows:
+    """Every agent's disks and separation rows (C) of one step, as flat arrays grouped by agent.
+
+    Entry e is agent ``A[e]``'s table column ``c[e]``; agent k's entries are ``off[k]:off[k+1]``, in
+    table order (what ``Knowledge.near`` returns).
+
+    Attributes
+    ----------
+    A, c : ndarray (P,) int     agent, table column
+    ids : ndarray (P,) int      the other UAV's id
+    ages : ndarray (P,) int     effective ages
+    G, g, N, Q : ndarray (P, d), (P,), (P, d), (P,)   ``certify_rows``' output
+    keep : ndarray (n, K) bool  the near filter
+    off : ndarray (n + 1,) int
+    """
+
+    __slots__ = ("A", "c", "ids", "ages", "G", "g", "N", "Q", "keep", "off")
+
+    def __init__(self, A, c, ids, ages, G, g, N, Q, keep):
+        self.A, self.c, self.ids, self.ages, self.G, self.g, self.N, self.Q, self.keep = \
+            A, c, ids, ages, G, g, N, Q, keep
+        self.off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(keep)))])
+
+    def of(self, k: int):
+        """Agent k's part: ``(ids, ages, table columns, G, g, N, Q)``, views."""
+        s = slice(self.off[k], self.off[k + 1])
+        return self.ids[s], self.ages[s], self.c[s], self.G[s], self.g[s], self.N[s], self.Q[s]
+
+
+def rows_pass(t: int, R, uid, C, ts, fz, sa, sb, su, shape, delta: float, reach: float, alpha_min: float,
+              work=None) -> Rows:
+    """The disks near each of n agents and their rows (C) (docs §7.2 steps 2–3), entry by entry.
+
+    Agent k's rows depend only on its reference ``R[k]`` (r(t−1)) and its own table (row k of the
+    table arrays, after its inbox merge): the same function computes one agent's rows
+    (``Agent._rows``, n = 1) and the whole team's (the batched path), with the same bits
+    (:mod:`~.separation` computes every row from its own data only).
+
+    Parameters
+    ----------
+    t : int
+    R : ndarray (n, d)          references r(t−1)
+    uid : ndarray (n, K) int    the id of every table column
+    C : ndarray (n, K, d); ts, fz, su : ndarray (n, K) int; sa : (n, K, d); sb : (n, K)   the tables
+    shape : Shape               the pair shape (a homogeneous team: the tube's)
+    delta, reach, alpha_min : float
+    work : Work, optional       scratch arrays (n, K) (``Rows.keep`` is then valid until their next use)
+
+    Returns
+    -------
+    Rows
+    """
+    keep, a = near_mask(t, R, C, ts, fz, delta, reach, work)
+    A, c = np.nonzero(keep)
+    ages = a[A, c]
+    G, g, N, Q = certify_rows(shape, np.asarray(R, float)[A], C[A, c], ages, alpha_min, delta,
+                              (sa[A, c], sb[A, c], su[A, c] >= t))
+    return Rows(A, c, uid[A, c], ages, G, g, N, Q, keep)
+
+
+# ------------------------------------------------------------------ the post-step passes
+def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, delta: float, radius: float,
+                  comm: float, work=None):
+    """Every agent's certified next-step distance bounds (``Agent.last``'s ids, bound, ages; /safety):
+    against the disks of its rows (direction n of the row, q recomputed from the table: the disk's
+    or the side promise's when the row used its axis), and against every other known UAV within the
+    evidence radius (Euclidean direction). Agent k's evidence depends only on its new reference
+    ``Rn[k]``, its table and its own rows.
+
+    Parameters
+    ----------
+    Rn : ndarray (n, d)      new references r(t)
+    uid, C, ts, fz, sa, sb, su : the tables, as in :func:`rows_pass`
+    rows : Rows              this step's rows of the same agents
+    shape : Shape; delta : float (δ_j); radius : float (the others' tube radius); comm : float
+    work : Work, optional    the scratch arrays of the :func:`rows_pass` of the same step (its ages
+                             are reused: the same table, the same t)
+
+    Returns
+    -------
+    ids, bound, ages : ndarray (E,)   grouped by agent: its rows' UAVs, then the far ones (table order)
+    off : ndarray (n + 1,) int        agent k's evidence is ``off[k]:off[k+1]``
+    """
+    Rn = np.asarray(Rn, float)
+    A, c, N = rows.A, rows.c, rows.N
+    Q = rowdot(N, C[A, c]) + delta * rows.ages
+    use = (su[A, c] >= t) & np.all(np.isclose(N, -sa[A, c]), axis=1)
+    Q = np.where(use, np.minimum(Q, -sb[A, c]), Q)
+    b = bounds(shape, Rn[A], N, Q)
+    lim = comm + (shape.radius + radius) + 1.0
+    if work is None:
+        aa = ages_of(t, ts, fz)
+        far = table_dist(C, Rn) <= lim + delta * aa
+        far &= ~rows.keep
+    else:
+        aa = work.a
+        dist = table_dist(C, Rn, work)
+        rhs = np.multiply(aa, delta, out=work.f2)
+        np.add(lim, rhs, out=rhs)
+        far = np.less_equal(dist, rhs, out=work.far)
+        far &= np.logical_not(rows.keep, out=work.b)
+    Af, cf = np.nonzero(far)
+    Cf, af = C[Af, cf], aa[Af, cf]
+    D = Rn[Af] - Cf
+    E = D / np.maximum(rownorm(D), 1e-12)[:, None]
+    bf = bounds(shape, Rn[Af], E, rowdot(E, Cf) + delta * af)
+    o = np.argsort(np.concatenate([A, Af]), kind="stable")      # by agent: rows first, then far
+    ids = np.concatenate([rows.ids, uid[Af, cf]])[o]
+    off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(Rn)) + np.bincount(Af, minlength=len(Rn)))])
+    return ids, np.concatenate([b, bf])[o], np.concatenate([rows.ages, af])[o], off
+
+
+def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: int, work=None, dist=None):
+    """Every agent's relay block (``Knowledge.relay``: :func:`~.knowledge.relay_select` and
+    :func:`~.knowledge.pack_relays` on its own table and new reference): (k, 5 + 2d) packed
+    entries grouped by agent, and offsets (n + 1,). ``dist``: ``table_dist(C, Rn)`` if known."""
+    A, c = relay_select(t, Rn, C, ts, radius, max_age, work, dist)
+    M = pack_relays(uid, C, ts, fz, sa, sb, su, A, c)
+    return M, np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(Rn)))])
+
+
+class Step:
+    """The batched passes of one step for a homogeneous team, around the agents' own steps.
+
+    ``before`` computes every agent's rows (after the inbox merge); the simulator hands agent k its
+    ``rows.of(k)`` through ``Agent.step(..., batch=...)``; the agent then leaves its evidence and
+    its message's relay block to ``after``, which computes both for all agents in one pass each
+    and fills them in (``Agent.last``; the ``Relay`` of the message, before it is sent).
+
+    Parameters
+    ----------
+    store : Store      the team's tables (agent k: row k)
+    team : Team        homogeneous
+    """
+
+    def __init__(self, store, team):
+        self.s, self.T = store, team
+        self.rows: Rows | None = None
+        self.work = Work(store.ts.shape)
+
+    def _tab(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        s = self.s
+        return s.col_ids, s.C, s.ts, s.fz, s.sa, s.sb, s.su
+
+    def before(self, t: int, R) -> Rows:
+        """Rows of every agent at step t; ``R`` (L, d): the agents' references r(t−1)."""
+        T = self.T
+        self.rows = rows_pass(t, R, *self._tab(), T.shape, T.delta, T.reach, T.alpha_min, self.work)
+        return self.rows
+
+    def after(self, t: int, agents, out) -> None:
+        """Evidence and relay blocks of every agent, from its new reference (``agents[k].r``)."""
+        T = self.T
+        Rn = np.array([a.r for a in agents], float)
+        ids, b, ag, off = evidence_pass(t, Rn, *self._tab(), self.rows, T.shape, T.delta, T.shape.radius, T.comm,
+                                        self.work)
+        # the evidence pass left table_dist(C, Rn) in work.f1: the relay's distances, the same bits
+        M, roff = relay_pass(t, Rn, *self._tab(), T.relay_radius, T.relay_age, self.work, self.work.f1)
+        o, ro = off.tolist(), roff.tolist()
+        for k, a in enumerate(agents):
+            a.last.update(ids=ids[o[k]:o[k + 1]], bound=b[o[k]:o[k + 1]], ages=ag[o[k]:o[k + 1]])
+            out[k].relay.M = M[ro[k]:ro[k + 1]]

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from .messages import Message, Relay
+from .separation import rownorm
 
 #: at most this many relayed entries per message (a rotating window over the eligible ones, so
 #: that every eligible entry goes out within ``ceil(n / RELAY_MAX)`` steps): a message's size, and
@@ -37,34 +38,146 @@ def _starts_array(starts: dict):
     return hit[1], hit[2]
 
 
-def freshest(key, ts, cur_ts):
+def freshest(key, ts, cur_ts, scratch=None, live=None):
     """Indices of the entries a freshest-wins merge keeps, and their keys.
 
     Entries are given in merge order. For each key the entry with the largest step wins if that
     step is larger than the table's (``cur_ts[key]``); among equal steps the first (the strict ``>``
-    of a sequential merge).
+    of a sequential merge). Two scatter passes (``np.maximum.at`` of the steps, then
+    ``np.minimum.at`` of the entry indices among the newest): no sort.
 
     Parameters
     ----------
     key : ndarray (E,) int    table cell of each entry (>= 0)
     ts : ndarray (E,) int     step of each entry
     cur_ts : ndarray (K,) int the table's steps, indexed by key
+    scratch : (ndarray (K,) int64, ndarray (K,) int64), optional   work arrays indexed by key (any
+                              content; only the cells of the entries are written)
+    live : ndarray (m,) int, optional   ``flatnonzero(ts > cur_ts[key])`` if already known
 
     Returns
     -------
-    sel : ndarray (k,) int    entry indices, at most one per key
+    sel : ndarray (k,) int    entry indices, at most one per key, in entry order
     """
-    if not len(key):
-        return np.zeros(0, int)
-    live = np.flatnonzero(ts > cur_ts[key])           # older entries can never win
+    if live is None:
+        if not len(key):
+            return np.zeros(0, int)
+        live = np.flatnonzero(ts > cur_ts[key])       # older entries can never win
     if not len(live):
         return live
-    k, s = key[live], ts[live]
-    o = np.lexsort((live, -s, k))                     # by key, newest first, then merge order
-    ko = k[o]
-    first = np.ones(len(o), bool)
-    first[1:] = ko[1:] != ko[:-1]
-    return live[o[first]]
+    k, s = key[live].astype(np.int64), ts[live].astype(np.int64)    # (ufunc.at's fast path: one dtype)
+    mx, win = scratch if scratch is not None else (np.empty(len(cur_ts), np.int64), np.empty(len(cur_ts), np.int64))
+    mx[k] = np.iinfo(np.int64).min
+    np.maximum.at(mx, k, s)
+    top = s == mx[k]                                  # the newest entries of each key
+    kt, lt = k[top], live[top]
+    win[kt] = np.iinfo(np.int64).max
+    np.minimum.at(win, kt, lt)                        # the first of them, in merge order
+    return lt[win[kt] == lt]
+
+
+def ages_of(t: int, ts, fz, out=None) -> np.ndarray:
+    """``t − max(t_s, frozen)``, at least 0, elementwise (any shape): the steps a reference may have
+    moved in since it was known (docs §7.1: (K)). ``out``: an int64 array of that shape to write to."""
+    a = np.maximum(ts, fz, out=out)
+    np.subtract(t, a, out=a)
+    return np.maximum(a, 0, out=a)
+
+
+class Work:
+    """Scratch arrays of the table's shape (n, K), kept by the batched passes from step to step:
+    an (L, L−1) temporary allocated afresh every step costs more in page faults than its arithmetic.
+    The values computed in them are those of the same expressions without ``out``."""
+
+    def __init__(self, shape):
+        self.a = np.empty(shape, np.int64)
+        self.f1, self.f2 = np.empty(shape), np.empty(shape)
+        self.keep, self.far, self.b = np.empty(shape, bool), np.empty(shape, bool), np.empty(shape, bool)
+        for v in vars(self).values():          # touch every page now (set-up), not in the first step
+            v.fill(0)
+
+
+def table_dist(C, R, work=None) -> np.ndarray:
+    """``rownorm(C − R[:, None])`` (n, K) for tables C (n, K, d) and points R (n, d), the same bits
+    (coordinate by coordinate, in index order), in ``work.f1`` when given."""
+    R = np.asarray(R, float)
+    if work is None:
+        return rownorm(C - R[:, None, :])
+    s, tmp = work.f1, work.f2
+    for i in range(C.shape[-1]):
+        np.subtract(C[..., i], R[:, None, i], out=tmp if i else s)
+        if i:
+            np.multiply(tmp, tmp, out=tmp)
+            np.add(s, tmp, out=s)
+        else:
+            np.multiply(s, s, out=s)
+    return np.sqrt(s, out=s)
+
+
+def near_mask(t: int, R, C, ts, fz, delta, reach, work=None):
+    """Which table entries can constrain a move of n agents this step (the filter of
+    :meth:`Knowledge.near`), computed entry by entry (the same bits for one agent or a team).
+
+    Parameters
+    ----------
+    t : int
+    R : ndarray (n, d)        each agent's reference r(t−1)
+    C : ndarray (n, K, d)     each agent's table of centres
+    ts, fz : ndarray (n, K) int   their steps and hold promises
+    delta, reach : float or ndarray broadcastable to (n, K)
+    work : Work, optional     scratch arrays; the results are then views of them (valid until the
+                              next call with the same ``work``)
+
+    Returns
+    -------
+    keep : ndarray (n, K) bool    disk ``B(c, δ a)`` within ``reach`` of a point within δ of r
+    ages : ndarray (n, K) int
+    """
+    if work is None:
+        a = ages_of(t, ts, fz)
+        return table_dist(C, R) - delta * a <= reach + delta, a
+    a = ages_of(t, ts, fz, out=work.a)
+    dist = table_dist(C, R, work)
+    da = np.multiply(a, delta, out=work.f2)
+    np.subtract(dist, da, out=dist)
+    return np.less_equal(dist, reach + delta, out=work.keep), a
+
+
+def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=None):
+    """The entries each of n agents relays at step t (the rule of :meth:`Knowledge.relay`): fresh
+    (age <= ``max_age``) and within ``radius`` of its new reference, at most :data:`RELAY_MAX` —
+    when more are eligible, a window of that many that rotates with t over them (by table order).
+
+    Parameters
+    ----------
+    R : ndarray (n, d)        each agent's new reference r(t)
+    C : ndarray (n, K, d), ts : ndarray (n, K) int   the agents' tables
+    work : Work, optional     scratch arrays
+    dist : ndarray (n, K), optional   ``table_dist(C, R)`` if already computed
+
+    Returns
+    -------
+    A, c : ndarray (k,) int   agent and table column of every relayed entry, sorted by (A, c)
+    """
+    if dist is None:
+        dist = table_dist(C, R, work)
+    near = dist <= radius if work is None else np.less_equal(dist, radius, out=work.far)
+    fresh = ts >= t - max_age if work is None else np.greater_equal(ts, t - max_age, out=work.b)
+    A, c = np.nonzero(np.logical_and(near, fresh, out=near))
+    cnt = np.bincount(A, minlength=len(R))
+    m = cnt[A]
+    if np.any(m > RELAY_MAX):
+        p = np.arange(len(A)) - (np.cumsum(cnt) - cnt)[A]            # position among the agent's eligible
+        off = (t * RELAY_MAX) % np.maximum(m, 1)
+        sel = (m <= RELAY_MAX) | ((p - off) % np.maximum(m, 1) < RELAY_MAX)
+        A, c = A[sel], c[sel]
+    return A, c
+
+
+def pack_relays(uid, C, ts, fz, sa, sb, su, A, c) -> np.ndarray:
+    """The packed entries (see :class:`~.messages.Relay`) of table cells ``(A, c)``: (k, 5 + 2d).
+    ``uid`` (n, K) is the id of every table column, the other arrays the tables (n, K[, d])."""
+    return Relay.pack(uid[A, c], C[A, c], ts[A, c], fz[A, c], sa[A, c], sb[A, c], su[A, c]).M
 
 
 class Store:
@@ -85,6 +198,7 @@ class Store:
         # column c of agent a's table is the UAV of row c + (c >= a)
         cols = np.arange(max(L - 1, 0))
         self.col_uid_row = cols[None, :] + (cols[None, :] >= np.arange(L)[:, None])     # (L, L-1)
+        self.col_ids = ids[self.col_uid_row]                                            # (L, L-1) uid
         self.C = np.asarray(P, float)[self.col_uid_row].reshape(L, L - 1, d).copy()
         self.ts = np.full((L, L - 1), -1, dtype=np.int64)
         self.fz = np.full((L, L - 1), -1, dtype=np.int64)
@@ -94,6 +208,7 @@ class Store:
         self.lt = np.full((L, L - 1), -1, dtype=np.int64)
         self.lm = np.empty((L, L - 1), dtype=object)
         self.sn = np.zeros((L, L - 1), dtype=np.int64)
+        self.scratch = None              # freshest's work arrays (L (L−1),), made by the first merge
 
     FIELDS = ("C", "ts", "fz", "sa", "sb", "su", "lt", "lm", "sn")
 
@@ -210,16 +325,17 @@ class Knowledge:
     def ages(self, t: int) -> np.ndarray:
         """(k,) the number of steps in which each reference may have moved since it was known:
         ``t − max(t_s, frozen)``, at least 0 (docs §7.1: (K))."""
-        return np.maximum(t - np.maximum(self.ts, self.fz), 0)
+        return ages_of(t, self.ts, self.fz)
 
     def near(self, t: int, r, delta: float, reach: float):
         """Rows (ids, centres (k, d), ages (k,), table rows) of the UAVs whose disk can come within ``reach``
-        of any point within ``delta`` of ``r``; the others cannot constrain a move this step."""
-        a = self.ages(t)
-        if not len(a):
-            return self.ids, self.C, a, np.zeros(0, int)
-        dist = np.linalg.norm(self.C - r, axis=1)
-        keep = dist - delta * a <= reach + delta
+        of any point within ``delta`` of ``r``; the others cannot constrain a move this step
+        (:func:`near_mask` with this one agent)."""
+        if not len(self.ids):
+            return self.ids, self.C, self.ages(t), np.zeros(0, int)
+        keep, a = near_mask(t, np.asarray(r, float)[None], self.C[None], self.ts[None], self.fz[None],
+                            delta, reach)
+        keep, a = keep[0], a[0]
         return self.ids[keep], self.C[keep], a[keep], np.flatnonzero(keep)
 
     def sides(self, t: int, rows):
@@ -228,14 +344,11 @@ class Knowledge:
 
     def relay(self, t: int, r, radius: float, max_age: int) -> Relay:
         """Entries for other UAVs' tables: fresh references (age <= max_age) within ``radius``, at most
-        :data:`RELAY_MAX` of them (a window that rotates with t over the eligible ones, by id)."""
-        keep = np.flatnonzero(self.ts >= t - max_age)                 # fresh first: few, whatever L
-        keep = keep[np.linalg.norm(self.C[keep] - r, axis=1) <= radius]
-        if len(keep) > RELAY_MAX:
-            off = (t * RELAY_MAX) % len(keep)
-            keep = np.sort(np.roll(keep, -off)[:RELAY_MAX])
-        return Relay.pack(self.ids[keep], self.C[keep], self.ts[keep], self.fz[keep], self.sa[keep],
-                          self.sb[keep], self.su[keep])
+        :data:`RELAY_MAX` of them (a window that rotates with t over the eligible ones, by id):
+        :func:`relay_select` with this one agent."""
+        A, c = relay_select(t, np.asarray(r, float)[None], self.C[None], self.ts[None], radius, max_age)
+        return Relay(pack_relays(self.ids[None], self.C[None], self.ts[None], self.fz[None], self.sa[None],
+                                 self.sb[None], self.su[None], A, c))
 
     def reference(self, uid):
         """The freshest known reference of ``uid`` (d,)."""
@@ -292,4 +405,5 @@ def unpack(M, rowof):
             M[:, -1], M[:, 3].astype(np.int64))
 
 
-__all__ = ["Knowledge", "Store", "entries", "freshest", "RELAY_MAX", "Message"]
+__all__ = ["Knowledge", "Store", "Work", "entries", "freshest", "near_mask", "relay_select", "pack_relays", "ages_of",
+           "RELAY_MAX", "Message"]

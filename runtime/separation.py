@@ -10,6 +10,12 @@ in the disk ``B(c_j, δ a_j)``; so the row
 
 certifies ``‖p_i − p_j‖ >= n·(p_i − p_j) >= α_min`` at the next step whatever ``j`` does (μ is the
 numerical margin of :data:`MARGIN`).
+
+Arithmetic (issue 9, the batched path): every function here computes each row from that row's
+data alone, with elementwise products and sums over the small trailing axis in index order
+(:func:`rowdot`), never a BLAS product: a row's value is then the same bit for bit whether it is
+computed alone, with the rows of one agent, or with those of the whole team (``X @ W.T`` may round
+differently with the number of rows). ``r0``/``r`` may be one point (d,) or one per row (k, d).
 """
 from __future__ import annotations
 
@@ -22,10 +28,28 @@ import numpy as np
 MARGIN = 1e-6
 
 
+def rowdot(X, Y) -> np.ndarray:
+    """``Σ_i X[..., i] Y[..., i]`` (broadcast), summed in index order: (...,).
+
+    Each element depends only on its own operands (no BLAS blocking, no pairwise summation), so the
+    result does not depend on how many rows are computed at once.
+    """
+    X, Y = np.asarray(X, float), np.asarray(Y, float)
+    s = X[..., 0] * Y[..., 0]
+    for i in range(1, max(X.shape[-1], Y.shape[-1])):
+        s += X[..., i] * Y[..., i]
+    return s
+
+
+def rownorm(X) -> np.ndarray:
+    """Euclidean norm over the last axis, ``sqrt(rowdot(X, X))``: (...,)."""
+    return np.sqrt(rowdot(X, X))
+
+
 def candidate_directions(d: int) -> np.ndarray:
     """Unit vectors tried as separating directions: the axes, face and space diagonals, (k, d)."""
     W = np.array([w for w in itertools.product((-1, 0, 1), repeat=d) if any(w)], float)
-    return W / np.linalg.norm(W, axis=1)[:, None]
+    return W / rownorm(W)[:, None]
 
 
 class Shape:
@@ -40,8 +64,6 @@ class Shape:
     def __init__(self, V):
         self.V = np.asarray(V, float)
         self.d = self.V.shape[1]
-        self.W = candidate_directions(self.d)
-        self.sigW = self.width(self.W)
         self.radius = float(np.max(np.linalg.norm(self.V, axis=1)))
         #: σ_max: the diameter of P Ξ_0 (max over all unit n of σ(n)), used by the "no row" case of §7.3
         self.diameter = float(np.max(np.linalg.norm(self.V[:, None] - self.V[None], axis=2)))
@@ -53,25 +75,44 @@ class Shape:
                 self.hull_vertices = np.ascontiguousarray(self.V[ConvexHull(self.V).vertices])
             except QhullError:
                 pass
+        self.W = candidate_directions(self.d)
+        self.sigW = self.width(self.W)
 
     def support(self, N) -> np.ndarray:
-        """h(n) for each row n of N (k, d) -> (k,)."""
-        return np.max(np.atleast_2d(N) @ self.V.T, axis=1)
+        """h(n) for each row n of N (k, d) -> (k,). (A matrix product: for the per-agent callers —
+        governor, slots, obstacles — not used by the rows (C) and bounds, which use :meth:`width`.)"""
+        return np.max(np.atleast_2d(N) @ self.hull_vertices.T, axis=1)
 
     def width(self, N) -> np.ndarray:
-        """σ(n) = h(n) + h(−n) for each row of N -> (k,)."""
-        P = np.atleast_2d(N) @ self.V.T
-        return P.max(axis=1) - P.min(axis=1)
+        """σ(n) = h(n) + h(−n) for each row of N -> (k,), row by row (:func:`rowdot`; the max and min
+        over the vertices are exact, so taking them vertex by vertex or along an axis is the same)."""
+        V = self.hull_vertices
+        N = np.atleast_2d(N)
+        if len(V) > 16:
+            P = self._project(N)
+            return P.max(axis=1) - P.min(axis=1)
+        hi = rowdot(N, V[0])
+        lo = hi.copy()
+        for v in V[1:]:
+            p = rowdot(N, v)
+            np.maximum(hi, p, out=hi)
+            np.minimum(lo, p, out=lo)
+        return hi - lo
+
+    def _project(self, N) -> np.ndarray:
+        """n·v for each row n of N and each vertex v: (k, |V|), row by row (:func:`rowdot`)."""
+        V = self.hull_vertices
+        return rowdot(np.atleast_2d(N)[:, None, :], V[None, :, :])
 
 
 def choose_directions(shape: Shape, r0, C) -> np.ndarray:
     """For each centre c_k (rows of C), the unit n with the largest gap ``n·(r0 − c_k) − σ(n)``
     among the candidate directions and the Euclidean one. Returns (k, d)."""
-    D = r0[None, :] - C
-    nrm = np.linalg.norm(D, axis=1)
+    D = np.asarray(r0, float) - C
+    nrm = rownorm(D)
     E = np.where(nrm[:, None] > 1e-12, D / np.maximum(nrm, 1e-12)[:, None], shape.W[0])
-    gapW = D @ shape.W.T - shape.sigW[None, :]            # (k, |W|)
-    gapE = np.sum(D * E, axis=1) - shape.width(E)
+    gapW = rowdot(D[:, None, :], shape.W[None, :, :]) - shape.sigW[None, :]            # (k, |W|)
+    gapE = rowdot(D, E) - shape.width(E)
     best = np.argmax(gapW, axis=1)
     useE = gapE >= gapW[np.arange(len(C)), best]
     return np.where(useE[:, None], E, shape.W[best])
@@ -87,6 +128,7 @@ def certify_rows(shape: Shape, r0, C, ages, alpha_min: float, delta: float, side
 
     Parameters
     ----------
+    r0 : ndarray (d,) or (k, d)   the reference(s) the directions are chosen at
     C : ndarray (k, d)  centres
     ages : (k,)         effective ages (steps the reference may have moved in)
     sides : (S (k, d), b (k,), valid (k,) bool), optional
@@ -95,17 +137,17 @@ def certify_rows(shape: Shape, r0, C, ages, alpha_min: float, delta: float, side
     -------
     G (k, d), g (k,), N (k, d), Q (k,)   — row k is ``−N[k]·r <= −(Q[k] + σ + α + μ)``
     """
-    d = len(r0)
+    d = np.shape(r0)[-1]
     if not len(C):
         return np.zeros((0, d)), np.zeros(0), np.zeros((0, d)), np.zeros(0)
     N = choose_directions(shape, r0, C)
-    Q = np.sum(N * C, axis=1) + delta * np.asarray(ages, float)
+    Q = rowdot(N, C) + delta * np.asarray(ages, float)
     if sides is not None:
         S, b, valid = sides
         if np.any(valid):
             Ns, Qs = -np.asarray(S, float), -np.asarray(b, float)
-            gap_d = np.sum(N * r0, axis=1) - Q - shape.width(N)
-            gap_s = np.sum(Ns * r0, axis=1) - Qs - shape.width(Ns)
+            gap_d = rowdot(N, r0) - Q - shape.width(N)
+            gap_s = rowdot(Ns, r0) - Qs - shape.width(Ns)
             use = valid & (gap_s > gap_d)
             N = np.where(use[:, None], Ns, N)
             Q = np.where(use, Qs, Q)
@@ -116,12 +158,18 @@ def certify_rows(shape: Shape, r0, C, ages, alpha_min: float, delta: float, side
 def bounds(shape: Shape, r, N, Q) -> np.ndarray:
     """The certified lower bound on the next-step distance to each row's UAV: (k,)
     ``n·r − q − σ(n)`` (valid whether or not it reaches α_min)."""
-    return np.sum(N * r[None, :], axis=1) - Q - shape.width(N)
+    return rowdot(N, r) - Q - shape.width(N)
 
 
 def motion_rows(r_prev, delta: float):
     """``|r − r_prev|_∞ <= δ/√d`` as rows ``G r <= g``: implies ``‖r − r_prev‖ <= δ`` (M)."""
     d = len(r_prev)
     s = delta / np.sqrt(d)
-    E = np.vstack([np.eye(d), -np.eye(d)])
+    E = _AXES.get(d)
+    if E is None:
+        E = _AXES[d] = np.vstack([np.eye(d), -np.eye(d)])
+        E.flags.writeable = False
     return E, np.concatenate([r_prev + s, -(r_prev - s)])
+
+
+_AXES: dict = {}

@@ -100,9 +100,10 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
     ``protocol["within_guarantee"]``).
 
     ``batched`` (default) selects the batched path: the inbox merge of every agent is done in one
-    vectorised pass on team-wide tables (:mod:`~.batch`) before the agents step; ``batched=False``
-    has every agent merge its own inbox in its step. The two give bit-identical runs (a test
-    compares states, references, /safety rows and events).
+    vectorised pass on team-wide tables (:mod:`~.batch`) before the agents step, and (homogeneous
+    teams) so are every agent's rows (C) before the step and its evidence and relay block after
+    it; ``batched=False`` has every agent do all of it in its own step. The two give bit-identical
+    runs (a test compares states, references, /safety rows and events).
     """
     if not 0.0 <= drop < 1.0:
         raise ValueError(f"drop must be in [0, 1), got {drop}")
@@ -128,13 +129,15 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         if progress and (k == 0 or k % 100 == 99):   # the caller throttles (cli: at most twice a second)
             progress(f"setting up UAV {k + 1}/{L}")
     visit = list(range(L)) if order is None else [ids.index(i) for i in order]
-    store = None
+    store, passes = None, None
     if batched:
-        from .batch import merge_inboxes
+        from .batch import Step, merge_inboxes
         from .knowledge import Store
         store = Store(ids, np.array([team.starts[i] for i in ids], float))
         for k, a in enumerate(agents):
             a.know.attach(store, k)
+        if not team.heterogeneous:       # rows, evidence and relays: team-wide passes (batch.py)
+            passes = Step(store, team)
     rng = np.random.default_rng(seed)
     D = disturbances(rng, disturbance, steps, L, sc.disturbance.box)
     net = Network(ids, team.comm, drop, delay, np.random.default_rng([seed, 1]))
@@ -174,12 +177,15 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         u = np.zeros((L, m))
         times = np.zeros(L)
         out = [None] * L
+        pre = passes.before(t, np.array([a.r for a in agents], float)) if passes is not None else None
         for n, k in enumerate(visit):
             if progress and n % 100 == 0:
                 progress(f"step {t}/{steps}, UAV {n + 1}/{L}")
             t0 = time.perf_counter()
-            u[k], out[k] = agents[k].step(x[k], boxes.get(k, []))
+            u[k], out[k] = agents[k].step(x[k], boxes.get(k, []), None if pre is None else pre.of(k))
             times[k] = time.perf_counter() - t0
+        if passes is not None:
+            passes.after(t, agents, out)
         for k in range(L):
             for e in agents[k].log[nlog[k]:]:
                 events.append((e[0] * sc.model.Ts, ids[k], e[1], corridors[e[2]].name if e[2] >= 0 else ""))

@@ -236,13 +236,14 @@ def test_evidence_fails_when_the_age_margin_is_dropped(reference, monkeypatch):
     """Break (C) — forget the disk's growth δa — and the run's own evidence shows it: some recorded
     bound falls below α_min (the check of check_run_file would fail)."""
     import setsynth.runtime.agent as agent
-    from setsynth.runtime import separation
+    from setsynth.runtime import batch, separation
     ok = _short_run(reference, delay=2)
     assert ok.metrics["safety_bound_min"] >= reference.scenario.alpha_min
 
     def broken(shape, r0, C, ages, alpha_min, delta, sides=None):
         return separation.certify_rows(shape, r0, C, np.zeros_like(ages), alpha_min, delta, sides)
     monkeypatch.setattr(agent, "certify_rows", broken)
+    monkeypatch.setattr(batch, "certify_rows", broken)          # the rows pass (homogeneous teams)
     bad = _short_run(reference, delay=2)
     assert bad.metrics["safety_bound_min"] < reference.scenario.alpha_min
 
