@@ -233,9 +233,11 @@ class Step:
 
     def after(self, t: int, agents, out) -> None:
         """Evidence and relay blocks of every agent, from its new reference (``agents[k].r``)."""
-        T = self.T
+        T, rows = self.T, self.rows
+        if rows is None:
+            raise RuntimeError("batch.Step.after before before")
         Rn = np.array([a.r for a in agents], float)
-        ids, b, ag, off = evidence_pass(t, Rn, *self._tab(), self.rows, T.shape, T.delta, T.shape.radius, T.comm,
+        ids, b, ag, off = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius, T.comm,
                                         self.work)
         # the evidence pass left table_dist(C, Rn) in work.f1: the relay's distances, the same bits
         M, roff = relay_pass(t, Rn, *self._tab(), T.relay_radius, T.relay_age, self.work, self.work.f1)
