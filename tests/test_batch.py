@@ -186,7 +186,7 @@ def test_merge_inboxes_equals_every_agent_reading_its_own_inbox():
     for k, kn in enumerate(team):
         kn.attach(store, k)
     sent: dict = {}
-    for t in range(30):
+    for t in range(60):
         sent[t] = []
         for s in range(L):
             relay = tuple((int(u), rng.uniform(0, 10, 2), int(rng.integers(max(-1, t - 3), t)), int(rng.integers(-1, 3)),
@@ -196,7 +196,7 @@ def test_merge_inboxes_equals_every_agent_reading_its_own_inbox():
             ev = (("detect", int(rng.integers(0, 3))),) if rng.random() < 0.2 else ()
             sent[t].append(_msg(ids[s], t, rng.uniform(0, 10, 2), relay, int(rng.integers(-1, t + 2)), side, ev))
         due = [(r, s, ts) for ts in range(max(0, t - 2), t) for s in range(L) for r in range(L)
-               if r != s and rng.random() < 0.6]
+               if r != s and rng.random() < 0.3]
         due.sort()
         R = np.array([x[0] for x in due], np.int64)
         S = np.array([x[1] for x in due], np.int64)
