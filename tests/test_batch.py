@@ -242,3 +242,24 @@ def test_batched_path_is_identical_on_the_whole_reference_mission(reference):
     _same(a, b)
     kinds = {e[2] for e in a.events}
     assert a.ok and {"aggregate", "disaggregate"} <= kinds
+
+
+def test_batched_path_is_identical_on_a_heterogeneous_mission(reference, tmp_path):
+    """The mixed team (two types): the rows, evidence and relay passes are not used (per-type
+    shapes and δ), the batched inbox merge is; both paths give the same run."""
+    from conftest import DATA
+
+    from setsynth.family_types import Families
+    from setsynth.pipeline import build_type
+    from setsynth.scenario import load_scenario
+    from setsynth.store import read_families, write_families
+    sc = load_scenario(DATA / "mixed.yaml")
+    out = tmp_path / "mixed.h5"
+    write_families(out, Families(sc, reference.corridors, reference.grid, out, False, {},
+                                 {"heavy": build_type(sc, "heavy")}))
+    fams = read_families(out, expect_offline_sha=sc.offline_sha256())
+    from test_scale import _same
+    a = simulate(fams.scenario, fams, steps=150, delay=1, drop=0.1, batched=True)
+    b = simulate(fams.scenario, fams, steps=150, delay=1, drop=0.1, batched=False)
+    _same(a, b)
+    assert len(a.safety) and len(set(a.protocol["uav_types"])) == 2
