@@ -1,11 +1,22 @@
 """The batched path of the simulator (issue 9): work of many agents in one vectorised call.
 
-Each agent's result still depends only on its own table and its own inbox; the batched call merely
-does all agents' work at once on team-wide arrays (:class:`~.knowledge.Store`). Today: the inbox
-merge of step 1 of the protocol (docs §7.2) — freshest-wins over every delivery of the step, the
-latest message of every sender, the event logs — which is what dominated the agent-by-agent path.
-:func:`merge_inboxes` gives bit-identical tables to every agent calling ``Knowledge.read`` on its
-own inbox (``tests/test_scale.py``).
+Each agent's result still depends only on its own table, its own inbox and its own reference; the
+batched call merely does all agents' work at once on team-wide arrays (:class:`~.knowledge.Store`,
+row a: agent a's table). The passes (docs/method.md §7.8):
+
+* :func:`merge_inboxes` — step 1 of the protocol (docs §7.2): freshest-wins over every delivery of
+  the step, the latest message of every sender, the event logs; bit-identical to every agent
+  calling ``Knowledge.read`` on its own inbox;
+* :func:`rows_pass` — before the step: the disks near each agent and its rows (C), from its r(t−1)
+  and its table (``Agent._rows`` calls the same function with its one agent);
+* :func:`evidence_pass`, :func:`relay_pass` — after the step: each agent's certified bounds
+  (``Agent.last``, /safety) and its message's relay block, from its r(t) and its table
+  (``Agent._evidence`` and ``Knowledge.relay`` call the same functions with one agent).
+
+:class:`Step` runs the last three around the agents' steps (homogeneous teams only: a
+heterogeneous team's agents compute them per type themselves). Every value is computed entry by
+entry (:mod:`~.separation`'s row-wise arithmetic), so one agent alone and the whole team give the
+same bits (``tests/test_batch.py``).
 """
 from __future__ import annotations
 
