@@ -170,7 +170,7 @@ class Agent:
         T = self.T
         if self._homog:                        # the batched pass's function, with this one agent
             k = self.know
-            ids, b, a, _ = evidence_pass(self.t, r_new[None], k.ids[None], k.C[None], k.ts[None], k.fz[None],
+            ids, b, a, _, _ = evidence_pass(self.t, r_new[None], k.ids[None], k.C[None], k.ts[None], k.fz[None],
                                          k.sa[None], k.sb[None], k.su[None], self._pass, T.shape, T.delta,
                                          T.shape.radius, T.comm)
             return {"ids": ids, "bound": b, "ages": a}

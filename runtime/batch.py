@@ -174,6 +174,7 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     -------
     ids, bound, ages : ndarray (E,)   grouped by agent: its rows' UAVs, then the far ones (table order)
     off : ndarray (n + 1,) int        agent k's evidence is ``off[k]:off[k+1]``
+    agent : ndarray (E,) int          the agent of every entry
     """
     Rn = np.asarray(Rn, float)
     A, c, N = rows.A, rows.c, rows.N
@@ -198,10 +199,11 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     D = Rn[Af] - Cf
     E = D / np.maximum(rownorm(D), 1e-12)[:, None]
     bf = bounds(shape, Rn[Af], E, rowdot(E, Cf) + delta * af)
-    o = np.argsort(np.concatenate([A, Af]), kind="stable")      # by agent: rows first, then far
+    AA = np.concatenate([A, Af])
+    o = np.argsort(AA, kind="stable")                           # by agent: rows first, then far
     ids = np.concatenate([rows.ids, uid[Af, cf]])[o]
     off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(Rn)) + np.bincount(Af, minlength=len(Rn)))])
-    return ids, np.concatenate([b, bf])[o], np.concatenate([rows.ages, af])[o], off
+    return ids, np.concatenate([b, bf])[o], np.concatenate([rows.ages, af])[o], off, AA[o]
 
 
 def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: int, work=None, dist=None):
@@ -231,6 +233,7 @@ class Step:
         self.s, self.T = store, team
         self.rows: Rows | None = None
         self.work = Work(store.ts.shape)
+        self.evidence: tuple | None = None
 
     def _tab(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         s = self.s
@@ -248,10 +251,11 @@ class Step:
         if rows is None:
             raise RuntimeError("batch.Step.after before before")
         Rn = np.array([a.r for a in agents], float)
-        ids, b, ag, off = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius, T.comm,
+        ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius, T.comm,
                                         self.work)
         # the evidence pass left table_dist(C, Rn) in work.f1: the relay's distances, the same bits
         M, roff = relay_pass(t, Rn, *self._tab(), T.relay_radius, T.relay_age, self.work, self.work.f1)
+        self.evidence = (A, ids, b, ag)                 # for Evidence.step (one array per field)
         o, ro = off.tolist(), roff.tolist()
         for k, a in enumerate(agents):
             a.last.update(ids=ids[o[k]:o[k + 1]], bound=b[o[k]:o[k + 1]], ages=ag[o[k]:o[k + 1]])

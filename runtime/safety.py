@@ -70,15 +70,24 @@ class Evidence:
         return {(int(x), int(y)): (float(v), int(w), int(g)) for x, y, v, w, g in
                 zip(a.tolist(), b.tolist(), self.bound.tolist(), self.by.tolist(), self.age.tolist())}
 
-    def step(self, t: int, P, records) -> None:
-        """``records[k]`` is agent row k's ``last`` dict (action, ids, bound, ages)."""
+    def step(self, t: int, P, records, flat=None) -> None:
+        """``records[k]`` is agent row k's ``last`` dict (action, ids, bound, ages).
+
+        ``flat`` (the batched path): the same evidence as one array per field, grouped by agent
+        row — ``(A (E,) agent rows, ids (E,), bound (E,), ages (E,))`` (``batch.Step.after``); the
+        records then give only the action. The rows are those the records would give."""
         if not self.enabled:
             return
         rowof = np.full(int(self.ids.max()) + 2, -1, np.int64)
         rowof[self.ids] = np.arange(self.L)
         moved = np.array([rec.get("action") != "hold" for rec in records], bool)
         mk = np.flatnonzero(moved)
-        if len(mk):
+        if flat is not None:
+            A, fid, fb, fa = flat
+            m = moved[A]
+            me, other, b, ag = A[m], rowof[np.asarray(fid, np.int64)[m]], np.asarray(fb, float)[m], \
+                np.asarray(fa, np.int64)[m]
+        elif len(mk):
             lens = np.array([len(records[k]["ids"]) for k in mk.tolist()], np.int64)
             me = np.repeat(mk, lens)
             other = rowof[np.concatenate([np.asarray(records[k]["ids"], np.int64) for k in mk.tolist()])]

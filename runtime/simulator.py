@@ -191,7 +191,7 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
                 events.append((e[0] * sc.model.Ts, ids[k], e[1], corridors[e[2]].name if e[2] >= 0 else ""))
             nlog[k] = len(agents[k].log)
         P = x[:, :d]
-        ev.step(t, P, [a.last for a in agents])
+        ev.step(t, P, [a.last for a in agents], None if passes is None else passes.evidence)
         net.send(t, P, out)
         if disturbance == "worst":
             D[t] = worst_disturbance(x, sc)

@@ -95,11 +95,12 @@ def test_evidence_pass_team_equals_one_agent_and_the_formulas(d, n, K, t):
     Rn = R + rng.uniform(-0.3, 0.3, R.shape)
     w = Work(ts.shape)
     rows = rows_pass(t, R, *tab, sh, delta, reach, amin, w)
-    ids, b, ag, off = evidence_pass(t, Rn, *tab, rows, sh, delta, radius, comm, w)
+    ids, b, ag, off, AA = evidence_pass(t, Rn, *tab, rows, sh, delta, radius, comm, w)
+    assert np.array_equal(AA, np.repeat(np.arange(n), np.diff(off)))
     nfar = 0
     for k in range(n):
         r1 = rows_pass(t, R[k:k + 1], *_one(tab, k), sh, delta, reach, amin)
-        i1, b1, a1, _ = evidence_pass(t, Rn[k:k + 1], *_one(tab, k), r1, sh, delta, radius, comm)
+        i1, b1, a1, _, _ = evidence_pass(t, Rn[k:k + 1], *_one(tab, k), r1, sh, delta, radius, comm)
         s = slice(off[k], off[k + 1])
         assert np.array_equal(i1, ids[s]) and np.array_equal(b1, b[s]) and np.array_equal(a1, ag[s])
         # the formulas: the rows' UAVs with the row's n (q from the table, or the side's), then the far ones
@@ -263,3 +264,29 @@ def test_batched_path_is_identical_on_a_heterogeneous_mission(reference, tmp_pat
     b = simulate(fams.scenario, fams, steps=150, delay=1, drop=0.1, batched=False)
     _same(a, b)
     assert len(a.safety) and len(set(a.protocol["uav_types"])) == 2
+
+
+def test_evidence_step_from_flat_arrays_writes_the_rows_of_the_records():
+    from setsynth.runtime.safety import Evidence
+    rng = np.random.default_rng(8)
+    sh = _shape(2)
+    ids = [2, 3, 5, 7, 11, 13, 17]
+    starts = {u: rng.uniform(0, 12, 2) for u in ids}
+    a, b = Evidence(ids, starts, sh, 6.0), Evidence(ids, starts, sh, 6.0)
+    for t in range(20):
+        P = rng.uniform(0, 12, size=(len(ids), 2))
+        recs, A, fid, fb, fa = [], [], [], [], []
+        for k in range(len(ids)):
+            o = rng.choice([u for u in ids if u != ids[k]], int(rng.integers(0, 5)), replace=False)
+            bd, ag = np.round(rng.uniform(0, 3, len(o)), 1), rng.integers(0, 4, len(o))
+            act = "hold" if rng.random() < 0.3 else "governor"
+            recs.append({"action": act, "ids": np.asarray(o, int), "bound": bd, "ages": ag})
+            A += [k] * len(o)
+            fid += list(o)
+            fb += list(bd)
+            fa += list(ag)
+        a.step(t, P, recs)
+        b.step(t, P, [{"action": r["action"]} for r in recs], (np.array(A, int), np.array(fid, int),
+                                                               np.array(fb), np.array(fa, int)))
+        assert np.array_equal(a.table(), b.table())
+    assert len(a.table())
