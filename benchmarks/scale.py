@@ -5,14 +5,15 @@
 
 For every L, a generated mission (``setsynth.generate.grid_scenario(L, round(√L), corridor=False)``:
 a leader, levels about √L wide, the corridor 1000 m ahead) flies ``--steps`` steps, once on the
-**batched** path (``simulate(batched=True)``: every inbox merged in one vectorised pass) and once
+**batched** path (``simulate(batched=True)``: every inbox merged in one vectorised pass, and every
+agent's rows (C) before its step and its evidence and relay block after it in one pass each) and once
 **agent by agent** (``batched=False``), each in its own process (so that the peak resident memory,
 ``ru_maxrss``, is that of this L and path alone). Measured in the same run:
 
 * wall and CPU time per step and per UAV per step of the stepping loop (``simulate`` minus its
   set-up: loading the families, the assumption checks, building the agents — reported apart), and
-  the split: agent steps, the batched inbox merge, message delivery (k-d tree), the ``/safety``
-  evidence, the metrics;
+  the split: agent steps, the batched inbox merge, the batched passes (``batch.Step.before`` and
+  ``after``), message delivery (k-d tree), the ``/safety`` evidence, the metrics;
 * the two paths' runs must be bit-identical (states, references, /safety, events): the benchmark
   compares them (a hash of each run, computed in each child);
 * baselines on the same positions: the brute-force O(L²) delivery ``network.brute_force_pairs``
@@ -92,6 +93,8 @@ def one(L: int, steps: int, path: str, profile: bool, brute_samples: int) -> dic
         delivered = []
         tm.wrap(agent.Agent, "step", "agents")
         tm.wrap(batch, "merge_inboxes", "merge")
+        tm.wrap(batch.Step, "before", "passes")
+        tm.wrap(batch.Step, "after", "passes")
         tm.wrap(network.Network, "send", "network")
         tm.wrap(network.Network, "messages", "network")
         due = network.Network.due
@@ -179,17 +182,18 @@ def child(*args) -> dict:
 
 def table(rows) -> str:
     hd = (f"{'L':>5} {'w':>3} {'path':>8} {'steps':>5} {'ms/step':>9} {'ms/UAV/st':>9} {'cpu ms/UAV':>10} "
-          f"{'setup s':>7} {'agents':>6} {'merge':>6} {'net':>5} {'evid':>5} {'deliv/step':>10} "
+          f"{'setup s':>7} {'agents':>6} {'merge':>6} {'passes':>6} {'net':>5} {'evid':>5} {'deliv/step':>10} "
           f"{'kd ms':>6} {'brute ms':>8} {'peak MB':>7} {'min dist':>8}  fallbacks h/g/d")
     out = [hd]
     for r in rows:
         n, L = r["steps"], r["L"]
         tt = r["timers"]
-        pct = {k: 100 * tt.get(k, 0.0) / r["wall"] for k in ("agents", "merge", "network", "evidence")}
+        pct = {k: 100 * tt.get(k, 0.0) / r["wall"] for k in ("agents", "merge", "passes", "network", "evidence")}
         f = r["fallbacks"]
         out.append(f"{L:>5} {r['width']:>3} {r['path']:>8} {n:>5} {1e3 * r['wall'] / n:>9.1f} "
                    f"{1e3 * r['wall'] / n / L:>9.3f} {1e3 * r['cpu'] / n / L:>10.3f} {r['setup']:>7.1f} "
-                   f"{pct['agents']:>5.0f}% {pct['merge']:>5.1f}% {pct['network']:>4.1f}% {pct['evidence']:>4.1f}% "
+                   f"{pct['agents']:>5.0f}% {pct['merge']:>5.1f}% {pct['passes']:>5.1f}% {pct['network']:>4.1f}% "
+                   f"{pct['evidence']:>4.1f}% "
                    f"{r['delivered_per_step']:>10.0f} {1e3 * r.get('pairs_kdtree', math.nan):>6.2f} "
                    f"{1e3 * r.get('pairs_brute', math.nan):>8.1f} {r['rss_peak_mb']:>7.0f} {r['min_distance']:>8.3f}  "
                    f"{f['fallbacks_hold']}/{f['fallbacks_governor']}/{f['fallbacks_dmpc']}")
@@ -214,6 +218,7 @@ def plot(rows, path):
         ax[0].loglog(L, 1e3 * g("agents"), "s" + ls, label=f"{pth}: agent steps")
         if pth == "batched":
             ax[0].loglog(L, 1e3 * g("merge"), "x" + ls, label="batched: inbox merge (all agents)")
+            ax[0].loglog(L, 1e3 * g("passes"), "+" + ls, label="batched: rows, evidence, relay passes")
             ax[0].loglog(L, 1e3 * g("network"), "^" + ls, label="delivery, k-d tree")
             ax[0].loglog(L, 1e3 * g("evidence"), "d" + ls, label="/safety evidence")
             if all("pairs_brute" in r for r in rr):
