@@ -191,7 +191,8 @@ def test_merge_inboxes_equals_every_agent_reading_its_own_inbox():
         sent[t] = []
         for s in range(L):
             relay = tuple((int(u), rng.uniform(0, 10, 2), int(rng.integers(max(-1, t - 3), t)),
-                           int(rng.integers(-1, 3)), None if rng.random() < 0.5 else (rng.normal(size=2), float(rng.normal()), t + 5))
+                           int(rng.integers(-1, 3)),
+                           None if rng.random() < 0.5 else (rng.normal(size=2), float(rng.normal()), t + 5))
                           for u in rng.choice(ids, int(rng.integers(0, 5)), replace=False))
             side = None if rng.random() < 0.6 else (rng.normal(size=2), float(rng.normal()), t + 3)
             ev = (("detect", int(rng.integers(0, 3))),) if rng.random() < 0.2 else ()
