@@ -58,20 +58,22 @@ def merge_inboxes(store, knows, R, S, TS, messages) -> None:
     tsp = np.full(len(blocks) * W, -1, np.int32)
     tsp[slot] = B[:, 1].astype(np.int64)
     # every delivery's W slots, in merge order (receiver, sender, step, entry): (k, W)
-    U, Te, Rc = urow.reshape(-1, W)[inv], tsp.reshape(-1, W)[inv], R.astype(np.int32)[:, None]
+    # (np.take: a row gather several times faster than fancy indexing; the same values)
+    U, Te = np.take(urow.reshape(-1, W), inv, axis=0), np.take(tsp.reshape(-1, W), inv, axis=0)
+    Rc = R.astype(np.int32)[:, None]
     ok = (U >= 0) & (U != Rc)                     # entries about the receiver itself are not kept
     cell = Rc * np.int32(L - 1)
     cell = cell + U
     cell -= U > Rc
     cell[~ok] = 0
     cur = store.ts.reshape(-1)
-    live = np.flatnonzero(ok & (Te > cur[cell]))   # older entries can never win
+    live = np.flatnonzero(ok & (Te > np.take(cur, cell)))   # older entries can never win
     cell, Te = cell.reshape(-1), Te.reshape(-1)
     if store.scratch is None:
         store.scratch = (np.empty(cur.size, np.int64), np.empty(cur.size, np.int64))
     sel = freshest(cell, Te, cur, store.scratch, live)
     if len(sel):
-        c, b = cell[sel], Bp[inv[sel // W] * W + sel % W]
+        c, b = cell[sel], np.take(Bp, inv[sel // W] * W + sel % W, axis=0)
         store.C.reshape(-1, d)[c] = b[:, 4:4 + d]
         store.ts.reshape(-1)[c] = Te[sel]
         store.fz.reshape(-1)[c] = b[:, 2].astype(np.int64)
@@ -195,13 +197,14 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
         far = np.less_equal(dist, rhs, out=work.far)
         far &= np.logical_not(rows.keep, out=work.b)
     Af, cf = np.nonzero(far)
-    Cf, af = C[Af, cf], aa[Af, cf]
+    fi = Af * C.shape[1] + cf                                   # flat cells (np.take: fast gathers)
+    Cf, af = np.take(C.reshape(-1, C.shape[2]), fi, axis=0), np.take(aa, fi)
     D = Rn[Af] - Cf
     E = D / np.maximum(rownorm(D), 1e-12)[:, None]
     bf = bounds(shape, Rn[Af], E, rowdot(E, Cf) + delta * af)
     AA = np.concatenate([A, Af])
     o = np.argsort(AA, kind="stable")                           # by agent: rows first, then far
-    ids = np.concatenate([rows.ids, uid[Af, cf]])[o]
+    ids = np.concatenate([rows.ids, np.take(uid, fi)])[o]
     off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(Rn)) + np.bincount(Af, minlength=len(Rn)))])
     return ids, np.concatenate([b, bf])[o], np.concatenate([rows.ages, af])[o], off, AA[o]
 
