@@ -290,3 +290,16 @@ def test_evidence_step_from_flat_arrays_writes_the_rows_of_the_records():
                                                                np.array(fb), np.array(fa, int)))
         assert np.array_equal(a.table(), b.table())
     assert len(a.table())
+
+
+def test_batched_path_is_identical_on_a_3d_mission(tmp_path):
+    """d = 3 (26 candidate directions, the tube's 3-D hull): both paths, with delays and losses."""
+    from conftest import DATA
+
+    from setsynth.pipeline import build
+    from test_scale import _same
+    fams = build(DATA / "window3d.yaml", tmp_path / "w3.h5", progress=None)
+    a = simulate(fams.scenario, fams, steps=120, delay=1, drop=0.2, batched=True)
+    b = simulate(fams.scenario, fams, steps=120, delay=1, drop=0.2, batched=False)
+    _same(a, b)
+    assert fams.scenario.model.dim == 3 and len(a.safety)
