@@ -294,10 +294,10 @@ def test_evidence_step_from_flat_arrays_writes_the_rows_of_the_records():
 
 def test_batched_path_is_identical_on_a_3d_mission(tmp_path):
     """d = 3 (26 candidate directions, the tube's 3-D hull): both paths, with delays and losses."""
-    from conftest import DATA
-
-    from setsynth.pipeline import build
     from test_scale import _same
+
+    from conftest import DATA
+    from setsynth.pipeline import build
     fams = build(DATA / "window3d.yaml", tmp_path / "w3.h5", progress=None)
     a = simulate(fams.scenario, fams, steps=120, delay=1, drop=0.2, batched=True)
     b = simulate(fams.scenario, fams, steps=120, delay=1, drop=0.2, batched=False)
