@@ -29,6 +29,30 @@ def _latest_per_key(key, *vals):
     return (key[sel],) + tuple(v[sel] for v in vals)
 
 
+def _first_max_per_key(key, val) -> np.ndarray:
+    """For every distinct key, the index of its entry with the largest value (ties: the first);
+    sorted by key. (A stable sort by key and two segmented reductions: the same as
+    ``lexsort((arange, −val, key))`` then the first of each key, without the three-key sort.)
+
+    Parameters
+    ----------
+    key : ndarray (E,) int;  val : ndarray (E,) float
+
+    Returns
+    -------
+    sel : ndarray (k,) int   entry indices, one per key, by increasing key
+    """
+    if not len(key):
+        return np.zeros(0, np.int64)
+    o = np.argsort(key, kind="stable")
+    ko, vo = key[o], val[o]
+    start = np.flatnonzero(np.concatenate([[True], ko[1:] != ko[:-1]]))
+    grp = np.repeat(np.arange(len(start)), np.diff(np.concatenate([start, [len(o)]])))
+    hit = vo == np.maximum.reduceat(vo, start)[grp]
+    first = np.minimum.reduceat(np.where(hit, np.arange(len(o)), len(o)), start)
+    return o[first]
+
+
 class Evidence:
     """Builds the /safety rows step by step (vectorised: per step O(pairs log pairs)).
 
@@ -98,10 +122,7 @@ class Evidence:
             b = np.zeros(0)
         ck = np.minimum(me, other) * self.L + np.maximum(me, other)
         # the largest bound per pair (ties: the first, in the order of rows then records)
-        o = np.lexsort((np.arange(len(ck)), -b, ck))
-        first = np.ones(len(o), bool)
-        first[1:] = ck[o][1:] != ck[o][:-1]
-        sel = o[first]
+        sel = _first_max_per_key(ck, b)
         ck, cb, cby, cage = ck[sel], b[sel], self.ids[me[sel]], ag[sel]       # sorted by key
         pr = cKDTree(P).query_pairs(self.radius, output_type="ndarray") if self.L > 1 else np.zeros((0, 2), int)
         pr = np.sort(pr.reshape(-1, 2), axis=1)

@@ -303,3 +303,15 @@ def test_batched_path_is_identical_on_a_3d_mission(tmp_path):
     b = simulate(fams.scenario, fams, steps=120, delay=1, drop=0.2, batched=False)
     _same(a, b)
     assert fams.scenario.model.dim == 3 and len(a.safety)
+
+
+def test_first_max_per_key_equals_the_three_key_sort():
+    from setsynth.runtime.safety import _first_max_per_key
+    rng = np.random.default_rng(9)
+    for _ in range(200):
+        E = int(rng.integers(0, 40))
+        key, val = rng.integers(0, 8, E), np.round(rng.uniform(0, 2, E), 1)      # many ties
+        o = np.lexsort((np.arange(E), -val, key))
+        first = np.ones(E, bool)
+        first[1:] = key[o][1:] != key[o][:-1]
+        assert _first_max_per_key(key, val).tolist() == o[first].tolist()
