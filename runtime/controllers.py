@@ -121,6 +121,36 @@ class PlatoonStep:
         self.tube, self.c, self.w = tube, corridor, w_ref
         A, b = tube.free_rows(*corridor.region)
         self.region = (A, b - 1e-6)
+        self._cache: dict = {}
+
+    def _parts(self, k):
+        """The parts of the QP that depend only on the set index ``k = max(j − 1, 0)`` (cached):
+        the cost Hessian, the rows on (u, r) other than the separation and motion rows, the maps
+        from A x to their right-hand sides and from x to the linear cost."""
+        if k not in self._cache:
+            tb, m, c = self.tube, self.tube.m, self.c
+            nu, d = m.B.shape[1], m.dim
+            H, h = c.tightened[k]
+            Z = np.zeros
+            G = np.vstack([np.hstack([np.eye(nu), Z((nu, d))]), np.hstack([-np.eye(nu), Z((nu, d))]),
+                           np.hstack([H @ m.B, Z((len(h), d))]),
+                           np.hstack([tb.H0 @ m.B, -tb.HS]),
+                           np.hstack([Z((len(self.region[1]), nu)), self.region[0]])])
+            g0 = np.concatenate([m.u_box, m.u_box, h, tb.h0 - tb.h_dist, self.region[1]])
+            # rows of g that subtract (H; H0) A x, zero elsewhere
+            Hx = np.vstack([Z((2 * nu, m.A.shape[0])), H, tb.H0, Z((len(self.region[1]), m.A.shape[0]))])
+            Pinv = c.shape_inv[k]
+            PB = m.PB
+            Q = np.zeros((nu + d, nu + d))
+            Q[:nu, :nu] = 2 * (m.B.T @ Pinv @ m.B + self.w * PB.T @ PB)
+            Q[:nu, nu:] = -2 * self.w * PB.T
+            Q[nu:, :nu] = -2 * self.w * PB
+            Q[nu:, nu:] = 2 * self.w * np.eye(d)
+            # q = Lx x + Lc: 2 Bᵀ P⁻¹ (A x − c) + 2 w PBᵀ PA x ; −2 w PA x
+            Lx = np.vstack([2 * m.B.T @ Pinv @ m.A + 2 * self.w * PB.T @ m.PA, -2 * self.w * m.PA])
+            Lc = np.concatenate([-2 * m.B.T @ Pinv @ c.centers[k], np.zeros(d)])
+            self._cache[k] = (Q + 1e-9 * np.eye(nu + d), G, g0, Hx, Lx, Lc)
+        return self._cache[k]
 
     def move(self, x, j, rows, qp=None):
         """Return (u, r) or None. ``j`` is the current set index (0: stay in T_0).
@@ -128,29 +158,17 @@ class PlatoonStep:
         rows : (G, g) separation and motion rows on r.
         qp : DenseQP, optional — the calling agent's own workspace (re-used between its steps).
         """
-        tb, m, c = self.tube, self.tube.m, self.c
-        nu, d = m.B.shape[1], m.dim
-        k = max(j - 1, 0)
-        H, h = c.tightened[k]
-        Ax = m.A @ x
-        Z = np.zeros
-        G = [np.hstack([np.eye(nu), Z((nu, d))]), np.hstack([-np.eye(nu), Z((nu, d))]),
-             np.hstack([H @ m.B, Z((len(h), d))]),
-             np.hstack([tb.H0 @ m.B, -tb.HS]),
-             np.hstack([Z((len(self.region[1]), nu)), self.region[0]]),
-             np.hstack([Z((len(rows[1]), nu)), rows[0]])]
-        g = [m.u_box, m.u_box, h - H @ Ax, tb.h0 - tb.h_dist - tb.H0 @ Ax, self.region[1], rows[1]]
-        Pinv = c.shape_inv[k]
-        PB = m.PB
-        Q = np.zeros((nu + d, nu + d))
-        Q[:nu, :nu] = 2 * (m.B.T @ Pinv @ m.B + self.w * PB.T @ PB)
-        Q[:nu, nu:] = -2 * self.w * PB.T
-        Q[nu:, :nu] = -2 * self.w * PB
-        Q[nu:, nu:] = 2 * self.w * np.eye(d)
-        q = np.concatenate([2 * m.B.T @ Pinv @ (Ax - c.centers[k]) + 2 * self.w * PB.T @ (m.PA @ x),
-                            -2 * self.w * (m.PA @ x)])
-        qp = qp or DenseQP(nu + d)
-        z = qp.solve(Q + 1e-9 * np.eye(nu + d), q, np.vstack(G), np.concatenate(g))
+        m = self.tube.m
+        nu = m.B.shape[1]
+        Q, G0, g0, Hx, Lx, Lc = self._parts(max(j - 1, 0))
+        Gr, gr = rows
+        G = np.empty((len(g0) + len(gr), G0.shape[1]))
+        G[: len(g0)] = G0
+        G[len(g0):, :nu] = 0.0
+        G[len(g0):, nu:] = Gr
+        g = np.concatenate([g0 - Hx @ (m.A @ x), gr])
+        qp = qp or DenseQP(nu + m.dim)
+        z = qp.solve(Q, Lx @ x + Lc, G, g)
         if z is None:
             return None
         return z[:nu], z[nu:]

@@ -14,11 +14,14 @@ Because the true state always ends in ``x̄_t ⊕ Ξ_0``, the governor (N = 0) i
 at the next step; when this QP is infeasible or its answer fails the explicit constraint check,
 the agent applies the governor instead (counted as a fallback of kind ``dmpc``).
 
-The QP is solved by OSQP, set up once per (N, row budget) and updated in place every step.
+The QP is solved by DAQP (:mod:`.smallqp`: counted paths, OSQP as the fallback — the OSQP workspace
+is set up once per (N, row budget) on first use and updated in place).
 """
 from __future__ import annotations
 
 import numpy as np
+
+from .smallqp import COUNTS, daqp_solve, primary_solver
 
 MAX_EXTRA = 48          # rows budget for free-space and separation rows (padded with inactive rows)
 
@@ -84,59 +87,118 @@ class FollowerDMPC:
         rows.append(-H0 @ Sel)
         self.fixed = np.vstack(rows)
         self.n_fixed = self.fixed.shape[0]
-        Afull = np.vstack([self.fixed, np.zeros((MAX_EXTRA, nz))])
+        # the parts of the QP that do not depend on the step (stacked over k = 1..N)
+        self._PhiS, self._GamS = np.vstack(self.Phi), np.vstack(self.Gam)
+        self._H0Phi = np.vstack([H0 @ P for P in self.Phi])
+        self._hfix = np.concatenate(self.h_tight)
+        self._hcheck = np.array(self.h_tight) + 1e-7              # (N, |H0|): the check's bounds
+        self._h0, self._HS = h0, H0 @ cg.S
+        self._ubox = np.tile(model.u_box, N)
+        self._ub = self._ubox - 1e-9
+        self._lf = np.concatenate([-self._ubox + 1e-9, np.full(N * len(h0) + len(h0), -np.inf)])
+        # linear cost: lin = Lx x − Ls vec(slots) (then −2w s_N on p̄)
+        self._Lx = sum(2 * (Pp @ G).T @ (Pp @ P) for G, P in zip(self.Gam, self.Phi))
+        self._Ls = np.hstack([2 * (Pp @ G).T for G in self.Gam])
+        self.solver: object = None
+
+    def _setup_osqp(self):
+        """The OSQP workspace (fallback path, or OSQP as the primary solver), set up on first use."""
         import osqp
+        Afull = np.vstack([self.fixed, np.zeros((MAX_EXTRA, self.nz))])
         self.solver = osqp.OSQP()
-        Pu = np.triu(Pq)
-        self.solver.setup(P=_dense_csc(Pu, upper=True), q=np.zeros(nz), A=_dense_csc(Afull),
+        self.solver.setup(P=_dense_csc(np.triu(self.Pq), upper=True), q=np.zeros(self.nz), A=_dense_csc(Afull),
                           l=-1e20 * np.ones(Afull.shape[0]), u=1e20 * np.ones(Afull.shape[0]), verbose=False,
                           eps_abs=1e-9, eps_rel=1e-9, polishing=False, max_iter=4000, warm_starting=True)
 
+    def _osqp(self, lin, lf, uf, Ge, ge):
+        """OSQP's answer on the padded workspace, or None (no room for the rows, or not solved)."""
+        if len(ge) > MAX_EXTRA:
+            return None
+        if self.solver is None:
+            self._setup_osqp()
+        nm = self.N * self.m.B.shape[1]
+        E = np.zeros((MAX_EXTRA, self.nz))
+        E[: len(ge), nm:] = Ge
+        ue = np.full(MAX_EXTRA, 1e20)
+        ue[: len(ge)] = ge - 1e-7
+        Afull = np.vstack([self.fixed, E])
+        self.solver.update(q=lin, l=np.concatenate([lf, -1e20 * np.ones(MAX_EXTRA)]),
+                           u=np.concatenate([uf, ue]), Ax=Afull.ravel(order="F"))
+        res = self.solver.solve(raise_error=False)
+        if res.info.status not in ("solved",):
+            return None
+        return res.x
+
+    def _check(self, x, z, Ge, ge):
+        """The explicit check of every constraint, without the solver's tolerance: (u_k ∈ U, the
+        free-space and separation rows, every prediction in its tightened moving set) -> predicted
+        states (N, n), or None."""
+        nm = self.N * self.m.B.shape[1]
+        if z is None or len(z) != self.nz or not np.all(np.isfinite(z)):
+            return None
+        if not np.all(np.abs(z[:nm]) <= self._ubox):
+            return None
+        pbar = z[nm:]
+        if not np.all(Ge @ pbar <= ge):
+            return None
+        X = (self._PhiS @ x + self._GamS @ z).reshape(self.N, -1)
+        H0 = self.cg.H0
+        if not np.all((X - self.cg.S @ pbar) @ H0.T <= self._hcheck):
+            return None
+        return X
+
     def solve(self, x, pbar_prev, slots, free_options, sep):
-        """Return (u_0, p̄, predicted states (N, n)) or None when no option is solved and checked."""
-        m, N = self.m, self.N
-        m_ = m.B.shape[1]
-        H0, h0 = self.cg.H0, self.cg.h0
-        lin = np.zeros(self.nz)
-        for k, G in enumerate(self.Gam):
-            lin += 2 * (m.P @ G).T @ (m.P @ (self.Phi[k] @ x) - slots[k])
-        lin[N * m_:] += -2 * self.w * slots[-1]
-        upper = [np.tile(m.u_box, N) - 1e-9]
-        lower = [-np.tile(m.u_box, N) + 1e-9]
-        for k in range(N):
-            upper.append(self.h_tight[k] - H0 @ (self.Phi[k] @ x))
-            lower.append(-np.inf * np.ones(len(h0)))
-        upper.append(h0 - H0 @ (self.cg.S @ pbar_prev))
-        lower.append(-np.inf * np.ones(len(h0)))
-        uf, lf = np.concatenate(upper), np.concatenate(lower)
+        """Return (u_0, p̄, predicted states (N, n)) or None when no option is solved and checked.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+        pbar_prev : ndarray, shape (d,)
+            The previous reference.
+        slots : ndarray, shape (k, d), k >= N
+            The slots s_1 … s_k along the predecessor's assumed trajectory (k = level − 1).
+        free_options : list of (ndarray (k, d), ndarray (k,))
+            Convex pieces of the free space, rows on p̄.
+        sep : (ndarray (k, d), ndarray (k,))
+            Separation and motion rows on p̄.
+        """
+        nm = self.N * self.m.B.shape[1]
+        slots = np.asarray(slots, float)
+        lin = self._Lx @ x - self._Ls @ slots[: self.N].ravel()
+        lin[nm:] -= 2 * self.w * slots[-1]          # the last slot given (s_{level−1} when N is capped)
+        uf = np.concatenate([self._ub, self._hfix - self._H0Phi @ x, self._h0 - self._HS @ pbar_prev])
+        lf = self._lf
+        daqp = primary_solver() == "daqp"
         best = None
         for Gf, gf in free_options:
             Ge = np.vstack([Gf, sep[0]])
             ge = np.concatenate([gf, sep[1]])
-            if len(ge) > MAX_EXTRA:
-                return None
-            E = np.zeros((MAX_EXTRA, self.nz))
-            E[: len(ge), N * m_:] = Ge
-            ue = np.full(MAX_EXTRA, 1e20)
-            ue[: len(ge)] = ge - 1e-7
-            Afull = np.vstack([self.fixed, E])
-            self.solver.update(q=lin, l=np.concatenate([lf, -1e20 * np.ones(MAX_EXTRA)]),
-                               u=np.concatenate([uf, ue]), Ax=Afull.ravel(order="F"))
-            res = self.solver.solve(raise_error=False)
-            z = res.x
-            if res.info.status not in ("solved",) or z is None or not np.all(np.isfinite(z)):
-                continue
-            # explicit check of every constraint, without the solver's tolerance
-            ok = np.all(np.abs(z[: N * m_]) <= np.tile(m.u_box, N))
-            ok &= bool(np.all(Ge @ z[N * m_:] <= ge))
-            preds = []
-            for k in range(N):
-                xk = self.Phi[k] @ x + self.Gam[k] @ z
-                ok &= bool(np.all(H0 @ (xk - self.cg.S @ z[N * m_:]) <= self.h_tight[k] + 1e-7))
-                preds.append(xk)
-            if not ok:
-                continue
+            if daqp:
+                A = np.zeros((self.n_fixed + len(ge), self.nz))
+                A[: self.n_fixed] = self.fixed
+                A[self.n_fixed:, nm:] = Ge
+                z, status = daqp_solve(self.Pq, lin, A, np.concatenate([uf, ge - 1e-7]),
+                                       np.concatenate([lf, np.full(len(ge), -np.inf)]))
+                X = self._check(x, z, Ge, ge) if status == "optimal" else None
+                if X is not None:
+                    COUNTS["daqp"] += 1
+                elif status == "infeasible":
+                    COUNTS["daqp_infeasible"] += 1
+                    continue
+                else:
+                    COUNTS["fallback"] += 1
+                    z = self._osqp(lin, lf, uf, Ge, ge)
+                    X = self._check(x, z, Ge, ge)
+                    if X is None:
+                        COUNTS["fallback_none"] += 1
+                        continue
+            else:
+                z = self._osqp(lin, lf, uf, Ge, ge)
+                X = self._check(x, z, Ge, ge)
+                COUNTS["osqp" if X is not None else "osqp_none"] += 1
+                if X is None:
+                    continue
             cost = 0.5 * z @ self.Pq @ z + lin @ z
             if best is None or cost < best[0]:
-                best = (cost, z[:m_].copy(), z[N * m_:].copy(), np.array(preds))
+                best = (cost, z[: self.m.B.shape[1]].copy(), z[nm:].copy(), X)
         return None if best is None else best[1:]

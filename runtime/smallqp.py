@@ -1,14 +1,153 @@
-"""Small dense QPs ``min ½zᵀQz + qᵀz s.t. G z <= g`` by OSQP, with an exact check of the answer.
+"""Small dense QPs ``min ½zᵀQz + qᵀz s.t. G z <= g`` by DAQP (OSQP as fallback), with an exact check.
 
 The solver runs on rows tightened by :data:`TIGHTEN`; its answer is accepted only if it meets every
 *untightened* row exactly (no tolerance), so a solver inaccuracy can never turn into a violated
 constraint: it turns into ``None``, which callers treat as "no certified move" (docs/method.md §7).
+
+Solvers (docs/method.md §7.2, step 4). The runtime's QPs are small and dense (a handful of variables,
+tens of rows), the case a dual active-set method is made for: DAQP (Arnström, Bemporad, Axehill,
+IEEE TAC 2022) is the primary solver. Its answer takes one of three paths, counted in
+:data:`COUNTS` (process-wide; :func:`qp_counts`):
+
+* ``daqp`` — DAQP reports an optimum and it passes the exact check: accepted;
+* ``daqp_infeasible`` — DAQP reports the (tightened) problem infeasible: ``None``, no move;
+* ``fallback`` — anything else (iteration limit, cycling, a singular factorisation, or an
+  "optimum" that fails the exact check): the same problem goes to OSQP, whose answer is checked
+  exactly like DAQP's; ``fallback_none`` counts the fallbacks that gave no checked answer either.
+
+:func:`use_solver` makes OSQP the primary solver (paths ``osqp``, ``osqp_none``) — for the benchmark
+that compares the two in one run, and for tests.
 """
 from __future__ import annotations
+
+import contextlib
+from collections import Counter
 
 import numpy as np
 
 TIGHTEN = 1e-7
+
+#: DAQP settings: a primal tolerance well inside :data:`TIGHTEN` (an answer within it of the tightened
+#: rows meets the untightened ones), the default iteration limit made explicit
+DAQP_SETTINGS = {"primal_tol": 1e-9, "iter_limit": 1000}
+
+#: solves by path (see the module docstring); reset with :func:`reset_counts`
+COUNTS: Counter = Counter()
+
+_PRIMARY = ["daqp"]
+SOLVERS = ("daqp", "osqp")
+_INF = 1e30                 # DAQP's infinity
+
+
+def qp_counts() -> dict:
+    """Solves so far in this process, by path: ``{path: count}``."""
+    return dict(COUNTS)
+
+
+def reset_counts() -> None:
+    """Zero :data:`COUNTS`."""
+    COUNTS.clear()
+
+
+def primary_solver() -> str:
+    """The primary solver of the runtime's dense QPs: ``"daqp"`` (default) or ``"osqp"``."""
+    return _PRIMARY[0]
+
+
+@contextlib.contextmanager
+def use_solver(name: str):
+    """Make ``name`` (``"daqp"`` or ``"osqp"``) the primary solver inside a ``with`` block."""
+    if name not in SOLVERS:
+        raise ValueError(f"unknown QP solver {name!r} ({', '.join(SOLVERS)})")
+    old = _PRIMARY[0]
+    _PRIMARY[0] = name
+    try:
+        yield name
+    finally:
+        _PRIMARY[0] = old
+
+
+_SENSE: dict = {}
+_LOW: dict = {}
+
+
+def daqp_solve(H, f, A, bu, bl=None):
+    """One DAQP solve of ``min ½zᵀHz + fᵀz s.t. bl <= A z <= bu`` (``bl`` default −∞).
+
+    Parameters
+    ----------
+    H : ndarray, shape (n, n)
+        Positive definite.
+    f : ndarray, shape (n,)
+    A : ndarray, shape (k, n)
+    bu, bl : ndarray, shape (k,)
+
+    Returns
+    -------
+    z : ndarray, shape (n,) or None
+        The answer when DAQP reports an optimum (unchecked: the caller checks it exactly).
+    status : str
+        ``"optimal"``, ``"infeasible"`` or ``"failed"`` (any other exit flag, or a non-finite answer).
+    """
+    import daqp
+    k = len(bu)
+    if k not in _SENSE:
+        _SENSE[k] = np.zeros(k, dtype=np.intc)
+        _LOW[k] = np.full(k, -_INF)
+    bl = _LOW[k] if bl is None else np.maximum(np.asarray(bl, float), -_INF)
+    z, _, flag, _ = daqp.solve(np.ascontiguousarray(H, dtype=float), np.ascontiguousarray(f, dtype=float),
+                               np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(bu, dtype=float),
+                               np.ascontiguousarray(bl, dtype=float), _SENSE[k], **DAQP_SETTINGS)
+    if flag == 1:
+        z = np.asarray(z, float)
+        return (z, "optimal") if np.all(np.isfinite(z)) else (None, "failed")
+    if flag == -1:
+        return None, "infeasible"
+    return None, "failed"
+
+
+def _checked(z, G, g, n):
+    """z if it is a finite (n,) vector meeting every row ``G z <= g`` exactly, else None."""
+    if z is None or len(z) != n or not np.all(np.isfinite(z)):
+        return None
+    if not np.all(G @ z <= g):
+        return None
+    return np.array(z)
+
+
+def _osqp_once(Q, q, G, g, warm=None):
+    import osqp
+    import scipy.sparse as sp
+    s = osqp.OSQP()
+    s.setup(P=sp.csc_matrix(np.triu(Q)), q=np.asarray(q, float), A=sp.csc_matrix(G),
+            l=np.full(len(g), -np.inf), u=g - TIGHTEN, verbose=False, eps_abs=1e-10, eps_rel=1e-10,
+            polishing=False, max_iter=20000)
+    if warm is not None:
+        s.warm_start(x=warm)
+    return s.solve(raise_error=False).x
+
+
+def _solve(Q, q, G, g, osqp_solve):
+    """The paths of the module docstring; ``osqp_solve()`` returns OSQP's raw answer (or None)."""
+    n = len(q)
+    if _PRIMARY[0] == "daqp":
+        z, status = daqp_solve(Q, q, G, g - TIGHTEN)
+        if status == "optimal":
+            z = _checked(z, G, g, n)
+            if z is not None:
+                COUNTS["daqp"] += 1
+                return z
+        elif status == "infeasible":
+            COUNTS["daqp_infeasible"] += 1
+            return None
+        COUNTS["fallback"] += 1
+        z = _checked(osqp_solve(), G, g, n)
+        if z is None:
+            COUNTS["fallback_none"] += 1
+        return z
+    z = _checked(osqp_solve(), G, g, n)
+    COUNTS["osqp" if z is not None else "osqp_none"] += 1
+    return z
 
 
 def solve_qp(Q, q, G, g, warm=None):
@@ -20,32 +159,20 @@ def solve_qp(Q, q, G, g, warm=None):
     q : ndarray (n,)
     G : ndarray (k, n)
     g : ndarray (k,)
+    warm : ndarray (n,), optional
+        A warm start for the OSQP path.
     """
-    import osqp
-    import scipy.sparse as sp
     G = np.asarray(G, float)
     g = np.asarray(g, float)
     if not np.all(np.isfinite(g)):
         return None
-    n = len(q)
-    s = osqp.OSQP()
-    s.setup(P=sp.csc_matrix(np.triu(Q)), q=np.asarray(q, float), A=sp.csc_matrix(G),
-            l=np.full(len(g), -np.inf), u=g - TIGHTEN, verbose=False, eps_abs=1e-10, eps_rel=1e-10,
-            polishing=False, max_iter=20000)
-    if warm is not None:
-        s.warm_start(x=warm)
-    res = s.solve(raise_error=False)
-    z = res.x
-    if z is None or len(z) != n or not np.all(np.isfinite(z)):
-        return None
-    if not np.all(G @ z <= g):
-        return None
-    return z
+    return _solve(Q, q, G, g, lambda: _osqp_once(Q, q, G, g, warm))
 
 
 class DenseQP:
-    """A persistent OSQP workspace for ``n``-variable QPs with up to ``rows`` constraints (padded
-    with inactive rows), updated in place; answers re-checked exactly like :func:`solve_qp`.
+    """A solver for ``n``-variable QPs with up to ``rows`` constraints, answers re-checked exactly
+    like :func:`solve_qp`; DAQP (stateless) first, then this object's persistent OSQP workspace
+    (padded with inactive rows, updated in place) on the fallback path or when OSQP is the primary.
 
     Owned by one agent: OSQP keeps state between solves (warm start, adapted rho), so sharing one
     between agents would make results depend on the order agents are stepped in.
@@ -54,7 +181,7 @@ class DenseQP:
     def __init__(self, n: int, rows: int = 64):
         self.n, self.rows, self.s = n, rows, None
 
-    def _setup(self, Q, q, G, g):
+    def _setup(self):
         import osqp
         import scipy.sparse as sp
         n, k = self.n, self.rows
@@ -67,15 +194,11 @@ class DenseQP:
         # the order in which CSC stores the entries (column-major) of the two patterns
         self._pord = np.lexsort((self._iu[0], self._iu[1]))
 
-    def solve(self, Q, q, G, g):
-        G = np.asarray(G, float)
-        g = np.asarray(g, float)
-        if not np.all(np.isfinite(g)):
-            return None
+    def _osqp(self, Q, q, G, g):
         if len(g) > self.rows:
             self.rows, self.s = 2 * len(g), None
         if self.s is None:
-            self._setup(Q, q, G, g)
+            self._setup()
         k = self.rows
         Gp = np.zeros((k, self.n))
         Gp[: len(g)] = G
@@ -83,10 +206,12 @@ class DenseQP:
         up[: len(g)] = g - TIGHTEN
         Px = Q[self._iu][self._pord]
         self.s.update(q=np.asarray(q, float), u=up, l=np.full(k, -np.inf), Px=Px, Ax=Gp.ravel(order="F"))
-        res = self.s.solve(raise_error=False)
-        z = res.x
-        if z is None or len(z) != self.n or not np.all(np.isfinite(z)):
+        return self.s.solve(raise_error=False).x
+
+    def solve(self, Q, q, G, g):
+        """Return z (n,) meeting ``G z <= g`` exactly, or None (shapes as :func:`solve_qp`)."""
+        G = np.asarray(G, float)
+        g = np.asarray(g, float)
+        if not np.all(np.isfinite(g)):
             return None
-        if not np.all(G @ z <= g):
-            return None
-        return np.array(z)
+        return _solve(Q, q, G, g, lambda: self._osqp(Q, q, G, g))

@@ -75,5 +75,5 @@ def test_base_install_is_the_light_runtime():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     base = {d.split(">")[0].split("[")[0].lower() for d in project["dependencies"]}
     engine = {d.split(">")[0].lower() for d in project["optional-dependencies"]["engine"]}
-    assert base == {"numpy", "scipy", "h5py", "click", "osqp", "ruamel.yaml"}
+    assert base == {"numpy", "scipy", "h5py", "click", "osqp", "daqp", "ruamel.yaml"}
     assert engine == {"pycddlib", "cvxpy", "clarabel", "highspy"}
