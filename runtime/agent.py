@@ -99,18 +99,18 @@ class Agent:
         """Convex pieces of the free space, as rows on r (already tightened by P Ξ_0)."""
         T, tb = self.T, self.T.tube
         d = T.model.dim
-        E = np.vstack([np.eye(d), -np.eye(d)])
-        ga = np.concatenate([T.model.arena_hi, -T.model.arena_lo])
-        Ga, ga = tb.free_rows(E, ga)
+        Ga, ga = tb.arena_rows()
         rows, rhs = [Ga], [ga - 1e-6]
-        for k in T.obstacles_near(self.r, T.R):
-            q, inside = closest_point(T.obstacles[k], self.r)
-            v = self.r - q
-            if inside or np.linalg.norm(v) < 1e-9:      # impossible while the hold set is clear (§7.3 e)
-                raise RuntimeError(f"UAV {self.id}: reference {self.r} inside obstacles[{k}]")
-            if np.linalg.norm(v) > T.R:
+        r = self.r
+        for k in T.obstacles_near(r, T.R):
+            q, inside = closest_point(T.obstacles[k], r)
+            v = r - q
+            nv = np.sqrt(v @ v)
+            if inside or nv < 1e-9:                     # impossible while the hold set is clear (§7.3 e)
+                raise RuntimeError(f"UAV {self.id}: reference {r} inside obstacles[{k}]")
+            if nv > T.R:
                 continue
-            n, off = obstacle_row(T.obstacles[k], T.ob_normals[k], T.shape, self.r, v / np.linalg.norm(v))
+            n, off = obstacle_row(T.obstacles[k], T.ob_normals[k], T.shape, r, v / nv)
             rows.append(-n[None, :])
             rhs.append(np.array([-off]))
         if self.modes.mode in ("grid", "depart", "done"):
@@ -120,30 +120,34 @@ class Agent:
                 if len(self.know.exited.get(c, {})) >= T.n_uav or c not in self.know.aggregated:
                     continue
                 e = cor.exit[:d]
-                v = self.r - e
-                n = v / np.linalg.norm(v) if np.linalg.norm(v) > 1e-9 else cor.axis
+                v = r - e
+                nv = np.sqrt(v @ v)
+                n = v / nv if nv > 1e-9 else cor.axis
                 rr = cor.R_fin + T.shape.radius + T.alpha_min
                 if n @ v >= rr:
                     rows.append(-n[None, :])
                     rhs.append(np.array([-(n @ e + rr)]))
         options = [(np.vstack(rows), np.concatenate(rhs))]
         for cor in T.corridors:        # a corridor's free region, while the hold set lies in it
-            A, b = tb.free_rows(*cor.region)
-            if np.all(A @ self.r <= b):
+            A, b = tb.region_rows(cor.region)
+            if np.all(A @ r <= b):
                 options.append((np.vstack([Ga, A]), np.concatenate([ga, b - 1e-6])))
         return options
 
     def _assumed(self, preds, r):
         """Assumed trajectory (16): the plan's positions, then the hold law towards r."""
         T, tb = self.T, self.T.tube
-        out = [T.model.P @ z for z in preds]
-        z = preds[-1] if len(preds) else None
-        if z is None:
-            return np.tile(r, (self.ASSUMED_HORIZON, 1))
-        while len(out) < self.ASSUMED_HORIZON:
-            z = tb.AK @ (z - tb.S @ r) + tb.S @ r
-            out.append(T.model.P @ z)
-        return np.array(out)
+        H, d = self.ASSUMED_HORIZON, T.model.dim
+        if not len(preds):
+            return np.tile(r, (H, 1))
+        out = np.empty((max(len(preds), H), d))
+        for i, z in enumerate(preds):
+            out[i] = z[:d]                              # P z
+        z, Sr = preds[-1], tb.S @ r
+        for i in range(len(preds), H):                  # z ← r̄ + (A + BK)(z − r̄): the hold law
+            z = tb.AK @ (z - Sr) + Sr
+            out[i] = z[:d]
+        return out
 
     def _evidence(self, disks, r_new):
         """Certified next-step distance bounds against every known UAV within the evidence radius:
@@ -173,7 +177,8 @@ class Agent:
         """Promise ``axis·r >= b`` for the next ``side_horizon`` steps; a promise it dominates
         (same axis, looser and shorter) is dropped, the others stay binding until they expire."""
         until = self.t + self.T.side_horizon
-        self.sides = [p for p in self.sides if not (np.allclose(p[0], axis) and p[1] <= b and p[2] <= until)]
+        tol = 1e-8 + 1e-5 * np.abs(axis)                # np.allclose(p[0], axis), without its overhead
+        self.sides = [p for p in self.sides if not (p[1] <= b and p[2] <= until and np.all(np.abs(p[0] - axis) <= tol))]
         self.sides.append((axis.copy(), b, until))
 
     def _maybe_yield(self, disks, target):

@@ -58,6 +58,8 @@ class Tube:
         self.shape = Shape(self.vertices[:, :d])
         self.h_dist = np.abs(self.H0 @ model.Bd) @ model.d_box       # support of B_dD on H0's rows
         self.tol = 1e-9
+        self._arena = None
+        self._regions: dict = {}
 
     def contains(self, x, r) -> bool:
         return bool(np.all(self.H0 @ (x - self.S @ r) <= self.h0 + self.tol))
@@ -74,6 +76,22 @@ class Tube:
         """Rows on r for ``r + P Ξ_0 ⊆ {p : A p <= b}``."""
         return A, b - self.shape.support(A)
 
+    def arena_rows(self):
+        """:meth:`free_rows` of the arena box (the model's), cached: (G (2d, d), g (2d,))."""
+        if self._arena is None:
+            d, m = self.m.dim, self.m
+            E = np.vstack([np.eye(d), -np.eye(d)])
+            self._arena = self.free_rows(E, np.concatenate([m.arena_hi, -m.arena_lo]))
+        return self._arena
+
+    def region_rows(self, region):
+        """:meth:`free_rows` of a corridor region ``(A, b)``, cached per region object."""
+        hit = self._regions.get(id(region))
+        if hit is None or hit[0] is not region:
+            hit = (region, *self.free_rows(*region))
+            self._regions[id(region)] = hit
+        return hit[1], hit[2]
+
 
 class Governor:
     """Reference governor: the reference nearest ``target`` with ``x ∈ r̄ ⊕ Ξ_0``, inside one of the
@@ -81,6 +99,7 @@ class Governor:
 
     def __init__(self, tube: Tube):
         self.tube = tube
+        self._Q2 = 2 * np.eye(2)
 
     def move(self, x, r_prev, target, free_options, rows):
         """Return the new reference (d,) or None.
@@ -90,22 +109,28 @@ class Governor:
         """
         tb = self.tube
         d = len(r_prev)
-        base_G = np.vstack([-tb.HS, rows[0]])
-        base_g = np.concatenate([tb.h0 - tb.H0 @ x, rows[1]])
+        Gr, gr = rows
+        nb = len(tb.h0) + len(gr)
         target = np.asarray(target, float)
         best, best_cost = None, np.inf
         for G, g in free_options:
-            GG, gg = np.vstack([base_G, G]), np.concatenate([base_g, g])
+            # rows on r: x ∈ r̄ ⊕ Ξ_0 (−H0 S r <= h0 − H0 x), the separation and motion rows, the piece
+            GG = np.empty((nb + len(g), d))
+            GG[: len(tb.h0)] = -tb.HS
+            GG[len(tb.h0): nb] = Gr
+            GG[nb:] = G
+            gg = np.concatenate([tb.h0 - tb.H0 @ x, gr, g])
             if d == 2:
                 # in z = r − r_prev the problem is centred: exact 2-variable QP
-                z = qp2(2 * np.eye(2), -2 * (target - r_prev), GG, gg - GG @ r_prev - TIGHTEN)
+                z = qp2(self._Q2, -2 * (target - r_prev), GG, gg - GG @ r_prev - TIGHTEN)
                 r = None if z is None else r_prev + z
                 if r is not None and not np.all(GG @ r <= gg):
                     r = None
             else:
                 r = solve_qp(2 * np.eye(d), -2 * target, GG, gg)
             if r is not None:
-                cost = float(np.sum((r - target) ** 2))
+                e = r - target
+                cost = float(e @ e)
                 if cost < best_cost:
                     best, best_cost = r, cost
         return best

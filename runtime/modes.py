@@ -26,19 +26,63 @@ def _topology(order: tuple, sizes: tuple) -> dict:
     return topology(order, sizes)
 
 
+@functools.lru_cache(maxsize=256)
+def _edges(key: bytes, k: int):
+    """Edge data of a polygon (vertices as bytes): starts a (k, 2), edges e = a_{i+1} − a_i (k, 2),
+    their squared lengths (k,), and the same as a tuple of plain-float rows (a0, a1, e0, e1, ee)."""
+    a = np.frombuffer(key, dtype=float).reshape(k, 2)
+    e = np.roll(a, -1, axis=0) - a
+    ee = np.sum(e * e, axis=1)
+    rows = tuple(zip(a[:, 0].tolist(), a[:, 1].tolist(), e[:, 0].tolist(), e[:, 1].tolist(), ee.tolist()))
+    return a, e, ee, rows
+
+
+def edges(poly: np.ndarray):
+    """:func:`_edges` of a polygon (k, 2) (cached by its bytes)."""
+    P = np.ascontiguousarray(poly, dtype=float)
+    return _edges(P.tobytes(), P.shape[0])
+
+
 def closest_point(poly: np.ndarray, p: np.ndarray):
     """Closest point of a convex polygon (CCW vertices) to p, and whether p is inside; in 3-D of
-    the convex hull of the points (:func:`setsynth.runtime.obstacles.closest_point_3d`)."""
+    the convex hull of the points (:func:`setsynth.runtime.obstacles.closest_point_3d`).
+
+    In 2-D: the closest point of every edge (the projection clipped to the segment), the nearest
+    of them (the first on ties), inside when p is on the inner side of (or on) every edge. Plain
+    float arithmetic, in the same operation order as the vectorised form: the same bits.
+    """
     if poly.shape[1] == 3:
         from .obstacles import closest_point_3d
         return closest_point_3d(poly, p)
-    a, b = poly, np.roll(poly, -1, axis=0)
-    e = b - a
-    t = np.clip(np.sum((p - a) * e, axis=1) / np.sum(e * e, axis=1), 0.0, 1.0)
-    q = a + t[:, None] * e
-    k = int(np.argmin(np.sum((q - p) ** 2, axis=1)))
-    cross = e[:, 0] * (p[1] - a[:, 1]) - e[:, 1] * (p[0] - a[:, 0])
-    return q[k], bool(np.all(cross >= 0))
+    p0, p1 = float(p[0]), float(p[1])
+    best0 = best1 = 0.0
+    bd = float("inf")
+    inside = True
+    for a0, a1, e0, e1, ee in edges(poly)[3]:
+        w0, w1 = p0 - a0, p1 - a1
+        t = (w0 * e0 + w1 * e1) / ee
+        t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+        q0, q1 = a0 + t * e0, a1 + t * e1
+        r0, r1 = q0 - p0, q1 - p1
+        dd = r0 * r0 + r1 * r1
+        if dd < bd:
+            bd, best0, best1 = dd, q0, q1
+        if e0 * w1 - e1 * w0 < 0:
+            inside = False
+    return np.array([best0, best1]), inside
+
+
+def segment_clear_2d(poly: np.ndarray, P: np.ndarray, rho: float) -> bool:
+    """Is every point of P (s, 2) outside the polygon and at least ``rho`` from it? (the test of
+    :func:`closest_point` applied to every point at once)."""
+    a, e, ee, _ = edges(poly)
+    W = P[:, None, :] - a[None]                                   # (s, k, 2)
+    t = np.clip(np.sum(W * e[None], axis=2) / ee[None], 0.0, 1.0)
+    R = a[None] + t[..., None] * e[None] - P[:, None, :]
+    dmin = np.min(np.sum(R * R, axis=2), axis=1)
+    cross = e[None, :, 0] * W[..., 1] - e[None, :, 1] * W[..., 0]
+    inside = np.all(cross >= 0, axis=1)
+    return not (np.any(inside) or np.any(np.sqrt(dmin) < rho))
 
 
 class Modes:
@@ -172,7 +216,8 @@ class Modes:
         target = self.T.clip_slot(ref + off)
         if not self.visible(r, target):
             # follow the trail: from the trail point nearest to r, the farthest one in sight
-            k0 = int(np.argmin([np.linalg.norm(q - r) for q in self.trail]))
+            E = np.array(self.trail) - r
+            k0 = int(np.argmin(np.sqrt(np.add.reduce(E * E, axis=1))))
             for q in reversed(self.trail[k0 + 1:]):
                 if self.visible(r, q):
                     return q, None
@@ -184,18 +229,29 @@ class Modes:
         return target, slots
 
     def visible(self, a, b) -> bool:
-        """Does the segment a–b keep clear (by the tube radius) of every obstacle? (sampled)"""
+        """Does the segment a–b keep clear (by the tube radius) of every obstacle? (sampled: points
+        0.25 m apart or closer, both ends included; in 2-D all samples are tested at once)"""
         T = self.T
         rho = 0.5 * float(np.min(T.shape.sigW))          # the hold set's smallest half-width
-        n = max(2, int(np.linalg.norm(b - a) / 0.25) + 1)
-        for k in T.obstacles_near(a, np.linalg.norm(b - a) + rho):
+        D = b - a
+        L = np.sqrt(D @ D)
+        near = T.obstacles_near(a, L + rho)
+        if not len(near):
+            return True
+        # obstacles whose box (grown by rho) meets the segment's box
+        seg_lo, seg_hi = np.minimum(a, b), np.maximum(a, b)
+        near = near[~(np.any(seg_hi < T.ob_lo[near] - rho, axis=1) | np.any(seg_lo > T.ob_hi[near] + rho, axis=1))]
+        if not len(near):
+            return True
+        S = np.linspace(0.0, 1.0, max(2, int(L / 0.25) + 1))
+        for k in near.tolist():
             ob = T.obstacles[k]
-            lo, hi = ob.min(axis=0) - rho, ob.max(axis=0) + rho
-            seg_lo, seg_hi = np.minimum(a, b), np.maximum(a, b)
-            if np.any(seg_hi < lo) or np.any(seg_lo > hi):
+            if ob.shape[1] == 2:                        # every sample at once
+                if not segment_clear_2d(ob, a + S[:, None] * D, rho):
+                    return False
                 continue
-            for s in np.linspace(0.0, 1.0, n):
-                p = a + s * (b - a)
+            for s in S:
+                p = a + s * D
                 q, inside = closest_point(ob, p)
                 if inside or np.linalg.norm(q - p) < rho:
                     return False

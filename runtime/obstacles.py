@@ -157,14 +157,40 @@ def obstacle_row(points, normals, shape, r, v=None):
         ``h_O(n) + h_S(−n)``, exact on the given points.
     """
     P = np.asarray(points, float)
-    W = [np.asarray(normals, float).reshape(-1, P.shape[1]), shape.W]
+    W0, off0 = _fixed_candidates(P, normals, shape)
+    W = []
     if v is not None:
         W.append(np.asarray(v, float)[None, :])
     if P.shape[1] == 3:
         nb = best_direction(P, shape.hull_vertices, r)
         if nb is not None:
             W.append(nb[None, :])
-    W = np.vstack(W)
-    off = np.max(W @ P.T, axis=1) + shape.support(-W)
-    best = int(np.argmax(W @ np.asarray(r, float) - off))
-    return W[best], float(off[best])
+    r = np.asarray(r, float)
+    room = W0 @ r - off0
+    best = int(np.argmax(room))
+    if W:
+        Wx = np.vstack(W)
+        offx = np.max(Wx @ P.T, axis=1) + shape.support(-Wx)
+        roomx = Wx @ r - offx
+        k = int(np.argmax(roomx))
+        if roomx[k] > room[best]:                  # the first of equal candidates, as one argmax
+            return Wx[k], float(offx[k])
+    return W0[best], float(off0[best])
+
+
+_FIXED: dict = {}
+
+
+def _fixed_candidates(P, normals, shape):
+    """The candidates that depend on the obstacle and the tube only (facet normals, ``shape.W``)
+    with their offsets ``h_O(n) + h_S(−n)``, cached per (obstacle, shape)."""
+    Nf = np.asarray(normals, float).reshape(-1, P.shape[1])
+    key = (id(shape), P.shape, P.tobytes(), Nf.tobytes())
+    hit = _FIXED.get(key)
+    if hit is None or hit[0] is not shape:
+        W0 = np.vstack([Nf, shape.W])
+        hit = (shape, W0, np.max(W0 @ P.T, axis=1) + shape.support(-W0))
+        if len(_FIXED) > 1024:
+            _FIXED.clear()
+        _FIXED[key] = hit
+    return hit[1], hit[2]

@@ -101,6 +101,7 @@ class Team:
         self.heterogeneous = len(self.kinds) > 1
         self._pairs: dict = {}
         self._views: dict = {}
+        self._slot_box: dict = {}           # clip_slot's box, by (model, shape) of the view
         self.sizes = [len(lv) for lv in sc.team.levels]
         #: DMPC-P_F horizon cap: N = min(level − 1, max_horizon). The paper's N = level − 1 makes a
         #: follower's QP grow with its depth; the safety argument (docs §7) never uses N.
@@ -211,14 +212,19 @@ class Team:
 
     def clip_slot(self, p):
         """A slot moved into the arena shrunk by the tube's extent (the references' feasible box)."""
-        lo = self.model.arena_lo + self.shape.support(-np.eye(self.model.dim))   # h(−e) = −min: inward
-        hi = self.model.arena_hi - self.shape.support(np.eye(self.model.dim))
-        return np.clip(p, lo, hi)
+        key = (id(self.model), id(self.shape))
+        box = self._slot_box.get(key)
+        if box is None:
+            lo = self.model.arena_lo + self.shape.support(-np.eye(self.model.dim))   # h(−e) = −min: inward
+            hi = self.model.arena_hi - self.shape.support(np.eye(self.model.dim))
+            box = self._slot_box[key] = (self.model, self.shape, lo, hi)
+        return np.clip(p, box[2], box[3])
 
     def obstacles_near(self, p, radius: float):
         """Indices of the obstacles whose bounding box is within ``radius`` of p."""
         gap = np.maximum(np.maximum(self.ob_lo - p, p - self.ob_hi), 0.0)
-        return np.flatnonzero(np.linalg.norm(gap, axis=1) <= radius)
+        # the Euclidean norm of each row, as np.linalg.norm(gap, axis=1) computes it
+        return np.flatnonzero(np.sqrt(np.add.reduce(gap * gap, axis=1)) <= radius)
 
 
 def _edge_normals(poly) -> np.ndarray:
