@@ -157,24 +157,32 @@ def obstacle_row(points, normals, shape, r, v=None):
         ``h_O(n) + h_S(−n)``, exact on the given points.
     """
     P = np.asarray(points, float)
-    W0, off0 = _fixed_candidates(P, normals, shape)
+    W0, off0, M = _fixed_candidates(P, normals, shape)
     W = []
     if v is not None:
-        W.append(np.asarray(v, float)[None, :])
+        W.append(np.asarray(v, float))
     if P.shape[1] == 3:
         nb = best_direction(P, shape.hull_vertices, r)
         if nb is not None:
-            W.append(nb[None, :])
+            W.append(nb)
     r = np.asarray(r, float)
     room = W0 @ r - off0
     best = int(np.argmax(room))
-    if W:
-        Wx = np.vstack(W)
-        offx = np.max(Wx @ P.T, axis=1) + shape.support(-Wx)
-        roomx = Wx @ r - offx
-        k = int(np.argmax(roomx))
-        if roomx[k] > room[best]:                  # the first of equal candidates, as one argmax
-            return Wx[k], float(offx[k])
+    if not W:
+        return W0[best], float(off0[best])
+    if P.shape[1] == 2 and len(W) == 1:
+        # one more candidate (2-D): its offset from one product with [P; −V] (the same bits as
+        # the rows of W @ P.T and (−W) @ V.T)
+        w = W[0]
+        vals = M @ w
+        off = vals[: len(P)].max() + vals[len(P):].max()
+        return (w, float(off)) if w @ r - off > room[best] else (W0[best], float(off0[best]))
+    Wx = np.vstack(W)
+    offx = np.max(Wx @ P.T, axis=1) + shape.support(-Wx)
+    roomx = Wx @ r - offx
+    k = int(np.argmax(roomx))
+    if roomx[k] > room[best]:                      # the first of equal candidates, as one argmax
+        return Wx[k], float(offx[k])
     return W0[best], float(off0[best])
 
 
@@ -183,14 +191,15 @@ _FIXED: dict = {}
 
 def _fixed_candidates(P, normals, shape):
     """The candidates that depend on the obstacle and the tube only (facet normals, ``shape.W``)
-    with their offsets ``h_O(n) + h_S(−n)``, cached per (obstacle, shape)."""
+    with their offsets ``h_O(n) + h_S(−n)``, and the stacked points ``[P; −V]`` that give any other
+    candidate's offset; cached per (obstacle, shape)."""
     Nf = np.asarray(normals, float).reshape(-1, P.shape[1])
     key = (id(shape), P.shape, P.tobytes(), Nf.tobytes())
     hit = _FIXED.get(key)
     if hit is None or hit[0] is not shape:
         W0 = np.vstack([Nf, shape.W])
-        hit = (shape, W0, np.max(W0 @ P.T, axis=1) + shape.support(-W0))
+        hit = (shape, W0, np.max(W0 @ P.T, axis=1) + shape.support(-W0), np.vstack([P, -shape.V]))
         if len(_FIXED) > 1024:
             _FIXED.clear()
         _FIXED[key] = hit
-    return hit[1], hit[2]
+    return hit[1], hit[2], hit[3]

@@ -281,7 +281,8 @@ def test_obstacle_row_same_as_all_candidates_at_once(dim):
             off = np.max(W @ P.T, axis=1) + S.support(-W)
             k = int(np.argmax(W @ r - off))
             n, o = obstacle_row(P, Nf, S, r, v)
-            assert np.array_equal(n, W[k]) and o == float(off[k])
+            # the same candidate; its offset to rounding (BLAS may order a dot product differently)
+            assert np.array_equal(n, W[k]) and abs(o - float(off[k])) <= 1e-12 * max(1.0, abs(float(off[k])))
 
 
 def test_dmpc_exact_check_refuses_each_violation(captured):
