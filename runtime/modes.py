@@ -76,13 +76,15 @@ def segment_clear_2d(poly: np.ndarray, P: np.ndarray, rho: float) -> bool:
     """Is every point of P (s, 2) outside the polygon and at least ``rho`` from it? (the test of
     :func:`closest_point` applied to every point at once)."""
     a, e, ee, _ = edges(poly)
-    W = P[:, None, :] - a[None]                                   # (s, k, 2)
-    t = np.clip(np.sum(W * e[None], axis=2) / ee[None], 0.0, 1.0)
-    R = a[None] + t[..., None] * e[None] - P[:, None, :]
-    dmin = np.min(np.sum(R * R, axis=2), axis=1)
-    cross = e[None, :, 0] * W[..., 1] - e[None, :, 1] * W[..., 0]
-    inside = np.all(cross >= 0, axis=1)
-    return not (np.any(inside) or np.any(np.sqrt(dmin) < rho))
+    px, py = P[:, 0:1], P[:, 1:2]
+    wx, wy = px - a[:, 0], py - a[:, 1]                        # (s, k): sample minus edge start
+    ex, ey = e[:, 0], e[:, 1]
+    t = (wx * ex + wy * ey) / ee
+    np.clip(t, 0.0, 1.0, out=t)
+    rx, ry = a[:, 0] + t * ex - px, a[:, 1] + t * ey - py      # closest point of each edge − sample
+    if np.sqrt(np.min(rx * rx + ry * ry)) < rho:
+        return False
+    return not np.any(np.all(ex * wy - ey * wx >= 0, axis=1))  # a sample inside (or on) the polygon
 
 
 class Modes:
