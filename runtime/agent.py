@@ -131,7 +131,7 @@ class Agent:
         for cor in T.corridors:        # a corridor's free region, while the hold set lies in it
             A, b = tb.region_rows(cor.region)
             if np.all(A @ r <= b):
-                options.append((np.vstack([Ga, A]), np.concatenate([ga, b - 1e-6])))
+                options.append(tb.region_piece(cor.region))
         return options
 
     def _assumed(self, preds, r):
@@ -139,7 +139,7 @@ class Agent:
         T, tb = self.T, self.T.tube
         H, d = self.ASSUMED_HORIZON, T.model.dim
         if not len(preds):
-            return np.tile(r, (H, 1))
+            return np.repeat(r[None, :], H, axis=0)
         out = np.empty((max(len(preds), H), d))
         for i, z in enumerate(preds):
             out[i] = z[:d]                              # P z

@@ -86,11 +86,24 @@ class Tube:
 
     def region_rows(self, region):
         """:meth:`free_rows` of a corridor region ``(A, b)``, cached per region object."""
+        return self._region(region)[1:3]
+
+    def region_piece(self, region):
+        """The free-space piece of a corridor region: the arena's rows and the region's, both
+        tightened by 1e-6, ``(G (k, d), g (k,))``, cached per region object (read-only arrays)."""
+        return self._region(region)[3:5]
+
+    def _region(self, region):
         hit = self._regions.get(id(region))
         if hit is None or hit[0] is not region:
-            hit = (region, *self.free_rows(*region))
+            A, b = self.free_rows(*region)
+            Ga, ga = self.arena_rows()
+            G, g = np.vstack([Ga, A]), np.concatenate([ga, b - 1e-6])
+            G.setflags(write=False)
+            g.setflags(write=False)
+            hit = (region, A, b, G, g)
             self._regions[id(region)] = hit
-        return hit[1], hit[2]
+        return hit
 
 
 class Governor:
