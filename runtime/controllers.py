@@ -58,6 +58,8 @@ class Tube:
         self.shape = Shape(self.vertices[:, :d])
         self.h_dist = np.abs(self.H0 @ model.Bd) @ model.d_box       # support of B_dD on H0's rows
         self.tol = 1e-9
+        self._arena = None
+        self._regions: dict = {}
 
     def contains(self, x, r) -> bool:
         return bool(np.all(self.H0 @ (x - self.S @ r) <= self.h0 + self.tol))
@@ -74,6 +76,35 @@ class Tube:
         """Rows on r for ``r + P Ξ_0 ⊆ {p : A p <= b}``."""
         return A, b - self.shape.support(A)
 
+    def arena_rows(self):
+        """:meth:`free_rows` of the arena box (the model's), cached: (G (2d, d), g (2d,))."""
+        if self._arena is None:
+            d, m = self.m.dim, self.m
+            E = np.vstack([np.eye(d), -np.eye(d)])
+            self._arena = self.free_rows(E, np.concatenate([m.arena_hi, -m.arena_lo]))
+        return self._arena
+
+    def region_rows(self, region):
+        """:meth:`free_rows` of a corridor region ``(A, b)``, cached per region object."""
+        return self._region(region)[1:3]
+
+    def region_piece(self, region):
+        """The free-space piece of a corridor region: the arena's rows and the region's, both
+        tightened by 1e-6, ``(G (k, d), g (k,))``, cached per region object (read-only arrays)."""
+        return self._region(region)[3:5]
+
+    def _region(self, region):
+        hit = self._regions.get(id(region))
+        if hit is None or hit[0] is not region:
+            A, b = self.free_rows(*region)
+            Ga, ga = self.arena_rows()
+            G, g = np.vstack([Ga, A]), np.concatenate([ga, b - 1e-6])
+            G.setflags(write=False)
+            g.setflags(write=False)
+            hit = (region, A, b, G, g)
+            self._regions[id(region)] = hit
+        return hit
+
 
 class Governor:
     """Reference governor: the reference nearest ``target`` with ``x ∈ r̄ ⊕ Ξ_0``, inside one of the
@@ -81,6 +112,7 @@ class Governor:
 
     def __init__(self, tube: Tube):
         self.tube = tube
+        self._Q2 = 2 * np.eye(2)
 
     def move(self, x, r_prev, target, free_options, rows):
         """Return the new reference (d,) or None.
@@ -90,22 +122,28 @@ class Governor:
         """
         tb = self.tube
         d = len(r_prev)
-        base_G = np.vstack([-tb.HS, rows[0]])
-        base_g = np.concatenate([tb.h0 - tb.H0 @ x, rows[1]])
+        Gr, gr = rows
+        nb = len(tb.h0) + len(gr)
         target = np.asarray(target, float)
         best, best_cost = None, np.inf
         for G, g in free_options:
-            GG, gg = np.vstack([base_G, G]), np.concatenate([base_g, g])
+            # rows on r: x ∈ r̄ ⊕ Ξ_0 (−H0 S r <= h0 − H0 x), the separation and motion rows, the piece
+            GG = np.empty((nb + len(g), d))
+            GG[: len(tb.h0)] = -tb.HS
+            GG[len(tb.h0): nb] = Gr
+            GG[nb:] = G
+            gg = np.concatenate([tb.h0 - tb.H0 @ x, gr, g])
             if d == 2:
                 # in z = r − r_prev the problem is centred: exact 2-variable QP
-                z = qp2(2 * np.eye(2), -2 * (target - r_prev), GG, gg - GG @ r_prev - TIGHTEN)
+                z = qp2(self._Q2, -2 * (target - r_prev), GG, gg - GG @ r_prev - TIGHTEN)
                 r = None if z is None else r_prev + z
                 if r is not None and not np.all(GG @ r <= gg):
                     r = None
             else:
                 r = solve_qp(2 * np.eye(d), -2 * target, GG, gg)
             if r is not None:
-                cost = float(np.sum((r - target) ** 2))
+                e = r - target
+                cost = float(e @ e)
                 if cost < best_cost:
                     best, best_cost = r, cost
         return best
@@ -121,6 +159,36 @@ class PlatoonStep:
         self.tube, self.c, self.w = tube, corridor, w_ref
         A, b = tube.free_rows(*corridor.region)
         self.region = (A, b - 1e-6)
+        self._cache: dict = {}
+
+    def _parts(self, k):
+        """The parts of the QP that depend only on the set index ``k = max(j − 1, 0)`` (cached):
+        the cost Hessian, the rows on (u, r) other than the separation and motion rows, the maps
+        from A x to their right-hand sides and from x to the linear cost."""
+        if k not in self._cache:
+            tb, m, c = self.tube, self.tube.m, self.c
+            nu, d = m.B.shape[1], m.dim
+            H, h = c.tightened[k]
+            Z = np.zeros
+            G = np.vstack([np.hstack([np.eye(nu), Z((nu, d))]), np.hstack([-np.eye(nu), Z((nu, d))]),
+                           np.hstack([H @ m.B, Z((len(h), d))]),
+                           np.hstack([tb.H0 @ m.B, -tb.HS]),
+                           np.hstack([Z((len(self.region[1]), nu)), self.region[0]])])
+            g0 = np.concatenate([m.u_box, m.u_box, h, tb.h0 - tb.h_dist, self.region[1]])
+            # rows of g that subtract (H; H0) A x, zero elsewhere
+            Hx = np.vstack([Z((2 * nu, m.A.shape[0])), H, tb.H0, Z((len(self.region[1]), m.A.shape[0]))])
+            Pinv = c.shape_inv[k]
+            PB = m.PB
+            Q = np.zeros((nu + d, nu + d))
+            Q[:nu, :nu] = 2 * (m.B.T @ Pinv @ m.B + self.w * PB.T @ PB)
+            Q[:nu, nu:] = -2 * self.w * PB.T
+            Q[nu:, :nu] = -2 * self.w * PB
+            Q[nu:, nu:] = 2 * self.w * np.eye(d)
+            # q = Lx x + Lc: 2 Bᵀ P⁻¹ (A x − c) + 2 w PBᵀ PA x ; −2 w PA x
+            Lx = np.vstack([2 * m.B.T @ Pinv @ m.A + 2 * self.w * PB.T @ m.PA, -2 * self.w * m.PA])
+            Lc = np.concatenate([-2 * m.B.T @ Pinv @ c.centers[k], np.zeros(d)])
+            self._cache[k] = (Q + 1e-9 * np.eye(nu + d), G, g0, Hx, Lx, Lc)
+        return self._cache[k]
 
     def move(self, x, j, rows, qp=None):
         """Return (u, r) or None. ``j`` is the current set index (0: stay in T_0).
@@ -128,29 +196,17 @@ class PlatoonStep:
         rows : (G, g) separation and motion rows on r.
         qp : DenseQP, optional — the calling agent's own workspace (re-used between its steps).
         """
-        tb, m, c = self.tube, self.tube.m, self.c
-        nu, d = m.B.shape[1], m.dim
-        k = max(j - 1, 0)
-        H, h = c.tightened[k]
-        Ax = m.A @ x
-        Z = np.zeros
-        G = [np.hstack([np.eye(nu), Z((nu, d))]), np.hstack([-np.eye(nu), Z((nu, d))]),
-             np.hstack([H @ m.B, Z((len(h), d))]),
-             np.hstack([tb.H0 @ m.B, -tb.HS]),
-             np.hstack([Z((len(self.region[1]), nu)), self.region[0]]),
-             np.hstack([Z((len(rows[1]), nu)), rows[0]])]
-        g = [m.u_box, m.u_box, h - H @ Ax, tb.h0 - tb.h_dist - tb.H0 @ Ax, self.region[1], rows[1]]
-        Pinv = c.shape_inv[k]
-        PB = m.PB
-        Q = np.zeros((nu + d, nu + d))
-        Q[:nu, :nu] = 2 * (m.B.T @ Pinv @ m.B + self.w * PB.T @ PB)
-        Q[:nu, nu:] = -2 * self.w * PB.T
-        Q[nu:, :nu] = -2 * self.w * PB
-        Q[nu:, nu:] = 2 * self.w * np.eye(d)
-        q = np.concatenate([2 * m.B.T @ Pinv @ (Ax - c.centers[k]) + 2 * self.w * PB.T @ (m.PA @ x),
-                            -2 * self.w * (m.PA @ x)])
-        qp = qp or DenseQP(nu + d)
-        z = qp.solve(Q + 1e-9 * np.eye(nu + d), q, np.vstack(G), np.concatenate(g))
+        m = self.tube.m
+        nu = m.B.shape[1]
+        Q, G0, g0, Hx, Lx, Lc = self._parts(max(j - 1, 0))
+        Gr, gr = rows
+        G = np.empty((len(g0) + len(gr), G0.shape[1]))
+        G[: len(g0)] = G0
+        G[len(g0):, :nu] = 0.0
+        G[len(g0):, nu:] = Gr
+        g = np.concatenate([g0 - Hx @ (m.A @ x), gr])
+        qp = qp or DenseQP(nu + m.dim)
+        z = qp.solve(Q, Lx @ x + Lc, G, g)
         if z is None:
             return None
         return z[:nu], z[nu:]
