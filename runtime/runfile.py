@@ -79,6 +79,8 @@ def write_run(path, run) -> None:
                         f"positions of the vertices of type {name}'s Xi_0 (m)"
                     ty.attrs["reference_step"] = float(val["reference_step"])
                     ty.attrs["units"] = "reference_step: m per step"
+            elif k == "qp_paths":             # the QP solve paths of this run (runtime/smallqp.py)
+                proto.attrs[k] = json.dumps({str(a): int(b) for a, b in v.items()}, sort_keys=True)
             elif isinstance(v, np.ndarray):
                 proto.create_dataset(k, data=v).attrs["description"] = \
                     "positions of the vertices of Xi_0: the tube cross-section P Xi_0 is their hull (m)"
@@ -115,6 +117,8 @@ def read_run(path) -> dict:
                 out["safety"] = f["safety"][()]
             if "protocol" in f:
                 out["protocol"] = dict(f["protocol"].attrs)
+                if "qp_paths" in out["protocol"]:
+                    out["protocol"]["qp_paths"] = json.loads(out["protocol"]["qp_paths"])
                 if "tube_vertices" in f["protocol"]:
                     out["protocol"]["tube_vertices"] = f["protocol/tube_vertices"][()]
                 if "types" in f["protocol"]:

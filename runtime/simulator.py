@@ -109,6 +109,8 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         raise ValueError(f"drop must be in [0, 1), got {drop}")
     if delay < 0:
         raise ValueError(f"delay must be >= 0, got {delay}")
+    from .smallqp import qp_counts
+    qp0 = qp_counts()                # the QP paths taken in this run: the difference at the end
     sc = scenario
     if sc.team is None:
         from setsynth.errors import ScenarioError
@@ -228,7 +230,10 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
                     "comm_radius": team.comm, "alpha_min": sc.alpha_min,
                     "tube_vertices": team.shape.V, "within_guarantee": bool(delay <= team.max_delay),
                     "delay": int(delay), "drop": float(drop),
-                    "alpha_max": sc.alpha_max, "alpha_max_bound": alpha_max_bound(sc)}
+                    "alpha_max": sc.alpha_max, "alpha_max_bound": alpha_max_bound(sc),
+                    "path": "batched" if batched else "agent",
+                    "qp_paths": {k: v - qp0.get(k, 0) for k, v in sorted(qp_counts().items())
+                                 if v - qp0.get(k, 0) > 0}}
     if team.heterogeneous:           # every type's tube and δ, and every UAV's type (docs §7.7)
         res.protocol["types"] = {k.name: {"tube_vertices": k.shape.V, "reference_step": k.delta}
                                  for k in team.kinds.values() if k.name is not None}

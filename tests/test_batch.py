@@ -315,3 +315,30 @@ def test_first_max_per_key_equals_the_three_key_sort():
         first = np.ones(E, bool)
         first[1:] = key[o][1:] != key[o][:-1]
         assert _first_max_per_key(key, val).tolist() == o[first].tolist()
+
+
+def test_run_records_its_qp_paths_and_its_path(reference, tmp_path, monkeypatch):
+    """``protocol["qp_paths"]``: the QP solve paths of this run only (smallqp's counter is
+    process-wide: a second identical run records the same counts, not twice them); every solve that
+    went to DAQP is one of its paths; the run file keeps them and the path taken."""
+    from setsynth.runtime import dmpc, smallqp
+    from setsynth.runtime.runfile import read_run
+    calls = []
+
+    def counted(f):
+        def g(*a, **k):
+            calls.append(1)
+            return f(*a, **k)
+        return g
+    monkeypatch.setattr(smallqp, "daqp_solve", counted(smallqp.daqp_solve))
+    monkeypatch.setattr(dmpc, "daqp_solve", counted(dmpc.daqp_solve))
+    a = simulate(reference.scenario, reference, steps=30)
+    n = len(calls)
+    b = simulate(reference.scenario, reference, steps=30, batched=False)
+    qa, qb = a.protocol["qp_paths"], b.protocol["qp_paths"]
+    assert qa == qb and qa.get("daqp", 0) > 0
+    assert qa.get("daqp", 0) + qa.get("daqp_infeasible", 0) + qa.get("fallback", 0) == n
+    assert (a.protocol["path"], b.protocol["path"]) == ("batched", "agent")
+    a.write(tmp_path / "a.h5")
+    p = read_run(tmp_path / "a.h5")["protocol"]
+    assert p["qp_paths"] == qa and p["path"] == "batched"

@@ -291,3 +291,6 @@ def test_run_agent_by_agent_writes_the_same_run_file(reference, tmp_path):
     with h5py.File(files[0]) as a, h5py.File(files[1]) as b:
         for key in ("uav/state", "uav/reference", "safety"):
             assert np.array_equal(a[key][()], b[key][()]), key
+        # the flag reaches the simulator: the two files record different paths, the same QP paths
+        assert (a["protocol"].attrs["path"], b["protocol"].attrs["path"]) == ("batched", "agent")
+        assert a["protocol"].attrs["qp_paths"] == b["protocol"].attrs["qp_paths"]
