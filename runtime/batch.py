@@ -248,12 +248,13 @@ class Step:
         self.rows = rows_pass(t, R, *self._tab(), T.shape, T.delta, T.reach, T.alpha_min, self.work)
         return self.rows
 
-    def after(self, t: int, agents, out) -> None:
-        """Evidence and relay blocks of every agent, from its new reference (``agents[k].r``)."""
+    def after(self, t: int, agents, out, Rn=None) -> None:
+        """Evidence and relay blocks of every agent, from its new reference (``agents[k].r``;
+        ``Rn`` (L, d): those references, if known)."""
         T, rows = self.T, self.rows
         if rows is None:
             raise RuntimeError("batch.Step.after before before")
-        Rn = np.array([a.r for a in agents], float)
+        Rn = np.array([a.r for a in agents], float) if Rn is None else Rn
         ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius, T.comm,
                                         self.work)
         # the evidence pass left table_dist(C, Rn) in work.f1: the relay's distances, the same bits

@@ -31,18 +31,31 @@ class Network:
         self.sent: dict = {}               # sending step -> outbox (object array, row k: row k's message)
         self.delivered = 0                 # deliveries made (for the benchmarks)
 
-    def pairs(self, P) -> np.ndarray:
-        """All (sender row, receiver row) pairs within range, both directions, sorted: (k, 2)."""
-        tree = cKDTree(P)
-        pr = tree.query_pairs(self.radius, output_type="ndarray")
+    def near_pairs(self, P) -> np.ndarray:
+        """The unordered pairs of rows within range (k, 2), as the k-d tree gives them (i < j, in no
+        particular order): what :meth:`pairs` and ``Evidence.step`` (the same radius) derive theirs from.
+
+        Parameters
+        ----------
+        P : ndarray (L, d)   true positions
+        """
+        if len(P) < 2:
+            return np.zeros((0, 2), dtype=int)
+        return cKDTree(P).query_pairs(self.radius, output_type="ndarray")
+
+    def pairs(self, P, near=None) -> np.ndarray:
+        """All (sender row, receiver row) pairs within range, both directions, sorted: (k, 2).
+        ``near``: :meth:`near_pairs` of the same positions, if known."""
+        pr = self.near_pairs(P) if near is None else near
         if not len(pr):
             return np.zeros((0, 2), dtype=int)
         both = np.vstack([pr, pr[:, ::-1]])
         return both[np.lexsort((both[:, 1], both[:, 0]))]
 
-    def send(self, t: int, P, outbox: list) -> None:
-        """Queue ``outbox[k]`` (the message of row k, sent at step t) for every receiver in range."""
-        pr = self.pairs(P)
+    def send(self, t: int, P, outbox: list, pairs=None) -> None:
+        """Queue ``outbox[k]`` (the message of row k, sent at step t) for every receiver in range
+        (``pairs``: :meth:`near_pairs` of ``P``, if known)."""
+        pr = self.pairs(P, pairs)
         n = len(pr)
         lost = self.rng.random(n) < self.drop if self.drop > 0 else np.zeros(n, bool)
         lag = self.rng.integers(0, self.delay + 1, n) if self.delay > 0 else np.zeros(n, int)

@@ -67,6 +67,8 @@ class Evidence:
         self.L = len(self.ids)
         self.radius, self.enabled, self.shape = radius, enabled, shape
         self.rows: list = []
+        self._rowof = np.full(int(self.ids.max()) + 2 if self.L else 2, -1, np.int64)   # id -> row
+        self._rowof[self.ids] = np.arange(self.L)
         S = np.array([starts[i] for i in self.ids.tolist()], float).reshape(self.L, -1)
         pr = cKDTree(S).query_pairs(radius + 1.0, output_type="ndarray") if self.L > 1 else np.zeros((0, 2), int)
         pr = np.sort(pr, axis=1)
@@ -94,16 +96,17 @@ class Evidence:
         return {(int(x), int(y)): (float(v), int(w), int(g)) for x, y, v, w, g in
                 zip(a.tolist(), b.tolist(), self.bound.tolist(), self.by.tolist(), self.age.tolist())}
 
-    def step(self, t: int, P, records, flat=None) -> None:
+    def step(self, t: int, P, records, flat=None, pairs=None) -> None:
         """``records[k]`` is agent row k's ``last`` dict (action, ids, bound, ages).
 
         ``flat`` (the batched path): the same evidence as one array per field, grouped by agent
         row — ``(A (E,) agent rows, ids (E,), bound (E,), ages (E,))`` (``batch.Step.after``); the
-        records then give only the action. The rows are those the records would give."""
+        records then give only the action. The rows are those the records would give.
+        ``pairs``: the unordered pairs of rows of ``P`` within the radius (``Network.near_pairs``,
+        the same radius), if known."""
         if not self.enabled:
             return
-        rowof = np.full(int(self.ids.max()) + 2, -1, np.int64)
-        rowof[self.ids] = np.arange(self.L)
+        rowof = self._rowof
         moved = np.array([rec.get("action") != "hold" for rec in records], bool)
         mk = np.flatnonzero(moved)
         if flat is not None:
@@ -124,7 +127,10 @@ class Evidence:
         # the largest bound per pair (ties: the first, in the order of rows then records)
         sel = _first_max_per_key(ck, b)
         ck, cb, cby, cage = ck[sel], b[sel], self.ids[me[sel]], ag[sel]       # sorted by key
-        pr = cKDTree(P).query_pairs(self.radius, output_type="ndarray") if self.L > 1 else np.zeros((0, 2), int)
+        if pairs is not None:
+            pr = pairs
+        else:
+            pr = cKDTree(P).query_pairs(self.radius, output_type="ndarray") if self.L > 1 else np.zeros((0, 2), int)
         pr = np.sort(pr.reshape(-1, 2), axis=1)
         pk = np.sort(pr[:, 0] * self.L + pr[:, 1])
         i, j = pk // self.L, pk % self.L

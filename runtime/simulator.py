@@ -151,24 +151,27 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         Ak, Bk, Bdk = (np.array([getattr(k, a) for k in kinds]) for a in ("A", "B", "Bd"))
         dbox = np.array([k.d_box for k in kinds])
         D = disturbances(np.random.default_rng(seed), disturbance, steps, L, np.ones(dbox.shape[1])) * dbox
-    S, U, R, act = [x.copy()], [], [x[:, :d].copy()], []
-    log = {k: [] for k in ("mode", "j", "level", "chain", "corridor", "pre", "lat", "heading")}
-    events, st = [], []
+    # the per-step log: preallocated arrays, row t (cut to the rows flown at the end)
+    S, U = np.empty((steps + 1, L, sc.model.n)), np.zeros((steps, L, m))
+    R, act, st = np.empty((steps + 1, L, d)), np.zeros((steps, L), np.int8), np.zeros((steps, L))
+    S[0], R[0] = x, x[:, :d]
+    ilog = np.zeros((steps + 1, L, 6), np.int64)      # mode, j, level, chain, corridor, predecessor
+    lat, head = np.zeros((steps + 1, L)), np.zeros((steps + 1, L, d))
+    events = []
     nlog = [0] * L
 
-    def snapshot():
+    def snapshot(row):
         mds = [a.modes for a in agents]
-        log["mode"].append([MODES[md.mode] for md in mds])
-        log["j"].append([md.j if md.mode == "platoon" else -1 for md in mds])
-        log["level"].append([md.level for md in mds])
-        log["chain"].append([md.chain for md in mds])
-        log["corridor"].append([md.corridor for md in mds])
-        log["pre"].append([md.pre or 0 for md in mds])
-        log["lat"].append([md.lateral for md in mds])
-        log["heading"].append([md.heading for md in mds])
+        ilog[row] = [(MODES[md.mode], md.j if md.mode == "platoon" else -1, md.level, md.chain, md.corridor,
+                      md.pre or 0) for md in mds]
+        lat[row] = [md.lateral for md in mds]
+        head[row] = [md.heading for md in mds]
 
-    snapshot()
+    snapshot(0)
     box = tube_box(sc, team.shape.V)
+    ncor = len(corridors)
+    Rt = R[0].copy()                                 # every agent's r(t−1)
+    T1 = 1
     for t in range(steps):
         if batched:
             Rr, Sr, TSr = net.due(t)
@@ -176,25 +179,28 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
             boxes = {}
         else:
             boxes = net.inboxes(t)
-        u = np.zeros((L, m))
-        times = np.zeros(L)
+        u = U[t]
+        times = st[t]
         out = [None] * L
-        pre = passes.before(t, np.array([a.r for a in agents], float)) if passes is not None else None
+        pre = passes.before(t, Rt) if passes is not None else None
         for n, k in enumerate(visit):
             if progress and n % 100 == 0:
                 progress(f"step {t}/{steps}, UAV {n + 1}/{L}")
             t0 = time.perf_counter()
             u[k], out[k] = agents[k].step(x[k], boxes.get(k, []), None if pre is None else pre.of(k))
             times[k] = time.perf_counter() - t0
+        Rt = np.array([a.r for a in agents], float)
         if passes is not None:
-            passes.after(t, agents, out)
-        for k in range(L):
-            for e in agents[k].log[nlog[k]:]:
-                events.append((e[0] * sc.model.Ts, ids[k], e[1], corridors[e[2]].name if e[2] >= 0 else ""))
-            nlog[k] = len(agents[k].log)
+            passes.after(t, agents, out, Rt)
+        for k, a in enumerate(agents):
+            if len(a.log) > nlog[k]:
+                for e in a.log[nlog[k]:]:
+                    events.append((e[0] * sc.model.Ts, ids[k], e[1], corridors[e[2]].name if e[2] >= 0 else ""))
+                nlog[k] = len(a.log)
         P = x[:, :d]
-        ev.step(t, P, [a.last for a in agents], None if passes is None else passes.evidence)
-        net.send(t, P, out)
+        pairs = net.near_pairs(P)                    # one k-d tree query for the network and /safety
+        ev.step(t, P, [a.last for a in agents], None if passes is None else passes.evidence, pairs=pairs)
+        net.send(t, P, out, pairs=pairs)
         if disturbance == "worst":
             D[t] = worst_disturbance(x, sc)
             if team.heterogeneous:
@@ -203,27 +209,25 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
             x = np.einsum("kij,kj->ki", Ak, x) + np.einsum("kij,kj->ki", Bk, u) + np.einsum("kij,kj->ki", Bdk, D[t])
         else:
             x = x @ A.T + u @ B.T + D[t] @ Bd.T
-        S.append(x.copy())
-        U.append(u)
-        R.append(np.array([a.r for a in agents]))
-        act.append([ACTIONS[a.last["action"]] for a in agents])
-        st.append(times)
-        snapshot()
+        S[t + 1], R[t + 1] = x, Rt
+        act[t] = [ACTIONS[a.last["action"]] for a in agents]
+        snapshot(t + 1)
+        T1 = t + 2
         if progress:                                 # every step: the caller throttles (cli: 0.5 s)
             progress(f"step {t}/{steps}")
-        if all(len(a.modes.crossed) == len(corridors) for a in agents) and \
-                formation_ok(x, np.array(log["level"][-1]), np.array(log["pre"][-1]), np.array(log["lat"][-1]),
-                             np.array(log["heading"][-1]), ids, sc, team.spacing, box):
+        if all(len(a.modes.crossed) == ncor for a in agents) and \
+                formation_ok(x, ilog[t + 1, :, 2], ilog[t + 1, :, 5], lat[t + 1], head[t + 1], ids, sc,
+                             team.spacing, box):
             break
-    res = RunResult(sc, seed, np.arange(len(S)) * sc.model.Ts, np.array(S), np.array(U).reshape(-1, L, m),
-                    np.array(log["mode"], np.int8), np.array(log["j"], np.int16), np.array(log["level"], np.int8),
-                    np.array(log["chain"], np.int8), np.array(log["corridor"], np.int8), events,
-                    np.array(st).reshape(-1, L), sha)
-    res.reference = np.array(R)
-    res.action = np.array(act, np.int8).reshape(-1, L)
-    res.predecessor = np.array(log["pre"], np.int16)
-    res.lateral = np.array(log["lat"], np.float32)
-    res.heading = np.array(log["heading"], float)
+    il = ilog[:T1]
+    res = RunResult(sc, seed, np.arange(T1) * sc.model.Ts, S[:T1].copy(), U[:T1 - 1].copy(),
+                    il[..., 0].astype(np.int8), il[..., 1].astype(np.int16), il[..., 2].astype(np.int8),
+                    il[..., 3].astype(np.int8), il[..., 4].astype(np.int8), events, st[:T1 - 1].copy(), sha)
+    res.reference = R[:T1].copy()
+    res.action = act[:T1 - 1].copy()
+    res.predecessor = il[..., 5].astype(np.int16)
+    res.lateral = lat[:T1].astype(np.float32)
+    res.heading = head[:T1].copy()
     res.safety = ev.table()
     res.disturbance, res.drop, res.delay = disturbance, drop, delay
     res.protocol = {"reference_step": team.delta, "max_delay": team.max_delay, "spacing": team.spacing,
