@@ -97,6 +97,7 @@ def one(L: int, steps: int, path: str, profile: bool, brute_samples: int) -> dic
         tm.wrap(batch.Step, "after", "passes")
         tm.wrap(network.Network, "send", "network")
         tm.wrap(network.Network, "messages", "network")
+        tm.wrap(network.Network, "near_pairs", "network")     # the k-d tree query (shared with /safety)
         due = network.Network.due
 
         def timed_due(self, t):

@@ -192,15 +192,36 @@ class Team:
         radius : ndarray, shape (k,)
             Each other UAV's tube radius max‖Pξ‖.
         groups : list of (Shape, float, ndarray of bool, shape (k,))
-            Per type of the others: the pair shape, that type's δ, which rows have it.
+            Per type of the others (sorted by ``str`` of the name): the pair shape, that type's δ, which rows
+            have it.
         """
         me = self.type_of(uid)
-        tj = [self.type_of(j) for j in ids]
-        delta = np.array([self.kinds[t].delta for t in tj], float)
-        radius = np.array([self.kinds[t].shape.radius for t in tj], float)
-        groups = [(self.pair_shape(me, t), self.kinds[t].delta, np.array([x == t for x in tj], bool))
-                  for t in sorted(set(tj), key=str)]
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        names, code = self._type_codes()            # O(L) once for the team, then O(k) per UAV
+        inside = (ids >= 0) & (ids < len(code))
+        c = code[np.where(inside, ids, 0)]
+        if len(c) and (c[~inside].size or c.min() < 0):      # an id outside the team: the top level's
+            names = sorted(set(names) | {None}, key=str)
+            tj = [self.type_of(int(j)) for j in ids]
+            c = np.array([names.index(t) for t in tj], np.int64)
+        delta = np.array([self.kinds[t].delta for t in names], float)[c]
+        radius = np.array([self.kinds[t].shape.radius for t in names], float)[c]
+        groups = [(self.pair_shape(me, names[q]), self.kinds[names[q]].delta, c == q)
+                  for q in np.unique(c).tolist()]
         return delta, radius, groups
+
+    def _type_codes(self):
+        """The team's type names sorted by ``str`` and an id -> index-in-names table (−1: not in the
+        team), built once (every UAV's :meth:`pair_constants` looks its table's types up in it)."""
+        tc = getattr(self, "_tcodes", None)
+        if tc is None:
+            uids = sorted(int(u) for u in self.sc.team.start)
+            names = sorted({self.sc.type_of(u) for u in uids}, key=str)
+            at = {n: q for q, n in enumerate(names)}
+            code = np.full(max(uids) + 1 if uids else 1, -1, np.int64)
+            code[uids] = [at[self.sc.type_of(u)] for u in uids]
+            tc = self._tcodes = (names, code)
+        return tc
 
     def dmpc(self, N: int):
         """A fresh DMPC-P_F solver of horizon N. Each agent owns its solvers: OSQP keeps state

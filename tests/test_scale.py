@@ -360,3 +360,33 @@ def test_queue_snake_folds_inside_the_arena_with_neighbouring_slots(tmp_path, re
         assert np.allclose(snake_position(S, S), np.arange(n))
         if not straight:
             assert np.max(np.linalg.norm(S - xin, axis=1)) < 40.0      # folded, not 100 slots long
+
+
+def test_pair_constants_from_the_type_table_equal_the_per_uav_lookups():
+    """``Team.pair_constants`` (one id -> type table for the team, then array look-ups) gives what
+    looking every other UAV's type up one by one gives: δ_j, radius_j, and the groups by type in
+    ``str`` order with the same pair shapes; an id outside the team flies the top level."""
+    import types as _t
+
+    from setsynth.runtime.team import Team
+    rng = np.random.default_rng(0)
+    names = [None, "Heavy", "a", "light"]
+    typ = {u: names[1 + int(rng.integers(3))] for u in range(1, 40) if u % 7}   # gaps; no top-level UAV
+    kinds = {n: _t.SimpleNamespace(delta=0.1 + q, shape=_t.SimpleNamespace(radius=0.5 + 2 * q))
+             for q, n in enumerate(names)}
+    shapes: dict = {}
+    fake = _t.SimpleNamespace(sc=_t.SimpleNamespace(team=_t.SimpleNamespace(start=typ), type_of=typ.get), kinds=kinds)
+    fake.type_of = typ.get
+    fake.pair_shape = lambda a, b: shapes.setdefault(tuple(sorted((a, b), key=str)), object())
+    fake._type_codes = _t.MethodType(Team._type_codes, fake)
+    for u in list(typ)[:8]:
+        others = [j for j in sorted(typ) if j != u]
+        for ids in (others, others[::-1] + [97]):
+            delta, radius, groups = Team.pair_constants(fake, u, ids)
+            tj = [typ.get(j) for j in ids]
+            assert delta.tolist() == [kinds[t].delta for t in tj]
+            assert radius.tolist() == [kinds[t].shape.radius for t in tj]
+            want = sorted(set(tj), key=str)
+            assert [g[1] for g in groups] == [kinds[t].delta for t in want]
+            for (sh, _, mask), t in zip(groups, want):
+                assert sh is fake.pair_shape(typ.get(u), t) and mask.tolist() == [x == t for x in tj]
