@@ -181,7 +181,7 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     Rn = np.asarray(Rn, float)
     A, c, N = rows.A, rows.c, rows.N
     Q = rowdot(N, C[A, c]) + delta * rows.ages
-    use = (su[A, c] >= t) & np.all(np.isclose(N, -sa[A, c]), axis=1)
+    use = (su[A, c] >= t) & np.all(_isclose(N, -sa[A, c]), axis=1)
     Q = np.where(use, np.minimum(Q, -sb[A, c]), Q)
     b = bounds(shape, Rn[A], N, Q)
     lim = comm + (shape.radius + radius) + 1.0
@@ -207,6 +207,12 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     ids = np.concatenate([rows.ids, np.take(uid, fi)])[o]
     off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(Rn)) + np.bincount(Af, minlength=len(Rn)))])
     return ids, np.concatenate([b, bf])[o], np.concatenate([rows.ages, af])[o], off, AA[o]
+
+
+def _isclose(a, b) -> np.ndarray:
+    """``np.isclose(a, b)`` (rtol 1e-5, atol 1e-8) for finite arrays, elementwise: the same booleans
+    (numpy's own formula ``|a − b| <= atol + rtol |b|``) without its per-call overhead."""
+    return np.abs(a - b) <= 1e-8 + 1e-5 * np.abs(b)
 
 
 def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: int, work=None, dist=None):

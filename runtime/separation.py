@@ -88,7 +88,7 @@ class Shape:
         over the vertices are exact, so taking them vertex by vertex or along an axis is the same)."""
         V = self.hull_vertices
         N = np.atleast_2d(N)
-        if len(V) > 16:
+        if len(V) > 16 or len(N) * len(V) <= 4096:   # few rows (one agent's): one broadcast product
             P = self._project(N)
             return P.max(axis=1) - P.min(axis=1)
         hi = rowdot(N, V[0])

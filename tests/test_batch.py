@@ -12,7 +12,7 @@ import pytest
 from setsynth.runtime import simulate
 from setsynth.runtime.batch import evidence_pass, merge_inboxes, relay_pass, rows_pass
 from setsynth.runtime.knowledge import RELAY_MAX, Knowledge, Store, Work, near_mask, relay_select
-from setsynth.runtime.separation import MARGIN, Shape, candidate_directions
+from setsynth.runtime.separation import MARGIN, Shape, candidate_directions, rowdot
 
 
 def _tables(rng, n, K, d, t):
@@ -342,3 +342,25 @@ def test_run_records_its_qp_paths_and_its_path(reference, tmp_path, monkeypatch)
     a.write(tmp_path / "a.h5")
     p = read_run(tmp_path / "a.h5")["protocol"]
     assert p["qp_paths"] == qa and p["path"] == "batched"
+
+
+def test_isclose_and_width_shortcuts_give_the_same_bits():
+    """``batch._isclose`` is ``np.isclose`` on finite arrays (also at its threshold), and
+    ``Shape.width`` gives the same bits by one broadcast product (few rows) as vertex by vertex
+    (many rows): each projection is the same index-order sum, max and min are exact."""
+    from setsynth.runtime.batch import _isclose
+    rng = np.random.default_rng(5)
+    b = rng.normal(size=(400, 3))
+    a = b + rng.normal(size=b.shape) * np.abs(b) * rng.choice([1e-4, 1e-5, 1e-6, 0.0], size=b.shape)
+    b[:6], a[:6] = 0.0, np.array([1e-8, -1e-8, 1e-8, 2e-8, -2e-8, 0.0])[:, None]   # at the threshold (b = 0)
+    assert np.array_equal(_isclose(a, b), np.isclose(a, b)) and 0 < _isclose(a, b).sum() < a.size
+    for d in (2, 3):
+        sh = _shape(d)
+        N = rng.normal(size=(5000, d))                               # the vertex-by-vertex branch
+        N /= np.linalg.norm(N, axis=1, keepdims=True)
+        whole = sh.width(N)
+        few = np.concatenate([sh.width(N[i:i + 7]) for i in range(0, 70, 7)])   # the broadcast branch
+        assert np.array_equal(whole[:70], few)
+        loop = [max(float(rowdot(n, v)) for v in sh.hull_vertices) - min(float(rowdot(n, v)) for v in sh.hull_vertices)
+                for n in N[:70]]
+        assert np.array_equal(few, np.array(loop))
