@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .batch import evidence_pass, rows_pass
+from .batch import _isclose, evidence_pass, rows_pass
 from .knowledge import Knowledge
 from .messages import Message, Relay
 from .modes import Modes, closest_point
@@ -184,7 +184,7 @@ class Agent:
         rows = self._disk_rows
         Q = rowdot(N, self.know.C[rows]) + self._delta_j[rows] * a
         Sa, Sb, valid = self.know.sides(self.t, rows)
-        use = valid & np.all(np.isclose(N, -Sa), axis=1) if len(rows) else np.zeros(0, bool)
+        use = valid & np.all(_isclose(N, -Sa), axis=1) if len(rows) else np.zeros(0, bool)
         Q = np.where(use, np.minimum(Q, -Sb), Q)
         b = self._bounds(r_new, rows, N, Q)
         aa = self.know.ages(self.t)

@@ -203,10 +203,12 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     E = D / np.maximum(rownorm(D), 1e-12)[:, None]
     bf = bounds(shape, Rn[Af], E, rowdot(E, Cf) + delta * af)
     AA = np.concatenate([A, Af])
+    ids, bb, ag = np.concatenate([rows.ids, np.take(uid, fi)]), np.concatenate([b, bf]), np.concatenate([rows.ages, af])
+    if len(Rn) == 1:                # one agent (Agent._evidence): already in order, rows first, then far
+        return ids, bb, ag, np.array([0, len(AA)]), AA
     o = np.argsort(AA, kind="stable")                           # by agent: rows first, then far
-    ids = np.concatenate([rows.ids, np.take(uid, fi)])[o]
     off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(Rn)) + np.bincount(Af, minlength=len(Rn)))])
-    return ids, np.concatenate([b, bf])[o], np.concatenate([rows.ages, af])[o], off, AA[o]
+    return ids[o], bb[o], ag[o], off, AA[o]
 
 
 def _isclose(a, b) -> np.ndarray:
