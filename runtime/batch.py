@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .knowledge import Work, ages_of, freshest, near_mask, pack_relays, relay_select, table_dist
+from .messages import pack_blocks
 from .separation import bounds, certify_rows, rowdot, rownorm
 
 
@@ -272,3 +273,4 @@ class Step:
         for k, a in enumerate(agents):
             a.last.update(ids=ids[o[k]:o[k + 1]], bound=b[o[k]:o[k + 1]], ages=ag[o[k]:o[k + 1]])
             out[k].relay.M = M[ro[k]:ro[k + 1]]
+        pack_blocks(out, M, roff)       # every message's packed entries for the merge, in one array

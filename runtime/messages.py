@@ -82,6 +82,42 @@ class Message:
         return np.concatenate([self._own.M, rl.M]) if len(rl) else self._own.M
 
 
+def pack_blocks(msgs, M, off) -> None:
+    """Build the packed entries (``Message._block``) of many messages at once: message k's block is
+    its own entry, then the relayed rows ``M[off[k]:off[k+1]]`` (its ``relay.M``), the same values
+    as ``_block`` computes for it alone. The blocks are views of one array, stored as each
+    message's cached ``_block`` (the batched path: ``batch.Step.after``; docs §7.8).
+
+    Parameters
+    ----------
+    msgs : list of Message (n,)
+    M : ndarray (k, 5 + 2d)    the relayed rows of all messages, grouped by message
+    off : sequence of int (n + 1,)   message k's rows are ``off[k]:off[k+1]``
+    """
+    n = len(msgs)
+    if not n:
+        return
+    d = (M.shape[1] - 5) // 2
+    off = np.asarray(off, np.int64)
+    own = off[:-1] + np.arange(n)                  # the row of message k's own entry
+    B = np.empty((len(M) + n, M.shape[1]))
+    B[np.delete(np.arange(len(B)), own)] = M
+    B[own, 0] = [m.sender for m in msgs]
+    B[own, 1] = [m.t for m in msgs]
+    B[own, 2] = [m.frozen for m in msgs]
+    B[own, 3] = -1
+    B[own, 4:4 + d] = [m.ref for m in msgs]
+    B[own, 4 + d:] = 0.0
+    for k, m in enumerate(msgs):
+        if m.side is not None:
+            B[own[k], 3] = m.side[2]
+            B[own[k], 4 + d:-1] = m.side[0]
+            B[own[k], -1] = m.side[1]
+    ends = off[1:] + np.arange(1, n + 1)
+    for k, m in enumerate(msgs):                   # a frozen dataclass: the cache is its __dict__
+        m.__dict__["_block"] = B[own[k]:ends[k]]
+
+
 class Relay:
     """Relayed entries as one packed array (row k: one other UAV's freshest entry), columns
     ``uid, ts, fz, su, ref (d), sa (d), sb`` — ids and steps are integers, exact in float64.

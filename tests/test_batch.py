@@ -364,3 +364,25 @@ def test_isclose_and_width_shortcuts_give_the_same_bits():
         loop = [max(float(rowdot(n, v)) for v in sh.hull_vertices) - min(float(rowdot(n, v)) for v in sh.hull_vertices)
                 for n in N[:70]]
         assert np.array_equal(few, np.array(loop))
+
+
+def test_pack_blocks_equals_every_message_packing_its_own():
+    """``messages.pack_blocks`` (the post-step pass) caches on every message the block ``_block``
+    computes for it alone: own entry (hold and side promises), then its relayed rows."""
+    from setsynth.runtime.messages import Message, Relay, pack_blocks
+    rng = np.random.default_rng(8)
+    for d in (2, 3):
+        lens = [0, 3, 1, 16, 0, 2]
+        M = rng.normal(size=(sum(lens), 5 + 2 * d))
+        off = np.concatenate([[0], np.cumsum(lens)])
+
+        def msgs(d, M, off, n):
+            return [Message(sender=k + 1, t=7, x=np.zeros(2 * d), ref=np.full(d, 0.5 + k) + 0.1 * np.arange(d),
+                            mode="grid", corridor=-1, chain=0, j=-1, level=1, heading=np.eye(d)[1],
+                            relay=Relay(M[off[k]:off[k + 1]]), frozen=(-1, 9)[k % 2],
+                            side=None if k % 3 else (np.eye(d)[0], -1.5 + k, 20 + k))
+                    for k in range(n)]
+        a, b = msgs(d, M, off, len(lens)), msgs(d, M, off, len(lens))
+        pack_blocks(a, M, off)
+        for x, y in zip(a, b):
+            assert np.array_equal(x.__dict__["_block"], type(y)._block.func(y)), x.sender
