@@ -199,7 +199,8 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
                 nlog[k] = len(a.log)
         P = x[:, :d]
         pairs = net.near_pairs(P)                    # one k-d tree query for the network and /safety
-        ev.step(t, P, [a.last for a in agents], None if passes is None else passes.evidence, pairs=pairs)
+        ev.step(t, P, [a.last for a in agents], None if passes is None else passes.evidence,
+                pairs=pairs if ev.radius == net.radius else None)     # (the same radius: team.comm)
         net.send(t, P, out, pairs=pairs)
         if disturbance == "worst":
             D[t] = worst_disturbance(x, sc)

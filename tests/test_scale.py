@@ -194,7 +194,9 @@ def test_vectorised_evidence_equals_the_pair_by_pair_rows():
     sh = Shape(np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]))
     ids = [2, 3, 5, 7, 11, 13, 17, 19]
     starts = {u: rng.uniform(0, 12, 2) for u in ids}
+    from setsynth.runtime.network import Network
     ev = Evidence(ids, starts, sh, 6.0)
+    ev2, net = Evidence(ids, starts, sh, 6.0), Network(ids, 6.0)    # the simulator's shared query
     last = dict(ev.last)
     for t in range(25):
         P = rng.uniform(0, 12, size=(len(ids), 2))
@@ -209,8 +211,10 @@ def test_vectorised_evidence_equals_the_pair_by_pair_rows():
         want = _evidence_oracle(ids, last, t, P, recs, 6.0)
         n0 = sum(len(r) for r in ev.rows)
         ev.step(t, P, recs)
+        ev2.step(t, P, recs, pairs=net.near_pairs(P))
         got = sorted(tuple(r) for r in ev.table()[n0:].tolist())
         assert got == want
+        assert np.array_equal(ev.table(), ev2.table())
 
 
 def test_min_pairwise_distance_equals_all_pairs():
