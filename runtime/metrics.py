@@ -61,11 +61,26 @@ def formation_ok(x, level, pre, lat, heading, ids, sc, spacing, box=None, tol: f
 def min_pairwise_distance(P) -> float:
     """The smallest distance between two UAVs over all steps: P (T, L, d) -> float (inf if L < 2).
 
-    A k-d tree per step (nearest other UAV of every UAV): O(T L log L), no (T, L²) pair array."""
+    A k-d tree per step (nearest other UAV of every UAV): O(T L log L), no (T, L²) pair array; small
+    teams (L <= 32) all pairs at once, steps in blocks (the same distances: squared differences
+    summed in axis order, then the root)."""
     from scipy.spatial import cKDTree
+    P = np.asarray(P, float)
     T, L = P.shape[:2]
     if L < 2:
         return np.inf
+    if L <= 32:
+        best = np.inf
+        iu = np.triu_indices(L, 1)
+        step = max(1, 200_000 // (L * L))
+        for a in range(0, T, step):
+            D = P[a:a + step, iu[0]] - P[a:a + step, iu[1]]          # (t, pairs, d)
+            s = D[..., 0] * D[..., 0]
+            for i in range(1, D.shape[-1]):
+                s += D[..., i] * D[..., i]
+            if s.size:
+                best = min(best, float(np.sqrt(s.min())))
+        return best
     return float(min(cKDTree(p).query(p, k=2)[0][:, 1].min() for p in P))
 
 

@@ -394,3 +394,17 @@ def test_pair_constants_from_the_type_table_equal_the_per_uav_lookups():
             assert [g[1] for g in groups] == [kinds[t].delta for t in want]
             for (sh, _, mask), t in zip(groups, want):
                 assert sh is fake.pair_shape(typ.get(u), t) and mask.tolist() == [x == t for x in tj]
+
+
+def test_min_pairwise_distance_small_teams_equal_the_kdtree():
+    """The all-pairs branch (L <= 32) gives the k-d tree's number bit for bit (2-D and 3-D, scales
+    from mm to km, blocks of steps)."""
+    from scipy.spatial import cKDTree
+
+    from setsynth.runtime.metrics import min_pairwise_distance
+    rng = np.random.default_rng(11)
+    for T, L, d in [(623, 5, 2), (50, 9, 3), (3, 32, 2), (1, 2, 2), (400, 17, 3)]:
+        for scale in (1e-3, 1.0, 1e3):
+            P = rng.normal(size=(T, L, d)) * scale
+            want = float(min(cKDTree(p).query(p, k=2)[0][:, 1].min() for p in P))
+            assert min_pairwise_distance(P) == want
