@@ -9,6 +9,8 @@ with no iteration count, no warm start to manage and no failure mode but "infeas
 """
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 
 FEAS_TOL = 1e-9
@@ -32,6 +34,122 @@ def _pairs(G, g):
 
 def _feasible(C, G, g, tol):
     return np.all(C @ G.T <= g + tol * np.maximum(1.0, np.abs(g)), axis=1)
+
+
+#: calls of the two-variable QP by path: ``u0`` (the unconstrained minimiser is feasible), ``one`` (one
+#: active row), ``walk`` (two active rows, found by the line walk), ``enumeration`` (the walk handed over
+#: to the full enumeration :func:`_qp2_small`: a tie it cannot settle, or no feasible vertex)
+COUNTS: Counter = Counter()
+
+
+def _qp2_walk(Q, q, G, g, tol):
+    """:func:`_qp2_small`'s answer, found without enumerating every pair of rows.
+
+    The candidates and the feasibility test are :func:`_qp2_small`'s, formula for formula. The
+    one-row candidates are tried cheapest first (the first feasible one is the cheapest feasible
+    one). With two active rows at the optimum, one of them is violated at the unconstrained
+    minimiser u0 (otherwise u0 would solve the problem with just those two rows, hence be the
+    optimum); the optimum is then the cheapest feasible point on the line of a violated row i. On
+    that line the cost is that of i's one-row candidate plus a positive multiple of t², so its
+    cheapest feasible point is the end of the line's feasible interval nearest the candidate, the
+    vertex of i with the row bounding that end. The lines are walked cheapest candidate first and
+    the walk stops when a candidate costs at least the best vertex so far. Every vertex it returns
+    is formed by :func:`_qp2_small`'s vertex formula (rows in index order) and passes its
+    feasibility test; a degenerate line (the candidate itself on the interval, parallel rows) or no
+    feasible vertex at all goes to the full enumeration instead (counted in :data:`COUNTS`).
+    Equal to the enumeration in exact arithmetic; in floating point the two could pick different
+    vertices only among ties or vertices feasible within ``tol`` alone. Measured: the same bits on
+    every call of the reference mission and of L = 1000 and on random problems
+    (``tests/test_fastqp2.py``).
+    """
+    a, b, c = float(Q[0][0]), 0.5 * (float(Q[0][1]) + float(Q[1][0])), float(Q[1][1])
+    det = a * c - b * b
+    ia, ib, ic = c / det, -b / det, a / det
+    q0, q1 = float(q[0]), float(q[1])
+    u0, u1 = -(ia * q0 + ib * q1), -(ib * q0 + ic * q1)
+    rows = [(r0, r1, gi, gi + tol * max(1.0, abs(gi))) for (r0, r1), gi in zip(G, g)]
+
+    def feasible(x, y):
+        for r0, r1, _, li in rows:
+            if r0 * x + r1 * y > li:
+                return False
+        return True
+
+    def cost(x, y):
+        return 0.5 * (a * x * x + 2 * b * x * y + c * y * y) + q0 * x + q1 * y
+
+    if feasible(u0, u1):
+        COUNTS["u0"] += 1
+        return (u0, u1)
+    cand = []
+    for i, (r0, r1, gi, _) in enumerate(rows):
+        w0, w1 = ia * r0 + ib * r1, ib * r0 + ic * r1
+        den = r0 * w0 + r1 * w1
+        lam = (r0 * u0 + r1 * u1 - gi) / den if den > 1e-15 else 0.0
+        if lam > 0:
+            x, y = u0 - lam * w0, u1 - lam * w1
+            cc = cost(x, y)
+            if cc < float("inf"):
+                cand.append((cc, i, x, y))
+    cand.sort()
+    for cc, i, x, y in cand:
+        if feasible(x, y):
+            COUNTS["one"] += 1
+            return (x, y)
+    # two active rows: one of them is violated at u0; walk along each such line
+    best, bc = None, float("inf")
+    for cc, i, x, y in cand:
+        if cc >= bc:
+            break
+        r0, r1 = rows[i][0], rows[i][1]
+        d0, d1 = -r1, r0
+        lo, hi, klo, khi = -float("inf"), float("inf"), -1, -1
+        for k, (s0, s1, _, lk) in enumerate(rows):
+            if k == i:
+                continue
+            al = s0 * d0 + s1 * d1
+            be = lk - (s0 * x + s1 * y)
+            if al > 1e-15:
+                t = be / al
+                if t < hi:
+                    hi, khi = t, k
+            elif al < -1e-15:
+                t = be / al
+                if t > lo:
+                    lo, klo = t, k
+            elif be < 0:
+                lo, hi = 1.0, 0.0
+                break
+        if lo > hi:
+            continue
+        if lo > 0:
+            k = klo
+        elif hi < 0:
+            k = khi
+        else:
+            COUNTS["enumeration"] += 1
+            return _qp2_small(Q, q, G, g, tol)
+        if k < 0:
+            continue
+        ii, kk = (i, k) if i < k else (k, i)
+        a0, a1, gA, _ = rows[ii]
+        b0, b1, gB, _ = rows[kk]
+        dd = a0 * b1 - a1 * b0
+        if abs(dd) <= 1e-12:
+            COUNTS["enumeration"] += 1
+            return _qp2_small(Q, q, G, g, tol)
+        vx, vy = (gA * b1 - a1 * gB) / dd, (a0 * gB - gA * b0) / dd
+        if not feasible(vx, vy):
+            COUNTS["enumeration"] += 1
+            return _qp2_small(Q, q, G, g, tol)
+        vc = cost(vx, vy)
+        if vc < bc:
+            best, bc = (vx, vy), vc
+    if best is None:
+        COUNTS["enumeration"] += 1
+        return _qp2_small(Q, q, G, g, tol)
+    COUNTS["walk"] += 1
+    return best
 
 
 SMALL = 24      # up to this many rows, plain Python floats beat numpy's per-call overhead
@@ -109,7 +227,7 @@ def qp2(Q, q, G, g, tol: float = FEAS_TOL, box=None):
     if box is not None:
         G, g = prune(G, g, box)
     if len(g) <= SMALL:
-        u = _qp2_small(Q, q, G.tolist(), g.tolist(), tol)
+        u = _qp2_walk(Q, q, G.tolist(), g.tolist(), tol)
         return None if u is None else np.array(u)
     Q = np.asarray(Q, float)
     Qi = np.linalg.inv(Q)
