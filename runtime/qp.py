@@ -148,6 +148,27 @@ def _qp2_walk(Q, q, G, g, tol):
     if best is None:
         COUNTS["enumeration"] += 1
         return _qp2_small(Q, q, G, g, tol)
+    # more than two lines through the optimum (a degenerate vertex): the enumeration's choice among
+    # the pairs of them, the cheapest as rounded, the first pair in index order among equals
+    vx, vy = best
+    act = [k for k, (r0, r1, gk, _) in enumerate(rows) if abs(r0 * vx + r1 * vy - gk) <= 1e-7 * max(1.0, abs(gk))]
+    if len(act) > 2:
+        best, bc = None, float("inf")
+        for n, ii in enumerate(act):
+            a0, a1, gA, _ = rows[ii]
+            for kk in act[n + 1:]:
+                b0, b1, gB, _ = rows[kk]
+                dd = a0 * b1 - a1 * b0
+                if abs(dd) <= 1e-12:
+                    continue
+                x, y = (gA * b1 - a1 * gB) / dd, (a0 * gB - gA * b0) / dd
+                if feasible(x, y):
+                    cc = cost(x, y)
+                    if cc < bc:
+                        best, bc = (x, y), cc
+        if best is None:
+            COUNTS["enumeration"] += 1
+            return _qp2_small(Q, q, G, g, tol)
     COUNTS["walk"] += 1
     return best
 

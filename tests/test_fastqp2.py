@@ -8,7 +8,7 @@ from setsynth.runtime.qp import _qp2_small, _qp2_walk
 
 def problems(seed, n=400):
     """Random strictly convex 2-D QPs, some with structure: a box, duplicated rows, a target on the
-    box's diagonal (ties), infeasible ones."""
+    box's diagonal (ties), three lines through the optimum, infeasible ones."""
     rng = np.random.default_rng(seed)
     for s in range(n):
         m = int(rng.integers(3, 24))
@@ -23,6 +23,14 @@ def problems(seed, n=400):
             G, g, q = np.vstack([G, e]), np.r_[g + 1.0, np.full(4, 0.3)], np.array([-40.0, -40.0])
         elif kind == 2:                                    # duplicated rows
             G, g = np.vstack([G, G[:3]]), np.r_[g, g[:3]]
+        elif kind == 4:                                    # three lines through one vertex (rounded)
+            c = rng.uniform(0.1, 1.0, size=2)
+            n = rng.normal(size=2)
+            n /= np.linalg.norm(n)
+            if n @ [1.0, 1.0] < 0:
+                n = -n
+            G = np.vstack([G, np.eye(2), n])
+            g, q = np.r_[g + 2.0, c, n @ c], -4 * (c + 3 * rng.uniform(0.5, 1.0, size=2))
         elif kind == 3:                                    # x_0 <= -1 and x_0 >= 1: infeasible
             G, g = np.vstack([G, [[1.0, 0.0], [-1.0, 0.0]]]), np.r_[g, -1.0, -1.0]
         yield Q, q, G, g
