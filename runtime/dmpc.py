@@ -41,64 +41,52 @@ def _dense_csc(M, upper=False):
     return sp.csc_matrix((data, indices, indptr), shape=M.shape)
 
 
+#: the attributes :func:`_constants` computes (constant for a (model, tube, N, r_u, w_term))
+_SHARED = ("nz", "Phi", "Gam", "Sel", "h_tight", "Pq", "w", "fixed", "n_fixed", "_PhiS", "_GamS", "_H0Phi",
+           "_hfix", "_hcheck", "_h0", "_HS", "_ubox", "_ub", "_lf", "_Lx", "_Ls")
+
+
+def _frozen(v):
+    """A read-only copy of v (an array, a list of arrays) — the tube's own arrays stay writable;
+    numbers as they are."""
+    if isinstance(v, np.ndarray):
+        v = v.copy(order="K")                    # the same memory layout: the same BLAS kernels
+        v.setflags(write=False)
+    elif isinstance(v, list):
+        v = [_frozen(a) for a in v]
+    return v
+
+
 class FollowerDMPC:
-    def __init__(self, model, cg, N: int, r_u: float = 0.1, w_term: float = 1.0):
+    """DMPC-P_F of horizon N for one agent (see the module docstring).
+
+    Parameters
+    ----------
+    model : Model
+    cg : Tube
+    N : int
+    r_u, w_term : float
+        Input and terminal weights of the cost (17).
+    cache : dict, optional
+        Where the constant matrices are shared between agents (the team's): keyed by
+        ``(id(model), id(cg), N, r_u, w_term)``, holding the model and tube themselves (so that a
+        recycled id never matches) and the read-only arrays. Each agent keeps its own solver state
+        (the OSQP workspace) in its own object. All shared arrays are read-only but the Hessian ``Pq``
+        (DAQP takes it as a writable buffer and does not write it).
+    """
+
+    def __init__(self, model, cg, N: int, r_u: float = 0.1, w_term: float = 1.0, cache: dict | None = None):
         self.m, self.cg, self.N = model, cg, N
-        A, B = model.A, model.B
-        n, m_ = B.shape
-        d = model.dim
-        nz = N * m_ + d
-        self.nz = nz
-        # prediction matrices: x_k = Φ_k x + Γ_k z  (k = 1..N)
-        self.Phi, self.Gam = [], []
-        Ak = np.eye(n)
-        for k in range(1, N + 1):
-            Ak = A @ Ak
-            G = np.zeros((n, nz))
-            for i in range(k):
-                G[:, i * m_:(i + 1) * m_] = np.linalg.matrix_power(A, k - 1 - i) @ B
-            self.Phi.append(Ak.copy())
-            self.Gam.append(G)
-        Sel = np.zeros((n, nz))
-        Sel[:d, N * m_:] = np.eye(d)             # S p̄ as a map of z
-        self.Sel = Sel
-        # tightened moving sets Ξ_0 ⊖ E_k
-        H0, h0 = cg.H0, cg.h0
-        Bd, db = model.Bd, model.d_box
-        self.h_tight = []
-        shrink = np.zeros_like(h0)
-        Ai = np.eye(n)
-        for k in range(1, N + 1):
-            shrink = shrink + np.abs(H0 @ Ai @ Bd) @ db
-            Ai = A @ Ai
-            self.h_tight.append(h0 - shrink - 1e-7)
-        # cost: Σ ‖P Γ_k z + P Φ_k x − s_k‖² + r‖u‖² + w‖p̄ − s_N‖²
-        Pq = np.zeros((nz, nz))
-        Pp = model.P
-        for G in self.Gam:
-            Pq += 2 * (Pp @ G).T @ (Pp @ G)
-        Pq[: N * m_, : N * m_] += 2 * r_u * np.eye(N * m_)
-        Pq[N * m_:, N * m_:] += 2 * w_term * np.eye(d)
-        self.Pq, self.w = Pq, w_term
-        # constraint rows: inputs (N m), moving sets (N |H0|), (13) (|H0|), extra rows (padded)
-        rows = [np.hstack([np.eye(N * m_), np.zeros((N * m_, d))])]
-        for G in self.Gam:
-            rows.append(H0 @ (G - Sel))
-        rows.append(-H0 @ Sel)
-        self.fixed = np.vstack(rows)
-        self.n_fixed = self.fixed.shape[0]
-        # the parts of the QP that do not depend on the step (stacked over k = 1..N)
-        self._PhiS, self._GamS = np.vstack(self.Phi), np.vstack(self.Gam)
-        self._H0Phi = np.vstack([H0 @ P for P in self.Phi])
-        self._hfix = np.concatenate(self.h_tight)
-        self._hcheck = np.array(self.h_tight) + 1e-7              # (N, |H0|): the check's bounds
-        self._h0, self._HS = h0, H0 @ cg.S
-        self._ubox = np.tile(model.u_box, N)
-        self._ub = self._ubox - 1e-9
-        self._lf = np.concatenate([-self._ubox + 1e-9, np.full(N * len(h0) + len(h0), -np.inf)])
-        # linear cost: lin = Lx x − Ls vec(slots) (then −2w s_N on p̄)
-        self._Lx = sum(2 * (Pp @ G).T @ (Pp @ P) for G, P in zip(self.Gam, self.Phi))
-        self._Ls = np.hstack([2 * (Pp @ G).T for G in self.Gam])
+        key = (id(model), id(cg), N, r_u, w_term)
+        hit = None if cache is None else cache.get(key)
+        if hit is None or hit[0] is not model or hit[1] is not cg:
+            consts = _constants(model, cg, N, r_u, w_term)
+            # all read-only but Pq: DAQP's interface takes the Hessian as a writable buffer (it does
+            # not write it: tests/test_fastqp2.py checks that it is unchanged after solves)
+            hit = (model, cg, {k: consts[k].copy(order="K") if k == "Pq" else _frozen(consts[k]) for k in _SHARED})
+            if cache is not None:
+                cache[key] = hit
+        self.__dict__.update(hit[2])
         self.solver: object = None
 
     def _setup_osqp(self):
@@ -202,3 +190,68 @@ class FollowerDMPC:
             if best is None or cost < best[0]:
                 best = (cost, z[: self.m.B.shape[1]].copy(), z[nm:].copy(), X)
         return None if best is None else best[1:]
+
+
+def _constants(model, cg, N, r_u, w_term):
+    """The constant matrices of :class:`FollowerDMPC` (a dict of :data:`_SHARED`)."""
+    c = _Bag()
+    A, B = model.A, model.B
+    n, m_ = B.shape
+    d = model.dim
+    nz = N * m_ + d
+    c.nz = nz
+    # prediction matrices: x_k = Φ_k x + Γ_k z  (k = 1..N)
+    c.Phi, c.Gam = [], []
+    Ak = np.eye(n)
+    for k in range(1, N + 1):
+        Ak = A @ Ak
+        G = np.zeros((n, nz))
+        for i in range(k):
+            G[:, i * m_:(i + 1) * m_] = np.linalg.matrix_power(A, k - 1 - i) @ B
+        c.Phi.append(Ak.copy())
+        c.Gam.append(G)
+    Sel = np.zeros((n, nz))
+    Sel[:d, N * m_:] = np.eye(d)             # S p̄ as a map of z
+    c.Sel = Sel
+    # tightened moving sets Ξ_0 ⊖ E_k
+    H0, h0 = cg.H0, cg.h0
+    Bd, db = model.Bd, model.d_box
+    c.h_tight = []
+    shrink = np.zeros_like(h0)
+    Ai = np.eye(n)
+    for k in range(1, N + 1):
+        shrink = shrink + np.abs(H0 @ Ai @ Bd) @ db
+        Ai = A @ Ai
+        c.h_tight.append(h0 - shrink - 1e-7)
+    # cost: Σ ‖P Γ_k z + P Φ_k x − s_k‖² + r‖u‖² + w‖p̄ − s_N‖²
+    Pq = np.zeros((nz, nz))
+    Pp = model.P
+    for G in c.Gam:
+        Pq += 2 * (Pp @ G).T @ (Pp @ G)
+    Pq[: N * m_, : N * m_] += 2 * r_u * np.eye(N * m_)
+    Pq[N * m_:, N * m_:] += 2 * w_term * np.eye(d)
+    c.Pq, c.w = Pq, w_term
+    # constraint rows: inputs (N m), moving sets (N |H0|), (13) (|H0|), extra rows (padded)
+    rows = [np.hstack([np.eye(N * m_), np.zeros((N * m_, d))])]
+    for G in c.Gam:
+        rows.append(H0 @ (G - Sel))
+    rows.append(-H0 @ Sel)
+    c.fixed = np.vstack(rows)
+    c.n_fixed = c.fixed.shape[0]
+    # the parts of the QP that do not depend on the step (stacked over k = 1..N)
+    c._PhiS, c._GamS = np.vstack(c.Phi), np.vstack(c.Gam)
+    c._H0Phi = np.vstack([H0 @ P for P in c.Phi])
+    c._hfix = np.concatenate(c.h_tight)
+    c._hcheck = np.array(c.h_tight) + 1e-7              # (N, |H0|): the check's bounds
+    c._h0, c._HS = h0, H0 @ cg.S
+    c._ubox = np.tile(model.u_box, N)
+    c._ub = c._ubox - 1e-9
+    c._lf = np.concatenate([-c._ubox + 1e-9, np.full(N * len(h0) + len(h0), -np.inf)])
+    # linear cost: lin = Lx x − Ls vec(slots) (then −2w s_N on p̄)
+    c._Lx = sum(2 * (Pp @ G).T @ (Pp @ P) for G, P in zip(c.Gam, c.Phi))
+    c._Ls = np.hstack([2 * (Pp @ G).T for G in c.Gam])
+    return c.__dict__
+
+
+class _Bag:
+    """An attribute namespace for :func:`_constants`."""

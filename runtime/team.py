@@ -7,6 +7,7 @@ agent knows, for every other UAV, the δ_j and the pair shape it certifies again
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 
@@ -102,6 +103,7 @@ class Team:
         self._pairs: dict = {}
         self._views: dict = {}
         self._slot_box: dict = {}           # clip_slot's box, by (model, shape) of the view
+        self._dmpc_cache: dict = {}         # FollowerDMPC's constant matrices, by (model, tube, N)
         self.sizes = [len(lv) for lv in sc.team.levels]
         #: DMPC-P_F horizon cap: N = min(level − 1, max_horizon). The paper's N = level − 1 makes a
         #: follower's QP grow with its depth; the safety argument (docs §7) never uses N.
@@ -118,6 +120,8 @@ class Team:
         self.final_axis = v / np.linalg.norm(v) if np.linalg.norm(v) > 1e-9 else np.eye(m.dim)[0]
         self.ob_lo = np.array([o.min(axis=0) for o in self.obstacles]).reshape(-1, m.dim)
         self.ob_hi = np.array([o.max(axis=0) for o in self.obstacles]).reshape(-1, m.dim)
+        self._ob_box = (self.ob_lo.min(axis=0).tolist(), self.ob_hi.max(axis=0).tolist()) \
+            if len(self.obstacles) else None
         self.alpha_min, self.R, self.comm = sc.alpha_min, sc.perception_radius, sc.comm_radius
         self.goal = sc.team.goal
         com = communication(sc)
@@ -205,9 +209,10 @@ class Team:
     def dmpc(self, N: int):
         """A fresh DMPC-P_F solver of horizon N. Each agent owns its solvers: OSQP keeps state
         between solves (warm start, adapted rho), so a shared one would make an agent's answer
-        depend on which agent solved before it."""
+        depend on which agent solved before it. The constant matrices (read-only) are computed
+        once per (model, tube, N) and shared through the team's cache."""
         from .dmpc import FollowerDMPC
-        return FollowerDMPC(self.model, self.tube, N)
+        return FollowerDMPC(self.model, self.tube, N, cache=self._dmpc_cache)
 
 
     def clip_slot(self, p):
@@ -221,10 +226,26 @@ class Team:
         return np.clip(p, box[2], box[3])
 
     def obstacles_near(self, p, radius: float):
-        """Indices of the obstacles whose bounding box is within ``radius`` of p."""
+        """Indices of the obstacles whose bounding box is within ``radius`` of p.
+
+        First against the box of all obstacles (the same formula: every obstacle's gap is at least
+        that box's along each axis, and rounding is monotone, so none is near when that box is not)."""
+        if self._ob_box is None:
+            return _NO_OBSTACLES
+        lo, hi = self._ob_box
+        s = 0.0
+        for pk, lk, hk in zip(p.tolist(), lo, hi):
+            gk = max(max(lk - pk, pk - hk), 0.0)
+            s += gk * gk
+        if math.sqrt(s) > radius:
+            return _NO_OBSTACLES
         gap = np.maximum(np.maximum(self.ob_lo - p, p - self.ob_hi), 0.0)
         # the Euclidean norm of each row, as np.linalg.norm(gap, axis=1) computes it
         return np.flatnonzero(np.sqrt(np.add.reduce(gap * gap, axis=1)) <= radius)
+
+
+_NO_OBSTACLES = np.zeros(0, np.intp)
+_NO_OBSTACLES.setflags(write=False)
 
 
 def _edge_normals(poly) -> np.ndarray:

@@ -54,3 +54,57 @@ def test_walk_finds_the_vertex_without_the_enumeration(monkeypatch):
     e = np.vstack([np.eye(2), -np.eye(2)])
     z = qp.qp2(2 * np.eye(2), np.array([-10.0, -6.0]), e, np.full(4, 1.0))
     assert z.tolist() == [1.0, 1.0]
+
+
+# ------------------------------------------------------------------ per-agent overhead
+@pytest.fixture(scope="module")
+def team(reference):
+    from setsynth.runtime.families import load_runtime_families
+    from setsynth.runtime.team import Team
+    cors, grid, _ = load_runtime_families(reference.path, reference.scenario)
+    return Team(reference.scenario, cors, grid)
+
+
+def test_obstacles_near_early_out_same_as_every_box(team):
+    """The reference's obstacles, points near and far: the same indices as the formula on every box."""
+    assert len(team.obstacles) > 0
+    rng = np.random.default_rng(0)
+    lo, hi = team.ob_lo.min(axis=0) - 30, team.ob_hi.max(axis=0) + 30
+    seen = set()
+    for p in rng.uniform(lo, hi, size=(2000, team.model.dim)):
+        for radius in (0.5, team.R, 25.0):
+            gap = np.maximum(np.maximum(team.ob_lo - p, p - team.ob_hi), 0.0)
+            full = np.flatnonzero(np.linalg.norm(gap, axis=1) <= radius)
+            got = team.obstacles_near(p, radius)
+            assert got.tolist() == full.tolist()
+            seen.add(len(got) > 0)
+    assert seen == {True, False}
+
+
+def test_dmpc_constants_shared_read_only_and_the_same(team):
+    """Two agents' solvers share the constant arrays (read-only, Pq aside) and keep their own solver
+    state; the arrays equal the constants as computed, layout included; a solve leaves Pq unchanged."""
+    from setsynth.runtime.dmpc import _SHARED, _constants
+    a, b = team.dmpc(3), team.dmpc(3)
+    raw = _constants(team.model, team.tube, 3, 0.1, 1.0)          # as built before: no copy
+    assert team.dmpc(2).N == 2 and team.dmpc(2).Pq.shape != a.Pq.shape
+    for k in _SHARED:
+        va, vb, vf = getattr(a, k), getattr(b, k), raw[k]
+        assert va is vb
+        for x, y in zip(va if isinstance(va, list) else [va], vf if isinstance(vf, list) else [vf]):
+            if isinstance(x, np.ndarray):
+                np.testing.assert_array_equal(x, y)
+                assert x.flags.c_contiguous == y.flags.c_contiguous and x.strides == y.strides
+                assert x.flags.writeable == (k == "Pq")
+            else:
+                assert x == y
+    a.solver = "a's own"
+    assert b.solver is None
+    Pq = a.Pq.copy()
+    d = team.model.dim
+    x = np.zeros(team.model.A.shape[0])
+    Ga, ga = team.tube.arena_rows()
+    e = np.vstack([np.eye(d), -np.eye(d)])
+    out = a.solve(x, np.zeros(d), np.ones((3, d)), [(Ga, ga - 1e-6)], (e, np.full(2 * d, 0.5)))
+    assert out is not None
+    np.testing.assert_array_equal(a.Pq, Pq)
