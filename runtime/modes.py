@@ -87,6 +87,17 @@ def segment_clear_2d(poly: np.ndarray, P: np.ndarray, rho: float) -> bool:
     return not np.any(np.all(ex * wy - ey * wx >= 0, axis=1))  # a sample inside (or on) the polygon
 
 
+_HALF: dict = {}
+
+
+def _half_width(shape) -> float:
+    """Half the smallest width of a shape, ``0.5 min σ_W``, cached per shape object."""
+    hit = _HALF.get(id(shape))
+    if hit is None or hit[0] is not shape:
+        hit = _HALF[id(shape)] = (shape, 0.5 * float(np.min(shape.sigW)))
+    return hit[1]
+
+
 class Modes:
     """The mode state of one agent and its transitions."""
 
@@ -112,8 +123,12 @@ class Modes:
         self.pre_lateral = topo[self.pre][2] if self.pre is not None else 0
 
     def next_corridor(self):
-        n = len(self.T.corridors)
-        return min(set(range(n)) - self.crossed) if len(self.crossed) < n else -1
+        """The smallest corridor index not crossed yet, −1 when all are."""
+        crossed = self.crossed
+        for c in range(len(self.T.corridors)):
+            if c not in crossed:
+                return c
+        return -1
 
     def _walls_near(self, c, p):
         cor = self.T.corridors[c]
@@ -210,7 +225,8 @@ class Modes:
         if pm is None or pm.mode not in ("grid", "done"):
             return None, None
         ref = know.reference(self.pre)           # the freshest, relayed if need be
-        if not self.trail or np.linalg.norm(self.trail[-1] - ref) >= 0.5:
+        e = self.trail[-1] - ref if self.trail else None
+        if e is None or np.sqrt(e @ e) >= 0.5:                  # ‖e‖, as np.linalg.norm computes it
             self.trail.append(ref.copy())
             del self.trail[:-200]
         self.heading = pm.heading
@@ -234,7 +250,7 @@ class Modes:
         """Does the segment a–b keep clear (by the tube radius) of every obstacle? (sampled: points
         0.25 m apart or closer, both ends included; in 2-D all samples are tested at once)"""
         T = self.T
-        rho = 0.5 * float(np.min(T.shape.sigW))          # the hold set's smallest half-width
+        rho = _half_width(T.shape)                       # the hold set's smallest half-width
         D = b - a
         L = np.sqrt(D @ D)
         near = T.obstacles_near(a, L + rho)
