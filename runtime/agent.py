@@ -118,8 +118,8 @@ class Agent:
         """Convex pieces of the free space, as rows on r (already tightened by P Ξ_0)."""
         T, tb = self.T, self.T.tube
         d = T.model.dim
-        Ga, ga = tb.arena_rows()
-        rows, rhs = [Ga], [ga - 1e-6]
+        Ga, ga = tb.arena_piece()                      # the arena's rows, tightened by 1e-6 (cached)
+        rows, rhs = [Ga], [ga]
         r = self.r
         for k in T.obstacles_near(r, T.R):
             q, inside = closest_point(T.obstacles[k], r)
@@ -146,7 +146,8 @@ class Agent:
                 if n @ v >= rr:
                     rows.append(-n[None, :])
                     rhs.append(np.array([-(n @ e + rr)]))
-        options = [(np.vstack(rows), np.concatenate(rhs))]
+        # the arena alone: its cached (read-only) piece, the same values as stacked
+        options = [(Ga, ga) if len(rows) == 1 else (np.vstack(rows), np.concatenate(rhs))]
         for cor in T.corridors:        # a corridor's free region, while the hold set lies in it
             A, b = tb.region_rows(cor.region)
             if np.all(A @ r <= b):

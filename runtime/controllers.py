@@ -59,6 +59,7 @@ class Tube:
         self.h_dist = np.abs(self.H0 @ model.Bd) @ model.d_box       # support of B_dD on H0's rows
         self.tol = 1e-9
         self._arena = None
+        self._arena_piece = None
         self._regions: dict = {}
 
     def contains(self, x, r) -> bool:
@@ -83,6 +84,17 @@ class Tube:
             E = np.vstack([np.eye(d), -np.eye(d)])
             self._arena = self.free_rows(E, np.concatenate([m.arena_hi, -m.arena_lo]))
         return self._arena
+
+    def arena_piece(self):
+        """The free-space piece of the arena alone: :meth:`arena_rows` with the right-hand side
+        tightened by 1e-6, cached (read-only arrays, (2d, d) and (2d,))."""
+        if self._arena_piece is None:
+            G, g = self.arena_rows()
+            G, g = np.array(G), g - 1e-6
+            G.setflags(write=False)
+            g.setflags(write=False)
+            self._arena_piece = (G, g)
+        return self._arena_piece
 
     def region_rows(self, region):
         """:meth:`free_rows` of a corridor region ``(A, b)``, cached per region object."""
