@@ -122,6 +122,7 @@ class Team:
         self.ob_hi = np.array([o.max(axis=0) for o in self.obstacles]).reshape(-1, m.dim)
         self._ob_box = (self.ob_lo.min(axis=0).tolist(), self.ob_hi.max(axis=0).tolist()) \
             if len(self.obstacles) else None
+        self._ob_boxes = list(zip(self.ob_lo.tolist(), self.ob_hi.tolist())) if len(self.obstacles) <= 16 else None
         self.alpha_min, self.R, self.comm = sc.alpha_min, sc.perception_radius, sc.comm_radius
         self.goal = sc.team.goal
         com = communication(sc)
@@ -229,16 +230,29 @@ class Team:
         """Indices of the obstacles whose bounding box is within ``radius`` of p.
 
         First against the box of all obstacles (the same formula: every obstacle's gap is at least
-        that box's along each axis, and rounding is monotone, so none is near when that box is not)."""
+        that box's along each axis, and rounding is monotone, so none is near when that box is not);
+        up to 16 obstacles in Python floats (each operation rounded as numpy rounds it: the same
+        indices), beyond that on arrays."""
         if self._ob_box is None:
             return _NO_OBSTACLES
         lo, hi = self._ob_box
+        pl = p.tolist()
         s = 0.0
-        for pk, lk, hk in zip(p.tolist(), lo, hi):
+        for pk, lk, hk in zip(pl, lo, hi):
             gk = max(max(lk - pk, pk - hk), 0.0)
             s += gk * gk
         if math.sqrt(s) > radius:
             return _NO_OBSTACLES
+        if self._ob_boxes is not None:       # a few obstacles: the same formula in Python floats
+            out = []
+            for k, (lo, hi) in enumerate(self._ob_boxes):
+                s = 0.0
+                for pk, lk, hk in zip(pl, lo, hi):
+                    gk = max(max(lk - pk, pk - hk), 0.0)
+                    s += gk * gk
+                if math.sqrt(s) <= radius:
+                    out.append(k)
+            return np.array(out, np.intp)
         gap = np.maximum(np.maximum(self.ob_lo - p, p - self.ob_hi), 0.0)
         # the Euclidean norm of each row, as np.linalg.norm(gap, axis=1) computes it
         return np.flatnonzero(np.sqrt(np.add.reduce(gap * gap, axis=1)) <= radius)

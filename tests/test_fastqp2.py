@@ -65,9 +65,13 @@ def team(reference):
     return Team(reference.scenario, cors, grid)
 
 
-def test_obstacles_near_early_out_same_as_every_box(team):
-    """The reference's obstacles, points near and far: the same indices as the formula on every box."""
-    assert len(team.obstacles) > 0
+@pytest.mark.parametrize("floats", [True, False])
+def test_obstacles_near_early_out_same_as_every_box(team, monkeypatch, floats):
+    """The reference's obstacles, points near and far: the same indices as the formula on every box
+    (in Python floats, as for a few obstacles, and on arrays, as for many)."""
+    assert 0 < len(team.obstacles) <= 16 and team._ob_boxes is not None
+    if not floats:
+        monkeypatch.setattr(team, "_ob_boxes", None)
     rng = np.random.default_rng(0)
     lo, hi = team.ob_lo.min(axis=0) - 30, team.ob_hi.max(axis=0) + 30
     seen = set()
