@@ -187,12 +187,17 @@ def obstacle_row(points, normals, shape, r, v=None):
 
 
 _FIXED: dict = {}
+_FIXED_ID: dict = {}
 
 
 def _fixed_candidates(P, normals, shape):
     """The candidates that depend on the obstacle and the tube only (facet normals, ``shape.W``)
     with their offsets ``h_O(n) + h_S(−n)``, and the stacked points ``[P; −V]`` that give any other
-    candidate's offset; cached per (obstacle, shape)."""
+    candidate's offset; cached per (obstacle, shape): first by the objects themselves (the team's
+    obstacle and normal arrays are the same objects at every step), else by their bytes."""
+    hit = _FIXED_ID.get((id(shape), id(P), id(normals)))
+    if hit is not None and hit[0] is shape and hit[1] is P and hit[2] is normals:
+        return hit[3]
     Nf = np.asarray(normals, float).reshape(-1, P.shape[1])
     key = (id(shape), P.shape, P.tobytes(), Nf.tobytes())
     hit = _FIXED.get(key)
@@ -202,4 +207,8 @@ def _fixed_candidates(P, normals, shape):
         if len(_FIXED) > 1024:
             _FIXED.clear()
         _FIXED[key] = hit
+    if len(_FIXED_ID) > 1024:
+        _FIXED_ID.clear()
+    # the objects are kept in the entry, so that an id is not recycled while it is cached
+    _FIXED_ID[(id(shape), id(P), id(normals))] = (shape, P, normals, (hit[1], hit[2], hit[3]))
     return hit[1], hit[2], hit[3]
