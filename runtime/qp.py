@@ -67,7 +67,12 @@ def _qp2_walk(Q, q, G, g, tol):
     ia, ib, ic = c / det, -b / det, a / det
     q0, q1 = float(q[0]), float(q[1])
     u0, u1 = -(ia * q0 + ib * q1), -(ib * q0 + ic * q1)
-    rows = [(r0, r1, gi, gi + tol * max(1.0, abs(gi))) for (r0, r1), gi in zip(G, g)]
+    if isinstance(G, np.ndarray):          # the rows' bounds at once (each operation rounded alike)
+        g = np.asarray(g, float)
+        lim = g + tol * np.maximum(1.0, np.abs(g))
+        rows = list(zip(G[:, 0].tolist(), G[:, 1].tolist(), g.tolist(), lim.tolist()))
+    else:
+        rows = [(r0, r1, gi, gi + tol * max(1.0, abs(gi))) for (r0, r1), gi in zip(G, g)]
 
     def feasible(x, y):
         for r0, r1, _, li in rows:
@@ -77,6 +82,10 @@ def _qp2_walk(Q, q, G, g, tol):
 
     def cost(x, y):
         return 0.5 * (a * x * x + 2 * b * x * y + c * y * y) + q0 * x + q1 * y
+
+    def enumeration():
+        COUNTS["enumeration"] += 1
+        return _qp2_small(Q, q, [(r[0], r[1]) for r in rows], [r[2] for r in rows], tol)
 
     if feasible(u0, u1):
         COUNTS["u0"] += 1
@@ -127,8 +136,7 @@ def _qp2_walk(Q, q, G, g, tol):
         elif hi < 0:
             k = khi
         else:
-            COUNTS["enumeration"] += 1
-            return _qp2_small(Q, q, G, g, tol)
+            return enumeration()
         if k < 0:
             continue
         ii, kk = (i, k) if i < k else (k, i)
@@ -136,18 +144,15 @@ def _qp2_walk(Q, q, G, g, tol):
         b0, b1, gB, _ = rows[kk]
         dd = a0 * b1 - a1 * b0
         if abs(dd) <= 1e-12:
-            COUNTS["enumeration"] += 1
-            return _qp2_small(Q, q, G, g, tol)
+            return enumeration()
         vx, vy = (gA * b1 - a1 * gB) / dd, (a0 * gB - gA * b0) / dd
         if not feasible(vx, vy):
-            COUNTS["enumeration"] += 1
-            return _qp2_small(Q, q, G, g, tol)
+            return enumeration()
         vc = cost(vx, vy)
         if vc < bc:
             best, bc = (vx, vy), vc
     if best is None:
-        COUNTS["enumeration"] += 1
-        return _qp2_small(Q, q, G, g, tol)
+        return enumeration()
     # more than two lines through the optimum (a degenerate vertex): the enumeration's choice among
     # the pairs of them, the cheapest as rounded, the first pair in index order among equals
     vx, vy = best
@@ -167,8 +172,7 @@ def _qp2_walk(Q, q, G, g, tol):
                     if cc < bc:
                         best, bc = (x, y), cc
         if best is None:
-            COUNTS["enumeration"] += 1
-            return _qp2_small(Q, q, G, g, tol)
+            return enumeration()
     COUNTS["walk"] += 1
     return best
 
@@ -248,7 +252,7 @@ def qp2(Q, q, G, g, tol: float = FEAS_TOL, box=None):
     if box is not None:
         G, g = prune(G, g, box)
     if len(g) <= SMALL:
-        u = _qp2_walk(Q, q, G.tolist(), g.tolist(), tol)
+        u = _qp2_walk(Q, q, np.asarray(G, float), g, tol)
         return None if u is None else np.array(u)
     Q = np.asarray(Q, float)
     Qi = np.linalg.inv(Q)

@@ -41,7 +41,9 @@ def test_walk_same_bits_as_enumeration(seed):
     qp.COUNTS.clear()
     for Q, q, G, g in problems(seed):
         Gl, gl = G.tolist(), g.tolist()
-        assert _qp2_walk(Q, q, Gl, gl, qp.FEAS_TOL) == _qp2_small(Q, q, Gl, gl, qp.FEAS_TOL)
+        want = _qp2_small(Q, q, Gl, gl, qp.FEAS_TOL)
+        assert _qp2_walk(Q, q, Gl, gl, qp.FEAS_TOL) == want              # lists
+        assert _qp2_walk(Q, q, G, g, qp.FEAS_TOL) == want                # arrays (as qp2 calls it)
     c = qp.COUNTS
     assert c["walk"] > 100 and c["one"] > 20 and c["u0"] > 0 and c["enumeration"] > 0
 
