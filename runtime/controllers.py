@@ -138,16 +138,18 @@ class Governor:
         nb = len(tb.h0) + len(gr)
         target = np.asarray(target, float)
         best, best_cost = None, np.inf
+        hx = tb.h0 - tb.H0 @ x                          # the same for every piece
+        q2 = -2 * (target - r_prev) if d == 2 else None
         for G, g in free_options:
             # rows on r: x ∈ r̄ ⊕ Ξ_0 (−H0 S r <= h0 − H0 x), the separation and motion rows, the piece
             GG = np.empty((nb + len(g), d))
             GG[: len(tb.h0)] = -tb.HS
             GG[len(tb.h0): nb] = Gr
             GG[nb:] = G
-            gg = np.concatenate([tb.h0 - tb.H0 @ x, gr, g])
+            gg = np.concatenate([hx, gr, g])
             if d == 2:
                 # in z = r − r_prev the problem is centred: exact 2-variable QP
-                z = qp2(self._Q2, -2 * (target - r_prev), GG, gg - GG @ r_prev - TIGHTEN)
+                z = qp2(self._Q2, q2, GG, gg - GG @ r_prev - TIGHTEN)
                 r = None if z is None else r_prev + z
                 if r is not None and not np.all(GG @ r <= gg):
                     r = None

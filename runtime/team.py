@@ -223,8 +223,9 @@ class Team:
         if box is None:
             lo = self.model.arena_lo + self.shape.support(-np.eye(self.model.dim))   # h(−e) = −min: inward
             hi = self.model.arena_hi - self.shape.support(np.eye(self.model.dim))
-            box = self._slot_box[key] = (self.model, self.shape, lo, hi)
-        return np.clip(p, box[2], box[3])
+            box = self._slot_box[key] = (self.model, self.shape, lo, hi, lo.tolist(), hi.tolist())
+        # np.clip's values (a min and a max: no rounding), in Python floats
+        return np.array([min(max(pk, lk), hk) for pk, lk, hk in zip(p.tolist(), box[4], box[5])])
 
     def obstacles_near(self, p, radius: float):
         """Indices of the obstacles whose bounding box is within ``radius`` of p.
