@@ -290,12 +290,12 @@ class Modes:
         xin = cor.entrance[:d]
         if straight:
             # the queue fits in one lane: the order is the distance to x_in (the rule before the snake)
-            key = lambda P: np.linalg.norm(P - xin, axis=1)     # noqa: E731
+            key = lambda P: np.linalg.norm(np.array(P) - xin, axis=1)     # noqa: E731
         else:
-            key = lambda P: snake_position(slots, P)            # noqa: E731
-        mine = key(x[:d][None, :])[0]
+            key = lambda P: snake_positions_cached(slots, P)    # noqa: E731
+        mine = key([x[:d]])[0]
         if others:
-            pos = key(np.array([p for _, p in others]))
+            pos = key([p for _, p in others])
             ids = np.array([u for u, _ in others])
             rank = int(np.sum((pos < mine) | ((pos == mine) & (ids < self.id))))
         else:
@@ -383,6 +383,30 @@ def straight_queue(slots, xin) -> bool:
     u = v[0] / max(np.linalg.norm(v[0]), 1e-12)
     return bool(np.all(np.abs(v @ np.array([u[1], -u[0]]) if len(u) == 2 else
                               np.linalg.norm(v - np.outer(v @ u, u), axis=1)) < 1e-9))
+
+
+_SNAKE_POS: dict = {}
+
+
+def snake_positions_cached(slots, points) -> np.ndarray:
+    """:func:`snake_position` of each point (a list of (d,) arrays), remembered per (slots object,
+    point): every agent ranks the same messages' positions on the same (shared) slots, so each
+    point is computed once per step instead of once per agent. The same bits as one call on all the
+    points: each point's position depends on that point alone (sums over its d coordinates, an
+    argmin over the segments), never on the others in the batch (``tests/test_fastqp2.py``)."""
+    hit = _SNAKE_POS.get(id(slots))
+    if hit is None or hit[0] is not slots:
+        hit = _SNAKE_POS[id(slots)] = (slots, {})
+    memo = hit[1]
+    if len(memo) > 65536:
+        memo.clear()
+    keys = [np.asarray(p, float).tobytes() for p in points]
+    todo = [i for i, k in enumerate(keys) if k not in memo]
+    if todo:
+        new = snake_position(slots, np.array([points[i] for i in todo], float))
+        for i, v in zip(todo, new.tolist()):
+            memo[keys[i]] = v
+    return np.array([memo[k] for k in keys], float)
 
 
 def snake_position(slots, P) -> np.ndarray:

@@ -114,3 +114,22 @@ def test_dmpc_constants_shared_read_only_and_the_same(team):
     out = a.solve(x, np.zeros(d), np.ones((3, d)), [(Ga, ga - 1e-6)], (e, np.full(2 * d, 0.5)))
     assert out is not None
     np.testing.assert_array_equal(a.Pq, Pq)
+
+
+def test_snake_positions_cached_same_bits_as_one_call():
+    """A folded queue snake, random points (some repeated): remembered positions equal one batched
+    call bit for bit, and each point alone equals its row of the batch."""
+    from setsynth.runtime import modes
+    rng = np.random.default_rng(3)
+    slots = modes._snake(("test", 0), (0.0, 0.0), (1.0, 0.0), (0.0, -1.0), (-30.0, -20.0), (30.0, 20.0),
+                         3.0, 60)
+    assert not modes.straight_queue(slots, slots[0])
+    P = rng.uniform(-30, 30, size=(40, 2))
+    P[::7] = P[1]                                            # repeated points
+    whole = modes.snake_position(slots, P)
+    for i in range(len(P)):
+        assert modes.snake_position(slots, P[i:i + 1])[0] == whole[i]
+    pts = [p for p in P]
+    np.testing.assert_array_equal(modes.snake_positions_cached(slots, pts[:10]), whole[:10])
+    np.testing.assert_array_equal(modes.snake_positions_cached(slots, pts), whole)       # part remembered
+    np.testing.assert_array_equal(modes.snake_positions_cached(slots, pts[::-1]), whole[::-1])
