@@ -294,8 +294,9 @@ class Modes:
         else:
             key = lambda P: snake_positions_cached(slots, P)    # noqa: E731
         mine = key([x[:d]])[0]
+        Pa = np.array([p for _, p in others]) if others else None
         if others:
-            pos = key([p for _, p in others])
+            pos = key([p for _, p in others]) if not straight else key(Pa)
             ids = np.array([u for u, _ in others])
             rank = int(np.sum((pos < mine) | ((pos == mine) & (ids < self.id))))
         else:
@@ -309,7 +310,7 @@ class Modes:
         ahead = (pos < mine) | ((pos == mine) & (ids < self.id))
         if not np.any(ahead):
             return tgt
-        Q = np.array([p for _, p in others])[ahead]
+        Q = Pa[ahead]
         p0 = x[:d]
         now = np.linalg.norm(Q - p0, axis=1)
         need = np.minimum(0.9 * T.queue_spacing, now)
@@ -389,7 +390,7 @@ _SNAKE_POS: dict = {}
 
 
 def snake_positions_cached(slots, points) -> np.ndarray:
-    """:func:`snake_position` of each point (a list of (d,) arrays), remembered per (slots object,
+    """:func:`snake_position` of each point (a list of float64 (d,) arrays), remembered per (slots object,
     point): every agent ranks the same messages' positions on the same (shared) slots, so each
     point is computed once per step instead of once per agent. The same bits as one call on all the
     points: each point's position depends on that point alone (sums over its d coordinates, an
@@ -400,7 +401,7 @@ def snake_positions_cached(slots, points) -> np.ndarray:
     memo = hit[1]
     if len(memo) > 65536:
         memo.clear()
-    keys = [np.asarray(p, float).tobytes() for p in points]
+    keys = [p.tobytes() for p in points]                # float64 (d,) arrays: their bytes
     todo = [i for i, k in enumerate(keys) if k not in memo]
     if todo:
         new = snake_position(slots, np.array([points[i] for i in todo], float))
