@@ -59,6 +59,7 @@ class Tube:
         self.h_dist = np.abs(self.H0 @ model.Bd) @ model.d_box       # support of B_dD on H0's rows
         self.tol = 1e-9
         self._arena = None
+        self._arena_piece = None
         self._regions: dict = {}
 
     def contains(self, x, r) -> bool:
@@ -83,6 +84,17 @@ class Tube:
             E = np.vstack([np.eye(d), -np.eye(d)])
             self._arena = self.free_rows(E, np.concatenate([m.arena_hi, -m.arena_lo]))
         return self._arena
+
+    def arena_piece(self):
+        """The free-space piece of the arena alone: :meth:`arena_rows` with the right-hand side
+        tightened by 1e-6, cached (read-only arrays, (2d, d) and (2d,))."""
+        if self._arena_piece is None:
+            G, g = self.arena_rows()
+            G, g = np.array(G), g - 1e-6
+            G.setflags(write=False)
+            g.setflags(write=False)
+            self._arena_piece = (G, g)
+        return self._arena_piece
 
     def region_rows(self, region):
         """:meth:`free_rows` of a corridor region ``(A, b)``, cached per region object."""
@@ -126,16 +138,18 @@ class Governor:
         nb = len(tb.h0) + len(gr)
         target = np.asarray(target, float)
         best, best_cost = None, np.inf
+        hx = tb.h0 - tb.H0 @ x                          # the same for every piece
+        q2 = -2 * (target - r_prev) if d == 2 else None
         for G, g in free_options:
             # rows on r: x ∈ r̄ ⊕ Ξ_0 (−H0 S r <= h0 − H0 x), the separation and motion rows, the piece
             GG = np.empty((nb + len(g), d))
             GG[: len(tb.h0)] = -tb.HS
             GG[len(tb.h0): nb] = Gr
             GG[nb:] = G
-            gg = np.concatenate([tb.h0 - tb.H0 @ x, gr, g])
+            gg = np.concatenate([hx, gr, g])
             if d == 2:
                 # in z = r − r_prev the problem is centred: exact 2-variable QP
-                z = qp2(self._Q2, -2 * (target - r_prev), GG, gg - GG @ r_prev - TIGHTEN)
+                z = qp2(self._Q2, q2, GG, gg - GG @ r_prev - TIGHTEN)
                 r = None if z is None else r_prev + z
                 if r is not None and not np.all(GG @ r <= gg):
                     r = None

@@ -87,6 +87,17 @@ def segment_clear_2d(poly: np.ndarray, P: np.ndarray, rho: float) -> bool:
     return not np.any(np.all(ex * wy - ey * wx >= 0, axis=1))  # a sample inside (or on) the polygon
 
 
+_HALF: dict = {}
+
+
+def _half_width(shape) -> float:
+    """Half the smallest width of a shape, ``0.5 min σ_W``, cached per shape object."""
+    hit = _HALF.get(id(shape))
+    if hit is None or hit[0] is not shape:
+        hit = _HALF[id(shape)] = (shape, 0.5 * float(np.min(shape.sigW)))
+    return hit[1]
+
+
 class Modes:
     """The mode state of one agent and its transitions."""
 
@@ -112,8 +123,12 @@ class Modes:
         self.pre_lateral = topo[self.pre][2] if self.pre is not None else 0
 
     def next_corridor(self):
-        n = len(self.T.corridors)
-        return min(set(range(n)) - self.crossed) if len(self.crossed) < n else -1
+        """The smallest corridor index not crossed yet, −1 when all are."""
+        crossed = self.crossed
+        for c in range(len(self.T.corridors)):
+            if c not in crossed:
+                return c
+        return -1
 
     def _walls_near(self, c, p):
         cor = self.T.corridors[c]
@@ -210,7 +225,8 @@ class Modes:
         if pm is None or pm.mode not in ("grid", "done"):
             return None, None
         ref = know.reference(self.pre)           # the freshest, relayed if need be
-        if not self.trail or np.linalg.norm(self.trail[-1] - ref) >= 0.5:
+        e = self.trail[-1] - ref if self.trail else None
+        if e is None or np.sqrt(e @ e) >= 0.5:                  # ‖e‖, as np.linalg.norm computes it
             self.trail.append(ref.copy())
             del self.trail[:-200]
         self.heading = pm.heading
@@ -234,7 +250,7 @@ class Modes:
         """Does the segment a–b keep clear (by the tube radius) of every obstacle? (sampled: points
         0.25 m apart or closer, both ends included; in 2-D all samples are tested at once)"""
         T = self.T
-        rho = 0.5 * float(np.min(T.shape.sigW))          # the hold set's smallest half-width
+        rho = _half_width(T.shape)                       # the hold set's smallest half-width
         D = b - a
         L = np.sqrt(D @ D)
         near = T.obstacles_near(a, L + rho)
@@ -274,12 +290,13 @@ class Modes:
         xin = cor.entrance[:d]
         if straight:
             # the queue fits in one lane: the order is the distance to x_in (the rule before the snake)
-            key = lambda P: np.linalg.norm(P - xin, axis=1)     # noqa: E731
+            key = lambda P: np.linalg.norm(np.array(P) - xin, axis=1)     # noqa: E731
         else:
-            key = lambda P: snake_position(slots, P)            # noqa: E731
-        mine = key(x[:d][None, :])[0]
+            key = lambda P: snake_positions_cached(slots, P)    # noqa: E731
+        mine = key([x[:d]])[0]
+        Pa = np.array([p for _, p in others]) if others else None
         if others:
-            pos = key(np.array([p for _, p in others]))
+            pos = key([p for _, p in others]) if not straight else key(Pa)
             ids = np.array([u for u, _ in others])
             rank = int(np.sum((pos < mine) | ((pos == mine) & (ids < self.id))))
         else:
@@ -293,7 +310,7 @@ class Modes:
         ahead = (pos < mine) | ((pos == mine) & (ids < self.id))
         if not np.any(ahead):
             return tgt
-        Q = np.array([p for _, p in others])[ahead]
+        Q = Pa[ahead]
         p0 = x[:d]
         now = np.linalg.norm(Q - p0, axis=1)
         need = np.minimum(0.9 * T.queue_spacing, now)
@@ -367,6 +384,30 @@ def straight_queue(slots, xin) -> bool:
     u = v[0] / max(np.linalg.norm(v[0]), 1e-12)
     return bool(np.all(np.abs(v @ np.array([u[1], -u[0]]) if len(u) == 2 else
                               np.linalg.norm(v - np.outer(v @ u, u), axis=1)) < 1e-9))
+
+
+_SNAKE_POS: dict = {}
+
+
+def snake_positions_cached(slots, points) -> np.ndarray:
+    """:func:`snake_position` of each point (a list of float64 (d,) arrays), remembered per (slots object,
+    point): every agent ranks the same messages' positions on the same (shared) slots, so each
+    point is computed once per step instead of once per agent. The same bits as one call on all the
+    points: each point's position depends on that point alone (sums over its d coordinates, an
+    argmin over the segments), never on the others in the batch (``tests/test_fastqp2.py``)."""
+    hit = _SNAKE_POS.get(id(slots))
+    if hit is None or hit[0] is not slots:
+        hit = _SNAKE_POS[id(slots)] = (slots, {})
+    memo = hit[1]
+    if len(memo) > 65536:
+        memo.clear()
+    keys = [p.tobytes() for p in points]                # float64 (d,) arrays: their bytes
+    todo = [i for i, k in enumerate(keys) if k not in memo]
+    if todo:
+        new = snake_position(slots, np.array([points[i] for i in todo], float))
+        for i, v in zip(todo, new.tolist()):
+            memo[keys[i]] = v
+    return np.array([memo[k] for k in keys], float)
 
 
 def snake_position(slots, P) -> np.ndarray:
