@@ -192,6 +192,9 @@ class Store:
     def __init__(self, ids, P):
         ids = np.asarray(ids, int)
         L, d = np.asarray(P).reshape(len(ids), -1).shape
+        if L * max(L - 1, 1) >= 2 ** 31:          # batch.merge_inboxes indexes the cells in int32
+            raise ValueError(f"a team of {L} UAVs has {L * (L - 1)} knowledge cells: the batched merge indexes "
+                             f"them in int32 (at most 46 341 UAVs); use simulate(batched=False)")
         self.ids, self.L = ids, L
         self.row_of_uid = np.full(int(ids.max()) + 2 if L else 1, -1, np.int64)
         self.row_of_uid[ids] = np.arange(L)

@@ -222,11 +222,11 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
             break
     il = ilog[:T1]
     res = RunResult(sc, seed, np.arange(T1) * sc.model.Ts, S[:T1].copy(), U[:T1 - 1].copy(),
-                    il[..., 0].astype(np.int8), il[..., 1].astype(np.int16), il[..., 2].astype(np.int8),
-                    il[..., 3].astype(np.int8), il[..., 4].astype(np.int8), events, st[:T1 - 1].copy(), sha)
+                    fit(il[..., 0], np.int8), fit(il[..., 1], np.int16), fit(il[..., 2], np.int8),
+                    fit(il[..., 3], np.int8), fit(il[..., 4], np.int8), events, st[:T1 - 1].copy(), sha)
     res.reference = R[:T1].copy()
     res.action = act[:T1 - 1].copy()
-    res.predecessor = il[..., 5].astype(np.int16)
+    res.predecessor = fit(il[..., 5], np.int16)
     res.lateral = lat[:T1].astype(np.float32)
     res.heading = head[:T1].copy()
     res.safety = ev.table()
@@ -247,6 +247,26 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         res.protocol["uav_types"] = [team.type_of(i) or "" for i in ids]
     res.metrics = compute_metrics(res, corridors)
     return res
+
+
+def fit(a, dtype):
+    """``a`` as the run file's integer type ``dtype`` (CONTRACT.md), or as the next wider one when a
+    value does not fit (a platoon of more than 127 UAVs has chain positions above int8's range): a
+    value is never wrapped (docs/contract-runtime.md).
+
+    Parameters
+    ----------
+    a : ndarray of int
+    dtype : numpy integer type (int8, int16 or int32)
+    """
+    a = np.asarray(a)
+    for t in (dtype, np.int16, np.int32, np.int64):
+        if np.dtype(t).itemsize < np.dtype(dtype).itemsize:
+            continue
+        info = np.iinfo(t)
+        if not a.size or (int(a.min()) >= info.min and int(a.max()) <= info.max):
+            return a.astype(t)
+    return a.astype(np.int64)
 
 
 def alpha_max_bound(sc) -> float:

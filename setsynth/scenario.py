@@ -855,6 +855,12 @@ def _polygon(ctx, parent, idx, path, dim):
     if len(V) < 3:
         ctx.fail(parent, idx, path, f"a polygon needs at least 3 vertices, got {len(V)}")
     d = np.roll(V, -1, axis=0) - V
+    scale1 = max(1.0, float(np.abs(V).max()))
+    short = np.flatnonzero(np.linalg.norm(d, axis=1) <= 1e-12 * scale1)
+    if len(short):
+        k = int(short[0])
+        ctx.fail(parent, idx, path, f"vertices {k} and {(k + 1) % len(V)} coincide (a repeated vertex: an edge of "
+                                    f"length zero)")
     cross = d[:, 0] * np.roll(d, -1, axis=0)[:, 1] - d[:, 1] * np.roll(d, -1, axis=0)[:, 0]
     area = 0.5 * float(np.sum(V[:, 0] * np.roll(V[:, 1], -1) - np.roll(V[:, 0], -1) * V[:, 1]))
     scale = max(1.0, float(np.abs(V).max())) ** 2

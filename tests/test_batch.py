@@ -386,3 +386,23 @@ def test_pack_blocks_equals_every_message_packing_its_own():
         pack_blocks(a, M, off)
         for x, y in zip(a, b):
             assert np.array_equal(x.__dict__["_block"], type(y)._block.func(y)), x.sender
+
+
+def test_run_file_integers_widen_instead_of_wrapping():
+    """The run file's integer fields keep their CONTRACT.md type when every value fits and take the
+    next wider one otherwise (a chain position of 200 in an int8 field was stored as −56)."""
+    from setsynth.runtime.simulator import fit
+    small = np.array([[0, 1, 127], [-1, 5, 3]])
+    assert fit(small, np.int8).dtype == np.int8 and np.array_equal(fit(small, np.int8), small)
+    big = np.array([[0, 200], [-1, 3]])
+    out = fit(big, np.int8)
+    assert out.dtype == np.int16 and np.array_equal(out, big)
+    assert fit(np.array([40000]), np.int16).dtype == np.int32
+    assert fit(np.array([-129]), np.int8).dtype == np.int16
+    assert fit(np.zeros((0, 3), int), np.int8).dtype == np.int8
+
+
+def test_store_refuses_a_team_whose_cells_overflow_int32():
+    from setsynth.runtime.knowledge import Store
+    with pytest.raises(ValueError, match="int32"):
+        Store(np.arange(1, 46343), np.zeros((46342, 2)))     # 46 342 · 46 341 >= 2³¹ cells

@@ -149,6 +149,8 @@ BAD = [
     (mutate("model: {kind: double_integrator, dim: 2, Ts: 0.5}", "model: [1, 2]"), 3, "model", "mapping"),
     ("corridors: [\n", None, None, "invalid YAML"),
     (mutate("1: [-4.3, -38]", "1: [-10, -10]"), 33, "team.start.1", "inside obstacles"),
+    (mutate("[[17, 6.75], [30, 6.75], [30, 10], [17, 10]]", "[[17, 6.75], [30, 6.75], [30, 6.75], [30, 10], [17, 10]]"),
+     30, "obstacles[4]", "vertices 1 and 2 coincide"),
     (mutate("2: [-6.3, -40]", "2: [-4.4, -38.1]"), 33, "team.start.2", "closer than alpha_min"),
 ]
 
