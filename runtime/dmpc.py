@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .smallqp import COUNTS, daqp_solve, primary_solver
+from .smallqp import daqp_solve, solve_paths
 
 MAX_EXTRA = 48          # rows budget for free-space and separation rows (padded with inactive rows)
 
@@ -156,36 +156,26 @@ class FollowerDMPC:
         lin[nm:] -= 2 * self.w * slots[-1]          # the last slot given (s_{level−1} when N is capped)
         uf = np.concatenate([self._ub, self._hfix - self._H0Phi @ x, self._h0 - self._HS @ pbar_prev])
         lf = self._lf
-        daqp = primary_solver() == "daqp"
         best = None
         for Gf, gf in free_options:
             Ge = np.vstack([Gf, sep[0]])
             ge = np.concatenate([gf, sep[1]])
-            if daqp:
+
+            def daqp_once(Ge=Ge, ge=ge):
                 A = np.zeros((self.n_fixed + len(ge), self.nz))
                 A[: self.n_fixed] = self.fixed
                 A[self.n_fixed:, nm:] = Ge
-                z, status = daqp_solve(self.Pq, lin, A, np.concatenate([uf, ge - 1e-7]),
-                                       np.concatenate([lf, np.full(len(ge), -np.inf)]))
-                X = self._check(x, z, Ge, ge) if status == "optimal" else None
-                if X is not None:
-                    COUNTS["daqp"] += 1
-                elif status == "infeasible":
-                    COUNTS["daqp_infeasible"] += 1
-                    continue
-                else:
-                    COUNTS["fallback"] += 1
-                    z = self._osqp(lin, lf, uf, Ge, ge)
-                    X = self._check(x, z, Ge, ge)
-                    if X is None:
-                        COUNTS["fallback_none"] += 1
-                        continue
-            else:
-                z = self._osqp(lin, lf, uf, Ge, ge)
+                return daqp_solve(self.Pq, lin, A, np.concatenate([uf, ge - 1e-7]),
+                                  np.concatenate([lf, np.full(len(ge), -np.inf)]))
+
+            def check(z, Ge=Ge, ge=ge):
                 X = self._check(x, z, Ge, ge)
-                COUNTS["osqp" if X is not None else "osqp_none"] += 1
-                if X is None:
-                    continue
+                return None if X is None else (z, X)
+
+            out = solve_paths(daqp_once, lambda Ge=Ge, ge=ge: self._osqp(lin, lf, uf, Ge, ge), check)
+            if out is None:
+                continue
+            z, X = out
             cost = 0.5 * z @ self.Pq @ z + lin @ z
             if best is None or cost < best[0]:
                 best = (cost, z[: self.m.B.shape[1]].copy(), z[nm:].copy(), X)

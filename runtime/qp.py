@@ -158,19 +158,7 @@ def _qp2_walk(Q, q, G, g, tol):
     vx, vy = best
     act = [k for k, (r0, r1, gk, _) in enumerate(rows) if abs(r0 * vx + r1 * vy - gk) <= 1e-7 * max(1.0, abs(gk))]
     if len(act) > 2:
-        best, bc = None, float("inf")
-        for n, ii in enumerate(act):
-            a0, a1, gA, _ = rows[ii]
-            for kk in act[n + 1:]:
-                b0, b1, gB, _ = rows[kk]
-                dd = a0 * b1 - a1 * b0
-                if abs(dd) <= 1e-12:
-                    continue
-                x, y = (gA * b1 - a1 * gB) / dd, (a0 * gB - gA * b0) / dd
-                if feasible(x, y):
-                    cc = cost(x, y)
-                    if cc < bc:
-                        best, bc = (x, y), cc
+        best = _cheapest_vertex([rows[k][:3] for k in act], feasible, cost)
         if best is None:
             return enumeration()
     COUNTS["walk"] += 1
@@ -214,11 +202,15 @@ def _qp2_small(Q, q, G, g, tol):
                     best, bc = (x, y), cc
     if best is not None:
         return best
-    m = len(rows)
-    for i in range(m):                                     # two active rows
-        (a0, a1), gi, _ = rows[i]
-        for k in range(i + 1, m):
-            (b0, b1), gk, _ = rows[k]
+    return _cheapest_vertex([(r0, r1, gi) for (r0, r1), gi, _ in rows], feasible, cost)    # two active rows
+
+
+def _cheapest_vertex(lines, feasible, cost):
+    """The cheapest feasible intersection of two of the lines ``a0 x + a1 y = g`` (pairs in index
+    order, the first among equal costs; parallel pairs skipped), or None."""
+    best, bc = None, float("inf")
+    for i, (a0, a1, gi) in enumerate(lines):
+        for b0, b1, gk in lines[i + 1:]:
             dd = a0 * b1 - a1 * b0
             if abs(dd) <= 1e-12:
                 continue

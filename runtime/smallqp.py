@@ -127,27 +127,43 @@ def _osqp_once(Q, q, G, g, warm=None):
     return s.solve(raise_error=False).x
 
 
-def _solve(Q, q, G, g, osqp_solve):
-    """The paths of the module docstring; ``osqp_solve()`` returns OSQP's raw answer (or None)."""
-    n = len(q)
+def solve_paths(daqp_once, osqp_once, check):
+    """The paths of the module docstring, counted in :data:`COUNTS`, for any QP.
+
+    Parameters
+    ----------
+    daqp_once : callable () -> (z or None, status)   DAQP's raw answer (:func:`daqp_solve`)
+    osqp_once : callable () -> z or None              OSQP's raw answer
+    check : callable z -> accepted answer or None      the exact check (no tolerance)
+
+    Returns
+    -------
+    What ``check`` returned for the answer taken, or None (no checked answer).
+    """
     if _PRIMARY[0] == "daqp":
-        z, status = daqp_solve(Q, q, G, g - TIGHTEN)
+        z, status = daqp_once()
         if status == "optimal":
-            z = _checked(z, G, g, n)
-            if z is not None:
+            out = check(z)
+            if out is not None:
                 COUNTS["daqp"] += 1
-                return z
+                return out
         elif status == "infeasible":
             COUNTS["daqp_infeasible"] += 1
             return None
         COUNTS["fallback"] += 1
-        z = _checked(osqp_solve(), G, g, n)
-        if z is None:
+        out = check(osqp_once())
+        if out is None:
             COUNTS["fallback_none"] += 1
-        return z
-    z = _checked(osqp_solve(), G, g, n)
-    COUNTS["osqp" if z is not None else "osqp_none"] += 1
-    return z
+        return out
+    out = check(osqp_once())
+    COUNTS["osqp" if out is not None else "osqp_none"] += 1
+    return out
+
+
+def _solve(Q, q, G, g, osqp_solve):
+    """:func:`solve_paths` of ``min ½zᵀQz + qᵀz s.t. G z <= g`` (rows tightened for the solvers)."""
+    n = len(q)
+    return solve_paths(lambda: daqp_solve(Q, q, G, g - TIGHTEN), osqp_solve, lambda z: _checked(z, G, g, n))
 
 
 def solve_qp(Q, q, G, g, warm=None):
