@@ -9,11 +9,25 @@ with no iteration count, no warm start to manage and no failure mode but "infeas
 """
 from __future__ import annotations
 
+import math
 from collections import Counter
 
 import numpy as np
 
 FEAS_TOL = 1e-9
+
+#: Zero and parallel thresholds, relative to the rows' norms (scale-free: multiplying a row and its
+#: bound by any positive number changes no decision; absolute ones, before issue 9 round 3, dropped
+#: the one-row candidate of a row of norm below ~1e-7 and returned a feasible but costlier point):
+#: a row r is zero when ``rᵀQ⁻¹r <= DEN_REL · |r|² · tr Q⁻¹``; row k is parallel to the line of row i
+#: when ``|r_k · d_i| <= PAR_REL · |r_k| |r_i|`` (d_i the line's direction, |d_i| = |r_i|); two rows
+#: are parallel when ``|det| <= DET_REL · |a| |b|``; a row passes through a vertex v when
+#: ``|r·v − g| <= ACT_REL · max(|r|, |g|)``. For the runtime's unit rows (norms 0.44–1) these are
+#: the absolute values they replace (the same bits on the reference mission, docs §7.8).
+DEN_REL = 1e-15
+PAR_REL = 1e-15
+DET_REL = 1e-12
+ACT_REL = 1e-7
 
 
 _TRIU: dict = {}
@@ -25,7 +39,8 @@ def _pairs(G, g):
         _TRIU[m] = np.triu_indices(m, 1)
     I, J = _TRIU[m]
     det = G[I, 0] * G[J, 1] - G[I, 1] * G[J, 0]
-    ok = np.abs(det) > 1e-12
+    nrm = np.sqrt(G[:, 0] * G[:, 0] + G[:, 1] * G[:, 1])
+    ok = np.abs(det) > DET_REL * (nrm[I] * nrm[J])
     I, J, det = I[ok], J[ok], det[ok]
     x = (g[I] * G[J, 1] - G[I, 1] * g[J]) / det
     y = (G[I, 0] * g[J] - g[I] * G[J, 0]) / det
@@ -40,6 +55,33 @@ def _feasible(C, G, g, tol):
 #: active row), ``walk`` (two active rows, found by the line walk), ``enumeration`` (the walk handed over
 #: to the full enumeration :func:`_qp2_small`: a tie it cannot settle, or no feasible vertex)
 COUNTS: Counter = Counter()
+
+
+_QC: dict = {}
+_INF = float("inf")
+
+
+def _qconst(Q):
+    """``(a, b, c, ia, ib, ic)`` of a 2×2 Q: its entries (b: the mean of the off-diagonal ones) and
+    those of Q⁻¹, computed as :func:`_qp2_small` computes them; cached by Q's bytes."""
+    key = Q.tobytes() if type(Q) is np.ndarray and Q.dtype == np.float64 and Q.shape == (2, 2) else None
+    hit = _QC.get(key) if key is not None else None
+    if hit is None:
+        a, b, c = float(Q[0][0]), 0.5 * (float(Q[0][1]) + float(Q[1][0])), float(Q[1][1])
+        det = a * c - b * b
+        hit = (a, b, c, c / det, -b / det, a / det)
+        if key is not None:
+            if len(_QC) > 64:
+                _QC.clear()
+            _QC[key] = hit
+    return hit
+
+
+def _floats2(q):
+    """The two entries of q as Python floats."""
+    if type(q) is np.ndarray and q.dtype == np.float64 and q.shape == (2,):
+        return q.tolist()
+    return float(q[0]), float(q[1])
 
 
 def _qp2_walk(Q, q, G, g, tol):
@@ -60,12 +102,12 @@ def _qp2_walk(Q, q, G, g, tol):
     Equal to the enumeration in exact arithmetic; in floating point the two could pick different
     vertices only among ties or vertices feasible within ``tol`` alone. Measured: the same bits on
     every call of the reference mission and of L = 1000 and on random problems
-    (``tests/test_fastqp2.py``).
+    (``tests/test_fastqp2.py``). The zero and parallel thresholds are relative to the rows' norms
+    (:data:`DEN_REL`, …): a row and its bound scaled by a power of two give the same bits
+    (``tests/test_qp_scaling.py``).
     """
-    a, b, c = float(Q[0][0]), 0.5 * (float(Q[0][1]) + float(Q[1][0])), float(Q[1][1])
-    det = a * c - b * b
-    ia, ib, ic = c / det, -b / det, a / det
-    q0, q1 = float(q[0]), float(q[1])
+    a, b, c, ia, ib, ic = _qconst(Q)
+    q0, q1 = _floats2(q)
     u0, u1 = -(ia * q0 + ib * q1), -(ib * q0 + ic * q1)
     if isinstance(G, np.ndarray):          # the rows' bounds at once (each operation rounded alike)
         g = np.asarray(g, float)
@@ -90,15 +132,19 @@ def _qp2_walk(Q, q, G, g, tol):
     if feasible(u0, u1):
         COUNTS["u0"] += 1
         return (u0, u1)
+    zero = DEN_REL * (ia + ic)
+    nn = []                                 # the rows' squared norms
     cand = []
     for i, (r0, r1, gi, _) in enumerate(rows):
         w0, w1 = ia * r0 + ib * r1, ib * r0 + ic * r1
         den = r0 * w0 + r1 * w1
-        lam = (r0 * u0 + r1 * u1 - gi) / den if den > 1e-15 else 0.0
+        v = r0 * r0 + r1 * r1
+        nn.append(v)
+        lam = (r0 * u0 + r1 * u1 - gi) / den if den > zero * v else 0.0
         if lam > 0:
             x, y = u0 - lam * w0, u1 - lam * w1
-            cc = cost(x, y)
-            if cc < float("inf"):
+            cc = 0.5 * (a * x * x + 2 * b * x * y + c * y * y) + q0 * x + q1 * y      # cost(x, y)
+            if cc < _INF:
                 cand.append((cc, i, x, y))
     cand.sort()
     for cc, i, x, y in cand:
@@ -106,27 +152,31 @@ def _qp2_walk(Q, q, G, g, tol):
             COUNTS["one"] += 1
             return (x, y)
     # two active rows: one of them is violated at u0; walk along each such line
-    best, bc = None, float("inf")
+    big = math.sqrt(max(nn)) * PAR_REL      # PAR_REL |r_k| <= big for every row k
+    best, bc = None, _INF
     for cc, i, x, y in cand:
         if cc >= bc:
             break
         r0, r1 = rows[i][0], rows[i][1]
+        ni = math.sqrt(nn[i])
+        thm = big * ni                       # at least every row's parallel threshold on this line
+        nthm = -thm
         d0, d1 = -r1, r0
-        lo, hi, klo, khi = -float("inf"), float("inf"), -1, -1
+        lo, hi, klo, khi = -_INF, _INF, -1, -1
         for k, (s0, s1, _, lk) in enumerate(rows):
             if k == i:
                 continue
             al = s0 * d0 + s1 * d1
             be = lk - (s0 * x + s1 * y)
-            if al > 1e-15:
+            if al > thm or (al > 0.0 and al > math.sqrt(nn[k]) * PAR_REL * ni):
                 t = be / al
                 if t < hi:
                     hi, khi = t, k
-            elif al < -1e-15:
+            elif al < nthm or (al < 0.0 and -al > math.sqrt(nn[k]) * PAR_REL * ni):
                 t = be / al
                 if t > lo:
                     lo, klo = t, k
-            elif be < 0:
+            elif be < 0:                     # parallel to the line (|al| within the row's threshold)
                 lo, hi = 1.0, 0.0
                 break
         if lo > hi:
@@ -143,7 +193,7 @@ def _qp2_walk(Q, q, G, g, tol):
         a0, a1, gA, _ = rows[ii]
         b0, b1, gB, _ = rows[kk]
         dd = a0 * b1 - a1 * b0
-        if abs(dd) <= 1e-12:
+        if abs(dd) <= DET_REL * (math.sqrt(nn[ii]) * math.sqrt(nn[kk])):
             return enumeration()
         vx, vy = (gA * b1 - a1 * gB) / dd, (a0 * gB - gA * b0) / dd
         if not feasible(vx, vy):
@@ -156,7 +206,8 @@ def _qp2_walk(Q, q, G, g, tol):
     # more than two lines through the optimum (a degenerate vertex): the enumeration's choice among
     # the pairs of them, the cheapest as rounded, the first pair in index order among equals
     vx, vy = best
-    act = [k for k, (r0, r1, gk, _) in enumerate(rows) if abs(r0 * vx + r1 * vy - gk) <= 1e-7 * max(1.0, abs(gk))]
+    act = [k for k, (r0, r1, gk, _) in enumerate(rows)
+           if abs(r0 * vx + r1 * vy - gk) <= ACT_REL * max(math.sqrt(nn[k]), abs(gk))]
     if len(act) > 2:
         best = _cheapest_vertex([rows[k][:3] for k in act], feasible, cost)
         if best is None:
@@ -170,13 +221,12 @@ SMALL = 24      # up to this many rows, plain Python floats beat numpy's per-cal
 
 def _qp2_small(Q, q, G, g, tol):
     """The same enumeration as :func:`qp2` in plain floats (for the few rows left after pruning)."""
-    a, b, c = float(Q[0][0]), 0.5 * (float(Q[0][1]) + float(Q[1][0])), float(Q[1][1])
-    det = a * c - b * b
-    ia, ib, ic = c / det, -b / det, a / det                # Q⁻¹
-    q0, q1 = float(q[0]), float(q[1])
+    a, b, c, ia, ib, ic = _qconst(Q)                     # Q and Q⁻¹
+    q0, q1 = _floats2(q)
     u0, u1 = -(ia * q0 + ib * q1), -(ib * q0 + ic * q1)
     sl = [tol * max(1.0, abs(gi)) for gi in g]
     rows = list(zip(G, g, sl))
+    zero = DEN_REL * (ia + ic)
 
     def feasible(x, y):
         for (r0, r1), gi, si in rows:
@@ -193,7 +243,7 @@ def _qp2_small(Q, q, G, g, tol):
     for (r0, r1), gi, si in rows:                          # one active row (KKT with λ > 0)
         w0, w1 = ia * r0 + ib * r1, ib * r0 + ic * r1
         den = r0 * w0 + r1 * w1
-        lam = (r0 * u0 + r1 * u1 - gi) / den if den > 1e-15 else 0.0
+        lam = (r0 * u0 + r1 * u1 - gi) / den if den > zero * (r0 * r0 + r1 * r1) else 0.0
         if lam > 0:
             x, y = u0 - lam * w0, u1 - lam * w1
             if feasible(x, y):
@@ -207,12 +257,13 @@ def _qp2_small(Q, q, G, g, tol):
 
 def _cheapest_vertex(lines, feasible, cost):
     """The cheapest feasible intersection of two of the lines ``a0 x + a1 y = g`` (pairs in index
-    order, the first among equal costs; parallel pairs skipped), or None."""
+    order, the first among equal costs; parallel pairs — :data:`DET_REL` — skipped), or None."""
     best, bc = None, float("inf")
+    nr = [math.sqrt(a0 * a0 + a1 * a1) for a0, a1, _ in lines]
     for i, (a0, a1, gi) in enumerate(lines):
-        for b0, b1, gk in lines[i + 1:]:
+        for j, (b0, b1, gk) in enumerate(lines[i + 1:], i + 1):
             dd = a0 * b1 - a1 * b0
-            if abs(dd) <= 1e-12:
+            if abs(dd) <= DET_REL * (nr[i] * nr[j]):
                 continue
             x, y = (gi * b1 - a1 * gk) / dd, (a0 * gk - gi * b0) / dd
             if feasible(x, y):
@@ -256,7 +307,8 @@ def qp2(Q, q, G, g, tol: float = FEAS_TOL, box=None):
     # one active row i: u = u0 − λ_i Q⁻¹ G_iᵀ; optimal (KKT) as soon as it is feasible with λ_i > 0
     GQ = G @ Qi
     den = np.sum(GQ * G, axis=1)
-    lam = r0 / np.where(den > 1e-15, den, np.inf)
+    zero = DEN_REL * (Qi[0, 0] + Qi[1, 1]) * (G[:, 0] * G[:, 0] + G[:, 1] * G[:, 1])
+    lam = r0 / np.where(den > zero, den, np.inf)
     C1 = u0[None, :] - lam[:, None] * GQ
     ok = (lam > 0) & np.all(C1 @ G.T <= (g + slack)[None, :], axis=1)
     if np.any(ok):
