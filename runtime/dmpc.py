@@ -88,6 +88,12 @@ class FollowerDMPC:
                 cache[key] = hit
         self.__dict__.update(hit[2])
         self.solver: object = None
+        self._nu = model.B.shape[1]
+        self._nm = N * self._nu
+        self._2w = 2 * self.w                        # (2 w) s_N, as the cost (17) is written
+        self._H0T = cg.H0.T
+        self._lows: dict = {}
+        self._h13 = self._h0 - 1e-7                  # (13) tightened for the solvers, like the other rows
 
     def _setup_osqp(self):
         """The OSQP workspace (fallback path, or OSQP as the primary solver), set up on first use."""
@@ -117,21 +123,22 @@ class FollowerDMPC:
             return None
         return res.x
 
-    def _check(self, x, z, Ge, ge):
+    def _check(self, x, z, Ge, ge, pbar_prev):
         """The explicit check of every constraint, without the solver's tolerance: (u_k ∈ U, the
-        free-space and separation rows, every prediction in its tightened moving set) -> predicted
-        states (N, n), or None."""
-        nm = self.N * self.m.B.shape[1]
-        if z is None or len(z) != self.nz or not np.all(np.isfinite(z)):
+        free-space and separation rows, every prediction in its tightened moving set, (13)
+        ``x̄_{t−1} ∈ x̄ ⊕ Ξ_0``) -> predicted states (N, n), or None."""
+        nm = self._nm
+        if z is None or len(z) != self.nz or not np.isfinite(z).all():
             return None
-        if not np.all(np.abs(z[:nm]) <= self._ubox):
+        if not (np.abs(z[:nm]) <= self._ubox).all():
             return None
         pbar = z[nm:]
-        if not np.all(Ge @ pbar <= ge):
+        if not (Ge @ pbar <= ge).all():
+            return None
+        if not (-(self._HS @ pbar) <= self._h0 - self._HS @ pbar_prev).all():       # (13)
             return None
         X = (self._PhiS @ x + self._GamS @ z).reshape(self.N, -1)
-        H0 = self.cg.H0
-        if not np.all((X - self.cg.S @ pbar) @ H0.T <= self._hcheck):
+        if not ((X - self.cg.S @ pbar) @ self._H0T <= self._hcheck).all():
             return None
         return X
 
@@ -150,36 +157,53 @@ class FollowerDMPC:
         sep : (ndarray (k, d), ndarray (k,))
             Separation and motion rows on p̄.
         """
-        nm = self.N * self.m.B.shape[1]
+        nm, nf = self._nm, self.n_fixed
         slots = np.asarray(slots, float)
         lin = self._Lx @ x - self._Ls @ slots[: self.N].ravel()
-        lin[nm:] -= 2 * self.w * slots[-1]          # the last slot given (s_{level−1} when N is capped)
-        uf = np.concatenate([self._ub, self._hfix - self._H0Phi @ x, self._h0 - self._HS @ pbar_prev])
+        lin[nm:] -= self._2w * slots[-1]            # the last slot given (s_{level−1} when N is capped)
+        uf = np.concatenate([self._ub, self._hfix - self._H0Phi @ x, self._h13 - self._HS @ pbar_prev])
         lf = self._lf
+        Gs, gs = sep
         best = None
         for Gf, gf in free_options:
-            Ge = np.vstack([Gf, sep[0]])
-            ge = np.concatenate([gf, sep[1]])
+            Ge = np.concatenate([Gf, Gs])
+            ge = np.concatenate([gf, gs])
 
             def daqp_once(Ge=Ge, ge=ge):
-                A = np.zeros((self.n_fixed + len(ge), self.nz))
-                A[: self.n_fixed] = self.fixed
-                A[self.n_fixed:, nm:] = Ge
-                return daqp_solve(self.Pq, lin, A, np.concatenate([uf, ge - 1e-7]),
-                                  np.concatenate([lf, np.full(len(ge), -np.inf)]))
+                k = len(ge)
+                A = np.zeros((nf + k, self.nz))
+                A[:nf] = self.fixed
+                A[nf:, nm:] = Ge
+                bu = np.empty(nf + k)
+                bu[:nf] = uf
+                np.subtract(ge, 1e-7, out=bu[nf:])
+                return daqp_solve(self.Pq, lin, A, bu, self._lower(k))
 
             def check(z, Ge=Ge, ge=ge):
-                X = self._check(x, z, Ge, ge)
+                X = self._check(x, z, Ge, ge, pbar_prev)
                 return None if X is None else (z, X)
 
             out = solve_paths(daqp_once, lambda Ge=Ge, ge=ge: self._osqp(lin, lf, uf, Ge, ge), check)
             if out is None:
                 continue
             z, X = out
-            cost = 0.5 * z @ self.Pq @ z + lin @ z
-            if best is None or cost < best[0]:
-                best = (cost, z[: self.m.B.shape[1]].copy(), z[nm:].copy(), X)
+            if len(free_options) > 1:               # the cost only decides between pieces
+                cost = 0.5 * z @ self.Pq @ z + lin @ z
+                if best is not None and not cost < best[0]:
+                    continue
+            else:
+                cost = None
+            best = (cost, z[: self._nu].copy(), z[nm:].copy(), X)
         return None if best is None else best[1:]
+
+    def _lower(self, k):
+        """The lower bounds of the fixed rows and of k extra rows (−∞), as given to DAQP (read-only,
+        cached per k)."""
+        lo = self._lows.get(k)
+        if lo is None:
+            lo = self._lows[k] = np.concatenate([self._lf, np.full(k, -np.inf)])
+            lo.setflags(write=False)
+        return lo
 
 
 def _constants(model, cg, N, r_u, w_term):

@@ -287,7 +287,7 @@ def test_obstacle_row_same_as_all_candidates_at_once(dim):
 
 def test_dmpc_exact_check_refuses_each_violation(captured):
     """The DMPC answer check: inputs outside U, a free-space/separation row, a prediction outside its
-    tightened moving set — each alone makes the answer unusable."""
+    tightened moving set, row (13) — each alone makes the answer unusable."""
     _, mpc = captured
     st, x, pprev, slots, options, sep, out = next(c for c in mpc if c[-1] is not None)
     nm = st.N * st.m.B.shape[1]
@@ -300,17 +300,26 @@ def test_dmpc_exact_check_refuses_each_violation(captured):
         lin[nm:] -= 2 * st.w * slots[-1]
         uf = np.concatenate([st._ub, st._hfix - st._H0Phi @ x, st._h0 - st._HS @ pprev])
         z = st._osqp(lin, st._lf, uf, Ge, ge)
-        if st._check(x, z, Ge, ge) is not None:
+        if st._check(x, z, Ge, ge, pprev) is not None:
             break
-    assert z is not None and st._check(x, z, Ge, ge) is not None  # … passes the check
+    assert z is not None and st._check(x, z, Ge, ge, pprev) is not None  # … passes the check
     bad_u = z.copy()
     bad_u[0] = st.m.u_box[0] * (1 + 1e-12) + 1e-12
-    assert st._check(x, bad_u, Ge, ge) is None
+    assert st._check(x, bad_u, Ge, ge, pprev) is None
     i = int(np.argmax(Ge @ z[nm:] - ge))
     bad_row = z.copy()
     bad_row[nm:] += (ge[i] - Ge[i] @ z[nm:] + 1e-9) * Ge[i] / (Ge[i] @ Ge[i])
-    assert st._check(x, bad_row, Ge, ge) is None
+    assert st._check(x, bad_row, Ge, ge, pprev) is None
     none = (np.zeros((0, len(pprev))), np.zeros(0))
     far = z.copy()
     far[nm:] += 50.0                                            # p̄ far from every prediction
-    assert st._check(x, z, *none) is not None and st._check(x, far, *none) is None
+    assert st._check(x, z, *none, pprev) is not None and st._check(x, far, *none, pprev) is None
+    # (13) x̄_{t−1} ∈ x̄ ⊕ Ξ_0: the previous reference enters no other row, so moving it alone fails
+    # this row alone: far from p̄, and just past the boundary along the ray from p̄ through it
+    assert st._check(x, z, Ge, ge, pprev + 50.0) is None
+    pbar, v = z[nm:], pprev - z[nm:]
+    HSv = st._HS @ v
+    edge = float(np.min(st._h0[HSv > 0] / HSv[HSv > 0]))         # p̄ + edge·v on the boundary
+    assert edge > 1.0                                           # pprev inside, with room
+    assert st._check(x, z, Ge, ge, pbar + edge * (1 - 1e-8) * v) is not None
+    assert st._check(x, z, Ge, ge, pbar + edge * (1 + 1e-8) * v) is None
