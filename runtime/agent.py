@@ -14,7 +14,7 @@ import numpy as np
 
 from .batch import _isclose, evidence_pass, rows_pass
 from .knowledge import Knowledge
-from .messages import Message, Relay
+from .messages import Assumed, Message, Relay
 from .modes import Modes, closest_point
 from .obstacles import obstacle_row
 from .separation import bounds, certify_rows, motion_rows, rowdot, rownorm
@@ -53,6 +53,7 @@ class Agent:
             self._near = (np.maximum(self._delta_j, team.delta), np.full(len(self.know.ids), team.reach))
         self.modes = Modes(uid, team)
         self.r = np.asarray(x0, float)[:d].copy()
+        self.r.setflags(write=False)        # a reference is never changed in place (shared, see step)
         self.t = 0
         self.log: list = []              # (t, kind, corridor)
         self.last = {}                   # what the simulator logs: action, certificates
@@ -155,7 +156,14 @@ class Agent:
         return options
 
     def _assumed(self, preds, r):
-        """Assumed trajectory (16): the plan's positions, then the hold law towards r."""
+        """Assumed trajectory (16), (max(len(preds), H), d): the plan's positions, then the hold law
+        towards r; computed on first use (:class:`~.messages.Assumed`: ``preds`` and ``r`` are not
+        changed afterwards, so its value is the one computed here at once)."""
+        H = self.ASSUMED_HORIZON
+        return Assumed(max(len(preds), H), lambda: self._assumed_now(preds, r))
+
+    def _assumed_now(self, preds, r):
+        """:meth:`_assumed`'s array."""
         T, tb = self.T, self.T.tube
         H, d = self.ASSUMED_HORIZON, T.model.dim
         if not len(preds):
@@ -294,29 +302,34 @@ class Agent:
                 if r is not None:
                     move, kind = (T.tube.hold(x, r), r), "governor"
         if move is None:
-            u, r_new, kind = T.tube.hold(x, self.r), self.r.copy(), "hold"
+            u, r_new, kind = T.tube.hold(x, self.r), self.r, "hold"       # r(t) = r(t−1): the same array
             self.log.append((self.t, "hold", md.corridor))
             self._maybe_yield(disks, target)
         else:
             u, r_new = move
+            r_new.setflags(write=False)
+        # r_new is read-only from here: the agent (self.r), its record (last) and its message share it
+        # — a reference is never changed in place, so no copy is needed (nor is md.heading copied:
+        # Modes never changes a heading in place either, it replaces it)
         axis = None
         if md.mode == "platoon":                        # never back along the corridor: a side promise
             axis = T.corridors[md.corridor].axis
         elif md.mode in ("grid", "done") and md.next_corridor() < 0 and self.modes.crossed:
             axis = T.final_axis                         # the last leg: never back towards the last exit
         if axis is not None:
-            self._promise_side(np.asarray(axis, float), float(np.asarray(axis, float) @ r_new))
+            axis = np.asarray(axis, float)
+            self._promise_side(axis, float(axis @ r_new))
         # the evidence: certified bounds against every disk considered (docs §7, /safety)
         if batch is None:
-            self.last = {"action": kind, "ref": r_new.copy(), **self._evidence(disks, r_new)}
+            self.last = {"action": kind, "ref": r_new, **self._evidence(disks, r_new)}
             relay = self.know.relay(self.t, r_new, T.relay_radius, T.relay_age)
         else:                                           # filled by the post-step pass (batch.Step.after)
-            self.last = {"action": kind, "ref": r_new.copy()}
+            self.last = {"action": kind, "ref": r_new}
             relay = Relay(None)
         self._pass = None
         self.r = r_new
-        out = Message(self.id, self.t, x.copy(), r_new.copy(), md.mode, md.corridor, md.chain, md.j, md.level,
-                      md.heading.copy(), self.know.events(), self._assumed(preds, r_new), relay, self.frozen,
+        out = Message(self.id, self.t, x.copy(), r_new, md.mode, md.corridor, md.chain, md.j, md.level,
+                      md.heading, self.know.events(), self._assumed(preds, r_new), relay, self.frozen,
                       self.sides[-1] if self.sides else None)
         self.t += 1
         return u, out

@@ -125,6 +125,9 @@ class Governor:
     def __init__(self, tube: Tube):
         self.tube = tube
         self._Q2 = 2 * np.eye(2)
+        self._Qd = 2 * np.eye(tube.m.dim)
+        self._mHS = -tube.HS                            # the tube's rows on r (read-only)
+        self._mHS.setflags(write=False)
 
     def move(self, x, r_prev, target, free_options, rows):
         """Return the new reference (d,) or None.
@@ -135,27 +138,31 @@ class Governor:
         tb = self.tube
         d = len(r_prev)
         Gr, gr = rows
-        nb = len(tb.h0) + len(gr)
+        nh = len(tb.h0)
+        nb = nh + len(gr)
         target = np.asarray(target, float)
         best, best_cost = None, np.inf
         hx = tb.h0 - tb.H0 @ x                          # the same for every piece
         q2 = -2 * (target - r_prev) if d == 2 else None
+        one = len(free_options) == 1                    # then no cost to compare
         for G, g in free_options:
             # rows on r: x ∈ r̄ ⊕ Ξ_0 (−H0 S r <= h0 − H0 x), the separation and motion rows, the piece
             GG = np.empty((nb + len(g), d))
-            GG[: len(tb.h0)] = -tb.HS
-            GG[len(tb.h0): nb] = Gr
+            GG[:nh] = self._mHS
+            GG[nh:nb] = Gr
             GG[nb:] = G
             gg = np.concatenate([hx, gr, g])
             if d == 2:
                 # in z = r − r_prev the problem is centred: exact 2-variable QP
                 z = qp2(self._Q2, q2, GG, gg - GG @ r_prev - TIGHTEN)
                 r = None if z is None else r_prev + z
-                if r is not None and not np.all(GG @ r <= gg):
+                if r is not None and not (GG @ r <= gg).all():
                     r = None
             else:
-                r = solve_qp(2 * np.eye(d), -2 * target, GG, gg)
+                r = solve_qp(self._Qd, -2 * target, GG, gg)
             if r is not None:
+                if one:
+                    return r
                 e = r - target
                 cost = float(e @ e)
                 if cost < best_cost:

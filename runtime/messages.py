@@ -34,7 +34,8 @@ class Message:
                           every topology change the sender knows of, in the order it learned them
                           (append-only: a receiver applies only what is beyond the part of the
                           sender's log it has applied, see Knowledge.merge_events)
-    assumed : ndarray     (k, d) its assumed future positions (16), for its grid followers' slots
+    assumed : ndarray | Assumed  (k, d) its assumed future positions (16), for its grid followers' slots
+                          (an :class:`Assumed` is computed on first use, from what the sender fixed at t)
     relay : Relay         the freshest entries the sender knows of other UAVs near it, with their
                           commitments (multi-hop knowledge; never needed for safety, see §7), at
                           most knowledge.RELAY_MAX; a tuple of (uid, ref, t, frozen, side) is accepted
@@ -54,7 +55,7 @@ class Message:
     level: int
     heading: np.ndarray
     events: tuple = field(default_factory=tuple)
-    assumed: np.ndarray | None = None
+    assumed: np.ndarray | Assumed | None = None
     relay: object = field(default_factory=tuple)
     frozen: int = -1
     side: tuple | None = None
@@ -80,6 +81,46 @@ class Message:
         """The packed entries of this message, own first then the relayed ones: (1 + k, 5 + 2d)."""
         rl = self.relay if isinstance(self.relay, Relay) else Relay.of(self.relay, len(self.ref))
         return np.concatenate([self._own.M, rl.M]) if len(rl) else self._own.M
+
+
+class Assumed:
+    """A message's assumed trajectory (16), (n, d), computed on first use by ``make()`` (a function of
+    what the sender fixed when it sent the message: its plan and its reference — so the value does
+    not depend on when it is computed) and kept, read-only. Only a grid follower computing its slots
+    reads it (``len`` and a slice, as of the (n, d) array); most messages are never asked.
+
+    Parameters
+    ----------
+    n : int
+        Its number of rows.
+    make : callable () -> ndarray (n, d)
+    """
+
+    __slots__ = ("n", "_make", "_value")
+
+    def __init__(self, n: int, make):
+        self.n, self._make, self._value = int(n), make, None
+
+    def __len__(self) -> int:
+        return self.n
+
+    @property
+    def array(self) -> np.ndarray:
+        """The (n, d) array (read-only)."""
+        if self._value is None:
+            v = np.asarray(self._make(), float)
+            if v.shape[0] != self.n:
+                raise ValueError(f"assumed trajectory: {v.shape[0]} rows, {self.n} announced")
+            v.setflags(write=False)
+            self._value, self._make = v, None
+        return self._value
+
+    def __getitem__(self, k):
+        return self.array[k]
+
+    def __array__(self, dtype=None, copy=None):
+        a = self.array
+        return a.astype(dtype) if dtype is not None else (a.copy() if copy else a)
 
 
 def pack_blocks(msgs, M, off) -> None:

@@ -87,6 +87,11 @@ def segment_clear_2d(poly: np.ndarray, P: np.ndarray, rho: float) -> bool:
     return not np.any(np.all(ex * wy - ey * wx >= 0, axis=1))  # a sample inside (or on) the polygon
 
 
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
 _HALF: dict = {}
 
 
@@ -109,11 +114,12 @@ class Modes:
         self.crossed: set = set()
         self.chain, self.j = 0, -1
         d = team.model.dim
-        self.heading = np.eye(d)[1].copy()
+        self.heading = _readonly(np.eye(d)[1].copy())  # replaced, never changed in place (messages share it)
         self.my_exit = None
         self.depart_to = None
         self.dep_axis = None
         self._queue: dict = {}           # corridor -> (queue slots, all on one lane)
+        self._off_key, self._off = None, None  # slot_offset's last (heading, laterals) and offset
 
     def set_topology(self, order):
         self.trail: list = []            # the predecessor's references, as heard (breadcrumbs)
@@ -208,13 +214,18 @@ class Modes:
         if d == 3:                      # the grid keeps to the horizontal plane: a horizontal heading
             v = v * np.array([1.0, 1.0, 0.0])
         if np.linalg.norm(v) > 0.5:
-            self.heading = v / np.linalg.norm(v)
+            self.heading = _readonly(v / np.linalg.norm(v))
         return tgt
 
     def slot_offset(self, heading):
-        """Offset of this follower's slot from its predecessor's reference."""
-        T = self.T
-        return T.spacing * ((self.lateral - self.pre_lateral) * right_of(heading) - heading)
+        """Offset of this follower's slot from its predecessor's reference (read-only; remembered for
+        the last heading seen, by its bytes, and this UAV's lateral slots)."""
+        key = (np.asarray(heading, float).tobytes(), self.lateral, self.pre_lateral)
+        if key != self._off_key:
+            T = self.T
+            self._off = _readonly(T.spacing * ((self.lateral - self.pre_lateral) * right_of(heading) - heading))
+            self._off_key = key
+        return self._off
 
     def follower_slots(self, t, know, r):
         """(target, slots for DMPC or None): the predecessor's reference plus the slot offset, and
@@ -250,6 +261,8 @@ class Modes:
         """Does the segment a–b keep clear (by the tube radius) of every obstacle? (sampled: points
         0.25 m apart or closer, both ends included; in 2-D all samples are tested at once)"""
         T = self.T
+        if not T.obstacles:
+            return True
         rho = _half_width(T.shape)                       # the hold set's smallest half-width
         D = b - a
         L = np.sqrt(D @ D)

@@ -164,12 +164,18 @@ def bounds(shape: Shape, r, N, Q) -> np.ndarray:
 def motion_rows(r_prev, delta: float):
     """``|r − r_prev|_∞ <= δ/√d`` as rows ``G r <= g``: implies ``‖r − r_prev‖ <= δ`` (M)."""
     d = len(r_prev)
-    s = delta / np.sqrt(d)
+    s = _STEP.get((delta, d))
+    if s is None:
+        s = _STEP[(delta, d)] = float(delta / np.sqrt(d))
     E = _AXES.get(d)
     if E is None:
         E = _AXES[d] = np.vstack([np.eye(d), -np.eye(d)])
         E.flags.writeable = False
-    return E, np.concatenate([r_prev + s, -(r_prev - s)])
+    # (r_prev + s, −(r_prev − s)), element by element in Python floats: the same IEEE operations
+    rl = r_prev.tolist() if isinstance(r_prev, np.ndarray) and r_prev.dtype == np.float64 else \
+        [float(v) for v in r_prev]
+    return E, np.array([v + s for v in rl] + [-(v - s) for v in rl])
 
 
 _AXES: dict = {}
+_STEP: dict = {}

@@ -69,6 +69,13 @@ def use_solver(name: str):
 
 _SENSE: dict = {}
 _LOW: dict = {}
+_DAQP: list = [None]          # daqp.solve, imported on first use
+
+
+def _daqp():
+    import daqp
+    _DAQP[0] = daqp.solve
+    return daqp.solve
 
 
 def daqp_solve(H, f, A, bu, bl=None):
@@ -89,18 +96,18 @@ def daqp_solve(H, f, A, bu, bl=None):
     status : str
         ``"optimal"``, ``"infeasible"`` or ``"failed"`` (any other exit flag, or a non-finite answer).
     """
-    import daqp
+    solve = _DAQP[0] or _daqp()
     k = len(bu)
     if k not in _SENSE:
         _SENSE[k] = np.zeros(k, dtype=np.intc)
         _LOW[k] = np.full(k, -_INF)
     bl = _LOW[k] if bl is None else np.maximum(np.asarray(bl, float), -_INF)
-    z, _, flag, _ = daqp.solve(np.ascontiguousarray(H, dtype=float), np.ascontiguousarray(f, dtype=float),
-                               np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(bu, dtype=float),
-                               np.ascontiguousarray(bl, dtype=float), _SENSE[k], **DAQP_SETTINGS)
+    z, _, flag, _ = solve(np.ascontiguousarray(H, dtype=float), np.ascontiguousarray(f, dtype=float),
+                          np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(bu, dtype=float),
+                          np.ascontiguousarray(bl, dtype=float), _SENSE[k], **DAQP_SETTINGS)
     if flag == 1:
         z = np.asarray(z, float)
-        return (z, "optimal") if np.all(np.isfinite(z)) else (None, "failed")
+        return (z, "optimal") if np.isfinite(z).all() else (None, "failed")
     if flag == -1:
         return None, "infeasible"
     return None, "failed"
@@ -108,9 +115,9 @@ def daqp_solve(H, f, A, bu, bl=None):
 
 def _checked(z, G, g, n):
     """z if it is a finite (n,) vector meeting every row ``G z <= g`` exactly, else None."""
-    if z is None or len(z) != n or not np.all(np.isfinite(z)):
+    if z is None or len(z) != n or not np.isfinite(z).all():
         return None
-    if not np.all(G @ z <= g):
+    if not (G @ z <= g).all():
         return None
     return np.array(z)
 
@@ -228,6 +235,6 @@ class DenseQP:
         """Return z (n,) meeting ``G z <= g`` exactly, or None (shapes as :func:`solve_qp`)."""
         G = np.asarray(G, float)
         g = np.asarray(g, float)
-        if not np.all(np.isfinite(g)):
+        if not np.isfinite(g).all():
             return None
         return _solve(Q, q, G, g, lambda: self._osqp(Q, q, G, g))
