@@ -132,7 +132,7 @@ class Agent:
                 continue
             n, off = obstacle_row(T.obstacles[k], T.ob_normals[k], T.shape, r, v / nv)
             rows.append(-n[None, :])
-            rhs.append(np.array([-off]))
+            rhs.append(-off)
         if self.modes.mode in ("grid", "depart", "done"):
             # liveness only: keep a corridor exit clear while a team member has still to come out
             # (a row the current reference already violates is left out: safety never needs it)
@@ -146,12 +146,13 @@ class Agent:
                 rr = cor.R_fin + T.shape.radius + T.alpha_min
                 if n @ v >= rr:
                     rows.append(-n[None, :])
-                    rhs.append(np.array([-(n @ e + rr)]))
+                    rhs.append(-(n @ e + rr))
         # the arena alone: its cached (read-only) piece, the same values as stacked
-        options = [(Ga, ga) if len(rows) == 1 else (np.vstack(rows), np.concatenate(rhs))]
+        options = [(Ga, ga) if len(rows) == 1 else
+                   (np.concatenate(rows), np.concatenate([ga, np.array(rhs[1:], float)]))]
         for cor in T.corridors:        # a corridor's free region, while the hold set lies in it
             A, b = tb.region_rows(cor.region)
-            if np.all(A @ r <= b):
+            if (A @ r <= b).all():
                 options.append(tb.region_piece(cor.region))
         return options
 
@@ -212,7 +213,7 @@ class Agent:
         (same axis, looser and shorter) is dropped, the others stay binding until they expire."""
         until = self.t + self.T.side_horizon
         tol = 1e-8 + 1e-5 * np.abs(axis)                # np.allclose(p[0], axis), without its overhead
-        self.sides = [p for p in self.sides if not (p[1] <= b and p[2] <= until and np.all(np.abs(p[0] - axis) <= tol))]
+        self.sides = [p for p in self.sides if not (p[1] <= b and p[2] <= until and (np.abs(p[0] - axis) <= tol).all())]
         self.sides.append((axis.copy(), b, until))
 
     def _maybe_yield(self, disks, target):

@@ -28,7 +28,7 @@ class CorridorData:
     def index_of(self, x, tol: float = 1e-9) -> int:
         """``min {j : x ∈ T_j}``, −1 outside every set."""
         for j, (H, h) in enumerate(self.sets):
-            if np.all(H @ x <= h + tol):
+            if (H @ x <= h + tol).all():
                 return j
         return -1
 

@@ -10,6 +10,7 @@ devices here (queue slots, exit keep-out) are therefore allowed to be heuristic.
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 
@@ -87,6 +88,12 @@ def segment_clear_2d(poly: np.ndarray, P: np.ndarray, rho: float) -> bool:
     return not np.any(np.all(ex * wy - ey * wx >= 0, axis=1))  # a sample inside (or on) the polygon
 
 
+def _norm(v: np.ndarray) -> float:
+    """``np.linalg.norm(v)`` of a float64 vector without its overhead: ``sqrt(v.dot(v))``, what
+    it computes for a 1-D real array (the same bits)."""
+    return math.sqrt(v.dot(v))
+
+
 def _readonly(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)
     return a
@@ -119,7 +126,6 @@ class Modes:
         self.depart_to = None
         self.dep_axis = None
         self._queue: dict = {}           # corridor -> (queue slots, all on one lane)
-        self._off_key, self._off = None, None  # slot_offset's last (heading, laterals) and offset
 
     def set_topology(self, order):
         self.trail: list = []            # the predecessor's references, as heard (breadcrumbs)
@@ -181,14 +187,14 @@ class Modes:
             self.mode, self.corridor = "approach", nxt
         if self.mode == "approach":
             cor = T.corridors[self.corridor]
-            if np.linalg.norm(x - cor.entrance) <= cor.R_in and cor.index_of(x) >= 0:
+            if _norm(x - cor.entrance) <= cor.R_in and cor.index_of(x) >= 0:
                 self.chain = len(know.aggregated.get(self.corridor, {})) + 1
                 know.note(("aggregate", self.corridor, self.chain, self.id))
                 log.append((t, "aggregate", self.corridor))
                 self.mode, self.level = "platoon", 0
         if self.mode == "platoon":
             cor = T.corridors[self.corridor]
-            if np.linalg.norm(x - cor.exit) <= cor.R_fin:
+            if _norm(x - cor.exit) <= cor.R_fin:
                 c = self.corridor
                 self.my_exit = len(know.exited.get(c, {}))
                 know.note(("disaggregate", c, self.my_exit, self.id))
@@ -199,7 +205,7 @@ class Modes:
                 self.mode, self.depart_to, self.dep_axis = "depart", cor.departure, cor.axis
         self._refresh_topology(know)
         if self.mode == "grid" and self.level == 1 and self.next_corridor() < 0 \
-                and np.linalg.norm(x - T.goal) <= 1.0:
+                and _norm(x - T.goal) <= 1.0:
             self.mode = "done"
         if self.mode == "done" and self.level != 1:
             self.mode = "grid"
@@ -218,14 +224,16 @@ class Modes:
         return tgt
 
     def slot_offset(self, heading):
-        """Offset of this follower's slot from its predecessor's reference (read-only; remembered for
-        the last heading seen, by its bytes, and this UAV's lateral slots)."""
-        key = (np.asarray(heading, float).tobytes(), self.lateral, self.pre_lateral)
-        if key != self._off_key:
-            T = self.T
-            self._off = _readonly(T.spacing * ((self.lateral - self.pre_lateral) * right_of(heading) - heading))
-            self._off_key = key
-        return self._off
+        """Offset of this follower's slot from its predecessor's reference. In 2-D in Python floats:
+        ``spacing · (Δlateral · right_of(h) − h)`` with right_of(h) = (h_1, −h_0), the same IEEE
+        operations as on arrays (read-only)."""
+        T = self.T
+        c = self.lateral - self.pre_lateral
+        if len(heading) == 2:
+            h0, h1 = np.asarray(heading, float).tolist()
+            sp = T.spacing
+            return _readonly(np.array([sp * (c * h1 - h0), sp * (c * -h0 - h1)]))
+        return _readonly(T.spacing * (c * right_of(heading) - heading))
 
     def follower_slots(self, t, know, r):
         """(target, slots for DMPC or None): the predecessor's reference plus the slot offset, and

@@ -28,6 +28,7 @@ DEN_REL = 1e-15
 PAR_REL = 1e-15
 DET_REL = 1e-12
 ACT_REL = 1e-7
+_ACT2 = ACT_REL * ACT_REL
 
 
 _TRIU: dict = {}
@@ -206,8 +207,8 @@ def _qp2_walk(Q, q, G, g, tol):
     # more than two lines through the optimum (a degenerate vertex): the enumeration's choice among
     # the pairs of them, the cheapest as rounded, the first pair in index order among equals
     vx, vy = best
-    act = [k for k, (r0, r1, gk, _) in enumerate(rows)
-           if abs(r0 * vx + r1 * vy - gk) <= ACT_REL * max(math.sqrt(nn[k]), abs(gk))]
+    act = [k for k, (r0, r1, gk, _) in enumerate(rows)        # |r·v − g| <= ACT_REL max(|r|, |g|)
+           if (e := abs(r0 * vx + r1 * vy - gk)) <= ACT_REL * abs(gk) or e * e <= _ACT2 * nn[k]]
     if len(act) > 2:
         best = _cheapest_vertex([rows[k][:3] for k in act], feasible, cost)
         if best is None:
