@@ -75,6 +75,9 @@ class FollowerDMPC:
         (DAQP takes it as a writable buffer and does not write it).
     """
 
+    w: float                      # (the shared constants of _SHARED, set from the cache below)
+    _h0: np.ndarray
+
     def __init__(self, model, cg, N: int, r_u: float = 0.1, w_term: float = 1.0, cache: dict | None = None):
         self.m, self.cg, self.N = model, cg, N
         key = (id(model), id(cg), N, r_u, w_term)

@@ -99,7 +99,8 @@ class Assumed:
     __slots__ = ("n", "_make", "_value")
 
     def __init__(self, n: int, make):
-        self.n, self._make, self._value = int(n), make, None
+        self.n, self._make = int(n), make
+        self._value: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.n
@@ -107,13 +108,14 @@ class Assumed:
     @property
     def array(self) -> np.ndarray:
         """The (n, d) array (read-only)."""
-        if self._value is None:
+        v = self._value
+        if v is None:
             v = np.asarray(self._make(), float)
             if v.shape[0] != self.n:
                 raise ValueError(f"assumed trajectory: {v.shape[0]} rows, {self.n} announced")
             v.setflags(write=False)
             self._value, self._make = v, None
-        return self._value
+        return v
 
     def __getitem__(self, k):
         return self.array[k]
