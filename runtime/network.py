@@ -10,6 +10,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+#: teams up to this size find their pairs by comparing all of them (:meth:`Network.near_pairs`)
+SMALL = 16
+_TRIU = {n: np.triu_indices(n, 1) for n in range(2, SMALL + 1)}
+
 
 class Network:
     """Deliveries in O(L log L + pairs) per step through a k-d tree of the senders' positions.
@@ -32,47 +36,78 @@ class Network:
         self.delivered = 0                 # deliveries made (for the benchmarks)
 
     def near_pairs(self, P) -> np.ndarray:
-        """The unordered pairs of rows within range (k, 2), as the k-d tree gives them (i < j, in no
-        particular order): what :meth:`pairs` and ``Evidence.step`` (the same radius) derive theirs from.
+        """The unordered pairs of rows within range (k, 2), i < j, in no particular order: what
+        :meth:`pairs` and ``Evidence.step`` (the same radius) derive theirs from.
+
+        A k-d tree query; a team of at most :data:`SMALL` UAVs (the k-d tree's one leaf) compares
+        every pair with the tree's own test — the squared difference summed in axis order against
+        ``radius * radius`` — which gives the same pairs (docs/method.md §7.8; test).
 
         Parameters
         ----------
         P : ndarray (L, d)   true positions
         """
-        if len(P) < 2:
-            return np.zeros((0, 2), dtype=int)
+        L = len(P)
+        if L < 2:
+            return np.zeros((0, 2), dtype=np.intp)
+        if L <= SMALL:
+            P = np.asarray(P, float)
+            i, j = _TRIU[L]
+            D = P[i] - P[j]
+            s = D[:, 0] * D[:, 0]
+            for a in range(1, D.shape[1]):
+                s += D[:, a] * D[:, a]
+            keep = s <= self.radius * self.radius
+            return np.column_stack([i[keep], j[keep]])
         return cKDTree(P).query_pairs(self.radius, output_type="ndarray")
+
+    def keys(self, P, near=None) -> np.ndarray:
+        """The directed pairs within range as sorted keys ``sender · L + receiver`` (k,): the order
+        of :meth:`pairs` (keys are distinct, so one value sort is the lexicographic order).
+        ``near``: :meth:`near_pairs` of the same positions, if known."""
+        pr = self.near_pairs(P) if near is None else near
+        L = len(self.ids)
+        a, b = pr[:, 0].astype(np.int64), pr[:, 1].astype(np.int64)
+        return np.sort(np.concatenate([a * L + b, b * L + a]))
 
     def pairs(self, P, near=None) -> np.ndarray:
         """All (sender row, receiver row) pairs within range, both directions, sorted: (k, 2).
         ``near``: :meth:`near_pairs` of the same positions, if known."""
-        pr = self.near_pairs(P) if near is None else near
-        if not len(pr):
-            return np.zeros((0, 2), dtype=int)
-        both = np.vstack([pr, pr[:, ::-1]])
-        return both[np.lexsort((both[:, 1], both[:, 0]))]
+        s, r = np.divmod(self.keys(P, near), len(self.ids))
+        return np.column_stack([s, r])
 
     def send(self, t: int, P, outbox: list, pairs=None) -> None:
         """Queue ``outbox[k]`` (the message of row k, sent at step t) for every receiver in range
-        (``pairs``: :meth:`near_pairs` of ``P``, if known)."""
-        pr = self.pairs(P, pairs)
-        n = len(pr)
-        lost = self.rng.random(n) < self.drop if self.drop > 0 else np.zeros(n, bool)
-        lag = self.rng.integers(0, self.delay + 1, n) if self.delay > 0 else np.zeros(n, int)
-        keep = ~lost
-        pr, lag = pr[keep], lag[keep]
+        (``pairs``: :meth:`near_pairs` of ``P``, if known).
+
+        The losses, then the delays, are drawn in the order of :meth:`pairs`; every queued chunk
+        (one per delay drawn) is kept sorted by (receiver, sender), the order of :meth:`due`."""
+        L = len(self.ids)
+        key = self.keys(P, pairs)
+        n = len(key)
+        keep = ~(self.rng.random(n) < self.drop) if self.drop > 0 else None
+        lag = self.rng.integers(0, self.delay + 1, n) if self.delay > 0 else None
+        if keep is not None:
+            key = key[keep]
+            lag = lag[keep] if lag is not None else None
         box = np.empty(len(outbox), object)
         for i, o in enumerate(outbox):           # element by element: a message may be a tuple
             box[i] = o
         self.sent[t] = box
-        for k in np.unique(lag).tolist():
-            sel = lag == k
-            self.pending.setdefault(t + 1 + k, []).append((t, pr[sel, 0], pr[sel, 1]))
+        groups = [(0, key)] if lag is None else [(k, key[lag == k]) for k in range(self.delay + 1)]
+        for k, kk in groups:
+            if not len(kk):
+                continue
+            if keep is None and lag is None:     # every pair both ways: the same listing read the
+                r, s = np.divmod(kk, L)          # other way round is sorted by (receiver, sender)
+            else:
+                r, s = np.divmod(np.sort((kk % L) * L + kk // L), L)
+            self.pending.setdefault(t + 1 + k, []).append((t, s, r))
 
     def due(self, t: int):
         """Deliveries due at step t as arrays (removed from the queue): receiver rows, sender rows and
-        sending steps, each (k,), sorted by receiver, then sender, then sending step. The message of
-        a delivery is ``self.sent[step][sender]``."""
+        sending steps, each (k,) int64, sorted by receiver, then sender, then sending step. The
+        message of a delivery is ``self.sent[step][sender]``."""
         chunks = self.pending.pop(t, [])
         for old in [s for s in self.sent if s < t - 1 - self.delay]:
             del self.sent[old]
@@ -80,19 +115,32 @@ class Network:
             self.delivered = 0
             z = np.zeros(0, np.int64)
             return z, z, z
-        S = np.concatenate([c[1] for c in chunks]).astype(np.int64)
-        R = np.concatenate([c[2] for c in chunks]).astype(np.int64)
-        TS = np.concatenate([np.full(len(c[1]), c[0], np.int64) for c in chunks])
-        o = np.lexsort((TS, S, R))
+        if len(chunks) == 1:                     # one sending step: already in order
+            ts, S, R = chunks[0]
+            TS = np.full(len(S), ts, np.int64)
+        else:                                    # (receiver, sender, step) as one key: a value sort
+            L = len(self.ids)
+            t0 = min(c[0] for c in chunks)
+            span = max(c[0] for c in chunks) - t0 + 1
+            key = np.sort(np.concatenate([(c[2] * L + c[1]) * span + (c[0] - t0) for c in chunks]))
+            rs, TS = np.divmod(key, span)
+            R, S = np.divmod(rs, L)
+            TS += t0
         self.delivered = len(S)
-        return R[o], S[o], TS[o]
+        return R, S, TS
 
     def messages(self, S, TS) -> np.ndarray:
         """The messages of deliveries (sender rows S, sending steps TS): object array (k,)."""
+        if not len(S):
+            return np.empty(0, object)
+        lo, hi = int(TS.min()), int(TS.max())
+        if lo == hi:
+            return self.sent[lo][S]
         out = np.empty(len(S), object)
-        for ts in np.unique(TS).tolist():
+        for ts in range(lo, hi + 1):
             sel = TS == ts
-            out[sel] = self.sent[ts][S[sel]]
+            if sel.any():
+                out[sel] = self.sent[ts][S[sel]]
         return out
 
     def inboxes(self, t: int) -> dict:
