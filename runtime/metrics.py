@@ -48,18 +48,23 @@ def tube_box(sc, V):
 
 
 def formation_ok(x, level, pre, lat, heading, ids, sc, spacing, box=None, tol: float = 1.0,
-                 vmax: float = 0.2) -> bool:
+                 vmax: float = 0.2, err=None) -> bool:
     """The mission's end (issue 8): the leader in B(x_f, 1), every follower within 1 m of its slot,
-    every speed <= 0.2 m/s."""
+    every speed <= 0.2 m/s. ``err``: :func:`formation_errors` of the same arguments, if known (else
+    computed — only when the cheap tests, one leader and the speeds, pass)."""
     d = sc.model.dim
-    if np.sum(level == 1) != 1:
+    if np.sum(level == 1) != 1 or not np.all(np.linalg.norm(x[:, d:], axis=1) <= vmax):
         return False
-    err = formation_errors(x, level, pre, lat, heading, ids, sc, spacing, box)
-    return bool(np.all(err <= tol) and np.all(np.linalg.norm(x[:, d:], axis=1) <= vmax))
+    if err is None:
+        err = formation_errors(x, level, pre, lat, heading, ids, sc, spacing, box)
+    return bool(np.all(err <= tol))
 
 
 def min_pairwise_distance(P) -> float:
     """The smallest distance between two UAVs over all steps: P (T, L, d) -> float (inf if L < 2).
+
+    NaN if a position is not finite (NaN or ±inf, a run that blew up): a run is never reported
+    safe on a distance that was not computed (``compute_metrics``: NaN >= α_min is false).
 
     A k-d tree per step (nearest other UAV of every UAV): O(T L log L), no (T, L²) pair array; small
     teams (L <= 32) all pairs at once, steps in blocks (the same distances: squared differences
@@ -69,6 +74,8 @@ def min_pairwise_distance(P) -> float:
     T, L = P.shape[:2]
     if L < 2:
         return np.inf
+    if not np.isfinite(P).all():
+        return np.nan
     if L <= 32:
         best = np.inf
         iu = np.triu_indices(L, 1)
@@ -82,6 +89,21 @@ def min_pairwise_distance(P) -> float:
                 best = min(best, float(np.sqrt(s.min())))
         return best
     return float(min(cKDTree(p).query(p, k=2)[0][:, 1].min() for p in P))
+
+
+def _worst(*v) -> float:
+    """The largest of the values, NaN if one is NaN (Python's ``max`` keeps whichever comes first)."""
+    return float("nan") if any(x != x for x in v) else float(max(v))
+
+
+def _rows_of(ids, u) -> np.ndarray:
+    """Rows (k,) of the ids ``u`` (k,) in the sorted id list ``ids``; an id not in it is an error."""
+    ids = np.asarray(ids, np.int64)
+    u = np.asarray(u, np.int64)
+    r = np.minimum(np.searchsorted(ids, u), max(len(ids) - 1, 0))
+    if len(u) and (not len(ids) or np.any(ids[r] != u)):
+        raise KeyError(int(u[ids[r] != u][0]) if len(ids) else int(u[0]))
+    return r
 
 
 def compute_metrics(run, corridors=None) -> dict:
@@ -98,7 +120,7 @@ def compute_metrics(run, corridors=None) -> dict:
     pen = 0.0
     flat = P.reshape(-1, d)
     for ob in sc.obstacles:
-        pen = max(pen, float(np.max(polygon_depth(np.asarray(ob), flat))))
+        pen = _worst(pen, float(np.max(polygon_depth(np.asarray(ob), flat))))
     kinds = [e[2] for e in run.events]
     # the leader at the end: the level-1 UAV
     last_level = run.level[-1]
@@ -126,15 +148,15 @@ def compute_metrics(run, corridors=None) -> dict:
         ferr = formation_errors(X[-1], run.level[-1], run.predecessor[-1], run.lateral[-1], run.heading[-1], ids,
                                 sc, spacing, box)
         in_formation = formation_ok(X[-1], run.level[-1], run.predecessor[-1], run.lateral[-1], run.heading[-1],
-                                    ids, sc, spacing, box)
+                                    ids, sc, spacing, box, err=ferr)
     else:
         ferr, in_formation = np.full(L, np.inf), False
     st = run.solve_times.ravel() if run.solve_times.size else np.zeros(1)
     tol = 1e-9
     m = {
         "min_pairwise_distance": min_pair,
-        "max_input_violation": max(uv, 0.0),
-        "max_state_violation": max(vv, av, 0.0),
+        "max_input_violation": _worst(uv, 0.0),
+        "max_state_violation": _worst(vv, av, 0.0),
         "obstacle_penetration": pen,
         "infeasible_solves": kinds.count("infeasible"),
         "fallbacks": kinds.count("hold") + kinds.count("fallback_governor") + kinds.count("fallback_dmpc"),
@@ -153,11 +175,9 @@ def compute_metrics(run, corridors=None) -> dict:
     if sf is not None and len(sf):
         m["safety_bound_min"] = float(np.min(sf["bound"]))
         # realised distance at t+1 against the bound recorded at t
-        row = {u: k for k, u in enumerate(ids)}
         ti = sf["t"] + 1
         ok = ti < T
-        a = np.array([row[u] for u in sf["uav_i"]]) if len(sf) else np.zeros(0, int)
-        b = np.array([row[u] for u in sf["uav_j"]]) if len(sf) else np.zeros(0, int)
+        a, b = _rows_of(ids, sf["uav_i"]), _rows_of(ids, sf["uav_j"])
         real = np.linalg.norm(P[ti[ok], a[ok]] - P[ti[ok], b[ok]], axis=1)
         m["safety_bound_slack_min"] = float(np.min(real - sf["bound"][ok])) if ok.any() else np.inf
     else:

@@ -20,19 +20,60 @@ DTYPE = [("t", "i4"), ("uav_i", "i4"), ("uav_j", "i4"), ("bound", "f8"), ("by", 
 
 
 def _latest_per_key(key, *vals):
-    """For keys given in priority order (later wins), the last entry of each key: (keys sorted, vals)."""
-    o = np.argsort(key, kind="stable")
-    k = key[o]
+    """For keys given in priority order (later wins), the last entry of each key: (keys sorted, vals).
+    One value sort of ``key · 2^b + index`` (2^b > len(key), keys >= 0 and small enough for
+    int64; else a stable argsort): the order of a stable sort by key."""
+    E = len(key)
+    sh = max(E, 1).bit_length()
+    if E and int(key.min()) >= 0 and int(key.max()) < 2 ** (62 - sh):
+        c = np.sort((key << sh) | np.arange(E))
+        k, o = c >> sh, c & ((1 << sh) - 1)
+    else:
+        o = np.argsort(key, kind="stable")
+        k = key[o]
     last = np.ones(len(k), bool)
     last[:-1] = k[1:] != k[:-1]
     sel = o[last]
-    return (key[sel],) + tuple(v[sel] for v in vals)
+    return (k[last],) + tuple(v[sel] for v in vals)
+
+
+def _merge_sorted(key, vals, nkey, nvals):
+    """``key`` (K,) sorted and distinct with its value arrays ``vals``, updated by ``nkey`` (k,) sorted
+    and distinct with ``nvals``: the sorted union, the new value where a key is in both (what
+    :func:`_latest_per_key` gives for ``key`` then ``nkey``, without sorting the K old keys again).
+    ``vals`` are overwritten in place where a key is in both.
+
+    Returns
+    -------
+    (key (K',), [value arrays (K',)])
+    """
+    if not len(nkey):
+        return key, list(vals)
+    pos = np.searchsorted(key, nkey)
+    hit = key[np.minimum(pos, len(key) - 1)] == nkey if len(key) else np.zeros(len(nkey), bool)
+    if hit.all():
+        for v, nv in zip(vals, nvals):
+            v[pos] = nv
+        return key, list(vals)
+    hp = pos[hit]
+    for v, nv in zip(vals, nvals):
+        v[hp] = nv[hit]
+    miss = ~hit
+    mp = pos[miss]
+    return np.insert(key, mp, nkey[miss]), [np.insert(v, mp, nv[miss]) for v, nv in zip(vals, nvals)]
 
 
 def _first_max_per_key(key, val) -> np.ndarray:
     """For every distinct key, the index of its entry with the largest value (ties: the first);
-    sorted by key. (A stable sort by key and two segmented reductions: the same as
-    ``lexsort((arange, −val, key))`` then the first of each key, without the three-key sort.)
+    sorted by key. A NaN value is larger than every number: a key with a NaN entry gets its first
+    NaN entry (a failed certificate is never hidden behind a valid one of the same pair; the
+    /safety row then shows NaN, which no check ``bound >= α_min`` passes).
+
+    One sort by key, entry index second (of the value ``key · 2^b + index``, 2^b > E, when that fits in int64:
+    distinct values, so a plain value sort gives the stable order), then a comparison of neighbours
+    when no key occurs more than twice (the simulator's case: a pair is certified at most once from
+    each side), else two segmented reductions: the same as ``lexsort((arange, −val, key))`` then
+    the first of each key, without the three-key sort.
 
     Parameters
     ----------
@@ -42,14 +83,36 @@ def _first_max_per_key(key, val) -> np.ndarray:
     -------
     sel : ndarray (k,) int   entry indices, one per key, by increasing key
     """
-    if not len(key):
+    E = len(key)
+    if not E:
         return np.zeros(0, np.int64)
-    o = np.argsort(key, kind="stable")
-    ko, vo = key[o], val[o]
-    start = np.flatnonzero(np.concatenate([[True], ko[1:] != ko[:-1]]))
-    grp = np.repeat(np.arange(len(start)), np.diff(np.concatenate([start, [len(o)]])))
-    hit = vo == np.maximum.reduceat(vo, start)[grp]
-    first = np.minimum.reduceat(np.where(hit, np.arange(len(o)), len(o)), start)
+    key = np.asarray(key, np.int64)
+    lo, hi = int(key.min()), int(key.max())
+    sh = E.bit_length()                          # key · 2^sh + index, in int64: shifts, no division
+    if lo >= 0 and hi < 2 ** (62 - sh):
+        c = np.sort((key << sh) | np.arange(E))
+        ko, o = c >> sh, c & ((1 << sh) - 1)
+    else:
+        o = np.argsort(key, kind="stable")
+        ko = key[o]
+    vo = np.asarray(val, float)[o]
+    same = ko[1:] == ko[:-1]
+    if not same.any():                           # every key once
+        return o
+    if not (same[1:] & same[:-1]).any():         # every key at most twice: compare each two
+        p = np.flatnonzero(same)
+        a, b = vo[p], vo[p + 1]
+        second = (b > a) | ((b != b) & (a == a))    # the second is larger, or the first NaN
+        keep = np.ones(E, bool)
+        keep[np.where(second, p, p + 1)] = False
+        return o[keep]
+    start = np.flatnonzero(np.concatenate([[True], ~same]))
+    mx = np.maximum.reduceat(vo, start)[np.cumsum(np.concatenate([[0], ~same]))]   # NaN: a NaN entry
+    hit = vo == mx
+    nan = mx != mx
+    if nan.any():
+        hit |= nan & (vo != vo)
+    first = np.minimum.reduceat(np.where(hit, np.arange(E), E), start)
     return o[first]
 
 
@@ -106,57 +169,62 @@ class Evidence:
         the same radius), if known."""
         if not self.enabled:
             return
-        rowof = self._rowof
-        moved = np.array([rec.get("action") != "hold" for rec in records], bool)
-        mk = np.flatnonzero(moved)
+        L, rowof = self.L, self._rowof
+        moved = np.fromiter((rec.get("action") != "hold" for rec in records), bool, len(records))
         if flat is not None:
             A, fid, fb, fa = flat
-            m = moved[A]
-            me, other, b, ag = A[m], rowof[np.asarray(fid, np.int64)[m]], np.asarray(fb, float)[m], \
-                np.asarray(fa, np.int64)[m]
-        elif len(mk):
-            lens = np.array([len(records[k]["ids"]) for k in mk.tolist()], np.int64)
-            me = np.repeat(mk, lens)
-            other = rowof[np.concatenate([np.asarray(records[k]["ids"], np.int64) for k in mk.tolist()])]
-            b = np.concatenate([np.asarray(records[k]["bound"], float) for k in mk.tolist()])
-            ag = np.concatenate([np.asarray(records[k]["ages"], np.int64) for k in mk.tolist()])
+            me, other = np.asarray(A, np.int64), rowof[np.asarray(fid, np.int64)]
+            b, ag = np.asarray(fb, float), np.asarray(fa, np.int64)
+            m = moved[me]
+            if not m.all():
+                me, other, b, ag = me[m], other[m], b[m], ag[m]
         else:
-            me = other = ag = np.zeros(0, np.int64)
-            b = np.zeros(0)
-        ck = np.minimum(me, other) * self.L + np.maximum(me, other)
+            mk = np.flatnonzero(moved).tolist()
+            if mk:
+                lens = np.array([len(records[k]["ids"]) for k in mk], np.int64)
+                me = np.repeat(np.asarray(mk, np.int64), lens)
+                other = rowof[np.concatenate([np.asarray(records[k]["ids"], np.int64) for k in mk])]
+                b = np.concatenate([np.asarray(records[k]["bound"], float) for k in mk])
+                ag = np.concatenate([np.asarray(records[k]["ages"], np.int64) for k in mk])
+            else:
+                me = other = ag = np.zeros(0, np.int64)
+                b = np.zeros(0)
+        ck = np.minimum(me, other) * L + np.maximum(me, other)
         # the largest bound per pair (ties: the first, in the order of rows then records)
         sel = _first_max_per_key(ck, b)
         ck, cb, cby, cage = ck[sel], b[sel], self.ids[me[sel]], ag[sel]       # sorted by key
         if pairs is not None:
             pr = pairs
         else:
-            pr = cKDTree(P).query_pairs(self.radius, output_type="ndarray") if self.L > 1 else np.zeros((0, 2), int)
-        pr = np.sort(pr.reshape(-1, 2), axis=1)
-        pk = np.sort(pr[:, 0] * self.L + pr[:, 1])
-        i, j = pk // self.L, pk % self.L
-        # certified this step
-        pos = np.searchsorted(ck, pk)
-        inc = (pos < len(ck)) & (ck[np.minimum(pos, max(len(ck) - 1, 0))] == pk) if len(ck) else np.zeros(len(pk), bool)
+            pr = cKDTree(P).query_pairs(self.radius, output_type="ndarray") if L > 1 else np.zeros((0, 2), int)
+        pr = np.asarray(pr, np.int64).reshape(-1, 2)
+        pk = np.sort(np.minimum(pr[:, 0], pr[:, 1]) * L + np.maximum(pr[:, 0], pr[:, 1]))
+        i, j = np.divmod(pk, L)
+        # certified this step (a key past the end compares unequal to the last one)
+        pc = np.minimum(np.searchsorted(ck, pk), len(ck) - 1)
+        inc = ck[pc] == pk if len(ck) else np.zeros(len(pk), bool)
         # previously recorded (inherited when both held)
-        lp = np.searchsorted(self.key, pk)
-        inl = (lp < len(self.key)) & (self.key[np.minimum(lp, max(len(self.key) - 1, 0))] == pk) \
-            if len(self.key) else np.zeros(len(pk), bool)
-        lpc = np.minimum(lp, max(len(self.key) - 1, 0))
-        anymove = moved[i] | moved[j]
-        bound = np.where(inl, self.bound[lpc] if len(self.key) else 0.0, -np.inf)
-        age = np.where(inl, self.age[lpc] if len(self.key) else 0, -1)
+        if len(self.key):
+            lpc = np.minimum(np.searchsorted(self.key, pk), len(self.key) - 1)
+            inl = self.key[lpc] == pk
+            bound = np.where(inl, self.bound[lpc], -np.inf)
+            age = np.where(inl, self.age[lpc], -1)
+        else:
+            bound, age = np.full(len(pk), -np.inf), np.full(len(pk), -1, np.int64)
         by = np.zeros(len(pk), np.int64)
-        nocert = anymove & ~inc                     # a move without a certificate for this pair: no bound
-        bound[nocert], by[nocert], age[nocert] = -np.inf, -1, -1
-        pc = np.minimum(pos, max(len(ck) - 1, 0))
-        if len(ck):
-            bound[inc], by[inc], age[inc] = cb[pc[inc]], cby[pc[inc]], cage[pc[inc]]
-        # the pair memory: old, then the certificates, then the uncertified moves (later wins)
+        nocert = (moved[i] | moved[j]) & ~inc       # a move without a certificate for this pair: no bound
+        if nocert.any():
+            bound[nocert], by[nocert], age[nocert] = -np.inf, -1, -1
+        if inc.any():
+            q = pc[inc]
+            bound[inc], by[inc], age[inc] = cb[q], cby[q], cage[q]
+        # the pair memory: old, then the certificates, then the uncertified moves (later wins; the
+        # two are disjoint)
         self.key, self.bound, self.by, self.age = _latest_per_key(
             np.concatenate([self.key, ck, pk[nocert]]), np.concatenate([self.bound, cb, bound[nocert]]),
             np.concatenate([self.by, cby, by[nocert]]), np.concatenate([self.age, cage, age[nocert]]))
         if len(pk):
-            blk = np.zeros(len(pk), dtype=DTYPE)
+            blk = np.empty(len(pk), dtype=DTYPE)
             blk["t"], blk["uav_i"], blk["uav_j"] = t, self.ids[i], self.ids[j]
             blk["bound"], blk["by"], blk["age"] = bound, by, age
             self.rows.append(blk)
