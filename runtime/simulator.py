@@ -109,8 +109,15 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         raise ValueError(f"drop must be in [0, 1), got {drop}")
     if delay < 0:
         raise ValueError(f"delay must be >= 0, got {delay}")
-    from .smallqp import qp_counts
-    qp0 = qp_counts()                # the QP paths taken in this run: the difference at the end
+    from .smallqp import counting
+    with counting() as qpc:          # this run's QP solves by path (this thread's only: docs §7.8)
+        return _simulate(scenario, families, seed, steps, disturbance, drop, delay, progress, order, safety_log,
+                         batched, qpc)
+
+
+def _simulate(scenario, families, seed, steps, disturbance, drop, delay, progress, order, safety_log, batched,
+              qpc) -> RunResult:
+    """:func:`simulate`'s run; ``qpc`` counts its QP solves (``smallqp.counting``)."""
     sc = scenario
     if sc.team is None:
         from setsynth.errors import ScenarioError
@@ -237,8 +244,7 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
                     "delay": int(delay), "drop": float(drop),
                     "alpha_max": sc.alpha_max, "alpha_max_bound": alpha_max_bound(sc),
                     "path": "batched" if batched else "agent",
-                    "qp_paths": {k: v - qp0.get(k, 0) for k, v in sorted(qp_counts().items())
-                                 if v - qp0.get(k, 0) > 0}}
+                    "qp_paths": {k: v for k, v in sorted(qpc.items()) if v > 0}}
     if team.heterogeneous:           # every type's tube and δ, and every UAV's type (docs §7.7)
         res.protocol["types"] = {k.name: {"tube_vertices": k.shape.V, "reference_step": k.delta}
                                  for k in team.kinds.values() if k.name is not None}

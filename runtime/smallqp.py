@@ -21,6 +21,7 @@ that compares the two in one run, and for tests.
 from __future__ import annotations
 
 import contextlib
+import threading
 from collections import Counter
 
 import numpy as np
@@ -47,6 +48,31 @@ def qp_counts() -> dict:
 def reset_counts() -> None:
     """Zero :data:`COUNTS`."""
     COUNTS.clear()
+
+
+_RUNS = threading.local()       # the calling thread's open :func:`counting` blocks
+
+
+def _count(path: str) -> None:
+    """One solve by ``path``: in :data:`COUNTS` and in every :func:`counting` block open in this thread."""
+    COUNTS[path] += 1
+    for c in getattr(_RUNS, "open", ()):
+        c[path] += 1
+
+
+@contextlib.contextmanager
+def counting():
+    """The solves of the calling thread inside a ``with`` block, by path: yields a Counter that the
+    solves fill as they happen (per thread: a run in another thread at the same time is not in it;
+    blocks may nest, each counts). ``simulate`` records its run's ``qp_paths`` this way."""
+    c: Counter = Counter()
+    if not hasattr(_RUNS, "open"):
+        _RUNS.open = []
+    _RUNS.open.append(c)
+    try:
+        yield c
+    finally:                    # by identity (two Counters with the same counts compare equal)
+        del _RUNS.open[next(i for i, o in enumerate(_RUNS.open) if o is c)]
 
 
 def primary_solver() -> str:
@@ -145,18 +171,18 @@ def solve_paths(daqp_once, osqp_once, check):
         if status == "optimal":
             out = check(z)
             if out is not None:
-                COUNTS["daqp"] += 1
+                _count("daqp")
                 return out
         elif status == "infeasible":
-            COUNTS["daqp_infeasible"] += 1
+            _count("daqp_infeasible")
             return None
-        COUNTS["fallback"] += 1
+        _count("fallback")
         out = check(osqp_once())
         if out is None:
-            COUNTS["fallback_none"] += 1
+            _count("fallback_none")
         return out
     out = check(osqp_once())
-    COUNTS["osqp" if out is not None else "osqp_none"] += 1
+    _count("osqp" if out is not None else "osqp_none")
     return out
 
 
