@@ -19,12 +19,18 @@ agent's rows (C) before its step and its evidence and relay block after it in on
 * baselines on the same positions: the brute-force O(L²) delivery ``network.brute_force_pairs``
   against the k-d tree ``Network.pairs`` (timed on sampled steps; the pair sets must be equal);
 * messages delivered per step (``Network.delivered``), the smallest pairwise distance (k-d tree, every
-  logged step) against α_min, and the fallbacks by kind (``run.metrics``).
+  logged step) against α_min, and the fallbacks by kind (``run.metrics``);
+* the loop by part (``split`` in the JSON, ms per step, printed as a table): agent steps, merge,
+  passes, the pair query (``Network.near_pairs``), ``send``, ``due``, ``messages``, the evidence
+  (``Evidence.step``) and ``other`` — the loop's wall time minus those (the log, actions, events,
+  dynamics, the end test) — taken between the loop's first and last progress call; apart, the
+  final metrics (``metrics_s``) and writing the run file (``write_s``, not part of ``simulate``).
 
-Also: the wall and CPU time of the reference mission (data/paper_fig3.yaml, seed 0) on both paths,
-and with ``--profile`` the cProfile top hot spots of L = 1000 (5 steps, batched). The figure
-(log-log) needs matplotlib. The machine's load is printed: other jobs inflate wall times, so
-compare CPU times when it is high.
+Also: the wall and CPU time of the reference mission (data/paper_fig3.yaml, seed 0) on both paths
+(then the same split, from a second, instrumented run; in the JSON as rows with ``"mission":
+"paper_fig3"``, the grid rows have ``"mission": "grid"``), and with ``--profile`` the cProfile top
+hot spots of L = 1000 (5 steps, batched). The figure (log-log) needs matplotlib. The machine's
+load is printed: other jobs inflate wall times, so compare CPU times when it is high.
 """
 from __future__ import annotations
 
@@ -53,7 +59,7 @@ class Timers:
     def __init__(self):
         self.t: dict = {}
 
-    def wrap(self, owner, name, label):
+    def wrap(self, owner, name, *labels):
         f = getattr(owner, name)
 
         def timed(*a, **k):
@@ -61,8 +67,64 @@ class Timers:
             try:
                 return f(*a, **k)
             finally:
-                self.t[label] = self.t.get(label, 0.0) + time.perf_counter() - t0
+                dt = time.perf_counter() - t0
+                for label in labels:
+                    self.t[label] = self.t.get(label, 0.0) + dt
         setattr(owner, name, timed)
+
+
+#: the parts of the stepping loop timed apart (``split`` in the JSON, ms per step); "other" is the
+#: rest of the loop: the log (snapshot), actions, events, dynamics, the end test
+PARTS = ("agents", "merge", "passes", "pairs", "send", "due", "messages", "evidence")
+
+
+def instrument(tm, delivered=None):
+    """Wrap the loop's parts (``simulate`` and what it calls) with timers ``tm``; ``delivered``: a
+    list that collects ``Network.delivered`` after every ``due``."""
+    from setsynth.runtime import agent, batch, network, safety, simulator
+    tm.wrap(agent.Agent, "step", "agents")
+    tm.wrap(batch, "merge_inboxes", "merge")
+    tm.wrap(batch.Step, "before", "passes")
+    tm.wrap(batch.Step, "after", "passes")
+    tm.wrap(network.Network, "send", "network", "send")
+    tm.wrap(network.Network, "messages", "network", "messages")
+    tm.wrap(network.Network, "near_pairs", "network", "pairs")   # the k-d tree query (shared with /safety)
+    due = network.Network.due
+
+    def timed_due(self, t):
+        t0 = time.perf_counter()
+        out = due(self, t)
+        dt = time.perf_counter() - t0
+        tm.t["network"] = tm.t.get("network", 0.0) + dt
+        tm.t["due"] = tm.t.get("due", 0.0) + dt
+        if delivered is not None:
+            delivered.append(self.delivered)
+        return out
+    network.Network.due = timed_due
+    tm.wrap(safety.Evidence, "step", "evidence")
+    tm.wrap(simulator, "compute_metrics", "metrics")
+
+
+class LoopMarks:
+    """A ``progress`` callback marking the stepping loop: the first call of step 0 and the last
+    "step t/steps" call (wall, CPU and the timers' totals at both)."""
+
+    def __init__(self, tm):
+        self.tm = tm
+        self.m: dict = {}
+
+    def __call__(self, msg):
+        if msg.startswith("step ") and "loop0" not in self.m:
+            self.m["loop0"] = (time.perf_counter(), time.process_time(), dict(self.tm.t))
+        if msg.startswith("step ") and "UAV" not in msg:
+            self.m["loop1"] = (time.perf_counter(), time.process_time(), dict(self.tm.t))
+
+    def split(self, steps: int) -> dict:
+        """ms per step of every part inside the loop, and "other" (the loop's wall time minus them)."""
+        (w0, _, a), (w1, _, b) = self.m["loop0"], self.m["loop1"]
+        out = {k: 1e3 * (b.get(k, 0.0) - a.get(k, 0.0)) / steps for k in PARTS}
+        out["other"] = 1e3 * (w1 - w0) / steps - sum(out.values())
+        return out
 
 
 def run_hash(run) -> str:
@@ -78,7 +140,7 @@ def one(L: int, steps: int, path: str, profile: bool, brute_samples: int) -> dic
 
     import setsynth
     from setsynth.generate import grid_scenario
-    from setsynth.runtime import agent, batch, network, safety, simulator
+    from setsynth.runtime import network, simulator
     from setsynth.scenario import load_scenario
     width = max(1, round(math.sqrt(L)))
     with tempfile.TemporaryDirectory() as d:
@@ -90,32 +152,10 @@ def one(L: int, steps: int, path: str, profile: bool, brute_samples: int) -> dic
         fams = setsynth.build(sc, Path(d) / "f.h5", progress=None)
         rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         tm = Timers()
-        delivered = []
-        tm.wrap(agent.Agent, "step", "agents")
-        tm.wrap(batch, "merge_inboxes", "merge")
-        tm.wrap(batch.Step, "before", "passes")
-        tm.wrap(batch.Step, "after", "passes")
-        tm.wrap(network.Network, "send", "network")
-        tm.wrap(network.Network, "messages", "network")
-        tm.wrap(network.Network, "near_pairs", "network")     # the k-d tree query (shared with /safety)
-        due = network.Network.due
-
-        def timed_due(self, t):
-            t0 = time.perf_counter()
-            out = due(self, t)
-            tm.t["network"] = tm.t.get("network", 0.0) + time.perf_counter() - t0
-            delivered.append(self.delivered)
-            return out
-        network.Network.due = timed_due
-        tm.wrap(safety.Evidence, "step", "evidence")
-        tm.wrap(simulator, "compute_metrics", "metrics")
-        marks: dict = {}
-
-        def progress(msg):                 # first call of the loop: "step 0/…, UAV 1/L"
-            if msg.startswith("step ") and "loop0" not in marks:
-                marks["loop0"] = (time.perf_counter(), time.process_time())
-            if msg.startswith("step ") and "UAV" not in msg:
-                marks["loop1"] = (time.perf_counter(), time.process_time())
+        delivered: list = []
+        instrument(tm, delivered)
+        marks = LoopMarks(tm)
+        progress = marks
         prof = None
         if profile:
             import cProfile
@@ -128,12 +168,17 @@ def one(L: int, steps: int, path: str, profile: bool, brute_samples: int) -> dic
             prof.disable()
         rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         T = len(run.state) - 1
+        t0 = time.perf_counter()
+        run.write(Path(d) / "run.h5")              # the run file (gzip), not part of simulate
+        t_write = time.perf_counter() - t0
         P = run.state[:, :, :sc.model.dim]
         dmin = min(float(cKDTree(p).query(p, k=2)[0][:, 1].min()) for p in P) if L > 1 else math.inf
-        (lw0, lc0), (lw1, lc1) = marks["loop0"], marks["loop1"]
+        (lw0, lc0, _), (lw1, lc1, _) = marks.m["loop0"], marks.m["loop1"]
         out = {"L": L, "width": width, "path": path, "steps": T, "wall_total": w1 - w0, "cpu_total": c1 - c0,
                "setup": lw0 - w0, "wall": lw1 - lw0, "cpu": lc1 - lc0, "load_scenario": t_load,
-               "timers": dict(tm.t), "delivered_per_step": float(np.mean(delivered[1:])) if len(delivered) > 1 else 0.0,
+               "timers": dict(tm.t), "split": marks.split(T), "metrics_s": tm.t.get("metrics", 0.0),
+               "write_s": t_write, "mission": "grid",
+               "delivered_per_step": float(np.mean(delivered[1:])) if len(delivered) > 1 else 0.0,
                "rss_before_mb": rss0 / 1024, "rss_peak_mb": rss1 / 1024, "min_distance": dmin,
                "alpha_min": sc.alpha_min, "safe": bool(run.metrics["safe"]), "hash": run_hash(run),
                "fallbacks": {k: int(run.metrics[k]) for k in
@@ -162,13 +207,45 @@ def one(L: int, steps: int, path: str, profile: bool, brute_samples: int) -> dic
 
 
 def reference(path: str) -> dict:
+    """The reference mission on one path: wall and CPU of a plain run, then the split of the loop
+    from a second, instrumented run (the timers' own cost stays out of the plain figures)."""
     import setsynth
     from setsynth.runtime import simulate
     fams = setsynth.build(ROOT / "data" / "paper_fig3.yaml", progress=None)
     w0, c0 = time.perf_counter(), time.process_time()
     run = simulate(fams.scenario, fams, seed=0, batched=path == "batched")
-    return {"path": path, "wall": time.perf_counter() - w0, "cpu": time.process_time() - c0,
-            "steps": len(run.state) - 1, "ok": bool(run.ok), "hash": run_hash(run)}
+    out = {"path": path, "wall": time.perf_counter() - w0, "cpu": time.process_time() - c0,
+           "steps": len(run.state) - 1, "ok": bool(run.ok), "hash": run_hash(run), "mission": "paper_fig3",
+           "L": len(run.state[0])}
+    tm = Timers()
+    instrument(tm)
+    marks = LoopMarks(tm)
+    w0 = time.perf_counter()
+    again = simulate(fams.scenario, fams, seed=0, batched=path == "batched", progress=marks)
+    out["wall_instrumented"] = time.perf_counter() - w0
+    out["split"] = marks.split(len(again.state) - 1)
+    out["setup"] = marks.m["loop0"][0] - w0
+    out["metrics_s"] = tm.t.get("metrics", 0.0)
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        run.write(Path(d) / "run.h5")
+        out["write_s"] = time.perf_counter() - t0
+    if run_hash(again) != out["hash"]:
+        raise RuntimeError("the instrumented reference run differs from the plain one")
+    return out
+
+
+def split_table(rows) -> str:
+    """The loop's parts, ms per step (JSON ``split``), then the metrics and the run file (s)."""
+    hd = f"{'run':>18} {'path':>8} " + " ".join(f"{k:>8}" for k in PARTS + ("other",)) + \
+        f" {'metrics s':>9} {'write s':>7}"
+    out = [hd]
+    for r in rows:
+        name = f"L = {r['L']}" if r.get("mission") == "grid" else f"{r['mission']} (L={r['L']})"
+        sp = r["split"]
+        out.append(f"{name:>18} {r['path']:>8} " + " ".join(f"{sp[k]:>8.2f}" for k in PARTS + ("other",)) +
+                   f" {r['metrics_s']:>9.3f} {r['write_s']:>7.3f}")
+    return "\n".join(out)
 
 
 # ------------------------------------------------------------------ the driver
@@ -280,11 +357,15 @@ def main():
     if a.profile:
         p = child(1000, 5, "batched", True, 0)
         print("\ncProfile, L = 1000, 5 steps, batched (sorted by own time):\n" + p["profile"])
+    refs = []
     if not a.no_reference:
         for pth in PATHS:
             ref = child("reference", pth)
+            refs.append(ref)
             print(f"reference mission (paper_fig3, seed 0), {pth}: {ref['steps']} steps, wall {ref['wall']:.2f} s, "
                   f"CPU {ref['cpu']:.2f} s, safe and complete: {ref['ok']}, run hash {ref['hash']}")
+    print("\nthe stepping loop by part, ms per step (the reference: a second, instrumented run; "
+          "other = the loop's wall time minus the parts):\n" + split_table(rows + refs))
     print(f"load average at the end: {os.getloadavg()[0]:.2f}")
     try:
         plot(rows, a.png)
@@ -292,7 +373,7 @@ def main():
     except ImportError:
         print("figure skipped (matplotlib not installed)")
     if a.json:
-        Path(a.json).write_text(json.dumps(rows, indent=1))
+        Path(a.json).write_text(json.dumps(rows + refs, indent=1))
 
 
 if __name__ == "__main__":

@@ -16,6 +16,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+#: up to this many entries a stable argsort is quicker than packing keys for a value sort
+SHORT = 256
+
 DTYPE = [("t", "i4"), ("uav_i", "i4"), ("uav_j", "i4"), ("bound", "f8"), ("by", "i4"), ("age", "i4")]
 
 
@@ -25,7 +28,7 @@ def _latest_per_key(key, *vals):
     int64; else a stable argsort): the order of a stable sort by key."""
     E = len(key)
     sh = max(E, 1).bit_length()
-    if E and int(key.min()) >= 0 and int(key.max()) < 2 ** (62 - sh):
+    if E > SHORT and int(key.min()) >= 0 and int(key.max()) < 2 ** (62 - sh):
         c = np.sort((key << sh) | np.arange(E))
         k, o = c >> sh, c & ((1 << sh) - 1)
     else:
@@ -87,9 +90,8 @@ def _first_max_per_key(key, val) -> np.ndarray:
     if not E:
         return np.zeros(0, np.int64)
     key = np.asarray(key, np.int64)
-    lo, hi = int(key.min()), int(key.max())
     sh = E.bit_length()                          # key · 2^sh + index, in int64: shifts, no division
-    if lo >= 0 and hi < 2 ** (62 - sh):
+    if E > SHORT and int(key.min()) >= 0 and int(key.max()) < 2 ** (62 - sh):
         c = np.sort((key << sh) | np.arange(E))
         ko, o = c >> sh, c & ((1 << sh) - 1)
     else:

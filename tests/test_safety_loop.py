@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from setsynth.runtime.safety import Evidence, _first_max_per_key, _latest_per_key
+from setsynth.runtime.safety import SHORT, Evidence, _first_max_per_key, _latest_per_key
 
 
 def _oracle(key, val):
@@ -27,7 +27,7 @@ def _oracle(key, val):
 def test_first_max_per_key_equals_the_entry_by_entry_choice(kind):
     rng = np.random.default_rng(len(kind))
     for _ in range(300):
-        E = int(rng.integers(0, 60))
+        E = int(rng.integers(0, 60)) if rng.random() < 0.7 else int(rng.integers(SHORT, 3 * SHORT))
         if kind == "twice":          # every key at most twice (the simulator's case)
             key = rng.permutation(np.concatenate([np.arange(E // 2), rng.choice(E // 2 + 1, E - E // 2,
                                                                                  replace=False)]))
@@ -48,7 +48,7 @@ def test_first_max_per_key_equals_the_entry_by_entry_choice(kind):
 def test_latest_per_key_keeps_the_last_entry():
     rng = np.random.default_rng(1)
     for _ in range(200):
-        E = int(rng.integers(0, 50))
+        E = int(rng.integers(0, 50)) if rng.random() < 0.7 else int(rng.integers(SHORT, 3 * SHORT))
         key = rng.integers(0, 10, E) if rng.random() < 0.8 else rng.integers(-4, 4, E)
         v = rng.uniform(size=E)
         k, got = _latest_per_key(key, v)
