@@ -97,13 +97,33 @@ def _worst(*v) -> float:
 
 
 def _rows_of(ids, u) -> np.ndarray:
-    """Rows (k,) of the ids ``u`` (k,) in the sorted id list ``ids``; an id not in it is an error."""
+    """Rows (k,) of the ids ``u`` (k,) in the sorted id list ``ids``; an id not in it is an error
+    (KeyError). A lookup table when the ids are small non-negative integers, else a binary search."""
     ids = np.asarray(ids, np.int64)
     u = np.asarray(u, np.int64)
+    if not len(u):
+        return np.zeros(0, np.int64)
+    if len(ids) and ids[0] >= 0 and ids[-1] <= 4 * len(ids) + 1024:
+        table = np.full(int(ids[-1]) + 2, -1, np.int64)
+        table[ids] = np.arange(len(ids))
+        r = table[np.clip(u, -1, len(table) - 1)]
+        if np.any(r < 0):
+            raise KeyError(int(u[r < 0][0]))
+        return r
     r = np.minimum(np.searchsorted(ids, u), max(len(ids) - 1, 0))
-    if len(u) and (not len(ids) or np.any(ids[r] != u)):
+    if not len(ids) or np.any(ids[r] != u):
         raise KeyError(int(u[ids[r] != u][0]) if len(ids) else int(u[0]))
     return r
+
+
+def _norms(D) -> np.ndarray:
+    """Row norms of D (k, d): the squares summed in axis order, then the root — the bits of
+    ``np.linalg.norm(D, axis=1)`` (its reduction over the short axis adds in the same order),
+    without its slow reduction over a length-d axis."""
+    s = D[:, 0] * D[:, 0]
+    for i in range(1, D.shape[1]):
+        s += D[:, i] * D[:, i]
+    return np.sqrt(s)
 
 
 def compute_metrics(run, corridors=None) -> dict:
@@ -178,7 +198,7 @@ def compute_metrics(run, corridors=None) -> dict:
         ti = sf["t"] + 1
         ok = ti < T
         a, b = _rows_of(ids, sf["uav_i"]), _rows_of(ids, sf["uav_j"])
-        real = np.linalg.norm(P[ti[ok], a[ok]] - P[ti[ok], b[ok]], axis=1)
+        real = _norms(P[ti[ok], a[ok]] - P[ti[ok], b[ok]])
         m["safety_bound_slack_min"] = float(np.min(real - sf["bound"][ok])) if ok.any() else np.inf
     else:
         m["safety_bound_min"], m["safety_bound_slack_min"] = np.inf, np.inf

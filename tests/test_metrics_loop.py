@@ -67,3 +67,23 @@ def test_safety_slack_and_formation_equal_the_plain_computation(short_run):
         want = bool(np.sum(lv == 1) == 1 and np.all(err <= 1.0) and np.all(np.linalg.norm(x[:, d:], axis=1) <= v))
         assert formation_ok(x, lv, pre, lat, hd, ids, sc, run.protocol["spacing"], vmax=v) == want
         assert formation_ok(x, lv, pre, lat, hd, ids, sc, run.protocol["spacing"], vmax=v, err=err) == want
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_row_norms_are_numpys_bits(d):
+    from setsynth.runtime.metrics import _norms
+    rng = np.random.default_rng(d)
+    D = rng.normal(size=(5000, d)) * 10.0 ** rng.integers(-6, 9, size=(5000, 1))
+    assert np.array_equal(_norms(D), np.linalg.norm(D, axis=1))
+
+
+@pytest.mark.parametrize("ids", [[1, 2, 3, 5, 8], [3, 10 ** 7, 10 ** 9]])   # a table, a binary search
+def test_rows_of_ids(ids):
+    from setsynth.runtime.metrics import _rows_of
+    rng = np.random.default_rng(0)
+    u = rng.choice(ids, 50)
+    assert _rows_of(ids, u).tolist() == [ids.index(x) for x in u.tolist()]
+    assert len(_rows_of(ids, u[:0])) == 0
+    for bad in (4, 0, -1, 10 ** 10):
+        with pytest.raises(KeyError):
+            _rows_of(ids, np.append(u, bad))
