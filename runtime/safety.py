@@ -40,39 +40,14 @@ def _latest_per_key(key, *vals):
     return (k[last],) + tuple(v[sel] for v in vals)
 
 
-def _merge_sorted(key, vals, nkey, nvals):
-    """``key`` (K,) sorted and distinct with its value arrays ``vals``, updated by ``nkey`` (k,) sorted
-    and distinct with ``nvals``: the sorted union, the new value where a key is in both (what
-    :func:`_latest_per_key` gives for ``key`` then ``nkey``, without sorting the K old keys again).
-    ``vals`` are overwritten in place where a key is in both.
-
-    Returns
-    -------
-    (key (K',), [value arrays (K',)])
-    """
-    if not len(nkey):
-        return key, list(vals)
-    pos = np.searchsorted(key, nkey)
-    hit = key[np.minimum(pos, len(key) - 1)] == nkey if len(key) else np.zeros(len(nkey), bool)
-    if hit.all():
-        for v, nv in zip(vals, nvals):
-            v[pos] = nv
-        return key, list(vals)
-    hp = pos[hit]
-    for v, nv in zip(vals, nvals):
-        v[hp] = nv[hit]
-    miss = ~hit
-    mp = pos[miss]
-    return np.insert(key, mp, nkey[miss]), [np.insert(v, mp, nv[miss]) for v, nv in zip(vals, nvals)]
-
-
 def _first_max_per_key(key, val) -> np.ndarray:
     """For every distinct key, the index of its entry with the largest value (ties: the first);
     sorted by key. A NaN value is larger than every number: a key with a NaN entry gets its first
     NaN entry (a failed certificate is never hidden behind a valid one of the same pair; the
     /safety row then shows NaN, which no check ``bound >= α_min`` passes).
 
-    One sort by key, entry index second (of the value ``key · 2^b + index``, 2^b > E, when that fits in int64:
+    Up to :data:`SHORT` entries one three-key lexsort (NaN, value, key; stable); above, one sort by
+    key, entry index second (of the value ``key · 2^b + index``, 2^b > E, when that fits in int64:
     distinct values, so a plain value sort gives the stable order), then a comparison of neighbours
     when no key occurs more than twice (the simulator's case: a pair is certified at most once from
     each side), else two segmented reductions: the same as ``lexsort((arange, −val, key))`` then
@@ -89,15 +64,22 @@ def _first_max_per_key(key, val) -> np.ndarray:
     E = len(key)
     if not E:
         return np.zeros(0, np.int64)
-    key = np.asarray(key, np.int64)
+    key, val = np.asarray(key, np.int64), np.asarray(val, float)
+    if E <= SHORT:                               # per key: NaN first, then the largest, ties by index
+        o = np.lexsort((-val, ~(val != val), key))
+        ko = key[o]
+        first = np.empty(E, bool)
+        first[0] = True
+        np.not_equal(ko[1:], ko[:-1], out=first[1:])
+        return o[first]
     sh = E.bit_length()                          # key · 2^sh + index, in int64: shifts, no division
-    if E > SHORT and int(key.min()) >= 0 and int(key.max()) < 2 ** (62 - sh):
+    if int(key.min()) >= 0 and int(key.max()) < 2 ** (62 - sh):
         c = np.sort((key << sh) | np.arange(E))
         ko, o = c >> sh, c & ((1 << sh) - 1)
     else:
         o = np.argsort(key, kind="stable")
         ko = key[o]
-    vo = np.asarray(val, float)[o]
+    vo = val[o]
     same = ko[1:] == ko[:-1]
     if not same.any():                           # every key once
         return o
@@ -178,7 +160,7 @@ class Evidence:
             me, other = np.asarray(A, np.int64), rowof[np.asarray(fid, np.int64)]
             b, ag = np.asarray(fb, float), np.asarray(fa, np.int64)
             m = moved[me]
-            if not m.all():
+            if np.count_nonzero(m) < len(m):   # (count_nonzero: no Python-level wrapper)
                 me, other, b, ag = me[m], other[m], b[m], ag[m]
         else:
             mk = np.flatnonzero(moved).tolist()
@@ -215,9 +197,9 @@ class Evidence:
             bound, age = np.full(len(pk), -np.inf), np.full(len(pk), -1, np.int64)
         by = np.zeros(len(pk), np.int64)
         nocert = (moved[i] | moved[j]) & ~inc       # a move without a certificate for this pair: no bound
-        if nocert.any():
+        if np.count_nonzero(nocert):
             bound[nocert], by[nocert], age[nocert] = -np.inf, -1, -1
-        if inc.any():
+        if np.count_nonzero(inc):
             q = pc[inc]
             bound[inc], by[inc], age[inc] = cb[q], cby[q], cage[q]
         # the pair memory: old, then the certificates, then the uncertified moves (later wins; the
