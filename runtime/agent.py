@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .batch import _isclose, evidence_pass, rows_pass
-from .knowledge import Knowledge
+from .knowledge import Knowledge, Need, ages_of
 from .messages import Message, Relay
 from .modes import Modes, closest_point
 from .obstacles import obstacle_row
@@ -51,6 +51,9 @@ class Agent:
         self._near = (team.delta, team.reach)
         if getattr(team, "heterogeneous", False):
             self._near = (np.maximum(self._delta_j, team.delta), np.full(len(self.know.ids), team.reach))
+        # how far from r(t−1) this step's filters can select a UAV never heard of (docs §7.3,
+        # "compact tables"): those are made explicit in the table before the rows are built
+        self._need = Need.of(team, self._delta_j, self._radius_j)
         self.modes = Modes(uid, team)
         self.r = np.asarray(x0, float)[:d].copy()
         self.t = 0
@@ -64,7 +67,7 @@ class Agent:
         # passes (batch.py) with this one agent; a heterogeneous one's per type of the others here
         self._homog = not getattr(team, "heterogeneous", False)
         self._pass = None
-        self._disk_rows = np.zeros(0, int)
+        self._disk_rows = (np.zeros(0, int), np.zeros(0, int))     # table columns, logical rows (ids)
 
     # ------------------------------------------------------------------ rows
     def _rows(self, pre=None):
@@ -74,17 +77,24 @@ class Agent:
         by the same function from the same data (its r(t−1), its table, the step); else computed
         here (a homogeneous team: :func:`~.batch.rows_pass` with this one agent)."""
         T = self.T
+        k = self.know
+        if pre is None:                # every implicit UAV a filter of this step can select, explicit
+            k.materialise(self.r, self._need.before(self.t))
         if pre is None and self._homog:
-            k = self.know
-            self._pass = rows_pass(self.t, self.r[None], k.ids[None], k.C[None], k.ts[None], k.fz[None],
+            self._pass = rows_pass(self.t, self.r[None], k.cols[None], k.C[None], k.ts[None], k.fz[None],
                                    k.sa[None], k.sb[None], k.su[None], T.shape, T.delta, T.reach, T.alpha_min)
             pre = self._pass.of(0)
         if pre is not None:
             ids, a, rows, Gs, gs, N, Q = pre
+            dense = None
         else:                                                   # heterogeneous: per type of the others
-            ids, _, a, rows = self.know.near(self.t, self.r, *self._near)
-            Gs, gs, N, Q = self._certify(self.know.C[rows], a, rows, self.know.sides(self.t, rows))
-        self._disk_rows = rows
+            dl, rc = self._near
+            if np.ndim(dl):
+                dl, rc = k.per_column(dl), k.per_column(rc)
+            ids, _, a, rows = k.near(self.t, self.r, dl, rc)
+            dense = k.dense_rows(rows)                          # the others' types: by logical row
+            Gs, gs, N, Q = self._certify(k.C[rows], a, dense, k.sides(self.t, rows))
+        self._disk_rows = (rows, dense)
         Gm, gm = motion_rows(self.r, T.delta)
         G, g = [Gs, Gm], [gs, gm]
         self.sides = [p for p in self.sides if p[2] >= self.t]
@@ -173,30 +183,32 @@ class Agent:
         """Certified next-step distance bounds against every known UAV within the evidence radius:
         with the row's direction for the disks that had a row (C), the Euclidean one otherwise."""
         T = self.T
+        k = self.know
+        k.check_cover(r_new, self._need.after(self.t))         # made explicit before the rows (M: |Δr| <= δ)
         if self._homog:                        # the batched pass's function, with this one agent
-            k = self.know
-            ids, b, a, _, _ = evidence_pass(self.t, r_new[None], k.ids[None], k.C[None], k.ts[None], k.fz[None],
+            ids, b, a, _, _ = evidence_pass(self.t, r_new[None], k.cols[None], k.C[None], k.ts[None], k.fz[None],
                                          k.sa[None], k.sb[None], k.su[None], self._pass, T.shape, T.delta,
                                          T.shape.radius, T.comm)
             return {"ids": ids, "bound": b, "ages": a}
         ids, N, _, a = disks
         # the bound is recomputed from the knowledge (not taken from the rows): q is the largest n·ρ
         # over the other's set U — the disk's, or the side promise's when the row used its axis
-        rows = self._disk_rows
-        Q = rowdot(N, self.know.C[rows]) + self._delta_j[rows] * a
-        Sa, Sb, valid = self.know.sides(self.t, rows)
+        rows, dense = self._disk_rows
+        Q = rowdot(N, k.C[rows]) + self._delta_j[dense] * a
+        Sa, Sb, valid = k.sides(self.t, rows)
         use = valid & np.all(_isclose(N, -Sa), axis=1) if len(rows) else np.zeros(0, bool)
         Q = np.where(use, np.minimum(Q, -Sb), Q)
-        b = self._bounds(r_new, rows, N, Q)
-        aa = self.know.ages(self.t)
-        far = (rownorm(self.know.C - r_new)
-               <= T.comm + (T.shape.radius + self._radius_j) + 1.0 + self._delta_j * aa)
+        b = self._bounds(r_new, dense, N, Q)
+        aa = ages_of(self.t, k.ts, k.fz)
+        dj, rj = k.per_column(self._delta_j), k.per_column(self._radius_j)
+        far = (rownorm(k.C - r_new) <= T.comm + (T.shape.radius + rj) + 1.0 + dj * aa)
         far[rows] = False
-        Cf, af = self.know.C[far], aa[far]
+        fc = np.flatnonzero(far)
+        Cf, af = k.C[fc], aa[fc]
         D = r_new[None, :] - Cf
         E = D / np.maximum(rownorm(D), 1e-12)[:, None]
-        bf = self._bounds(r_new, np.flatnonzero(far), E, rowdot(E, Cf) + self._delta_j[far] * af)
-        return {"ids": np.concatenate([ids, self.know.ids[far]]), "bound": np.concatenate([b, bf]),
+        bf = self._bounds(r_new, k.dense_rows(fc), E, rowdot(E, Cf) + dj[fc] * af)
+        return {"ids": np.concatenate([ids, k.cols[fc]]), "bound": np.concatenate([b, bf]),
                 "ages": np.concatenate([a, af])}
 
     def _promise_side(self, axis, b):
@@ -218,7 +230,7 @@ class Agent:
             return
         ids, N, Q, a = disks
         slack = self._bounds(self.r, np.searchsorted(self.know.ids, ids), N, Q) - T.alpha_min
-        C = self.know.C[np.searchsorted(self.know.ids, ids)] if len(ids) else np.zeros((0, len(self.r)))
+        C = self.know.centres(ids) if len(ids) else np.zeros((0, len(self.r)))
         D = C - self.r
         g = np.asarray(target, float) - self.r
         # in front: within 60 degrees of the direction to the target; or of a smaller id (two UAVs

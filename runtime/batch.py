@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .knowledge import Work, ages_of, freshest, near_mask, pack_relays, relay_select, table_dist
+from .knowledge import Need, Work, ages_of, freshest, near_mask, pack_relays, relay_select, table_dist
 from .messages import pack_blocks
 from .separation import bounds, certify_rows, rowdot, rownorm
 
@@ -62,15 +62,34 @@ def merge_inboxes(store, knows, R, S, TS, messages) -> None:
     # (np.take: a row gather several times faster than fancy indexing; the same values)
     U, Te = np.take(urow.reshape(-1, W), inv, axis=0), np.take(tsp.reshape(-1, W), inv, axis=0)
     Rc = R.astype(np.int32)[:, None]
-    ok = (U >= 0) & (U != Rc)                     # entries about the receiver itself are not kept
-    cell = Rc * np.int32(L - 1)
-    cell = cell + U
-    cell -= U > Rc
+    # the column of every entry's UAV in the receiver's compact table: pos[R, U] (a pad slot, U = −1,
+    # reads the previous row's column L, which is always −1; the receiver itself is never explicit)
+    pm = store.pos.reshape(-1)
+    at = Rc * np.int32(L + 1)
+    at = at + U
+    col = np.take(pm, at)
+    # implicit UAVs that an entry can make newer (ts >= 0; not the receiver), and every sender, are
+    # made explicit first (with their implicit values: the merge then runs on explicit cells only)
+    imp = (col < 0) & (Te >= 0) & (U >= 0) & (U != Rc)
+    ia, iu = np.nonzero(imp)
+    sc = np.take(pm, R * (L + 1) + S) < 0
+    if len(ia) or sc.any():
+        aa = np.concatenate([R[ia], R[sc]])
+        store.insert(aa, np.concatenate([U[ia, iu], S[sc]]))
+        hit = np.zeros(store.n, bool)
+        hit[aa] = True
+        redo = np.flatnonzero(hit[R])
+        pm = store.pos.reshape(-1)
+        col[redo] = np.take(pm, at[redo])
+    K = store.K
+    cell = Rc * np.int32(K)
+    cell = cell + col
+    ok = col >= 0
     cell[~ok] = 0
     cur = store.ts.reshape(-1)
     live = np.flatnonzero(ok & (Te > np.take(cur, cell)))   # older entries can never win
     cell, Te = cell.reshape(-1), Te.reshape(-1)
-    if store.scratch is None:
+    if store.scratch is None or len(store.scratch[0]) != cur.size:
         store.scratch = (np.empty(cur.size, np.int64), np.empty(cur.size, np.int64))
     sel = freshest(cell, Te, cur, store.scratch, live)
     if len(sel):
@@ -82,7 +101,7 @@ def merge_inboxes(store, knows, R, S, TS, messages) -> None:
         store.sb.reshape(-1)[c] = b[:, -1]
         store.su.reshape(-1)[c] = b[:, 3].astype(np.int64)
     # the latest message of each sender
-    lc = R * (L - 1) + S - (S > R)
+    lc = R * K + store.pos.reshape(-1)[R * (L + 1) + S]
     sel = freshest(lc, TS, store.lt.reshape(-1), store.scratch)
     if len(sel):
         store.lt.reshape(-1)[lc[sel]] = TS[sel]
@@ -244,8 +263,10 @@ class Step:
     def __init__(self, store, team):
         self.s, self.T = store, team
         self.rows: Rows | None = None
-        self.work = Work(store.ts.shape)
+        self.work = Work(store.shape)
         self.evidence: tuple | None = None
+        self.need = Need.of(team)           # how far from r(t−1) the step's filters reach (homogeneous)
+        self._all = np.arange(store.n)
 
     def _tab(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         s = self.s
@@ -253,7 +274,12 @@ class Step:
 
     def before(self, t: int, R) -> Rows:
         """Rows of every agent at step t; ``R`` (L, d): the agents' references r(t−1)."""
-        T = self.T
+        T, s = self.T, self.s
+        # docs §7.3, "compact tables": every implicit UAV that a filter of this step can select (the
+        # rows' here, the evidence's and relay's after the step) is made explicit first
+        s.materialise(self._all, R, self.need.before(t))
+        if self.work.a.shape != s.shape:
+            self.work = Work(s.shape)
         self.rows = rows_pass(t, R, *self._tab(), T.shape, T.delta, T.reach, T.alpha_min, self.work)
         return self.rows
 
@@ -264,6 +290,9 @@ class Step:
         if rows is None:
             raise RuntimeError("batch.Step.after before before")
         Rn = np.array([a.r for a in agents], float) if Rn is None else Rn
+        if not self.s.covers(self._all, Rn, self.need.after(t)).all():      # the motion bound (M) broken
+            raise RuntimeError(f"step {t}: a reference moved farther than δ; the knowledge tables were made "
+                               "explicit around r(t−1) only")
         ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius, T.comm,
                                         self.work)
         # the evidence pass left table_dist(C, Rn) in work.f1: the relay's distances, the same bits

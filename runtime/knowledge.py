@@ -12,6 +12,8 @@ path); an agent's table is then a view of its row and the batched merge writes a
 """
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from .messages import Message, Relay
@@ -25,17 +27,18 @@ RELAY_MAX = 16
 _START_CACHE: dict = {}
 
 
-def _starts_array(starts: dict):
-    """(ids (L,), positions (L, d)) of a public starts dict, computed once per dict."""
+def _starts_array(starts: dict) -> "_Starts":
+    """The team's starts (ids (L,), positions (L, d), uid → team row, k-d tree) of a public starts
+    dict, computed once per dict and shared by every table built from it."""
     key = id(starts)
     hit = _START_CACHE.get(key)
     if hit is None or hit[0] is not starts:
         ids = np.array(sorted(int(k) for k in starts), dtype=int)
         P = np.array([np.asarray(starts[k], float) for k in ids], float).reshape(len(ids), -1)
-        hit = (starts, ids, P)
+        hit = (starts, _Starts(ids, P))
         _START_CACHE.clear()
         _START_CACHE[key] = hit
-    return hit[1], hit[2]
+    return hit[1]
 
 
 def freshest(key, ts, cur_ts, scratch=None, live=None):
@@ -180,48 +183,266 @@ def pack_relays(uid, C, ts, fz, sa, sb, su, A, c) -> np.ndarray:
     return Relay.pack(uid[A, c], C[A, c], ts[A, c], fz[A, c], sa[A, c], sb[A, c], su[A, c]).M
 
 
-class Store:
-    """The knowledge tables of a whole team in team-wide arrays (row a: agent a's table).
+#: the centre of a pad cell (a column past a row's explicit ones): finite, so that no arithmetic on
+#: it gives inf or NaN (its square, 1e200, and a sum of three of them are finite), and so far that
+#: no filter of §7 selects it (every filter compares a distance to a radius below 1e99)
+PAD = 1e100
+
+#: the ball made explicit around an agent is this much wider than the step's need (metres), so that
+#: the k-d tree is asked again only when the need has outgrown it: the need grows by at most 2δ a
+#: step (the disks by δ, the agent moves by δ), so every ~SLACK / 2δ steps. Any value >= 0 is
+#: correct (a wider ball only makes more cells explicit); this one was chosen by measuring
+#: (docs/method.md §7.8)
+SLACK = 4.0
+
+
+class Need:
+    """How far from an agent's r(t−1) the filters of step t can select a UAV with its public start
+    (an implicit UAV: ts = fz = su = −1, no message; its disk is ``B(start, δ_j (t + 1))``).
+
+    The filters (docs §7.2, §7.5): the rows' ``‖c − r(t−1)‖ − δ_j a <= reach + δ_j``
+    (:func:`near_mask`); after the step, around r(t), the evidence's ``‖c − r(t)‖ <= lim + δ_j a``
+    and, while ``t <= relay_age − 1`` (``ts = −1`` is then fresh), the relay's
+    ``‖c − r(t)‖ <= relay_radius``. With ``‖r(t) − r(t−1)‖ <= δ`` (the motion rows (M) or a hold),
+    a ball of radius :meth:`before` around r(t−1) contains every start any of them can select.
 
     Parameters
     ----------
-    ids : sequence of int (L,)   sorted UAV ids; agent row a is ids[a]
-    P : ndarray (L, d)           public starts
+    delta : float        the agent's own δ (its motion bound)
+    delta_max : float    the largest δ_j of the others (``delta`` in a homogeneous team)
+    reach : float        the rows' reach (σ_max + α_min, the largest pair's)
+    evidence : float     the evidence radius without the disk: comm + own tube radius + the largest
+                         other's + 1
+    relay_radius : float; relay_age : int
     """
 
-    def __init__(self, ids, P):
-        ids = np.asarray(ids, int)
-        L, d = np.asarray(P).reshape(len(ids), -1).shape
-        if L * max(L - 1, 1) >= 2 ** 31:          # batch.merge_inboxes indexes the cells in int32
-            raise ValueError(f"a team of {L} UAVs has {L * (L - 1)} knowledge cells: the batched merge indexes "
-                             f"them in int32 (at most 46 341 UAVs); use simulate(batched=False)")
-        self.ids, self.L = ids, L
-        self.row_of_uid = np.full(int(ids.max()) + 2 if L else 1, -1, np.int64)
-        self.row_of_uid[ids] = np.arange(L)
-        # column c of agent a's table is the UAV of row c + (c >= a)
-        cols = np.arange(max(L - 1, 0))
-        self.col_uid_row = cols[None, :] + (cols[None, :] >= np.arange(L)[:, None])     # (L, L-1)
-        self.col_ids = ids[self.col_uid_row]                                            # (L, L-1) uid
-        self.C = np.asarray(P, float)[self.col_uid_row].reshape(L, L - 1, d).copy()
-        self.ts = np.full((L, L - 1), -1, dtype=np.int64)
-        self.fz = np.full((L, L - 1), -1, dtype=np.int64)
-        self.sa = np.zeros((L, L - 1, d))
-        self.sb = np.zeros((L, L - 1))
-        self.su = np.full((L, L - 1), -1, dtype=np.int64)
-        self.lt = np.full((L, L - 1), -1, dtype=np.int64)
-        self.lm = np.empty((L, L - 1), dtype=object)
-        self.sn = np.zeros((L, L - 1), dtype=np.int64)
-        self.scratch = None              # freshest's work arrays (L (L−1),), made by the first merge
+    def __init__(self, delta, delta_max, reach, evidence, relay_radius, relay_age):
+        self.delta, self.delta_max, self.reach = float(delta), float(max(delta, delta_max)), float(reach)
+        self.evidence, self.relay_radius, self.relay_age = float(evidence), float(relay_radius), int(relay_age)
+
+    @classmethod
+    def of(cls, team, delta_j=None, radius_j=None) -> "Need":
+        """For an agent of ``team`` (its view) against the others' ``delta_j``, ``radius_j`` (k,)
+        (default: the team's own δ and tube radius, a homogeneous team)."""
+        dmax = float(np.max(delta_j)) if delta_j is not None and len(delta_j) else team.delta
+        rmax = float(np.max(radius_j)) if radius_j is not None and len(radius_j) else team.shape.radius
+        return cls(team.delta, dmax, team.reach, team.comm + team.shape.radius + rmax + 1.0, team.relay_radius,
+                   team.relay_age)
+
+    def after(self, t: int) -> float:
+        """Around r(t): the evidence's and (``t <= relay_age − 1``) the relay's radius for an implicit UAV."""
+        r = self.evidence + self.delta_max * (t + 1)
+        return max(r, self.relay_radius) if t <= self.relay_age - 1 else r
+
+    def before(self, t: int) -> float:
+        """Around r(t−1): the rows' radius ``reach + δ_max (t + 2)``, and :meth:`after` + δ."""
+        return max(self.reach + self.delta_max * (t + 2), self.after(t) + self.delta)
+
+
+def _widen(need):
+    """A radius with a rounding margin (any larger radius is equally correct: it only makes more
+    cells explicit): relative 1e-9 and absolute 1e-6 m, far above the rounding of a distance."""
+    return need * (1.0 + 1e-9) + 1e-6
+
+
+class Store:
+    """Compact knowledge tables of n agents over a team of L UAVs (row a: agent a's table).
+
+    A table's *logical* content is the dense one of docs §7.1: one entry per other UAV, sorted by
+    id. A row keeps explicitly only the *explicit* UAVs — heard of (by message or relay) or made
+    explicit because a filter could select them — in columns sorted by id, padded to a common
+    capacity ``K`` (doubled when a row is full; an insertion re-sorts that row). Every other UAV is
+    *implicit*: its entry is its public start with ``ts = fz = su = −1``, zero side promise, no
+    message (what the dense table holds for a UAV never heard of), and it is not stored. Pad
+    columns hold those same values with the centre :data:`PAD`, so every filter rejects them.
+    ``pos`` maps (agent row, team row) to the column (−1: implicit) for the merge's lookups.
+
+    Invariant (docs §7.3, Proposition "compact tables"): every implicit UAV of row a has its start
+    farther than ``mr[a]`` from ``mc[a]`` (the last ball made explicit, :meth:`materialise`), so a
+    filter whose selection lies within that ball sees the dense table's entries.
+
+    Parameters
+    ----------
+    ids : sequence of int (L,)    sorted UAV ids; team row u is ids[u]
+    P : ndarray (L, d)            public starts
+    owners : sequence of int (n,), optional   the team row of each table's owner (default: the
+                                  whole team, table a owned by ids[a]); −1: no owner
+
+    Attributes
+    ----------
+    C (n, K, d); ts, fz, su, lt, sn (n, K) int; sa (n, K, d); sb (n, K); lm (n, K) object
+        centre, its step, hold promise, side promise, latest message's step, latest message,
+        events applied (:class:`Knowledge`)
+    cu : (n, K) int       team row of every column (L: a pad)
+    col_ids : (n, K) int  UAV id of every column (−1: a pad)
+    cnt : (n,) int        explicit columns of every row
+    pos : (n, L + 1) int32   team row → column (−1: implicit; column L: always −1)
+    """
 
     FIELDS = ("C", "ts", "fz", "sa", "sb", "su", "lt", "lm", "sn")
+    _ALL = FIELDS + ("cu", "col_ids")
+
+    def __init__(self, ids, P, owners=None, _shared=None):
+        ids = np.asarray(ids, int)
+        L, d = np.asarray(P).reshape(len(ids), -1).shape
+        n = L if owners is None else len(owners)
+        if n * (L + 1) >= 2 ** 31:          # merge_inboxes indexes the map (n, L + 1) in int32
+            raise ValueError(f"a team of {L} UAVs has {L * (L - 1)} knowledge cells: the batched merge indexes "
+                             f"them in int32 (at most 46 340 UAVs); use simulate(batched=False)")
+        self.ids, self.L, self.d = ids, L, d
+        if _shared is None:
+            _shared = _Starts(ids, np.asarray(P, float).reshape(L, d))
+        self._sh = _shared
+        self.P, self.row_of_uid = _shared.P, _shared.row_of_uid
+        self.owner = np.arange(L) if owners is None else np.asarray(owners, np.int64).reshape(-1)
+        self.n = n
+        self.pos = np.full((n, L + 1), -1, np.int32)
+        self.cnt = np.zeros(n, np.int64)
+        self.mc, self.mr = np.zeros((n, d)), np.full(n, -np.inf)
+        self.K = 0
+        self.scratch = None              # freshest's work arrays (n K,), made by the first merge
+        self.requeries = 0               # k-d tree queries made (one per agent and re-query)
+        self._grow(min(8, max(L, 1)))
+
+    @property
+    def shape(self) -> tuple:
+        """(n, K): the tables' shape."""
+        return (self.n, self.K)
+
+    def _grow(self, K: int) -> None:
+        """Capacity K columns (the new ones pads), the explicit columns copied."""
+        n, d, k0 = self.n, self.d, self.K
+        new = {"C": np.full((n, K, d), PAD), "ts": np.full((n, K), -1, np.int64), "fz": np.full((n, K), -1, np.int64),
+               "sa": np.zeros((n, K, d)), "sb": np.zeros((n, K)), "su": np.full((n, K), -1, np.int64),
+               "lt": np.full((n, K), -1, np.int64), "lm": np.empty((n, K), dtype=object),
+               "sn": np.zeros((n, K), np.int64), "cu": np.full((n, K), self.L, np.int64),
+               "col_ids": np.full((n, K), -1, np.int64)}
+        for name, a in new.items():
+            if k0:
+                a[:, :k0] = getattr(self, name)
+            setattr(self, name, a)
+        self.K = K
+        self.scratch = None
+
+    def insert(self, a, u) -> None:
+        """Make cells explicit with their implicit values (start, ts = fz = su = −1, no message).
+
+        Parameters
+        ----------
+        a, u : ndarray (m,) int   agent rows and team rows (any order; repeats and cells already
+                                  explicit are skipped; never a row's owner)
+        """
+        L = self.L
+        a, u = np.asarray(a, np.int64).reshape(-1), np.asarray(u, np.int64).reshape(-1)
+        if not len(a):
+            return
+        key = np.unique(a * (L + 1) + u)
+        a, u = key // (L + 1), key % (L + 1)
+        new = self.pos[a, u] < 0
+        if not new.all():
+            a, u = a[new], u[new]
+        if not len(a):
+            return
+        add = np.bincount(a, minlength=self.n)
+        need = self.cnt + add
+        top = int(need.max())
+        if top > self.K:
+            K = max(self.K, 1)
+            while K < top:
+                K *= 2
+            self._grow(min(K, max(L, 1)))
+        start = np.cumsum(add) - add
+        slot = self.cnt[a] + np.arange(len(a)) - start[a]          # after the row's explicit columns
+        self.cu[a, slot], self.col_ids[a, slot], self.C[a, slot] = u, self.ids[u], self.P[u]
+        rows = np.flatnonzero(add)
+        kk = int(need[rows].max())
+        o = np.argsort(self.cu[rows, :kk], axis=1, kind="stable")    # by id (pads last: team row L)
+        for name in self._ALL:
+            X = getattr(self, name)
+            sub = X[rows, :kk]
+            X[rows, :kk] = np.take_along_axis(sub, o if sub.ndim == 2 else o[..., None], axis=1)
+        self.cnt[rows] = need[rows]
+        self.pos[rows[:, None], self.cu[rows, :kk]] = np.arange(kk, dtype=np.int32)
+        self.pos[:, L] = -1                                          # (the pads' team row)
+
+    def covers(self, rows, p, need) -> np.ndarray:
+        """(m,) bool: whether row ``rows[k]``'s explicit ball contains ``B(p[k], need)`` (every start
+        within ``need`` of p[k] is explicit). ``rows`` (m,) int, ``p`` (m, d), ``need`` float or (m,)."""
+        rows = np.asarray(rows, np.int64)
+        return rownorm(np.asarray(p, float).reshape(len(rows), self.d) - self.mc[rows]) + _widen(need) <= self.mr[rows]
+
+    def materialise(self, rows, p, need) -> int:
+        """Make explicit, in every row ``rows[k]``, each implicit UAV whose start lies within
+        ``need`` of ``p[k]`` (docs §7.3, Proposition "compact tables"): rows whose last ball does not
+        contain ``B(p[k], need)`` ask the k-d tree of the starts for the ball of radius
+        ``need + SLACK`` (with a rounding margin), which becomes their ball.
+
+        Parameters
+        ----------
+        rows : ndarray (m,) int; p : ndarray (m, d); need : float or ndarray (m,)
+
+        Returns
+        -------
+        int   the number of rows that asked the tree
+        """
+        rows = np.asarray(rows, np.int64)
+        p = np.asarray(p, float).reshape(len(rows), self.d)
+        need = np.broadcast_to(np.asarray(need, float), rows.shape)
+        todo = np.flatnonzero(~self.covers(rows, p, need))
+        if not len(todo):
+            return 0
+        r, q = rows[todo], p[todo]
+        rad = _widen(need[todo]) + SLACK
+        hits = self._sh.tree().query_ball_point(q, rad)
+        lens = np.fromiter((len(h) for h in hits), np.int64, len(hits))
+        u = np.fromiter(itertools.chain.from_iterable(hits), np.int64, int(lens.sum()))
+        a = np.repeat(r, lens)
+        keep = u != self.owner[a]
+        self.insert(a[keep], u[keep])
+        self.mc[r], self.mr[r] = q, rad
+        full = self.cnt[r] >= self.L - (self.owner[r] >= 0)         # every other UAV explicit
+        self.mr[r[full]] = np.inf
+        self.requeries += len(todo)
+        return len(todo)
 
     def cell(self, agent_row, uid_row):
-        """Flat cell index (into the (L, L−1) arrays) of UAV row ``uid_row`` in agent ``agent_row``'s table."""
-        return agent_row * (self.L - 1) + uid_row - (uid_row > agent_row)
+        """Flat cell index (into the (n, K) arrays) of team row ``uid_row`` in agent ``agent_row``'s
+        table (−1 where implicit)."""
+        c = self.pos[agent_row, uid_row].astype(np.int64)
+        return np.where(c >= 0, np.asarray(agent_row) * self.K + c, -1)
+
+
+class _Starts:
+    """The public starts of a team, shared by all its tables: ids (L,), positions P (L, d), uid →
+    team row, and the k-d tree of P (built on first use)."""
+
+    def __init__(self, ids, P):
+        self.ids, self.P = ids, P
+        self.row_of_uid = np.full(int(ids.max()) + 2 if len(ids) else 1, -1, np.int64)
+        self.row_of_uid[ids] = np.arange(len(ids))
+        self._tree = None
+
+    def tree(self):
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+            self._tree = cKDTree(self.P)
+        return self._tree
+
+
+def _field(name):
+    def get(self):
+        return getattr(self._s, name)[self._r]
+    return property(get, doc=f"this table's ``{name}`` (K,...): a view of its row of the Store (explicit columns, then pads)")
 
 
 class Knowledge:
     """The agent's table of the others' references, their latest messages and topology events.
+
+    The table is compact (:class:`Store`, one row: this agent's, or its row of a team-wide Store
+    after :meth:`attach`): the arrays ``C, ts, fz, sa, sb, su, lt, lm, sn`` and ``cols`` (ids) are
+    its columns — the explicit UAVs sorted by id, then pads. Its *logical* content is the dense
+    table (``ids``: every other UAV, sorted; :meth:`logical`), which every query answers from: an
+    implicit UAV's entry is its start with ``ts = fz = su = −1``, no message.
 
     Parameters
     ----------
@@ -232,36 +453,104 @@ class Knowledge:
         step −1" (every UAV starts at rest on its reference, so the disk argument holds from t = 0).
     """
 
+    C, ts, fz, sa, sb, su, lt, lm, sn = (_field(n) for n in Store.FIELDS)
+    cols = _field("col_ids")
+
     def __init__(self, me: int, starts: dict):
         self.me = int(me)
-        all_ids, P = _starts_array(starts)
+        sh = _starts_array(starts)
+        all_ids = sh.ids
         mine = all_ids == self.me
         self.ids = all_ids[~mine]
         top = int(all_ids.max()) if len(all_ids) else 0
-        self._rowof = np.full(top + 2, -1, dtype=np.int64)     # uid -> table row (−1: me / unknown)
+        self._rowof = np.full(top + 2, -1, dtype=np.int64)     # uid -> logical row (−1: me / unknown)
         self._rowof[self.ids] = np.arange(len(self.ids))
-        k, d = len(self.ids), P.shape[1] if P.ndim == 2 else 0
-        self._bind(P[~mine].copy(), np.full(k, -1, np.int64), np.full(k, -1, np.int64), np.zeros((k, d)),
-                   np.zeros(k), np.full(k, -1, np.int64), np.full(k, -1, np.int64), np.empty(k, dtype=object),
-                   np.zeros(k, np.int64))
+        own = np.flatnonzero(mine)
+        self._own = int(own[0]) if len(own) else -1             # my team row
+        self._s, self._r = Store(all_ids, sh.P, owners=[self._own], _shared=sh), 0
         self.detected: set = set()
         self.aggregated: dict = {}          # corridor -> {uid: chain position}
         self.exited: dict = {}              # corridor -> {uid: exit order}
         self.log: list = []                 # every event known, in the order learned (append-only)
         self._log_t: tuple = ()
 
-    def _bind(self, C, ts, fz, sa, sb, su, lt, lm, sn):
-        """The table's arrays, row k: UAV ids[k] — reference C (k, d), its step ts, hold promise fz,
-        side promise sa (k, d), sb, su; the latest message's step lt and the message lm; the number
-        of the sender's events already applied sn."""
-        self.C, self.ts, self.fz, self.sa, self.sb, self.su = C, ts, fz, sa, sb, su
-        self.lt, self.lm, self.sn = lt, lm, sn
-
     def attach(self, store: Store, row: int) -> None:
         """Move this table into row ``row`` of a team-wide :class:`Store` (its arrays become views)."""
+        s, r = self._s, self._r
+        k = int(s.cnt[r])
+        cu = s.cu[r, :k]
+        store.insert(np.full(k, row), cu)
+        c = store.pos[row, cu]
         for name in Store.FIELDS:
-            getattr(store, name)[row] = getattr(self, name)
-        self._bind(*(getattr(store, n)[row] for n in Store.FIELDS))
+            getattr(store, name)[row, c] = getattr(s, name)[r, :k]
+        if s.mr[r] > store.mr[row]:
+            store.mc[row], store.mr[row] = s.mc[r], s.mr[r]
+        self._s, self._r = store, int(row)
+
+    # ---------------------------------------------------------------- layout
+    def _col(self, uid) -> int:
+        """The column of ``uid`` (−1: implicit, me, or not in the team)."""
+        u = int(uid)
+        tr = self._s.row_of_uid[u] if 0 <= u < len(self._s.row_of_uid) else -1
+        return int(self._s.pos[self._r, tr]) if tr >= 0 else -1
+
+    def col(self, uid) -> int:
+        """The column of ``uid``, making it explicit first if it is implicit (its logical entry
+        does not change). For tests and white-box use; a KeyError for me or a UAV not in the team."""
+        u = int(uid)
+        tr = self._s.row_of_uid[u] if 0 <= u < len(self._s.row_of_uid) else -1
+        if tr < 0 or tr == self._own:
+            raise KeyError(f"UAV {uid} has no entry in UAV {self.me}'s table")
+        self._s.insert([self._r], [tr])
+        return int(self._s.pos[self._r, tr])
+
+    def dense_rows(self, cols) -> np.ndarray:
+        """The logical rows (indices into ``ids``) of columns ``cols`` (k,) int (a pad: the last)."""
+        cu = self._s.cu[self._r][cols]
+        return np.minimum(cu - (cu > self._own), max(len(self.ids) - 1, 0))
+
+    def per_column(self, x) -> np.ndarray:
+        """(K,) the values of ``x`` (len(ids),), given per logical row, at every column (a pad: the
+        last row's; no filter selects a pad)."""
+        x = np.asarray(x)
+        return x[self.dense_rows(np.arange(self._s.K))] if len(x) else np.zeros(self._s.K, x.dtype)
+
+    def materialise(self, r, need: float) -> None:
+        """Make explicit every implicit UAV whose start lies within ``need`` of ``r`` (d,)
+        (:meth:`Store.materialise`; a no-op when the last ball covers it)."""
+        self._s.materialise(np.array([self._r]), np.asarray(r, float)[None], need)
+
+    def check_cover(self, r, need: float) -> None:
+        """Raise if some implicit UAV's start may lie within ``need`` of ``r``: a filter about to run
+        there, whose columns must not move any more, would miss it (never happens while
+        ``‖r(t) − r(t−1)‖ <= δ``, the motion bound, docs §7.3)."""
+        if not self._s.covers(np.array([self._r]), np.asarray(r, float)[None], need)[0]:
+            raise RuntimeError(f"UAV {self.me}: knowledge table not made explicit within {need} of {r}")
+
+    def logical(self) -> dict:
+        """The dense table (docs §7.1) over ``ids``: arrays ``C (k, d), ts, fz, sa (k, d), sb, su, lt,
+        lm, sn`` (k = len(ids)), row k about UAV ids[k]; implicit UAVs: their start, ts = fz = su = lt
+        = −1, zero side promise, no message, sn 0."""
+        s, r = self._s, self._r
+        k = len(self.ids)
+        own = np.arange(s.L) != self._own
+        out = {"C": s.P[own].copy(), "ts": np.full(k, -1, np.int64), "fz": np.full(k, -1, np.int64),
+               "sa": np.zeros((k, s.d)), "sb": np.zeros(k), "su": np.full(k, -1, np.int64),
+               "lt": np.full(k, -1, np.int64), "lm": np.empty(k, dtype=object), "sn": np.zeros(k, np.int64)}
+        n = int(s.cnt[r])
+        rows = self.dense_rows(np.arange(n))
+        for name in Store.FIELDS:
+            out[name][rows] = getattr(s, name)[r, :n]
+        return out
+
+    def centres(self, uids) -> np.ndarray:
+        """(k, d) the freshest known reference of each of ``uids`` (k,) (its start if implicit)."""
+        uids = np.asarray(uids, np.int64).reshape(-1)
+        if not len(uids):
+            return np.zeros((0, self._s.d))
+        tr = self._s.row_of_uid[uids]
+        c = self._s.pos[self._r, tr]
+        return np.where((c >= 0)[:, None], self.C[np.maximum(c, 0)], self._s.P[tr])
 
     # ---------------------------------------------------------------- input
     def read(self, inbox) -> None:
@@ -269,39 +558,57 @@ class Knowledge:
         msgs = sorted((m for m in inbox if m.sender != self.me), key=lambda m: (m.sender, m.t))
         if not msgs:
             return
-        self.merge(entries(msgs, self._rowof))
+        self.merge(entries(msgs, self._s.row_of_uid), msgs)
         self.merge_latest(msgs)
         for m in msgs:
             self.merge_events(m)
 
-    def merge(self, e) -> None:
-        """Freshest-wins merge of entries (rows, ref, ts, fz, sa, sb, su) from :func:`entries`."""
-        rows, ref, ts, fz, sa, sb, su = e
-        sel = freshest(rows, ts, self.ts)
+    def merge(self, e, msgs=()) -> None:
+        """Freshest-wins merge of entries (team rows, ref, ts, fz, sa, sb, su) from :func:`entries`:
+        the UAVs they can make newer than their implicit entry (ts >= 0) and the senders of
+        ``msgs`` are made explicit first."""
+        U, ref, ts, fz, sa, sb, su = e
+        s, r = self._s, self._r
+        ok = U != self._own                         # entries about me are not kept
+        if not ok.all():
+            U, ref, ts, fz, sa, sb, su = U[ok], ref[ok], ts[ok], fz[ok], sa[ok], sb[ok], su[ok]
+        col = s.pos[r, U]
+        snd = s.row_of_uid[np.fromiter((m.sender for m in msgs), np.int64, len(msgs))] if len(msgs) else U[:0]
+        add = np.concatenate([U[(col < 0) & (ts >= 0)], snd[s.pos[r, snd] < 0]])
+        if len(add):
+            s.insert(np.full(len(add), r), add)
+            col = s.pos[r, U]
+        live = col >= 0                             # (the rest: implicit, and ts = −1 cannot win)
+        if not live.all():
+            col, ref, ts, fz, sa, sb, su = col[live], ref[live], ts[live], fz[live], sa[live], sb[live], su[live]
+        sel = freshest(col, ts, self.ts)
         if len(sel):
-            R = rows[sel]
+            R = col[sel]
             self.C[R], self.ts[R], self.fz[R] = ref[sel], ts[sel], fz[sel]
             self.sa[R], self.sb[R], self.su[R] = sa[sel], sb[sel], su[sel]
 
     def merge_latest(self, msgs) -> None:
-        """Keep each sender's latest message (``msgs`` sorted by (sender, t))."""
-        rows = self._rowof[np.fromiter((m.sender for m in msgs), np.int64, len(msgs))]
+        """Keep each sender's latest message (``msgs`` sorted by (sender, t); senders explicit)."""
+        s = self._s
+        cols = s.pos[self._r, s.row_of_uid[np.fromiter((m.sender for m in msgs), np.int64, len(msgs))]]
         t = np.fromiter((m.t for m in msgs), np.int64, len(msgs))
-        sel = freshest(rows, t, self.lt)
+        sel = freshest(cols, t, self.lt)
         if len(sel):
-            self.lt[rows[sel]] = t[sel]
+            lt, lm = self.lt, self.lm
+            lt[cols[sel]] = t[sel]
             for k in sel.tolist():
-                self.lm[rows[k]] = msgs[k]
+                lm[cols[k]] = msgs[k]
 
     def merge_events(self, msg) -> None:
-        """Apply the part of the sender's event log not applied yet. The log is append-only and the
-        events commute (a set and two maps whose values are fixed by their key), so this is the
-        same as applying every event of every message."""
-        n, k = len(msg.events), self._rowof[msg.sender]
-        if n > self.sn[k]:
-            for ev in msg.events[self.sn[k]:]:
+        """Apply the part of the sender's event log not applied yet (the sender explicit). The log
+        is append-only and the events commute (a set and two maps whose values are fixed by their
+        key), so this is the same as applying every event of every message."""
+        n, k = len(msg.events), self._col(msg.sender)
+        sn = self.sn
+        if n > sn[k]:
+            for ev in msg.events[sn[k]:]:
                 self.note(ev)
-            self.sn[k] = n
+            sn[k] = n
 
     def note(self, ev) -> None:
         """Learn one topology event (this agent's own or heard): ("detect", c) |
@@ -326,46 +633,52 @@ class Knowledge:
 
     # ---------------------------------------------------------------- queries
     def ages(self, t: int) -> np.ndarray:
-        """(k,) the number of steps in which each reference may have moved since it was known:
-        ``t − max(t_s, frozen)``, at least 0 (docs §7.1: (K))."""
-        return ages_of(t, self.ts, self.fz)
+        """(k,) over ``ids`` (the logical table): the number of steps in which each reference may
+        have moved since it was known: ``t − max(t_s, frozen)``, at least 0 (docs §7.1: (K))."""
+        d = self.logical()
+        return ages_of(t, d["ts"], d["fz"])
 
-    def near(self, t: int, r, delta: float, reach: float):
-        """Rows (ids, centres (k, d), ages (k,), table rows) of the UAVs whose disk can come within ``reach``
-        of any point within ``delta`` of ``r``; the others cannot constrain a move this step
-        (:func:`near_mask` with this one agent)."""
-        if not len(self.ids):
-            return self.ids, self.C, self.ages(t), np.zeros(0, int)
+    def near(self, t: int, r, delta, reach):
+        """Rows (ids, centres (k, d), ages (k,), table columns) of the UAVs whose disk can come within
+        ``reach`` of any point within ``delta`` of ``r``; the others cannot constrain a move this step
+        (:func:`near_mask` with this one agent). ``delta``, ``reach``: floats or (K,) per column.
+        Every implicit UAV it could select is made explicit first."""
+        self.materialise(r, float(np.max(reach)) + float(np.max(delta)) * (t + 2))
         keep, a = near_mask(t, np.asarray(r, float)[None], self.C[None], self.ts[None], self.fz[None],
                             delta, reach)
         keep, a = keep[0], a[0]
-        return self.ids[keep], self.C[keep], a[keep], np.flatnonzero(keep)
+        return self.cols[keep], self.C[keep], a[keep], np.flatnonzero(keep)
 
     def sides(self, t: int, rows):
-        """Side commitments (axis (k, d), b (k,), valid (k,) bool) of the given table rows at step t."""
+        """Side commitments (axis (k, d), b (k,), valid (k,) bool) of the given table columns at step t."""
         return self.sa[rows], self.sb[rows], self.su[rows] >= t
 
     def relay(self, t: int, r, radius: float, max_age: int) -> Relay:
         """Entries for other UAVs' tables: fresh references (age <= max_age) within ``radius``, at most
         :data:`RELAY_MAX` of them (a window that rotates with t over the eligible ones, by id):
-        :func:`relay_select` with this one agent."""
+        :func:`relay_select` with this one agent (an implicit UAV is fresh while ``t <= max_age − 1``:
+        those within ``radius`` are made explicit first)."""
+        if t <= max_age - 1:
+            self.materialise(r, radius)
         A, c = relay_select(t, np.asarray(r, float)[None], self.C[None], self.ts[None], radius, max_age)
-        return Relay(pack_relays(self.ids[None], self.C[None], self.ts[None], self.fz[None], self.sa[None],
+        return Relay(pack_relays(self.cols[None], self.C[None], self.ts[None], self.fz[None], self.sa[None],
                                  self.sb[None], self.su[None], A, c))
 
     def reference(self, uid):
-        """The freshest known reference of ``uid`` (d,)."""
-        return self.C[self._rowof[int(uid)]].copy()
+        """The freshest known reference of ``uid`` (d,) (its public start if never heard of)."""
+        return self.centres([uid])[0].copy()
 
     def message(self, uid):
         """The latest message received from ``uid`` (None before any)."""
-        k = self._rowof[int(uid)] if uid is not None and 0 <= int(uid) < len(self._rowof) else -1
+        k = self._col(uid) if uid is not None else -1
         return self.lm[k] if k >= 0 else None
 
     def known(self, t: int, max_age: int):
-        """Latest messages not older than ``max_age`` steps (for liveness decisions only)."""
-        k = np.flatnonzero((self.lt >= 0) & (t - self.lt <= max_age))
-        return {int(self.ids[i]): self.lm[i] for i in k.tolist()}
+        """Latest messages not older than ``max_age`` steps (for liveness decisions only), by id."""
+        lt = self.lt
+        k = np.flatnonzero((lt >= 0) & (t - lt <= max_age))
+        lm, cols = self.lm, self.cols
+        return {int(cols[i]): lm[i] for i in k.tolist()}
 
     def events(self) -> tuple:
         """Everything known of the topology, for gossip: the log, in the order learned."""
@@ -377,12 +690,12 @@ class Knowledge:
 def entries(msgs, rowof):
     """The entries of messages (each sender's own reference, then its relayed ones), in merge order,
     as arrays ``(rows (E,), ref (E, d), ts, fz, sa (E, d), sb, su)``; entries about UAVs without a row
-    in the table (``rowof`` −1: the owner) are left out.
+    (``rowof`` −1: not in the team) are left out.
 
     Parameters
     ----------
     msgs : list of Message    in merge order
-    rowof : ndarray (max id + 2,) int   uid -> table row
+    rowof : ndarray (max id + 2,) int   uid -> row (the Store's team row)
     """
     d = len(msgs[0].ref)
     parts = []
@@ -397,8 +710,8 @@ def entries(msgs, rowof):
 
 
 def unpack(M, rowof):
-    """Columns of packed entries (see :class:`~.messages.Relay`) with their table rows; entries
-    about UAVs without a row (``rowof`` −1) are left out."""
+    """Columns of packed entries (see :class:`~.messages.Relay`) with their rows; entries about UAVs
+    without a row (``rowof`` −1) are left out."""
     d = (M.shape[1] - 5) // 2
     rows = rowof[M[:, 0].astype(np.int64)]
     ok = rows >= 0
@@ -408,5 +721,5 @@ def unpack(M, rowof):
             M[:, -1], M[:, 3].astype(np.int64))
 
 
-__all__ = ["Knowledge", "Store", "Work", "entries", "freshest", "near_mask", "relay_select", "pack_relays", "ages_of",
-           "RELAY_MAX", "Message"]
+__all__ = ["Knowledge", "Store", "Need", "Work", "entries", "freshest", "near_mask", "relay_select", "pack_relays",
+           "ages_of", "RELAY_MAX", "PAD", "SLACK", "Message"]

@@ -101,13 +101,14 @@ def test_knowledge_read_matches_an_entry_by_entry_merge():
             for uid, r, ts, fz, sd in ((m.sender, m.ref, m.t, m.frozen, m.side),) + tuple(m.relay):
                 if uid != 3 and ts > ref[uid][1]:
                     ref[uid] = (np.asarray(r, float), ts, fz, sd)
+        D = k.logical()                                    # the dense table (compact storage, issue 9)
         for row, u in enumerate(k.ids.tolist()):
             c, ts, fz, sd = ref[u]
-            assert np.array_equal(k.C[row], c) and k.ts[row] == ts and k.fz[row] == fz
+            assert np.array_equal(D["C"][row], c) and D["ts"][row] == ts and D["fz"][row] == fz
             if sd is None:
-                assert k.su[row] == -1
+                assert D["su"][row] == -1
             else:
-                assert k.su[row] == sd[2] and np.array_equal(k.sa[row], sd[0]) and k.sb[row] == sd[1]
+                assert D["su"][row] == sd[2] and np.array_equal(D["sa"][row], sd[0]) and D["sb"][row] == sd[1]
 
 
 def test_events_are_applied_once_and_a_late_old_log_changes_nothing():
@@ -115,12 +116,12 @@ def test_events_are_applied_once_and_a_late_old_log_changes_nothing():
     k = Knowledge(1, {1: np.zeros(2), 2: np.ones(2), 3: np.full(2, 3.0)})
     log = (("detect", 0), ("aggregate", 0, 1, 2), ("aggregate", 0, 2, 3))
     k.read([_msg(2, 5, [1, 1], events=log[:2])])
-    assert k.detected == {0} and k.aggregated == {0: {2: 1}} and k.sn[0] == 2
+    assert k.detected == {0} and k.aggregated == {0: {2: 1}} and k.logical()["sn"][0] == 2
     k.read([_msg(2, 7, [1, 1], events=log), _msg(2, 4, [1, 1], events=log[:1])])   # a late, shorter log
-    assert k.aggregated == {0: {2: 1, 3: 2}} and k.sn[0] == 3
+    assert k.aggregated == {0: {2: 1, 3: 2}} and k.logical()["sn"][0] == 3
     assert k.events() == log
     k.read([_msg(3, 8, [3, 3], events=(log[2], log[0]))])    # another order: nothing new to learn
-    assert k.events() == log and k.sn[1] == 2
+    assert k.events() == log and k.logical()["sn"][1] == 2
 
 
 def test_relays_are_bounded_and_every_eligible_entry_goes_out():
@@ -128,7 +129,8 @@ def test_relays_are_bounded_and_every_eligible_entry_goes_out():
     n = 3 * RELAY_MAX + 5
     starts = {u: np.array([float(u), 0.0]) for u in range(1, n + 2)}
     k = Knowledge(1, starts)
-    k.ts[:] = 10                                           # all fresh
+    for c in [k.col(u) for u in k.ids.tolist()]:           # all fresh (explicit first: a table may grow)
+        k.ts[c] = 10
     seen = set()
     rounds = -(-n // RELAY_MAX)
     for t in range(10, 10 + rounds):
@@ -326,7 +328,9 @@ def test_two_locked_uavs_side_by_side_the_larger_id_yields(reference):
     for me, p, other, q in ((2, p2, 3, p3), (3, p3, 2, p2)):
         a = Agent(me, team, np.concatenate([p, np.zeros(2)]))
         a.t = 50
-        k = a.know._rowof[other]
+        for u in a.know.ids.tolist():                        # every other UAV explicit (compact table)
+            a.know.col(u)
+        k = a.know.col(other)
         a.know.C[k], a.know.ts[k] = q, 49
         a.know.C[a.know.ts < 49] += 1e3                      # the other UAVs far away
         rows, disks = a._rows()
