@@ -204,6 +204,7 @@ class Agent:
         far = (rownorm(k.C - r_new) <= T.comm + (T.shape.radius + rj) + 1.0 + dj * aa)
         far[rows] = False
         fc = np.flatnonzero(far)
+        fc = fc[np.argsort(k.cols[fc], kind="stable")]          # by id: the logical table's order
         Cf, af = k.C[fc], aa[fc]
         D = r_new[None, :] - Cf
         E = D / np.maximum(rownorm(D), 1e-12)[:, None]

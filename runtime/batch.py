@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .knowledge import Need, Work, ages_of, freshest, near_mask, pack_relays, relay_select, table_dist
+from .knowledge import Need, Work, ages_of, by_id, freshest, near_mask, pack_relays, relay_select, table_dist
 from .messages import pack_blocks
 from .separation import bounds, certify_rows, rowdot, rownorm
 
@@ -62,35 +62,31 @@ def merge_inboxes(store, knows, R, S, TS, messages) -> None:
     # (np.take: a row gather several times faster than fancy indexing; the same values)
     U, Te = np.take(urow.reshape(-1, W), inv, axis=0), np.take(tsp.reshape(-1, W), inv, axis=0)
     Rc = R.astype(np.int32)[:, None]
-    # the column of every entry's UAV in the receiver's compact table: pos[R, U] (a pad slot, U = −1,
-    # reads the previous row's column L, which is always −1; the receiver itself is never explicit)
-    pm = store.pos.reshape(-1)
+    # older entries can never win: the test against the step of every (receiver, UAV) cell, from the
+    # int32 mirror ``tsm`` of the steps (−1: implicit; a pad slot, U = −1, reads the previous row's
+    # column L, always −1 like its Te; an entry about the receiver itself is not kept)
     at = Rc * np.int32(L + 1)
     at = at + U
-    col = np.take(pm, at)
-    # implicit UAVs that an entry can make newer (ts >= 0; not the receiver), and every sender, are
-    # made explicit first (with their implicit values: the merge then runs on explicit cells only)
-    imp = (col < 0) & (Te >= 0) & (U >= 0) & (U != Rc)
-    ia, iu = np.nonzero(imp)
-    sc = np.take(pm, R * (L + 1) + S) < 0
-    if len(ia) or sc.any():
-        aa = np.concatenate([R[ia], R[sc]])
-        store.insert(aa, np.concatenate([U[ia, iu], S[sc]]))
-        hit = np.zeros(store.n, bool)
-        hit[aa] = True
-        redo = np.flatnonzero(hit[R])
-        pm = store.pos.reshape(-1)
-        col[redo] = np.take(pm, at[redo])
+    live = Te > np.take(store.tsm.reshape(-1), at)
+    live &= U != Rc
+    live = np.flatnonzero(live)
+    Te, at = Te.reshape(-1), at.reshape(-1)
+    ar, au = np.take(at, live), np.take(U.reshape(-1), live)
+    col = np.take(store.pos.reshape(-1), ar)
+    # a live entry about an implicit UAV (ts >= 0 beats its −1), and every sender, make their cell
+    # explicit first (with the implicit values: the merge then runs on explicit cells only)
+    imp = np.flatnonzero(col < 0)
+    sc = np.take(store.pos.reshape(-1), R * (L + 1) + S) < 0
+    if len(imp) or sc.any():
+        store.insert(np.concatenate([R[live[imp] // W], R[sc]]), np.concatenate([au[imp], S[sc]]))
+        col[imp] = np.take(store.pos.reshape(-1), ar[imp])
     K = store.K
-    cell = Rc * np.int32(K)
-    cell = cell + col
-    ok = col >= 0
-    cell[~ok] = 0
+    cell = np.full(len(Te), -1, np.int64)
+    cell[live] = R[live // W] * K + col
     cur = store.ts.reshape(-1)
-    live = np.flatnonzero(ok & (Te > np.take(cur, cell)))   # older entries can never win
-    cell, Te = cell.reshape(-1), Te.reshape(-1)
     if store.scratch is None or len(store.scratch[0]) != cur.size:
         store.scratch = (np.empty(cur.size, np.int64), np.empty(cur.size, np.int64))
+    live = live[Te[live] > np.take(cur, cell[live])]     # (the same test on the table itself: tsm mirrors it)
     sel = freshest(cell, Te, cur, store.scratch, live)
     if len(sel):
         c, b = cell[sel], np.take(Bp, inv[sel // W] * W + sel % W, axis=0)
@@ -100,6 +96,7 @@ def merge_inboxes(store, knows, R, S, TS, messages) -> None:
         store.sa.reshape(-1, d)[c] = b[:, 4 + d:4 + 2 * d]
         store.sb.reshape(-1)[c] = b[:, -1]
         store.su.reshape(-1)[c] = b[:, 3].astype(np.int64)
+        store.tsm.reshape(-1)[at[sel]] = Te[sel]
     # the latest message of each sender
     lc = R * K + store.pos.reshape(-1)[R * (L + 1) + S]
     sel = freshest(lc, TS, store.lt.reshape(-1), store.scratch)
@@ -167,7 +164,7 @@ def rows_pass(t: int, R, uid, C, ts, fz, sa, sb, su, shape, delta: float, reach:
     Rows
     """
     keep, a = near_mask(t, R, C, ts, fz, delta, reach, work)
-    A, c = np.nonzero(keep)
+    A, c = by_id(*np.nonzero(keep), uid)                       # the logical table's order
     ages = a[A, c]
     G, g, N, Q = certify_rows(shape, np.asarray(R, float)[A], C[A, c], ages, alpha_min, delta,
                               (sa[A, c], sb[A, c], su[A, c] >= t))
@@ -216,7 +213,7 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
         np.add(lim, rhs, out=rhs)
         far = np.less_equal(dist, rhs, out=work.far)
         far &= np.logical_not(rows.keep, out=work.b)
-    Af, cf = np.nonzero(far)
+    Af, cf = by_id(*np.nonzero(far), uid)                     # by id: the logical table's order
     fi = Af * C.shape[1] + cf                                   # flat cells (np.take: fast gathers)
     Cf, af = np.take(C.reshape(-1, C.shape[2]), fi, axis=0), np.take(aa, fi)
     D = Rn[Af] - Cf
@@ -241,7 +238,7 @@ def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: i
     """Every agent's relay block (``Knowledge.relay``: :func:`~.knowledge.relay_select` and
     :func:`~.knowledge.pack_relays` on its own table and new reference): (k, 5 + 2d) packed
     entries grouped by agent, and offsets (n + 1,). ``dist``: ``table_dist(C, Rn)`` if known."""
-    A, c = relay_select(t, Rn, C, ts, radius, max_age, work, dist)
+    A, c = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid)
     M = pack_relays(uid, C, ts, fz, sa, sb, su, A, c)
     return M, np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(Rn)))])
 

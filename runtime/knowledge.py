@@ -146,7 +146,34 @@ def near_mask(t: int, R, C, ts, fz, delta, reach, work=None):
     return np.less_equal(dist, reach + delta, out=work.keep), a
 
 
-def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=None):
+def by_id(A, c, uid):
+    """Selected table cells ``(A, c)`` (k,) (in ``np.nonzero`` order) reordered by agent, then by the
+    id ``uid[A, c]`` of their UAV: the order of the logical (dense) table, whatever the columns'.
+
+    Parameters
+    ----------
+    A, c : ndarray (k,) int   agent and column of every cell, sorted by agent
+    uid : ndarray (n, K) int  the id of every column (>= 0 where selected)
+
+    Returns
+    -------
+    A, c : ndarray (k,) int
+    """
+    if len(A) < 2:
+        return A, c
+    k = uid[A, c]
+    top = int(k.max()) + 1
+    if top * len(uid) >= 2 ** 62:
+        o = np.lexsort((k, A))
+    else:
+        key = A * top + k
+        if np.all(key[1:] > key[:-1]):                 # already in order (columns inserted in id order)
+            return A, c
+        o = np.argsort(key, kind="stable")             # (runs: the columns appended at each insertion)
+    return A[o], c[o]
+
+
+def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=None, uid=None):
     """The entries each of n agents relays at step t (the rule of :meth:`Knowledge.relay`): fresh
     (age <= ``max_age``) and within ``radius`` of its new reference, at most :data:`RELAY_MAX` —
     when more are eligible, a window of that many that rotates with t over them (by table order).
@@ -157,16 +184,21 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
     C : ndarray (n, K, d), ts : ndarray (n, K) int   the agents' tables
     work : Work, optional     scratch arrays
     dist : ndarray (n, K), optional   ``table_dist(C, R)`` if already computed
+    uid : ndarray (n, K) int, optional   the id of every column: the eligible entries are then
+                              taken by id (the logical table's order), else by column
 
     Returns
     -------
-    A, c : ndarray (k,) int   agent and table column of every relayed entry, sorted by (A, c)
+    A, c : ndarray (k,) int   agent and table column of every relayed entry, sorted by agent, then
+                              by id (``uid`` given) or column
     """
     if dist is None:
         dist = table_dist(C, R, work)
     near = dist <= radius if work is None else np.less_equal(dist, radius, out=work.far)
     fresh = ts >= t - max_age if work is None else np.greater_equal(ts, t - max_age, out=work.b)
     A, c = np.nonzero(np.logical_and(near, fresh, out=near))
+    if uid is not None:
+        A, c = by_id(A, c, uid)
     cnt = np.bincount(A, minlength=len(R))
     m = cnt[A]
     if np.any(m > RELAY_MAX):
@@ -277,6 +309,10 @@ class Store:
     col_ids : (n, K) int  UAV id of every column (−1: a pad)
     cnt : (n,) int        explicit columns of every row
     pos : (n, L + 1) int32   team row → column (−1: implicit; column L: always −1)
+    tsm : (n, L + 1) int32   ``ts`` by team row (−1: implicit; column L: −1), kept by the merges:
+                             :func:`~.batch.merge_inboxes` tests every entry against it, one
+                             gather from a 4-byte array, and looks the column up for the few
+                             entries newer than the table only
     """
 
     FIELDS = ("C", "ts", "fz", "sa", "sb", "su", "lt", "lm", "sn")
@@ -297,6 +333,7 @@ class Store:
         self.owner = np.arange(L) if owners is None else np.asarray(owners, np.int64).reshape(-1)
         self.n = n
         self.pos = np.full((n, L + 1), -1, np.int32)
+        self.tsm = np.full((n, L + 1), -1, np.int32)       # the steps ts by team row (the merge's test)
         self.cnt = np.zeros(n, np.int64)
         self.mc, self.mr = np.zeros((n, d)), np.full(n, -np.inf)
         self.K = 0
@@ -312,10 +349,12 @@ class Store:
     def _grow(self, K: int) -> None:
         """Capacity K columns (the new ones pads), the explicit columns copied."""
         n, d, k0 = self.n, self.d, self.K
-        new = {"C": np.full((n, K, d), PAD), "ts": np.full((n, K), -1, np.int64), "fz": np.full((n, K), -1, np.int64),
-               "sa": np.zeros((n, K, d)), "sb": np.zeros((n, K)), "su": np.full((n, K), -1, np.int64),
-               "lt": np.full((n, K), -1, np.int64), "lm": np.empty((n, K), dtype=object),
-               "sn": np.zeros((n, K), np.int64), "cu": np.full((n, K), self.L, np.int64),
+        # (fz, su, lt, sn, cu in int32: steps, counts and rows fit, and the values are the same; ts
+        # stays int64, the dtype of the ages computed from it)
+        new = {"C": np.full((n, K, d), PAD), "ts": np.full((n, K), -1, np.int64), "fz": np.full((n, K), -1, np.int32),
+               "sa": np.zeros((n, K, d)), "sb": np.zeros((n, K)), "su": np.full((n, K), -1, np.int32),
+               "lt": np.full((n, K), -1, np.int32), "lm": np.empty((n, K), dtype=object),
+               "sn": np.zeros((n, K), np.int32), "cu": np.full((n, K), self.L, np.int32),
                "col_ids": np.full((n, K), -1, np.int64)}
         for name, a in new.items():
             if k0:
@@ -325,22 +364,31 @@ class Store:
         self.scratch = None
 
     def insert(self, a, u) -> None:
-        """Make cells explicit with their implicit values (start, ts = fz = su = −1, no message).
+        """Make cells explicit with their implicit values (start, ts = fz = su = −1, no message),
+        appended after each row's explicit columns, by id.
 
         Parameters
         ----------
-        a, u : ndarray (m,) int   agent rows and team rows (any order; repeats and cells already
-                                  explicit are skipped; never a row's owner)
+        a, u : ndarray (m,) int   agent rows and team rows (repeats and cells already explicit are
+                                  skipped; never a row's owner)
         """
         L = self.L
         a, u = np.asarray(a, np.int64).reshape(-1), np.asarray(u, np.int64).reshape(-1)
         if not len(a):
             return
-        key = np.unique(a * (L + 1) + u)
-        a, u = key // (L + 1), key % (L + 1)
         new = self.pos[a, u] < 0
         if not new.all():
             a, u = a[new], u[new]
+        if len(a) > 1:                 # repeats: keep one of each (pos as a scratch, reset below)
+            i = np.arange(len(a), dtype=np.int32)
+            self.pos[a, u] = i
+            one = self.pos[a, u] == i
+            if not one.all():
+                a, u = a[one], u[one]
+            key = a * (L + 1) + u
+            if np.any(key[1:] < key[:-1]):
+                o = np.argsort(key, kind="stable")       # by row, then by id (fewer runs for by_id)
+                a, u = a[o], u[o]
         if not len(a):
             return
         add = np.bincount(a, minlength=self.n)
@@ -354,16 +402,8 @@ class Store:
         start = np.cumsum(add) - add
         slot = self.cnt[a] + np.arange(len(a)) - start[a]          # after the row's explicit columns
         self.cu[a, slot], self.col_ids[a, slot], self.C[a, slot] = u, self.ids[u], self.P[u]
-        rows = np.flatnonzero(add)
-        kk = int(need[rows].max())
-        o = np.argsort(self.cu[rows, :kk], axis=1, kind="stable")    # by id (pads last: team row L)
-        for name in self._ALL:
-            X = getattr(self, name)
-            sub = X[rows, :kk]
-            X[rows, :kk] = np.take_along_axis(sub, o if sub.ndim == 2 else o[..., None], axis=1)
-        self.cnt[rows] = need[rows]
-        self.pos[rows[:, None], self.cu[rows, :kk]] = np.arange(kk, dtype=np.int32)
-        self.pos[:, L] = -1                                          # (the pads' team row)
+        self.pos[a, u] = slot
+        self.cnt += add
 
     def covers(self, rows, p, need) -> np.ndarray:
         """(m,) bool: whether row ``rows[k]``'s explicit ball contains ``B(p[k], need)`` (every start
@@ -393,7 +433,7 @@ class Store:
             return 0
         r, q = rows[todo], p[todo]
         rad = _widen(need[todo]) + SLACK
-        hits = self._sh.tree().query_ball_point(q, rad)
+        hits = self._sh.tree().query_ball_point(q, rad, return_sorted=True)     # by team row: by id
         lens = np.fromiter((len(h) for h in hits), np.int64, len(hits))
         u = np.fromiter(itertools.chain.from_iterable(hits), np.int64, int(lens.sum()))
         a = np.repeat(r, lens)
@@ -483,6 +523,7 @@ class Knowledge:
         c = store.pos[row, cu]
         for name in Store.FIELDS:
             getattr(store, name)[row, c] = getattr(s, name)[r, :k]
+        store.tsm[row, cu] = s.ts[r, :k]
         if s.mr[r] > store.mr[row]:
             store.mc[row], store.mr[row] = s.mc[r], s.mr[r]
         self._s, self._r = store, int(row)
@@ -572,6 +613,7 @@ class Knowledge:
         ok = U != self._own                         # entries about me are not kept
         if not ok.all():
             U, ref, ts, fz, sa, sb, su = U[ok], ref[ok], ts[ok], fz[ok], sa[ok], sb[ok], su[ok]
+        U = np.asarray(U, np.int64)
         col = s.pos[r, U]
         snd = s.row_of_uid[np.fromiter((m.sender for m in msgs), np.int64, len(msgs))] if len(msgs) else U[:0]
         add = np.concatenate([U[(col < 0) & (ts >= 0)], snd[s.pos[r, snd] < 0]])
@@ -580,12 +622,13 @@ class Knowledge:
             col = s.pos[r, U]
         live = col >= 0                             # (the rest: implicit, and ts = −1 cannot win)
         if not live.all():
-            col, ref, ts, fz, sa, sb, su = col[live], ref[live], ts[live], fz[live], sa[live], sb[live], su[live]
+            U, col, ref, ts, fz, sa, sb, su = U[live], col[live], ref[live], ts[live], fz[live], sa[live], sb[live], su[live]
         sel = freshest(col, ts, self.ts)
         if len(sel):
             R = col[sel]
             self.C[R], self.ts[R], self.fz[R] = ref[sel], ts[sel], fz[sel]
             self.sa[R], self.sb[R], self.su[R] = sa[sel], sb[sel], su[sel]
+            s.tsm[r, U[sel]] = ts[sel]
 
     def merge_latest(self, msgs) -> None:
         """Keep each sender's latest message (``msgs`` sorted by (sender, t); senders explicit)."""
@@ -646,8 +689,12 @@ class Knowledge:
         self.materialise(r, float(np.max(reach)) + float(np.max(delta)) * (t + 2))
         keep, a = near_mask(t, np.asarray(r, float)[None], self.C[None], self.ts[None], self.fz[None],
                             delta, reach)
-        keep, a = keep[0], a[0]
-        return self.cols[keep], self.C[keep], a[keep], np.flatnonzero(keep)
+        c = np.flatnonzero(keep[0])
+        ids = self.cols[c]
+        if len(c) > 1 and np.any(ids[1:] < ids[:-1]):
+            o = np.argsort(ids, kind="stable")          # by id: the logical table's order
+            c, ids = c[o], ids[o]
+        return ids, self.C[c], a[0][c], c
 
     def sides(self, t: int, rows):
         """Side commitments (axis (k, d), b (k,), valid (k,) bool) of the given table columns at step t."""
@@ -660,13 +707,17 @@ class Knowledge:
         those within ``radius`` are made explicit first)."""
         if t <= max_age - 1:
             self.materialise(r, radius)
-        A, c = relay_select(t, np.asarray(r, float)[None], self.C[None], self.ts[None], radius, max_age)
+        A, c = relay_select(t, np.asarray(r, float)[None], self.C[None], self.ts[None], radius, max_age,
+                            uid=self.cols[None])
         return Relay(pack_relays(self.cols[None], self.C[None], self.ts[None], self.fz[None], self.sa[None],
                                  self.sb[None], self.su[None], A, c))
 
     def reference(self, uid):
         """The freshest known reference of ``uid`` (d,) (its public start if never heard of)."""
-        return self.centres([uid])[0].copy()
+        s = self._s
+        tr = s.row_of_uid[int(uid)]
+        c = s.pos[self._r, tr]
+        return (s.C[self._r, c] if c >= 0 else s.P[tr]).copy()
 
     def message(self, uid):
         """The latest message received from ``uid`` (None before any)."""
@@ -678,6 +729,7 @@ class Knowledge:
         lt = self.lt
         k = np.flatnonzero((lt >= 0) & (t - lt <= max_age))
         lm, cols = self.lm, self.cols
+        k = k[np.argsort(cols[k], kind="stable")]
         return {int(cols[i]): lm[i] for i in k.tolist()}
 
     def events(self) -> tuple:
@@ -721,5 +773,5 @@ def unpack(M, rowof):
             M[:, -1], M[:, 3].astype(np.int64))
 
 
-__all__ = ["Knowledge", "Store", "Need", "Work", "entries", "freshest", "near_mask", "relay_select", "pack_relays",
+__all__ = ["Knowledge", "Store", "Need", "Work", "entries", "freshest", "near_mask", "relay_select", "by_id", "pack_relays",
            "ages_of", "RELAY_MAX", "PAD", "SLACK", "Message"]
