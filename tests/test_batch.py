@@ -210,9 +210,9 @@ def test_merge_inboxes_equals_every_agent_reading_its_own_inbox():
         for k in range(L):
             solo[k].read([sent[ts][s] for r, s, ts in due if r == k])
         for a, b in zip(solo, team):
+            x, y = a.logical(), b.logical()            # the dense tables (the compact columns may differ)
             for f in Store.FIELDS:
-                x, y = getattr(a, f), getattr(b, f)
-                assert (x == y).all() if f == "lm" else np.array_equal(x, y), f
+                assert (x[f] == y[f]).all() if f == "lm" else np.array_equal(x[f], y[f]), f
             assert a.detected == b.detected and a.log == b.log
 
 

@@ -82,7 +82,7 @@ def _inbox(rng, t, heard, me):
     return out
 
 
-def _fly(need, seed, steps=160, L=70, check=True):
+def _fly(need, seed, steps=160, L=70, check=True, near=True):
     """One agent's table, compact and dense, over ``steps`` steps: the mismatching steps and how
     many (step, UAV) rows/evidence entries were about UAVs never heard of whose start lies farther
     than the first step's need (their disk reached the agent late)."""
@@ -106,6 +106,9 @@ def _fly(need, seed, steps=160, L=70, check=True):
                         kn.su[None], SH, DELTA, REACH, AMIN)
         want = rows_pass(t, r[None], *dn.tab(), SH, DELTA, REACH, AMIN)
         ok = all(np.array_equal(x, y) for i, (x, y) in enumerate(zip(got.of(0), want.of(0))) if i != 2)
+        if near:              # the heterogeneous path's filter (it makes its own need explicit)
+            nk = kn.near(t, r, DELTA, REACH)
+            ok &= all(np.array_equal(x, y) for x, y in zip(nk[:3], (want.ids, dn.C[want.c], want.ages)))
         step = rng.normal(size=2)
         rn = r + DELTA * rng.uniform(0, 1) * step / np.linalg.norm(step)     # the motion bound: |Δr| <= δ
         if check:
@@ -146,7 +149,8 @@ class _NoGrowth(Need):
 def test_a_radius_without_the_disks_growth_misses_rows():
     """The comparison above can fail: drop the δ (t + 1) term and the compact table's answers differ."""
     bad, _ = _fly(_NoGrowth(*[getattr(_need(), k) for k in ("delta", "delta_max", "reach", "evidence",
-                                                            "relay_radius", "relay_age")]), 0, check=False)
+                                                            "relay_radius", "relay_age")]), 0, check=False,
+                  near=False)
     assert len(bad) > 10
 
 
