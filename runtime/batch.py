@@ -64,39 +64,39 @@ def merge_inboxes(store, knows, R, S, TS, messages) -> None:
     Rc = R.astype(np.int32)[:, None]
     # older entries can never win: the test against the step of every (receiver, UAV) cell, from the
     # int32 mirror ``tsm`` of the steps (−1: implicit; a pad slot, U = −1, reads the previous row's
-    # column L, always −1 like its Te; an entry about the receiver itself is not kept)
+    # column L, always −1 like its Te; the receiver's own cell is 2³¹ − 1: never beaten)
     at = Rc * np.int32(L + 1)
     at = at + U
-    live = Te > np.take(store.tsm.reshape(-1), at)
-    live &= U != Rc
-    live = np.flatnonzero(live)
+    live = np.flatnonzero(Te > np.take(store.tsm.reshape(-1), at))
     Te, at = Te.reshape(-1), at.reshape(-1)
-    ar, au = np.take(at, live), np.take(U.reshape(-1), live)
+    ar, tl = np.take(at, live), np.take(Te, live)
     col = np.take(store.pos.reshape(-1), ar)
     # a live entry about an implicit UAV (ts >= 0 beats its −1), and every sender, make their cell
     # explicit first (with the implicit values: the merge then runs on explicit cells only)
     imp = np.flatnonzero(col < 0)
     sc = np.take(store.pos.reshape(-1), R * (L + 1) + S) < 0
     if len(imp) or sc.any():
-        store.insert(np.concatenate([R[live[imp] // W], R[sc]]), np.concatenate([au[imp], S[sc]]))
+        store.insert(np.concatenate([R[live[imp] // W], R[sc]]), np.concatenate([ar[imp] % (L + 1), S[sc]]))
         col[imp] = np.take(store.pos.reshape(-1), ar[imp])
     K = store.K
-    cell = np.full(len(Te), -1, np.int64)
-    cell[live] = R[live // W] * K + col
+    cl = R[live // W] * K + col                           # the live entries' cells of the (n, K) tables
     cur = store.ts.reshape(-1)
+    g = tl > np.take(cur, cl)                             # (the same test on the table: tsm is a lower bound)
+    if not g.all():
+        live, cl, tl, ar = live[g], cl[g], tl[g], ar[g]
     if store.scratch is None or len(store.scratch[0]) != cur.size:
         store.scratch = (np.empty(cur.size, np.int64), np.empty(cur.size, np.int64))
-    live = live[Te[live] > np.take(cur, cell[live])]     # (the same test on the table itself: tsm mirrors it)
-    sel = freshest(cell, Te, cur, store.scratch, live)
+    sel = freshest(cl, tl, cur, store.scratch, np.arange(len(cl)))      # (in slot order: merge order)
     if len(sel):
-        c, b = cell[sel], np.take(Bp, inv[sel // W] * W + sel % W, axis=0)
+        e = live[sel]
+        c, b = cl[sel], np.take(Bp, inv[e // W] * W + e % W, axis=0)
         store.C.reshape(-1, d)[c] = b[:, 4:4 + d]
-        store.ts.reshape(-1)[c] = Te[sel]
-        store.fz.reshape(-1)[c] = b[:, 2].astype(np.int64)
+        store.ts.reshape(-1)[c] = tl[sel]
+        store.fz.reshape(-1)[c] = b[:, 2]
         store.sa.reshape(-1, d)[c] = b[:, 4 + d:4 + 2 * d]
         store.sb.reshape(-1)[c] = b[:, -1]
-        store.su.reshape(-1)[c] = b[:, 3].astype(np.int64)
-        store.tsm.reshape(-1)[at[sel]] = Te[sel]
+        store.su.reshape(-1)[c] = b[:, 3]
+        store.tsm.reshape(-1)[ar[sel]] = tl[sel]
     # the latest message of each sender
     lc = R * K + store.pos.reshape(-1)[R * (L + 1) + S]
     sel = freshest(lc, TS, store.lt.reshape(-1), store.scratch)

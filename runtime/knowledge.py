@@ -309,10 +309,12 @@ class Store:
     col_ids : (n, K) int  UAV id of every column (−1: a pad)
     cnt : (n,) int        explicit columns of every row
     pos : (n, L + 1) int32   team row → column (−1: implicit; column L: always −1)
-    tsm : (n, L + 1) int32   ``ts`` by team row (−1: implicit; column L: −1), kept by the merges:
-                             :func:`~.batch.merge_inboxes` tests every entry against it, one
-                             gather from a 4-byte array, and looks the column up for the few
-                             entries newer than the table only
+    tsm : (n, L + 1) int32   ``ts`` by team row (−1: implicit; column L: −1; the owner's own:
+                             2³¹ − 1), kept by the merges: :func:`~.batch.merge_inboxes` tests
+                             every entry against it (one gather from a 4-byte array) and looks the
+                             column up for the entries newer than it only. A lower bound of the
+                             table's steps is all the merge needs (it tests those entries again
+                             against ``ts``)
     """
 
     FIELDS = ("C", "ts", "fz", "sa", "sb", "su", "lt", "lm", "sn")
@@ -334,6 +336,8 @@ class Store:
         self.n = n
         self.pos = np.full((n, L + 1), -1, np.int32)
         self.tsm = np.full((n, L + 1), -1, np.int32)       # the steps ts by team row (the merge's test)
+        own = self.owner >= 0
+        self.tsm[np.flatnonzero(own), self.owner[own]] = np.iinfo(np.int32).max     # (no entry about me wins)
         self.cnt = np.zeros(n, np.int64)
         self.mc, self.mr = np.zeros((n, d)), np.full(n, -np.inf)
         self.K = 0
@@ -345,6 +349,13 @@ class Store:
     def shape(self) -> tuple:
         """(n, K): the tables' shape."""
         return (self.n, self.K)
+
+    def reserve(self, K: int) -> None:
+        """Capacity at least K columns (at most L) now, so that the tables need not grow while
+        the agents fly (a growth copies every array)."""
+        K = min(int(K), max(self.L, 1))
+        if K > self.K:
+            self._grow(K)
 
     def _grow(self, K: int) -> None:
         """Capacity K columns (the new ones pads), the explicit columns copied."""

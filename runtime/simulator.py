@@ -141,6 +141,7 @@ def simulate(scenario, families, *, seed: int | None = None, steps: int | None =
         # every table's first explicit ball (docs §7.3, "compact tables"): what step 0's filters can
         # select, made explicit in the set-up (one k-d tree query for the team) rather than in step 0
         store.materialise(np.arange(L), x[:, :d], np.array([a._need.before(0) for a in agents]))
+        store.reserve(2 * int(store.cnt.max()) if L else 0)     # room for the UAVs heard of later
         if not team.heterogeneous:       # rows, evidence and relays: team-wide passes (batch.py)
             passes = Step(store, team)
     rng = np.random.default_rng(seed)
