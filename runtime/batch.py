@@ -164,7 +164,8 @@ def rows_pass(t: int, R, uid, C, ts, fz, sa, sb, su, shape, delta: float, reach:
     Rows
     """
     keep, a = near_mask(t, R, C, ts, fz, delta, reach, work)
-    A, c = by_id(*np.nonzero(keep), uid)                       # the logical table's order
+    A, c = np.nonzero(keep)
+    A, c = by_id(A, c, uid)                                    # the logical table's order
     ages = a[A, c]
     G, g, N, Q = certify_rows(shape, np.asarray(R, float)[A], C[A, c], ages, alpha_min, delta,
                               (sa[A, c], sb[A, c], su[A, c] >= t))
@@ -213,7 +214,8 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
         np.add(lim, rhs, out=rhs)
         far = np.less_equal(dist, rhs, out=work.far)
         far &= np.logical_not(rows.keep, out=work.b)
-    Af, cf = by_id(*np.nonzero(far), uid)                     # by id: the logical table's order
+    Af, cf = np.nonzero(far)
+    Af, cf = by_id(Af, cf, uid)                                # by id: the logical table's order
     fi = Af * C.shape[1] + cf                                   # flat cells (np.take: fast gathers)
     Cf, af = np.take(C.reshape(-1, C.shape[2]), fi, axis=0), np.take(aa, fi)
     D = Rn[Af] - Cf

@@ -4,11 +4,14 @@ Nothing here is ever assumed fresh. A reference known from step ``t_s`` may have
 ``δ`` per step since (the protocol's motion bound), so at step ``t`` the other's reference lies in
 the disk ``B(c, δ (t − t_s))`` — docs/method.md §7, (K).
 
-Layout (issue 9): the table is a structure of arrays, one row per other UAV (sorted ids), and an
-inbox is merged in one vectorised freshest-wins pass (:func:`freshest`) — the same result as
-merging its entries one by one in the order (sender, step), own entry before the relayed ones.
-The rows of every agent can live in one team-wide array (:class:`Store`, the simulator's batched
-path); an agent's table is then a view of its row and the batched merge writes all of them at once.
+Layout (issue 9): the table is a structure of arrays and an inbox is merged in one vectorised
+freshest-wins pass (:func:`freshest`) — the same result as merging its entries one by one in the
+order (sender, step), own entry before the relayed ones. The table is *compact* (:class:`Store`):
+it stores only the UAVs the agent heard of or that a filter could select, every other UAV being
+*implicit* (its start, never heard of); its logical content is still the dense table of §7.1, and
+every query and filter answers from it (docs/method.md §7.3, Proposition "compact tables"; §7.8).
+The rows of every agent can live in one team-wide Store (the simulator's batched path); an agent's
+table is then a row of it and the batched merge writes all of them at once.
 """
 from __future__ import annotations
 
@@ -27,7 +30,7 @@ RELAY_MAX = 16
 _START_CACHE: dict = {}
 
 
-def _starts_array(starts: dict) -> "_Starts":
+def _starts_array(starts: dict) -> _Starts:
     """The team's starts (ids (L,), positions (L, d), uid → team row, k-d tree) of a public starts
     dict, computed once per dict and shared by every table built from it."""
     key = id(starts)
@@ -253,7 +256,7 @@ class Need:
         self.evidence, self.relay_radius, self.relay_age = float(evidence), float(relay_radius), int(relay_age)
 
     @classmethod
-    def of(cls, team, delta_j=None, radius_j=None) -> "Need":
+    def of(cls, team, delta_j=None, radius_j=None) -> Need:
         """For an agent of ``team`` (its view) against the others' ``delta_j``, ``radius_j`` (k,)
         (default: the team's own δ and tube radius, a homogeneous team)."""
         dmax = float(np.max(delta_j)) if delta_j is not None and len(delta_j) else team.delta
@@ -282,8 +285,9 @@ class Store:
 
     A table's *logical* content is the dense one of docs §7.1: one entry per other UAV, sorted by
     id. A row keeps explicitly only the *explicit* UAVs — heard of (by message or relay) or made
-    explicit because a filter could select them — in columns sorted by id, padded to a common
-    capacity ``K`` (doubled when a row is full; an insertion re-sorts that row). Every other UAV is
+    explicit because a filter could select them — in columns in the order made explicit (appended,
+    never moved; the filters put what they select in id order, :func:`by_id`), padded to a common
+    capacity ``K`` (doubled when a row is full). Every other UAV is
     *implicit*: its entry is its public start with ``ts = fz = su = −1``, zero side promise, no
     message (what the dense table holds for a UAV never heard of), and it is not stored. Pad
     columns hold those same values with the centre :data:`PAD`, so every filter rejects them.
@@ -319,6 +323,17 @@ class Store:
 
     FIELDS = ("C", "ts", "fz", "sa", "sb", "su", "lt", "lm", "sn")
     _ALL = FIELDS + ("cu", "col_ids")
+    C: np.ndarray
+    ts: np.ndarray
+    fz: np.ndarray
+    sa: np.ndarray
+    sb: np.ndarray
+    su: np.ndarray
+    lt: np.ndarray
+    lm: np.ndarray
+    sn: np.ndarray
+    cu: np.ndarray
+    col_ids: np.ndarray
 
     def __init__(self, ids, P, owners=None, _shared=None):
         ids = np.asarray(ids, int)
@@ -483,7 +498,8 @@ class _Starts:
 def _field(name):
     def get(self):
         return getattr(self._s, name)[self._r]
-    return property(get, doc=f"this table's ``{name}`` (K,...): a view of its row of the Store (explicit columns, then pads)")
+    return property(get, doc=f"this table's ``{name}`` (K, ...): a view of its row of the Store (explicit "
+                             "columns, then pads)")
 
 
 class Knowledge:
@@ -491,7 +507,7 @@ class Knowledge:
 
     The table is compact (:class:`Store`, one row: this agent's, or its row of a team-wide Store
     after :meth:`attach`): the arrays ``C, ts, fz, sa, sb, su, lt, lm, sn`` and ``cols`` (ids) are
-    its columns — the explicit UAVs sorted by id, then pads. Its *logical* content is the dense
+    its columns — the explicit UAVs in the order made explicit, then pads. Its *logical* content is the dense
     table (``ids``: every other UAV, sorted; :meth:`logical`), which every query answers from: an
     implicit UAV's entry is its start with ``ts = fz = su = −1``, no message.
 
@@ -633,7 +649,8 @@ class Knowledge:
             col = s.pos[r, U]
         live = col >= 0                             # (the rest: implicit, and ts = −1 cannot win)
         if not live.all():
-            U, col, ref, ts, fz, sa, sb, su = U[live], col[live], ref[live], ts[live], fz[live], sa[live], sb[live], su[live]
+            U, col, ref, ts, fz = U[live], col[live], ref[live], ts[live], fz[live]
+            sa, sb, su = sa[live], sb[live], su[live]
         sel = freshest(col, ts, self.ts)
         if len(sel):
             R = col[sel]
@@ -784,5 +801,5 @@ def unpack(M, rowof):
             M[:, -1], M[:, 3].astype(np.int64))
 
 
-__all__ = ["Knowledge", "Store", "Need", "Work", "entries", "freshest", "near_mask", "relay_select", "by_id", "pack_relays",
-           "ages_of", "RELAY_MAX", "PAD", "SLACK", "Message"]
+__all__ = ["Knowledge", "Store", "Need", "Work", "entries", "freshest", "near_mask", "relay_select", "by_id",
+           "pack_relays", "ages_of", "RELAY_MAX", "PAD", "SLACK", "Message"]
