@@ -358,6 +358,7 @@ class Store:
         self.K = 0
         self.scratch = None              # freshest's work arrays (n K,), made by the first merge
         self.requeries = 0               # k-d tree queries made (one per agent and re-query)
+        self.bound: list = []            # the Knowledge objects whose arrays are views of a row
         self._grow(min(8, max(L, 1)))
 
     @property
@@ -388,6 +389,8 @@ class Store:
             setattr(self, name, a)
         self.K = K
         self.scratch = None
+        for k in self.bound:             # their views of the old arrays: made again
+            k._bind()
 
     def insert(self, a, u) -> None:
         """Make cells explicit with their implicit values (start, ts = fz = su = −1, no message),
@@ -495,13 +498,6 @@ class _Starts:
         return self._tree
 
 
-def _field(name):
-    def get(self):
-        return getattr(self._s, name)[self._r]
-    return property(get, doc=f"this table's ``{name}`` (K, ...): a view of its row of the Store (explicit "
-                             "columns, then pads)")
-
-
 class Knowledge:
     """The agent's table of the others' references, their latest messages and topology events.
 
@@ -520,8 +516,6 @@ class Knowledge:
         step −1" (every UAV starts at rest on its reference, so the disk argument holds from t = 0).
     """
 
-    C, ts, fz, sa, sb, su, lt, lm, sn = (_field(n) for n in Store.FIELDS)
-    cols = _field("col_ids")
 
     def __init__(self, me: int, starts: dict):
         self.me = int(me)
@@ -535,6 +529,8 @@ class Knowledge:
         own = np.flatnonzero(mine)
         self._own = int(own[0]) if len(own) else -1             # my team row
         self._s, self._r = Store(all_ids, sh.P, owners=[self._own], _shared=sh), 0
+        self._s.bound.append(self)
+        self._bind()
         self.detected: set = set()
         self.aggregated: dict = {}          # corridor -> {uid: chain position}
         self.exited: dict = {}              # corridor -> {uid: exit order}
@@ -553,7 +549,17 @@ class Knowledge:
         store.tsm[row, cu] = s.ts[r, :k]
         if s.mr[r] > store.mr[row]:
             store.mc[row], store.mr[row] = s.mc[r], s.mr[r]
+        s.bound.remove(self)
         self._s, self._r = store, int(row)
+        store.bound.append(self)
+        self._bind()
+
+    def _bind(self) -> None:
+        """The table's arrays as views of its Store row (made again when the Store grows):
+        ``C (K, d), ts, fz, sa (K, d), sb, su, lt, lm, sn`` and ``cols`` (the id of every column)."""
+        s, r = self._s, self._r
+        self.C, self.ts, self.fz, self.sa, self.sb = s.C[r], s.ts[r], s.fz[r], s.sa[r], s.sb[r]
+        self.su, self.lt, self.lm, self.sn, self.cols = s.su[r], s.lt[r], s.lm[r], s.sn[r], s.col_ids[r]
 
     # ---------------------------------------------------------------- layout
     def _col(self, uid) -> int:
@@ -583,16 +589,22 @@ class Knowledge:
         x = np.asarray(x)
         return x[self.dense_rows(np.arange(self._s.K))] if len(x) else np.zeros(self._s.K, x.dtype)
 
+    def _covered(self, r, need) -> bool:
+        s, k = self._s, self._r
+        v = np.asarray(r, float) - s.mc[k]
+        return bool(np.sqrt(v @ v) + _widen(need) <= s.mr[k])     # (Store.covers for one row)
+
     def materialise(self, r, need: float) -> None:
         """Make explicit every implicit UAV whose start lies within ``need`` of ``r`` (d,)
         (:meth:`Store.materialise`; a no-op when the last ball covers it)."""
-        self._s.materialise(np.array([self._r]), np.asarray(r, float)[None], need)
+        if not self._covered(r, need):
+            self._s.materialise(np.array([self._r]), np.asarray(r, float)[None], need)
 
     def check_cover(self, r, need: float) -> None:
         """Raise if some implicit UAV's start may lie within ``need`` of ``r``: a filter about to run
         there, whose columns must not move any more, would miss it (never happens while
         ``‖r(t) − r(t−1)‖ <= δ``, the motion bound, docs §7.3)."""
-        if not self._s.covers(np.array([self._r]), np.asarray(r, float)[None], need)[0]:
+        if not self._covered(r, need):
             raise RuntimeError(f"UAV {self.me}: knowledge table not made explicit within {need} of {r}")
 
     def logical(self) -> dict:
@@ -626,15 +638,20 @@ class Knowledge:
         msgs = sorted((m for m in inbox if m.sender != self.me), key=lambda m: (m.sender, m.t))
         if not msgs:
             return
-        self.merge(entries(msgs, self._s.row_of_uid), msgs)
+        s = self._s
+        snd = s.row_of_uid[np.fromiter((m.sender for m in msgs), np.int64, len(msgs))]
+        self.merge(entries(msgs, s.row_of_uid), snd)
         self.merge_latest(msgs)
-        for m in msgs:
-            self.merge_events(m)
+        # event logs: only messages that carry events not applied yet from their sender (the
+        # applied counts only grow, so a message below them now is below them later)
+        nev = np.fromiter((len(m.events) for m in msgs), np.int64, len(msgs))
+        for k in np.flatnonzero(nev > self.sn[s.pos[self._r, snd]]).tolist():
+            self.merge_events(msgs[k])
 
-    def merge(self, e, msgs=()) -> None:
+    def merge(self, e, senders=None) -> None:
         """Freshest-wins merge of entries (team rows, ref, ts, fz, sa, sb, su) from :func:`entries`:
-        the UAVs they can make newer than their implicit entry (ts >= 0) and the senders of
-        ``msgs`` are made explicit first."""
+        the UAVs they can make newer than their implicit entry (ts >= 0) and the ``senders``
+        (team rows (m,)) are made explicit first."""
         U, ref, ts, fz, sa, sb, su = e
         s, r = self._s, self._r
         ok = U != self._own                         # entries about me are not kept
@@ -642,7 +659,7 @@ class Knowledge:
             U, ref, ts, fz, sa, sb, su = U[ok], ref[ok], ts[ok], fz[ok], sa[ok], sb[ok], su[ok]
         U = np.asarray(U, np.int64)
         col = s.pos[r, U]
-        snd = s.row_of_uid[np.fromiter((m.sender for m in msgs), np.int64, len(msgs))] if len(msgs) else U[:0]
+        snd = U[:0] if senders is None else np.asarray(senders, np.int64)
         add = np.concatenate([U[(col < 0) & (ts >= 0)], snd[s.pos[r, snd] < 0]])
         if len(add):
             s.insert(np.full(len(add), r), add)
@@ -674,7 +691,8 @@ class Knowledge:
         """Apply the part of the sender's event log not applied yet (the sender explicit). The log
         is append-only and the events commute (a set and two maps whose values are fixed by their
         key), so this is the same as applying every event of every message."""
-        n, k = len(msg.events), self._col(msg.sender)
+        s = self._s
+        n, k = len(msg.events), s.pos[self._r, s.row_of_uid[msg.sender]]
         sn = self.sn
         if n > sn[k]:
             for ev in msg.events[sn[k]:]:
