@@ -226,8 +226,9 @@ PAD = 1e100
 #: the ball made explicit around an agent is this much wider than the step's need (metres), so that
 #: the k-d tree is asked again only when the need has outgrown it: the need grows by at most 2δ a
 #: step (the disks by δ, the agent moves by δ), so every ~SLACK / 2δ steps. Any value >= 0 is
-#: correct (a wider ball only makes more cells explicit); this one was chosen by measuring
-#: (docs/method.md §7.8)
+#: correct (a wider ball only makes more cells explicit). Measured, grid L = 1000, 100 steps,
+#: batched: SLACK 1 / 4 / 12 m took 33.8 / 31.5 / 31.2 s CPU (27 000 / 8 300 / 3 200 tree queries,
+#: 626 / 653 / 730 explicit cells per agent at the end); a wider ball costs K where the team is big
 SLACK = 4.0
 
 
