@@ -165,6 +165,11 @@ def by_id(A, c, uid):
     if len(A) < 2:
         return A, c
     k = uid[A, c]
+    if A[0] == A[-1]:                                  # one agent: by id alone
+        if np.all(k[1:] > k[:-1]):
+            return A, c
+        o = np.argsort(k, kind="stable")
+        return A[o], c[o]
     top = int(k.max()) + 1
     if top * len(uid) >= 2 ** 62:
         o = np.lexsort((k, A))
@@ -642,7 +647,7 @@ class Knowledge:
         s = self._s
         snd = s.row_of_uid[np.fromiter((m.sender for m in msgs), np.int64, len(msgs))]
         self.merge(entries(msgs, s.row_of_uid), snd)
-        self.merge_latest(msgs)
+        self.merge_latest(msgs, snd)
         # event logs: only messages that carry events not applied yet from their sender (the
         # applied counts only grow, so a message below them now is below them later)
         nev = np.fromiter((len(m.events) for m in msgs), np.int64, len(msgs))
@@ -655,31 +660,29 @@ class Knowledge:
         (team rows (m,)) are made explicit first."""
         U, ref, ts, fz, sa, sb, su = e
         s, r = self._s, self._r
-        ok = U != self._own                         # entries about me are not kept
-        if not ok.all():
-            U, ref, ts, fz, sa, sb, su = U[ok], ref[ok], ts[ok], fz[ok], sa[ok], sb[ok], su[ok]
-        U = np.asarray(U, np.int64)
-        col = s.pos[r, U]
+        col = s.pos[r, U]                           # (me: −1, never explicit, and not made explicit)
+        add = U[(col < 0) & (ts >= 0) & (U != self._own)]
         snd = U[:0] if senders is None else np.asarray(senders, np.int64)
-        add = np.concatenate([U[(col < 0) & (ts >= 0)], snd[s.pos[r, snd] < 0]])
-        if len(add):
-            s.insert(np.full(len(add), r), add)
+        snd = snd[s.pos[r, snd] < 0]
+        if len(add) or len(snd):
+            s.insert(np.full(len(add) + len(snd), r), np.concatenate([add, snd]))
             col = s.pos[r, U]
-        live = col >= 0                             # (the rest: implicit, and ts = −1 cannot win)
-        if not live.all():
-            U, col, ref, ts, fz = U[live], col[live], ref[live], ts[live], fz[live]
-            sa, sb, su = sa[live], sb[live], su[live]
-        sel = freshest(col, ts, self.ts)
+        cur = self.ts
+        live = np.flatnonzero((col >= 0) & (ts > cur[col]))     # (the rest: implicit or older)
+        sel = freshest(col, ts, cur, None, live)
         if len(sel):
             R = col[sel]
             self.C[R], self.ts[R], self.fz[R] = ref[sel], ts[sel], fz[sel]
             self.sa[R], self.sb[R], self.su[R] = sa[sel], sb[sel], su[sel]
             s.tsm[r, U[sel]] = ts[sel]
 
-    def merge_latest(self, msgs) -> None:
-        """Keep each sender's latest message (``msgs`` sorted by (sender, t); senders explicit)."""
+    def merge_latest(self, msgs, senders=None) -> None:
+        """Keep each sender's latest message (``msgs`` sorted by (sender, t); senders explicit;
+        ``senders``: their team rows, if known)."""
         s = self._s
-        cols = s.pos[self._r, s.row_of_uid[np.fromiter((m.sender for m in msgs), np.int64, len(msgs))]]
+        if senders is None:
+            senders = s.row_of_uid[np.fromiter((m.sender for m in msgs), np.int64, len(msgs))]
+        cols = s.pos[self._r, senders]
         t = np.fromiter((m.t for m in msgs), np.int64, len(msgs))
         sel = freshest(cols, t, self.lt)
         if len(sel):
