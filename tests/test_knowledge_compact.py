@@ -236,3 +236,26 @@ def test_relay_of_implicit_starts_while_they_are_fresh():
         want, _ = relay_pass(t, np.zeros((1, 2)), *dn.tab(), RELAY_R, RELAY_AGE)
         assert np.array_equal(got, want), t
         assert (len(got) == RELAY_MAX) == (t <= RELAY_AGE - 1)
+
+
+def test_attach_keeps_the_logical_table_and_the_views_follow_a_growth():
+    """A table that has heard of some UAVs moves into a team Store row unchanged (logically); when
+    the Store grows, the table's arrays are views of the new arrays."""
+    rng = np.random.default_rng(3)
+    ids = list(range(1, 30))
+    starts = {u: rng.uniform(-20, 20, 2) for u in ids}
+    kn = Knowledge(4, starts)
+    for t in range(1, 8):
+        kn.read(_inbox(rng, t, ids, 4))
+    before = kn.logical()
+    assert 0 < kn._s.cnt[0] < len(ids) - 1
+    store = Store(ids, np.array([starts[u] for u in ids]))
+    kn.attach(store, 3)
+    after = kn.logical()
+    for f in Store.FIELDS:
+        assert (before[f] == after[f]).all() if f == "lm" else np.array_equal(before[f], after[f]), f
+    K = store.K
+    store.reserve(4 * K)
+    assert store.K > K and kn.C.base is store.C and kn.ts.base is store.ts
+    kn.ts[kn.col(ids[-1])] = 99
+    assert kn.logical()["ts"][-1] == 99 and store.ts[3, kn.col(ids[-1])] == 99
