@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .knowledge import Work, ages_of, freshest, near_mask, pack_relays, relay_select, table_dist
+from .knowledge import Need, Work, ages_of, by_id, freshest, near_mask, pack_relays, relay_select, table_dist
 from .messages import pack_blocks
 from .separation import bounds, certify_rows, rowdot, rownorm
 
@@ -62,27 +62,43 @@ def merge_inboxes(store, knows, R, S, TS, messages) -> None:
     # (np.take: a row gather several times faster than fancy indexing; the same values)
     U, Te = np.take(urow.reshape(-1, W), inv, axis=0), np.take(tsp.reshape(-1, W), inv, axis=0)
     Rc = R.astype(np.int32)[:, None]
-    ok = (U >= 0) & (U != Rc)                     # entries about the receiver itself are not kept
-    cell = Rc * np.int32(L - 1)
-    cell = cell + U
-    cell -= U > Rc
-    cell[~ok] = 0
+    # older entries can never win: the test against the step of every (receiver, UAV) cell, from the
+    # int32 mirror ``tsm`` of the steps (−1: implicit; a pad slot, U = −1, reads the previous row's
+    # column L, always −1 like its Te; the receiver's own cell is 2³¹ − 1: never beaten)
+    at = Rc * np.int32(L + 1)
+    at = at + U
+    live = np.flatnonzero(Te > np.take(store.tsm.reshape(-1), at))
+    Te, at = Te.reshape(-1), at.reshape(-1)
+    ar, tl = np.take(at, live), np.take(Te, live)
+    col = np.take(store.pos.reshape(-1), ar)
+    # a live entry about an implicit UAV (ts >= 0 beats its −1), and every sender, make their cell
+    # explicit first (with the implicit values: the merge then runs on explicit cells only)
+    imp = np.flatnonzero(col < 0)
+    sc = np.take(store.pos.reshape(-1), R * (L + 1) + S) < 0
+    if len(imp) or sc.any():
+        store.insert(np.concatenate([R[live[imp] // W], R[sc]]), np.concatenate([ar[imp] % (L + 1), S[sc]]))
+        col[imp] = np.take(store.pos.reshape(-1), ar[imp])
+    K = store.K
+    cl = R[live // W] * K + col                           # the live entries' cells of the (n, K) tables
     cur = store.ts.reshape(-1)
-    live = np.flatnonzero(ok & (Te > np.take(cur, cell)))   # older entries can never win
-    cell, Te = cell.reshape(-1), Te.reshape(-1)
-    if store.scratch is None:
+    g = tl > np.take(cur, cl)                             # (the same test on the table: tsm is a lower bound)
+    if not g.all():
+        live, cl, tl, ar = live[g], cl[g], tl[g], ar[g]
+    if store.scratch is None or len(store.scratch[0]) != cur.size:
         store.scratch = (np.empty(cur.size, np.int64), np.empty(cur.size, np.int64))
-    sel = freshest(cell, Te, cur, store.scratch, live)
+    sel = freshest(cl, tl, cur, store.scratch, np.arange(len(cl)))      # (in slot order: merge order)
     if len(sel):
-        c, b = cell[sel], np.take(Bp, inv[sel // W] * W + sel % W, axis=0)
+        e = live[sel]
+        c, b = cl[sel], np.take(Bp, inv[e // W] * W + e % W, axis=0)
         store.C.reshape(-1, d)[c] = b[:, 4:4 + d]
-        store.ts.reshape(-1)[c] = Te[sel]
-        store.fz.reshape(-1)[c] = b[:, 2].astype(np.int64)
+        store.ts.reshape(-1)[c] = tl[sel]
+        store.fz.reshape(-1)[c] = b[:, 2]
         store.sa.reshape(-1, d)[c] = b[:, 4 + d:4 + 2 * d]
         store.sb.reshape(-1)[c] = b[:, -1]
-        store.su.reshape(-1)[c] = b[:, 3].astype(np.int64)
+        store.su.reshape(-1)[c] = b[:, 3]
+        store.tsm.reshape(-1)[ar[sel]] = tl[sel]
     # the latest message of each sender
-    lc = R * (L - 1) + S - (S > R)
+    lc = R * K + store.pos.reshape(-1)[R * (L + 1) + S]
     sel = freshest(lc, TS, store.lt.reshape(-1), store.scratch)
     if len(sel):
         store.lt.reshape(-1)[lc[sel]] = TS[sel]
@@ -149,6 +165,7 @@ def rows_pass(t: int, R, uid, C, ts, fz, sa, sb, su, shape, delta: float, reach:
     """
     keep, a = near_mask(t, R, C, ts, fz, delta, reach, work)
     A, c = np.nonzero(keep)
+    A, c = by_id(A, c, uid)                                    # the logical table's order
     ages = a[A, c]
     G, g, N, Q = certify_rows(shape, np.asarray(R, float)[A], C[A, c], ages, alpha_min, delta,
                               (sa[A, c], sb[A, c], su[A, c] >= t))
@@ -198,6 +215,7 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
         far = np.less_equal(dist, rhs, out=work.far)
         far &= np.logical_not(rows.keep, out=work.b)
     Af, cf = np.nonzero(far)
+    Af, cf = by_id(Af, cf, uid)                                # by id: the logical table's order
     fi = Af * C.shape[1] + cf                                   # flat cells (np.take: fast gathers)
     Cf, af = np.take(C.reshape(-1, C.shape[2]), fi, axis=0), np.take(aa, fi)
     D = Rn[Af] - Cf
@@ -222,7 +240,7 @@ def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: i
     """Every agent's relay block (``Knowledge.relay``: :func:`~.knowledge.relay_select` and
     :func:`~.knowledge.pack_relays` on its own table and new reference): (k, 5 + 2d) packed
     entries grouped by agent, and offsets (n + 1,). ``dist``: ``table_dist(C, Rn)`` if known."""
-    A, c = relay_select(t, Rn, C, ts, radius, max_age, work, dist)
+    A, c = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid)
     M = pack_relays(uid, C, ts, fz, sa, sb, su, A, c)
     return M, np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(Rn)))])
 
@@ -244,8 +262,10 @@ class Step:
     def __init__(self, store, team):
         self.s, self.T = store, team
         self.rows: Rows | None = None
-        self.work = Work(store.ts.shape)
+        self.work = Work(store.shape)
         self.evidence: tuple | None = None
+        self.need = Need.of(team)           # how far from r(t−1) the step's filters reach (homogeneous)
+        self._all = np.arange(store.n)
 
     def _tab(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         s = self.s
@@ -253,7 +273,12 @@ class Step:
 
     def before(self, t: int, R) -> Rows:
         """Rows of every agent at step t; ``R`` (L, d): the agents' references r(t−1)."""
-        T = self.T
+        T, s = self.T, self.s
+        # docs §7.3, "compact tables": every implicit UAV that a filter of this step can select (the
+        # rows' here, the evidence's and relay's after the step) is made explicit first
+        s.materialise(self._all, R, self.need.before(t))
+        if self.work.a.shape != s.shape:
+            self.work = Work(s.shape)
         self.rows = rows_pass(t, R, *self._tab(), T.shape, T.delta, T.reach, T.alpha_min, self.work)
         return self.rows
 
@@ -264,6 +289,9 @@ class Step:
         if rows is None:
             raise RuntimeError("batch.Step.after before before")
         Rn = np.array([a.r for a in agents], float) if Rn is None else Rn
+        if not self.s.covers(self._all, Rn, self.need.after(t)).all():      # the motion bound (M) broken
+            raise RuntimeError(f"step {t}: a reference moved farther than δ; the knowledge tables were made "
+                               "explicit around r(t−1) only")
         ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius, T.comm,
                                         self.work)
         # the evidence pass left table_dist(C, Rn) in work.f1: the relay's distances, the same bits
