@@ -183,7 +183,8 @@ def by_id(A, c, uid):
 
 def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=None, uid=None):
     """The entries each of n agents relays at step t (the rule of :meth:`Knowledge.relay`): fresh
-    (age <= ``max_age``) and within ``radius`` of its new reference, at most :data:`RELAY_MAX` —
+    (heard, ``s >= 0``, and age <= ``max_age``) and within ``radius`` of its new reference, at most
+    :data:`RELAY_MAX` —
     when more are eligible, a window of that many that rotates with t over them (by table order).
 
     Parameters
@@ -203,7 +204,8 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
     if dist is None:
         dist = table_dist(C, R, work)
     near = dist <= radius if work is None else np.less_equal(dist, radius, out=work.far)
-    fresh = ts >= t - max_age if work is None else np.greater_equal(ts, t - max_age, out=work.b)
+    lo = max(t - max_age, 0)          # a reference heard (s >= 0), not older than max_age: an entry with
+    fresh = ts >= lo if work is None else np.greater_equal(ts, lo, out=work.b)     # s = −1 never wins a merge
     A, c = np.nonzero(np.logical_and(near, fresh, out=near))
     if uid is not None:
         A, c = by_id(A, c, uid)
@@ -242,10 +244,10 @@ class Need:
     (an implicit UAV: ts = fz = su = −1, no message; its disk is ``B(start, δ_j (t + 1))``).
 
     The filters (docs §7.2, §7.5): the rows' ``‖c − r(t−1)‖ − δ_j a <= reach + δ_j``
-    (:func:`near_mask`); after the step, around r(t), the evidence's ``‖c − r(t)‖ <= lim + δ_j a``
-    and, while ``t <= relay_age − 1`` (``ts = −1`` is then fresh), the relay's
-    ``‖c − r(t)‖ <= relay_radius``. With ``‖r(t) − r(t−1)‖ <= δ`` (the motion rows (M) or a hold),
-    a ball of radius :meth:`before` around r(t−1) contains every start any of them can select.
+    (:func:`near_mask`); after the step, around r(t), the evidence's ``‖c − r(t)‖ <= lim + δ_j a``.
+    The relay never selects an implicit UAV (it relays references heard, ``s >= 0``:
+    :func:`relay_select`). With ``‖r(t) − r(t−1)‖ <= δ`` (the motion rows (M) or a hold), a ball of
+    radius :meth:`before` around r(t−1) contains every start any of them can select.
 
     Parameters
     ----------
@@ -254,12 +256,11 @@ class Need:
     reach : float        the rows' reach (σ_max + α_min, the largest pair's)
     evidence : float     the evidence radius without the disk: comm + own tube radius + the largest
                          other's + 1
-    relay_radius : float; relay_age : int
     """
 
-    def __init__(self, delta, delta_max, reach, evidence, relay_radius, relay_age):
+    def __init__(self, delta, delta_max, reach, evidence):
         self.delta, self.delta_max, self.reach = float(delta), float(max(delta, delta_max)), float(reach)
-        self.evidence, self.relay_radius, self.relay_age = float(evidence), float(relay_radius), int(relay_age)
+        self.evidence = float(evidence)
 
     @classmethod
     def of(cls, team, delta_j=None, radius_j=None) -> Need:
@@ -267,13 +268,11 @@ class Need:
         (default: the team's own δ and tube radius, a homogeneous team)."""
         dmax = float(np.max(delta_j)) if delta_j is not None and len(delta_j) else team.delta
         rmax = float(np.max(radius_j)) if radius_j is not None and len(radius_j) else team.shape.radius
-        return cls(team.delta, dmax, team.reach, team.comm + team.shape.radius + rmax + 1.0, team.relay_radius,
-                   team.relay_age)
+        return cls(team.delta, dmax, team.reach, team.comm + team.shape.radius + rmax + 1.0)
 
     def after(self, t: int) -> float:
-        """Around r(t): the evidence's and (``t <= relay_age − 1``) the relay's radius for an implicit UAV."""
-        r = self.evidence + self.delta_max * (t + 1)
-        return max(r, self.relay_radius) if t <= self.relay_age - 1 else r
+        """Around r(t): the evidence's radius for an implicit UAV."""
+        return self.evidence + self.delta_max * (t + 1)
 
     def before(self, t: int) -> float:
         """Around r(t−1): the rows' radius ``reach + δ_max (t + 2)``, and :meth:`after` + δ."""
@@ -751,12 +750,9 @@ class Knowledge:
         return self.sa[rows], self.sb[rows], self.su[rows] >= t
 
     def relay(self, t: int, r, radius: float, max_age: int) -> Relay:
-        """Entries for other UAVs' tables: fresh references (age <= max_age) within ``radius``, at most
+        """Entries for other UAVs' tables: references heard (s >= 0, age <= max_age) within ``radius``, at most
         :data:`RELAY_MAX` of them (a window that rotates with t over the eligible ones, by id):
-        :func:`relay_select` with this one agent (an implicit UAV is fresh while ``t <= max_age − 1``:
-        those within ``radius`` are made explicit first)."""
-        if t <= max_age - 1:
-            self.materialise(r, radius)
+        :func:`relay_select` with this one agent (never an implicit UAV: only references heard)."""
         A, c = relay_select(t, np.asarray(r, float)[None], self.C[None], self.ts[None], radius, max_age,
                             uid=self.cols[None])
         return Relay(pack_relays(self.cols[None], self.C[None], self.ts[None], self.fz[None], self.sa[None],

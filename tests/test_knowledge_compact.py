@@ -29,7 +29,7 @@ REACH = SH.diameter + AMIN + 1e-3
 
 
 def _need(cls=Need):
-    return cls(DELTA, DELTA, REACH, COMM + SH.radius + SH.radius + 1.0, RELAY_R, RELAY_AGE)
+    return cls(DELTA, DELTA, REACH, COMM + SH.radius + SH.radius + 1.0)
 
 
 class Dense:
@@ -139,8 +139,7 @@ class _NoGrowth(Need):
     """The materialisation radius without the disks' growth δ (t + 1): wrong for t > 0."""
 
     def before(self, t):
-        return max(self.reach + 2 * self.delta_max, self.evidence + self.delta_max + self.delta,
-                   self.relay_radius + self.delta)
+        return max(self.reach + 2 * self.delta_max, self.evidence + self.delta_max + self.delta)
 
     def after(self, t):
         return 0.0
@@ -148,9 +147,8 @@ class _NoGrowth(Need):
 
 def test_a_radius_without_the_disks_growth_misses_rows():
     """The comparison above can fail: drop the δ (t + 1) term and the compact table's answers differ."""
-    bad, _ = _fly(_NoGrowth(*[getattr(_need(), k) for k in ("delta", "delta_max", "reach", "evidence",
-                                                            "relay_radius", "relay_age")]), 0, check=False,
-                  near=False)
+    bad, _ = _fly(_NoGrowth(*[getattr(_need(), k) for k in ("delta", "delta_max", "reach", "evidence")]), 0,
+                  check=False, near=False)
     assert len(bad) > 10
 
 
@@ -224,18 +222,28 @@ def test_queries_see_the_logical_table():
     assert kn.message(5) is None and kn.message(None) is None and kn.message(99) is None
 
 
-def test_relay_of_implicit_starts_while_they_are_fresh():
-    """t <= relay_age − 1: a UAV never heard of (ts = −1) is 'fresh' and relayed like the dense
-    table's entry; the rotating window runs over the same ids."""
+def test_a_uav_never_heard_of_is_never_relayed():
+    """A relayed entry with s = −1 (a public start) could never win a merge (the receiver's entry is
+    at least as fresh), so the relay selects only references heard (s >= 0) not older than relay_age,
+    within relay_radius — checked against that rule written here, on the compact and the dense table;
+    before, every start within the radius took a window slot for the first relay_age steps."""
     n = 2 * RELAY_MAX + 3
     starts = {u: np.array([0.3 * u, 0.0]) for u in range(1, n + 2)}
-    kn = Knowledge(1, starts)
-    dn = Dense(1, starts)
-    for t in range(0, RELAY_AGE + 2):
+    kn, dn = Knowledge(1, starts), Dense(1, starts)
+    heard = {}                                          # uid -> the step its reference was heard
+    for t in range(0, RELAY_AGE + 4):
         got = kn.relay(t, np.zeros(2), RELAY_R, RELAY_AGE).M
         want, _ = relay_pass(t, np.zeros((1, 2)), *dn.tab(), RELAY_R, RELAY_AGE)
         assert np.array_equal(got, want), t
-        assert (len(got) == RELAY_MAX) == (t <= RELAY_AGE - 1)
+        ok = sorted(u for u, s in heard.items() if s >= t - RELAY_AGE and np.hypot(*starts[u]) <= RELAY_R)
+        assert got[:, 0].astype(int).tolist() == ok[:RELAY_MAX] if len(ok) <= RELAY_MAX else len(got) == RELAY_MAX
+        assert set(got[:, 0].astype(int).tolist()) <= set(ok), t
+        if t % 3 == 0:                                  # hear two more UAVs, at their starts
+            box = [_msg(u, t, starts[u]) for u in (2 + t // 3 * 2, 3 + t // 3 * 2) if u <= n + 1]
+            kn.read(box)
+            dn.read(box)
+            heard.update({m.sender: t for m in box})
+    assert heard and max(heard.values()) >= RELAY_AGE - 2
 
 
 def test_attach_keeps_the_logical_table_and_the_views_follow_a_growth():
