@@ -92,7 +92,7 @@ class Agent:
             dl, rc = self._near
             if np.ndim(dl):
                 dl, rc = k.per_column(dl), k.per_column(rc)
-            ids, _, a, rows = k.near(self.t, self.r, dl, rc)
+            ids, _, a, rows = k.near(self.t, self.r, dl, rc, self._need.before(self.t))
             dense = k.dense_rows(rows)                          # the others' types: by logical row
             Gs, gs, N, Q = self._certify(k.C[rows], a, dense, k.sides(self.t, rows))
         self._disk_rows = (rows, dense)

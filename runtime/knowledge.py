@@ -730,12 +730,23 @@ class Knowledge:
         d = self.logical()
         return ages_of(t, d["ts"], d["fz"])
 
-    def near(self, t: int, r, delta, reach):
+    def near(self, t: int, r, delta, reach, need: float | None = None):
         """Rows (ids, centres (k, d), ages (k,), table columns) of the UAVs whose disk can come within
         ``reach`` of any point within ``delta`` of ``r``; the others cannot constrain a move this step
-        (:func:`near_mask` with this one agent). ``delta``, ``reach``: floats or (K,) per column.
-        Every implicit UAV it could select is made explicit first."""
-        self.materialise(r, float(np.max(reach)) + float(np.max(delta)) * (t + 2))
+        (:func:`near_mask` with this one agent). ``delta``, ``reach``: floats, or (K,) per column.
+
+        Every implicit UAV it could select must be explicit first. With floats, ``near`` makes them
+        explicit itself (radius ``reach + delta (t + 2)``). Per-column values describe the stored
+        columns only (an implicit UAV's δ_j is not among them, and an insertion would move the
+        columns under them), so the caller makes the step's need explicit beforehand and passes it
+        as ``need`` (``Agent._rows``: :meth:`Need.before`); ``near`` checks that it is covered and
+        raises otherwise (:meth:`check_cover`)."""
+        if np.ndim(delta) or np.ndim(reach):
+            if need is None:
+                raise ValueError("Knowledge.near with per-column delta/reach needs the step's need (Need.before)")
+            self.check_cover(r, need)
+        else:
+            self.materialise(r, float(reach) + float(delta) * (t + 2))
         keep, a = near_mask(t, np.asarray(r, float)[None], self.C[None], self.ts[None], self.fz[None],
                             delta, reach)
         c = np.flatnonzero(keep[0])

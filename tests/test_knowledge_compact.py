@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from setsynth.runtime.batch import evidence_pass, relay_pass, rows_pass
-from setsynth.runtime.knowledge import RELAY_MAX, Knowledge, Need, Store
+from setsynth.runtime.knowledge import RELAY_MAX, SLACK, Knowledge, Need, Store
 from setsynth.runtime.messages import Message
 from setsynth.runtime.separation import Shape
 
@@ -267,3 +267,41 @@ def test_attach_keeps_the_logical_table_and_the_views_follow_a_growth():
     assert store.K > K and kn.C.base is store.C and kn.ts.base is store.ts
     kn.ts[kn.col(ids[-1])] = 99
     assert kn.logical()["ts"][-1] == 99 and store.ts[3, kn.col(ids[-1])] == 99
+
+
+def test_near_with_per_column_deltas_needs_the_steps_need():
+    """Per-column δ (a heterogeneous team) describes the stored columns only: an implicit UAV with a
+    larger δ_j (UAV 3 below) would be missed by a radius taken from them. ``near`` then asks for the
+    step's need (what ``Agent._rows`` makes explicit: ``Need.before``), refuses to run without it or
+    when it is not covered, and with it selects what the dense table selects (found by an audit)."""
+    from setsynth.runtime.knowledge import near_mask
+    starts = {1: np.zeros(2), 2: np.array([1.0, 0.0]), 3: np.array([30.0, 0.0]), 4: np.array([100.0, 0.0])}
+    dj = {2: 0.5, 3: 5.0, 4: 0.5}                       # UAV 3 is fast
+    reach, t = 2.2, 5
+    kn = Knowledge(1, starts)
+    kn.col(2)                                           # 2 heard of (explicit); 3 and 4 implicit
+    dl = kn.per_column(np.array([dj[u] for u in kn.ids.tolist()]))
+    rc = kn.per_column(np.full(len(kn.ids), reach))
+    with pytest.raises(ValueError, match="need"):
+        kn.near(t, np.zeros(2), dl, rc)
+    need = Need(0.5, max(dj.values()), reach, 1.0).before(t)
+    with pytest.raises(RuntimeError, match="not made explicit"):
+        kn.near(t, np.zeros(2), dl, rc, need)           # nothing made explicit around r yet
+    kn.materialise(np.zeros(2), need)
+    dl = kn.per_column(np.array([dj[u] for u in kn.ids.tolist()]))     # (the columns may have moved)
+    rc = kn.per_column(np.full(len(kn.ids), reach))
+    ids, _, _, _ = kn.near(t, np.zeros(2), dl, rc, need)
+    D = np.array([starts[u] for u in (2, 3, 4)])
+    keep, _ = near_mask(t, np.zeros((1, 2)), D[None], np.full((1, 3), -1), np.full((1, 3), -1),
+                        np.array([dj[u] for u in (2, 3, 4)]), reach)
+    assert ids.tolist() == [u for u, k in zip((2, 3, 4), keep[0]) if k] == [2, 3]
+
+
+def test_the_cover_check_fires_when_a_reference_leaves_the_explicit_ball():
+    """The guard of the proposition: a filter about to run where the table was not made explicit raises."""
+    starts = {u: np.array([3.0 * u, 0.0]) for u in range(1, 8)}
+    kn = Knowledge(1, starts)
+    kn.materialise(np.zeros(2), 5.0)
+    kn.check_cover(np.array([0.5, 0.0]), 5.0)          # within SLACK: covered
+    with pytest.raises(RuntimeError, match="not made explicit"):
+        kn.check_cover(np.array([SLACK + 1.0, 0.0]), 5.0)
