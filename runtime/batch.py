@@ -290,8 +290,8 @@ class Step:
             raise RuntimeError("batch.Step.after before before")
         Rn = np.array([a.r for a in agents], float) if Rn is None else Rn
         if not self.s.covers(self._all, Rn, self.need.after(t)).all():      # the motion bound (M) broken
-            raise RuntimeError(f"step {t}: a reference moved farther than δ; the knowledge tables were made "
-                               "explicit around r(t−1) only")
+            raise RuntimeError(f"step {t}: a reference r(t) left the ball its knowledge table was made explicit "
+                               "in around r(t−1) (a move beyond the motion bound δ)")
         ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius, T.comm,
                                         self.work)
         # the evidence pass left table_dist(C, Rn) in work.f1: the relay's distances, the same bits

@@ -305,3 +305,60 @@ def test_the_cover_check_fires_when_a_reference_leaves_the_explicit_ball():
     kn.check_cover(np.array([0.5, 0.0]), 5.0)          # within SLACK: covered
     with pytest.raises(RuntimeError, match="not made explicit"):
         kn.check_cover(np.array([SLACK + 1.0, 0.0]), 5.0)
+
+
+class _DenseD(Dense):
+    """:class:`Dense` in any dimension (side axes of length d)."""
+
+    def __init__(self, me, starts, d):
+        super().__init__(me, starts)
+        self.sa = np.zeros((len(self.ids), d))
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_team_merge_with_delays_ties_and_growth_equals_the_dense_merge(d):
+    """``merge_inboxes`` on a team Store that starts small and grows inside the merge, in 2-D and 3-D,
+    with deliveries up to 3 steps late, tied steps, relayed entries about the receiver itself, hold
+    and side promises: every agent's logical table equals an entry-by-entry dense merge after every
+    step; the int32 step mirror equals the steps (a lower bound is all the merge needs) and the
+    receiver's own cell is never written (ported from an audit's fuzzer)."""
+    from setsynth.runtime.batch import merge_inboxes
+    rng = np.random.default_rng(d)
+    L = 30
+    ids = sorted(rng.choice(np.arange(1, 300), L, replace=False).tolist())
+    starts = {u: rng.uniform(-50, 50, d) for u in ids}
+    store = Store(ids, np.array([starts[u] for u in ids]))
+    team = [Knowledge(u, starts) for u in ids]
+    for k, kn in enumerate(team):
+        kn.attach(store, k)
+    dense = [_DenseD(u, starts, d) for u in ids]
+    K0, sent = store.K, {}
+    for t in range(25):
+        sent[t] = []
+        for s in range(L):
+            rel = tuple((int(u), rng.uniform(-50, 50, d), int(rng.integers(max(0, t - 4), t + 1)),
+                         int(rng.integers(-1, t + 3)),
+                         None if rng.random() < 0.5 else (rng.normal(size=d), float(rng.normal()), t + 5))
+                        for u in rng.choice(ids, int(rng.integers(0, 6)), replace=False))
+            side = None if rng.random() < 0.6 else (rng.normal(size=d), float(rng.normal()), t + 3)
+            sent[t].append(Message(ids[s], t, np.zeros(2 * d), rng.uniform(-50, 50, d), "grid", -1, 0, -1, 1,
+                                   np.eye(d)[1], relay=rel, frozen=int(rng.integers(-1, t + 2)), side=side))
+        p = 0.03 + 0.1 * rng.random()
+        due = sorted((r, s, ts) for ts in range(max(0, t - 3), t) for s in range(L) for r in range(L)
+                     if r != s and rng.random() < p)
+        R, S, TS = (np.array([x[i] for x in due], np.int64) for i in range(3))
+        M = np.empty(len(due), object)
+        for i, (_, s, ts) in enumerate(due):
+            M[i] = sent[ts][s]
+        merge_inboxes(store, team, R, S, TS, M)
+        for k in range(L):
+            dense[k].read([sent[ts][s] for r, s, ts in due if r == k])
+        for k, (kn, dn) in enumerate(zip(team, dense)):
+            lg = kn.logical()
+            for f in ("C", "ts", "fz", "su", "sa", "sb"):
+                assert np.array_equal(lg[f], getattr(dn, f)), (t, k, f)
+            tr = store.row_of_uid[np.asarray(dn.ids)]
+            assert np.array_equal(store.tsm[k, tr], dn.ts), (t, k)
+            assert store.tsm[k, k] == np.iinfo(np.int32).max and store.pos[k, k] == -1
+            assert kn.C.base is store.C                 # the views follow every growth
+    assert store.K > K0                                 # the Store grew inside the merges
