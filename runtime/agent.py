@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .batch import _isclose, evidence_pass, rows_pass
+from .batch import evidence_pass, rows_pass
 from .knowledge import Knowledge, Need, ages_of
 from .messages import Assumed, Message, Relay
 from .modes import Modes, closest_point
 from .obstacles import obstacle_row
-from .separation import bounds, certify_rows, motion_rows, rowdot, rownorm
+from .separation import bounds, certify_rows, isclose, motion_rows, rowdot, rownorm
 
 
 class Agent:
@@ -205,7 +205,7 @@ class Agent:
         rows, dense = self._disk_rows
         Q = rowdot(N, k.C[rows]) + self._delta_j[dense] * a
         Sa, Sb, valid = k.sides(self.t, rows)
-        use = valid & np.all(_isclose(N, -Sa), axis=1) if len(rows) else np.zeros(0, bool)
+        use = valid & np.all(isclose(N, -Sa), axis=1) if len(rows) else np.zeros(0, bool)
         Q = np.where(use, np.minimum(Q, -Sb), Q)
         b = self._bounds(r_new, dense, N, Q)
         aa = ages_of(self.t, k.ts, k.fz)

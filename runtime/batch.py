@@ -24,7 +24,7 @@ import numpy as np
 
 from .knowledge import Need, Work, ages_of, by_id, freshest, near_mask, pack_relays, relay_select, table_dist
 from .messages import pack_blocks
-from .separation import bounds, certify_rows, rowdot, rownorm
+from .separation import bounds, certify_rows, isclose, rowdot, rownorm
 
 
 def merge_inboxes(store, knows, R, S, TS, messages) -> None:
@@ -199,7 +199,7 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     Rn = np.asarray(Rn, float)
     A, c, N = rows.A, rows.c, rows.N
     Q = rowdot(N, C[A, c]) + delta * rows.ages
-    use = (su[A, c] >= t) & np.all(_isclose(N, -sa[A, c]), axis=1)
+    use = (su[A, c] >= t) & np.all(isclose(N, -sa[A, c]), axis=1)
     Q = np.where(use, np.minimum(Q, -sb[A, c]), Q)
     b = bounds(shape, Rn[A], N, Q)
     lim = comm + (shape.radius + radius) + 1.0
@@ -228,12 +228,6 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     o = np.argsort(AA, kind="stable")                           # by agent: rows first, then far
     off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(Rn)) + np.bincount(Af, minlength=len(Rn)))])
     return ids[o], bb[o], ag[o], off, AA[o]
-
-
-def _isclose(a, b) -> np.ndarray:
-    """``np.isclose(a, b)`` (rtol 1e-5, atol 1e-8) for finite arrays, elementwise: the same booleans
-    (numpy's own formula ``|a − b| <= atol + rtol |b|``) without its per-call overhead."""
-    return np.abs(a - b) <= 1e-8 + 1e-5 * np.abs(b)
 
 
 def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: int, work=None, dist=None):

@@ -521,16 +521,12 @@ class Knowledge:
         step −1" (every UAV starts at rest on its reference, so the disk argument holds from t = 0).
     """
 
-
     def __init__(self, me: int, starts: dict):
         self.me = int(me)
         sh = _starts_array(starts)
         all_ids = sh.ids
         mine = all_ids == self.me
         self.ids = all_ids[~mine]
-        top = int(all_ids.max()) if len(all_ids) else 0
-        self._rowof = np.full(top + 2, -1, dtype=np.int64)     # uid -> logical row (−1: me / unknown)
-        self._rowof[self.ids] = np.arange(len(self.ids))
         own = np.flatnonzero(mine)
         self._own = int(own[0]) if len(own) else -1             # my team row
         self._s, self._r = Store(all_ids, sh.P, owners=[self._own], _shared=sh), 0
@@ -567,17 +563,20 @@ class Knowledge:
         self.su, self.lt, self.lm, self.sn, self.cols = s.su[r], s.lt[r], s.lm[r], s.sn[r], s.col_ids[r]
 
     # ---------------------------------------------------------------- layout
+    def _team_row(self, uid) -> int:
+        """The team row of ``uid`` (−1: not in the team)."""
+        u = int(uid)
+        return int(self._s.row_of_uid[u]) if 0 <= u < len(self._s.row_of_uid) else -1
+
     def _col(self, uid) -> int:
         """The column of ``uid`` (−1: implicit, me, or not in the team)."""
-        u = int(uid)
-        tr = self._s.row_of_uid[u] if 0 <= u < len(self._s.row_of_uid) else -1
+        tr = self._team_row(uid)
         return int(self._s.pos[self._r, tr]) if tr >= 0 else -1
 
     def col(self, uid) -> int:
         """The column of ``uid``, making it explicit first if it is implicit (its logical entry
         does not change). For tests and white-box use; a KeyError for me or a UAV not in the team."""
-        u = int(uid)
-        tr = self._s.row_of_uid[u] if 0 <= u < len(self._s.row_of_uid) else -1
+        tr = self._team_row(uid)
         if tr < 0 or tr == self._own:
             raise KeyError(f"UAV {uid} has no entry in UAV {self.me}'s table")
         self._s.insert([self._r], [tr])

@@ -28,6 +28,12 @@ import numpy as np
 MARGIN = 1e-6
 
 
+def isclose(a, b) -> np.ndarray:
+    """``np.isclose(a, b)`` (rtol 1e-5, atol 1e-8) for finite arrays, elementwise: the same booleans
+    (numpy's own formula ``|a − b| <= atol + rtol |b|``) without its per-call overhead."""
+    return np.abs(a - b) <= 1e-8 + 1e-5 * np.abs(b)
+
+
 def rowdot(X, Y) -> np.ndarray:
     """``Σ_i X[..., i] Y[..., i]`` (broadcast), summed in index order: (...,).
 

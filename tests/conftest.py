@@ -25,3 +25,14 @@ from hypothesis import settings as _hs  # noqa: E402
 _hs.register_profile("ci", derandomize=True, deadline=None)
 if os.environ.get("CI"):
     _hs.load_profile("ci")
+
+
+def deliveries(due, sent):
+    """The arrays ``merge_inboxes`` takes for deliveries ``due`` ((receiver row, sender row, step),
+    sorted) of the messages ``sent[step][sender row]``: R, S, TS (k,) int64 and the messages (k,) object."""
+    import numpy as np
+    R, S, TS = (np.array([x[i] for x in due], np.int64) for i in range(3))
+    M = np.empty(len(due), object)
+    for i, (_, s, ts) in enumerate(due):
+        M[i] = sent[ts][s]
+    return R, S, TS, M

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import deliveries
 from setsynth.runtime import simulate
 from setsynth.runtime.batch import evidence_pass, merge_inboxes, relay_pass, rows_pass
 from setsynth.runtime.knowledge import RELAY_MAX, Knowledge, Store, Work, near_mask, relay_select
@@ -200,13 +201,7 @@ def test_merge_inboxes_equals_every_agent_reading_its_own_inbox():
         due = [(r, s, ts) for ts in range(max(0, t - 2), t) for s in range(L) for r in range(L)
                if r != s and rng.random() < 0.3]
         due.sort()
-        R = np.array([x[0] for x in due], np.int64)
-        S = np.array([x[1] for x in due], np.int64)
-        TS = np.array([x[2] for x in due], np.int64)
-        M = np.empty(len(due), object)
-        for i, (_, s, ts) in enumerate(due):
-            M[i] = sent[ts][s]
-        merge_inboxes(store, team, R, S, TS, M)
+        merge_inboxes(store, team, *deliveries(due, sent))
         for k in range(L):
             solo[k].read([sent[ts][s] for r, s, ts in due if r == k])
         for a, b in zip(solo, team):
@@ -345,10 +340,10 @@ def test_run_records_its_qp_paths_and_its_path(reference, tmp_path, monkeypatch)
 
 
 def test_isclose_and_width_shortcuts_give_the_same_bits():
-    """``batch._isclose`` is ``np.isclose`` on finite arrays (also at its threshold), and
+    """``separation.isclose`` is ``np.isclose`` on finite arrays (also at its threshold), and
     ``Shape.width`` gives the same bits by one broadcast product (few rows) as vertex by vertex
     (many rows): each projection is the same index-order sum, max and min are exact."""
-    from setsynth.runtime.batch import _isclose
+    from setsynth.runtime.separation import isclose as _isclose
     rng = np.random.default_rng(5)
     b = rng.normal(size=(400, 3))
     a = b + rng.normal(size=b.shape) * np.abs(b) * rng.choice([1e-4, 1e-5, 1e-6, 0.0], size=b.shape)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import deliveries
 from setsynth.runtime.batch import evidence_pass, relay_pass, rows_pass
 from setsynth.runtime.knowledge import RELAY_MAX, SLACK, Knowledge, Need, Store
 from setsynth.runtime.messages import Message
@@ -346,11 +347,7 @@ def test_team_merge_with_delays_ties_and_growth_equals_the_dense_merge(d):
         p = 0.03 + 0.1 * rng.random()
         due = sorted((r, s, ts) for ts in range(max(0, t - 3), t) for s in range(L) for r in range(L)
                      if r != s and rng.random() < p)
-        R, S, TS = (np.array([x[i] for x in due], np.int64) for i in range(3))
-        M = np.empty(len(due), object)
-        for i, (_, s, ts) in enumerate(due):
-            M[i] = sent[ts][s]
-        merge_inboxes(store, team, R, S, TS, M)
+        merge_inboxes(store, team, *deliveries(due, sent))
         for k in range(L):
             dense[k].read([sent[ts][s] for r, s, ts in due if r == k])
         for k, (kn, dn) in enumerate(zip(team, dense)):
