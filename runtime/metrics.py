@@ -5,6 +5,8 @@ import numpy as np
 
 from setsynth.formation import right_of
 
+from .separation import rowdot, rownorm
+
 
 def polygon_depth(poly, P):
     """Penetration depth of points P (k, 2) into a convex CCW polygon (0 outside); in 3-D (k, 3)
@@ -82,9 +84,7 @@ def min_pairwise_distance(P) -> float:
         step = max(1, 200_000 // (L * L))
         for a in range(0, T, step):
             D = P[a:a + step, iu[0]] - P[a:a + step, iu[1]]          # (t, pairs, d)
-            s = D[..., 0] * D[..., 0]
-            for i in range(1, D.shape[-1]):
-                s += D[..., i] * D[..., i]
+            s = rowdot(D, D)                                         # squared, in axis order
             if s.size:
                 best = min(best, float(np.sqrt(s.min())))
         return best
@@ -114,16 +114,6 @@ def _rows_of(ids, u) -> np.ndarray:
     if not len(ids) or np.any(ids[r] != u):
         raise KeyError(int(u[ids[r] != u][0]) if len(ids) else int(u[0]))
     return r
-
-
-def _norms(D) -> np.ndarray:
-    """Row norms of D (k, d): the squares summed in axis order, then the root — the bits of
-    ``np.linalg.norm(D, axis=1)`` (its reduction over the short axis adds in the same order),
-    without its slow reduction over a length-d axis."""
-    s = D[:, 0] * D[:, 0]
-    for i in range(1, D.shape[1]):
-        s += D[:, i] * D[:, i]
-    return np.sqrt(s)
 
 
 def compute_metrics(run, corridors=None) -> dict:
@@ -198,7 +188,7 @@ def compute_metrics(run, corridors=None) -> dict:
         ti = sf["t"] + 1
         ok = ti < T
         a, b = _rows_of(ids, sf["uav_i"]), _rows_of(ids, sf["uav_j"])
-        real = _norms(P[ti[ok], a[ok]] - P[ti[ok], b[ok]])
+        real = rownorm(P[ti[ok], a[ok]] - P[ti[ok], b[ok]])     # (np.linalg.norm(·, axis=1)'s bits)
         m["safety_bound_slack_min"] = float(np.min(real - sf["bound"][ok])) if ok.any() else np.inf
     else:
         m["safety_bound_min"], m["safety_bound_slack_min"] = np.inf, np.inf

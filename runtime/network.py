@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .separation import rowdot
+
 #: teams up to this size find their pairs by comparing all of them (:meth:`Network.near_pairs`)
 SMALL = 16
 _TRIU = {n: np.triu_indices(n, 1) for n in range(2, SMALL + 1)}
@@ -54,10 +56,7 @@ class Network:
             P = np.asarray(P, float)
             i, j = _TRIU[L]
             D = P[i] - P[j]
-            s = D[:, 0] * D[:, 0]
-            for a in range(1, D.shape[1]):
-                s += D[:, a] * D[:, a]
-            keep = s <= self.radius * self.radius
+            keep = rowdot(D, D) <= self.radius * self.radius     # (squares summed in axis order)
             return np.column_stack([i[keep], j[keep]])
         return cKDTree(P).query_pairs(self.radius, output_type="ndarray")
 

@@ -22,18 +22,23 @@ SHORT = 256
 DTYPE = [("t", "i4"), ("uav_i", "i4"), ("uav_j", "i4"), ("bound", "f8"), ("by", "i4"), ("age", "i4")]
 
 
-def _latest_per_key(key, *vals):
-    """For keys given in priority order (later wins), the last entry of each key: (keys sorted, vals).
-    One value sort of ``key · 2^b + index`` (2^b > len(key), keys >= 0 and small enough for
-    int64; else a stable argsort): the order of a stable sort by key."""
+def _sort_by_key(key):
+    """``(key[o], o)`` for ``o`` the order of a stable sort by key (int (E,)): above :data:`SHORT`
+    entries one value sort of ``key · 2^b + index`` (2^b > E; distinct values, so a plain sort gives
+    the stable order) when that fits in int64 and keys are >= 0; else a stable argsort."""
     E = len(key)
     sh = max(E, 1).bit_length()
     if E > SHORT and int(key.min()) >= 0 and int(key.max()) < 2 ** (62 - sh):
         c = np.sort((key << sh) | np.arange(E))
-        k, o = c >> sh, c & ((1 << sh) - 1)
-    else:
-        o = np.argsort(key, kind="stable")
-        k = key[o]
+        return c >> sh, c & ((1 << sh) - 1)
+    o = np.argsort(key, kind="stable")
+    return key[o], o
+
+
+def _latest_per_key(key, *vals):
+    """For keys given in priority order (later wins), the last entry of each key: (keys sorted, vals)
+    (:func:`_sort_by_key`)."""
+    k, o = _sort_by_key(key)
     last = np.ones(len(k), bool)
     last[:-1] = k[1:] != k[:-1]
     sel = o[last]
@@ -72,13 +77,7 @@ def _first_max_per_key(key, val) -> np.ndarray:
         first[0] = True
         np.not_equal(ko[1:], ko[:-1], out=first[1:])
         return o[first]
-    sh = E.bit_length()                          # key · 2^sh + index, in int64: shifts, no division
-    if int(key.min()) >= 0 and int(key.max()) < 2 ** (62 - sh):
-        c = np.sort((key << sh) | np.arange(E))
-        ko, o = c >> sh, c & ((1 << sh) - 1)
-    else:
-        o = np.argsort(key, kind="stable")
-        ko = key[o]
+    ko, o = _sort_by_key(key)
     vo = val[o]
     same = ko[1:] == ko[:-1]
     if not same.any():                           # every key once

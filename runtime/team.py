@@ -257,27 +257,25 @@ class Team:
         indices), beyond that on arrays."""
         if self._ob_box is None:
             return _NO_OBSTACLES
-        lo, hi = self._ob_box
         pl = p.tolist()
-        s = 0.0
-        for pk, lk, hk in zip(pl, lo, hi):
-            gk = max(max(lk - pk, pk - hk), 0.0)
-            s += gk * gk
-        if math.sqrt(s) > radius:
+        if _box_gap(pl, *self._ob_box) > radius:
             return _NO_OBSTACLES
         if self._ob_boxes is not None:       # a few obstacles: the same formula in Python floats
-            out = []
-            for k, (lo, hi) in enumerate(self._ob_boxes):
-                s = 0.0
-                for pk, lk, hk in zip(pl, lo, hi):
-                    gk = max(max(lk - pk, pk - hk), 0.0)
-                    s += gk * gk
-                if math.sqrt(s) <= radius:
-                    out.append(k)
-            return np.array(out, np.intp)
+            return np.array([k for k, (lo, hi) in enumerate(self._ob_boxes) if _box_gap(pl, lo, hi) <= radius],
+                            np.intp)
         gap = np.maximum(np.maximum(self.ob_lo - p, p - self.ob_hi), 0.0)
         # the Euclidean norm of each row, as np.linalg.norm(gap, axis=1) computes it
         return np.flatnonzero(np.sqrt(np.add.reduce(gap * gap, axis=1)) <= radius)
+
+
+def _box_gap(pl, lo, hi) -> float:
+    """The distance from point ``pl`` to the box [lo, hi] (sequences of floats), each operation
+    rounded as numpy rounds it in :meth:`Team.obstacles_near`'s array form (squares summed in axis order)."""
+    s = 0.0
+    for pk, lk, hk in zip(pl, lo, hi):
+        gk = max(max(lk - pk, pk - hk), 0.0)
+        s += gk * gk
+    return math.sqrt(s)
 
 
 _NO_OBSTACLES = np.zeros(0, np.intp)

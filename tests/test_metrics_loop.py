@@ -71,7 +71,7 @@ def test_safety_slack_and_formation_equal_the_plain_computation(short_run):
 
 @pytest.mark.parametrize("d", [2, 3])
 def test_row_norms_are_numpys_bits(d):
-    from setsynth.runtime.metrics import _norms
+    from setsynth.runtime.separation import rownorm as _norms  # (what metrics uses)
     rng = np.random.default_rng(d)
     D = rng.normal(size=(5000, d)) * 10.0 ** rng.integers(-6, 9, size=(5000, 1))
     assert np.array_equal(_norms(D), np.linalg.norm(D, axis=1))
