@@ -63,17 +63,7 @@ class Message:
     @functools.cached_property
     def _own(self) -> Relay:
         """The sender's own entry as a one-row :class:`Relay` (for the vectorised merge)."""
-        d = len(self.ref)
-        row = np.empty((1, 5 + 2 * d))
-        row[0, :4] = self.sender, self.t, self.frozen, -1
-        row[0, 4:4 + d] = self.ref
-        if self.side is None:
-            row[0, 4 + d:] = 0.0
-        else:
-            row[0, 3] = self.side[2]
-            row[0, 4 + d:-1] = self.side[0]
-            row[0, -1] = self.side[1]
-        return Relay(row)
+        return Relay(own_rows([self]))
 
 
     @functools.cached_property
@@ -125,6 +115,20 @@ class Assumed:
         return a.astype(dtype) if dtype is not None else (a.copy() if copy else a)
 
 
+def own_rows(msgs) -> np.ndarray:
+    """The senders' own entries of messages (n,), packed (:meth:`Relay.pack`): (n, 5 + 2d) — the
+    reference known from the sending step, the hold promise, the side promise (none: zero axis,
+    bound 0, until −1)."""
+    n, d = len(msgs), len(msgs[0].ref)
+    sides = [m.side for m in msgs]
+    none = np.zeros(d)
+    return Relay.pack([m.sender for m in msgs], np.array([m.ref for m in msgs], float).reshape(n, d),
+                      [m.t for m in msgs], [m.frozen for m in msgs],
+                      np.array([none if sd is None else sd[0] for sd in sides], float).reshape(n, d),
+                      [0.0 if sd is None else sd[1] for sd in sides],
+                      [-1 if sd is None else sd[2] for sd in sides]).M
+
+
 def pack_blocks(msgs, M, off) -> None:
     """Build the packed entries (``Message._block``) of many messages at once: message k's block is
     its own entry, then the relayed rows ``M[off[k]:off[k+1]]`` (its ``relay.M``), the same values
@@ -140,22 +144,11 @@ def pack_blocks(msgs, M, off) -> None:
     n = len(msgs)
     if not n:
         return
-    d = (M.shape[1] - 5) // 2
     off = np.asarray(off, np.int64)
     own = off[:-1] + np.arange(n)                  # the row of message k's own entry
     B = np.empty((len(M) + n, M.shape[1]))
     B[np.delete(np.arange(len(B)), own)] = M
-    B[own, 0] = [m.sender for m in msgs]
-    B[own, 1] = [m.t for m in msgs]
-    B[own, 2] = [m.frozen for m in msgs]
-    B[own, 3] = -1
-    B[own, 4:4 + d] = [m.ref for m in msgs]
-    B[own, 4 + d:] = 0.0
-    for k, m in enumerate(msgs):
-        if m.side is not None:
-            B[own[k], 3] = m.side[2]
-            B[own[k], 4 + d:-1] = m.side[0]
-            B[own[k], -1] = m.side[1]
+    B[own] = own_rows(msgs)
     ends = off[1:] + np.arange(1, n + 1)
     for k, m in enumerate(msgs):                   # a frozen dataclass: the cache is its __dict__
         m.__dict__["_block"] = B[own[k]:ends[k]]
