@@ -6,7 +6,7 @@
 #     gcc and python3-dev (pycddlib ships no Linux wheel: it is compiled), python3-venv.
 #  2. Creates the project virtual environment .venv/ at the repository root with the system
 #     interpreter (/usr/bin/python3; override with PYTHON=...).
-#  3. Installs setsynth into it, editable, with the extras engine, test, plot, campaign and dev.
+#  3. Installs setsynth into it, editable, with the extras engine, test, plot, campaign, dev and fast.
 #
 # Idempotent: a second run checks the system packages and, if pyproject.toml has not changed
 # since the last install, stops there.
@@ -14,7 +14,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 VENV=".venv"
-EXTRAS="engine,test,plot,campaign,dev"
+EXTRAS="engine,test,plot,campaign,dev,fast"
 if [ -z "${PYTHON:-}" ]; then
   if [ -x /usr/bin/python3 ]; then PYTHON=/usr/bin/python3; else PYTHON="$(command -v python3 || true)"; fi
 fi

@@ -1,0 +1,66 @@
+"""Optional compiled kernels for the batched path's inner loops (issue 9): numba, when installed.
+
+The runtime's numpy code is the reference. A kernel is a plain-Python loop over entries, compiled
+by `numba <https://numba.pydata.org>`_ (``pip install "setsynth[fast]"``) with its defaults: no
+``fastmath`` (no reassociation, no contraction of ``a * b + c`` into one rounding), so that every
+floating-point operation is the IEEE operation the numpy code does, in the same order, and a
+kernel gives the same bits (the tests compare both on random data). Without numba, or with the
+environment variable ``SETSYNTH_JIT=0``, every caller takes its numpy path.
+
+Which path a process took is :func:`path` (``"numba"`` once a kernel has run, else ``"numpy"``); the
+simulator records it in the run file (``/`` attribute ``kernels``).
+
+numba is imported on the first kernel call only (it costs ~0.2 s), and compiled functions are cached
+on disk (``cache=True``: compiled once per machine, loaded in ~0.1 s afterwards).
+"""
+from __future__ import annotations
+
+import os
+
+_NUMBA = None          # the module once imported; False: not available or disabled
+_USED = False
+
+
+def enabled() -> bool:
+    """Is numba importable and not disabled (``SETSYNTH_JIT=0``)? Imports it on the first call."""
+    global _NUMBA
+    if os.environ.get("SETSYNTH_JIT", "1") == "0":
+        return False
+    if _NUMBA is None:
+        try:
+            import numba
+            _NUMBA = numba
+        except ImportError:
+            _NUMBA = False
+    return _NUMBA is not False
+
+
+def path() -> str:
+    """``"numba"`` if a compiled kernel ran in this process, else ``"numpy"``."""
+    return "numba" if _USED else "numpy"
+
+
+class Kernel:
+    """A Python function compiled with ``numba.njit(cache=True)`` on its first call.
+
+    ``Kernel(fn)(*args)`` runs the compiled function; ``Kernel(fn).py(*args)`` the plain Python one
+    (slow: for tests on tiny data). Callers test :func:`enabled` first and keep a numpy path."""
+
+    def __init__(self, fn):
+        self.py = fn
+        self._c = None
+        self.__doc__, self.__name__ = fn.__doc__, fn.__name__
+
+    def __call__(self, *args):
+        global _USED
+        if self._c is None:
+            if not enabled():
+                raise RuntimeError(f"kernel {self.__name__}: numba is not available (check kernels.enabled())")
+            self._c = _NUMBA.njit(cache=True, nogil=True)(self.py)
+        _USED = True
+        return self._c(*args)
+
+
+def kernel(fn) -> Kernel:
+    """Decorator: see :class:`Kernel`."""
+    return Kernel(fn)
