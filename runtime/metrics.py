@@ -24,7 +24,8 @@ def polygon_depth(poly, P):
 
 def formation_errors(x, level, pre, lat, heading, ids, sc, spacing, box=None):
     """Per UAV (L,): the leader's full-state distance to x_f, a follower's position distance to its
-    grid slot (its predecessor's position plus the slot offset in its heading frame, clipped to
+    grid slot (its predecessor's position plus the slot offset in its heading frame,
+    ``spacing · (Δlateral · right − Δlevel · heading)``, docs §5 "Formation"; clipped to
     ``box`` = (lo, hi), the arena shrunk by the tube's extent)."""
     d = sc.model.dim
     row = {u: k for k, u in enumerate(ids)}
@@ -35,7 +36,8 @@ def formation_errors(x, level, pre, lat, heading, ids, sc, spacing, box=None):
         elif level[k] > 1 and pre[k] in row:
             q = row[int(pre[k])]
             h = heading[k]
-            slot = x[q, :d] + spacing * ((lat[k] - lat[q]) * right_of(h) - h)
+            rise = float(level[k] - level[q])               # 1, or 0: a predecessor in the same level
+            slot = x[q, :d] + spacing * ((lat[k] - lat[q]) * right_of(h) - rise * h)
             if box is not None:
                 slot = np.clip(slot, box[0], box[1])
             err[k] = float(np.linalg.norm(x[k, :d] - slot))

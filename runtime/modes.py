@@ -20,11 +20,11 @@ from .topology import topology
 
 
 @functools.lru_cache(maxsize=64)
-def _topology(order: tuple, sizes: tuple) -> dict:
+def _topology(order: tuple, sizes: tuple, reach: float) -> dict:
     """:func:`topology` of public data, computed once per process for every agent that derives the
     same order (it is O(L · level width); each agent used to compute it for the whole team). Callers
     must not mutate the result (set_topology copies what it keeps)."""
-    return topology(order, sizes)
+    return topology(order, sizes, reach)
 
 
 @functools.lru_cache(maxsize=256)
@@ -110,6 +110,26 @@ def _half_width(shape) -> float:
     return hit[1]
 
 
+def _initial_heading(team) -> np.ndarray:
+    """The heading the leader takes at t = 0 (:meth:`Modes.leader_target` at its start, at rest):
+    towards the first corridor's entrance (or the goal), horizontal in 3-D; e_y if that is within
+    0.5 m. Read-only, one array per team."""
+    hit = _HEAD.get(id(team))
+    if hit is None or hit[0] is not team:
+        d = team.model.dim
+        lead = np.asarray(team.starts[team.initial_order[0]], float)[:d]
+        tgt = team.corridors[0].entrance[:d] if len(team.corridors) else team.goal[:d]
+        v = tgt - lead
+        if d == 3:
+            v = v * np.array([1.0, 1.0, 0.0])
+        h = v / np.linalg.norm(v) if np.linalg.norm(v) > 0.5 else np.eye(d)[1].copy()
+        hit = _HEAD[id(team)] = (team, _readonly(h))
+    return hit[1]
+
+
+_HEAD: dict = {}
+
+
 class Modes:
     """The mode state of one agent and its transitions."""
 
@@ -121,7 +141,11 @@ class Modes:
         self.crossed: set = set()
         self.chain, self.j = 0, -1
         d = team.model.dim
-        self.heading = _readonly(np.eye(d)[1].copy())  # replaced, never changed in place (messages share it)
+        # the leader's heading at t = 0 (public data: its start and the first target, as
+        # leader_target computes it), so that no member flies its first steps in another frame
+        # while the leader's heading travels down its chain of predecessors; replaced, never
+        # changed in place (messages share it)
+        self.heading = _initial_heading(team)
         self.my_exit = None
         self.depart_to = None
         self.dep_axis = None
@@ -129,10 +153,11 @@ class Modes:
 
     def set_topology(self, order):
         self.trail: list = []            # the predecessor's references, as heard (breadcrumbs)
-        topo = _topology(tuple(order), tuple(self.T.sizes))
+        topo = _topology(tuple(order), tuple(self.T.sizes), self.T.topo_reach)
         self.level, self.pre, self.lateral, nb = topo[self.id]
         self.neighbours = list(nb)
         self.pre_lateral = topo[self.pre][2] if self.pre is not None else 0
+        self.pre_rise = float(self.level - topo[self.pre][0]) if self.pre is not None else 1.0    # 1 or 0
 
     def next_corridor(self):
         """The smallest corridor index not crossed yet, −1 when all are."""
@@ -224,16 +249,17 @@ class Modes:
         return tgt
 
     def slot_offset(self, heading):
-        """Offset of this follower's slot from its predecessor's reference. In 2-D in Python floats:
-        ``spacing · (Δlateral · right_of(h) − h)`` with right_of(h) = (h_1, −h_0), the same IEEE
-        operations as on arrays (read-only)."""
+        """Offset of this follower's slot from its predecessor's reference:
+        ``spacing · (Δlateral · right_of(h) − Δlevel · h)``, Δlevel = 1 (the predecessor one level up)
+        or 0 (in the same level: docs §5, "Formation"). In 2-D in Python floats with right_of(h) =
+        (h_1, −h_0), the same IEEE operations as on arrays (read-only); ``1.0 · h`` is h exactly."""
         T = self.T
-        c = self.lateral - self.pre_lateral
+        c, e = self.lateral - self.pre_lateral, self.pre_rise
         if len(heading) == 2:
             h0, h1 = np.asarray(heading, float).tolist()
             sp = T.spacing
-            return _readonly(np.array([sp * (c * h1 - h0), sp * (c * -h0 - h1)]))
-        return _readonly(T.spacing * (c * right_of(heading) - heading))
+            return _readonly(np.array([sp * (c * h1 - e * h0), sp * (c * -h0 - e * h1)]))
+        return _readonly(T.spacing * (c * right_of(heading) - e * heading))
 
     def follower_slots(self, t, know, r):
         """(target, slots for DMPC or None): the predecessor's reference plus the slot offset, and

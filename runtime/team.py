@@ -144,6 +144,10 @@ class Team:
         need = max(self.pair_shape(a, b).diameter + sc.alpha_min + self.kinds[b].delta * (1 + self.max_delay) + 0.05
                    for a, b in pairs)
         self.spacing = max(sc.team.spacing, need)
+        # the formation's reach (docs §5, "Formation"): a member follows the level above only while
+        # that predecessor's slot is within half the communication radius (else its neighbour in
+        # its own level): in formation, every follower then hears its predecessor
+        self.topo_reach = max(1.0, math.sqrt(max((self.comm / (2.0 * self.spacing)) ** 2 - 1.0, 0.0)))
         self.queue_spacing = max(self.pair_shape(a, b).diameter + sc.alpha_min
                                  + self.kinds[b].delta * (2 + self.max_delay) + 0.2 for a, b in pairs)
         # a disk beyond this distance (after the disk's growth) cannot constrain a move

@@ -132,7 +132,7 @@ def check_run_file(path, sc, *, expect_complete=True):
             q = row[int(pre[k])]
             h = heading[k]
             right = np.array([h[1], -h[0]]) if d == 2 else np.array([h[1], -h[0], 0.0]) / np.linalg.norm(h[:2])
-            slot = xf[q, :d] + spacing * ((lat[k] - lat[q]) * right - h)
+            slot = xf[q, :d] + spacing * ((lat[k] - lat[q]) * right - (level[k] - level[q]) * h)   # Δlevel 1 or 0
             # clipped to the arena shrunk by the tube (a slot outside the arena cannot be reached)
             slot = np.clip(slot, sc.constraints.arena_lower - V.min(axis=0), sc.constraints.arena_upper - V.max(axis=0))
             assert np.linalg.norm(xf[k, :d] - slot) <= 1.0, (ids[k], xf[k, :d], slot)
@@ -288,16 +288,30 @@ def test_formation_slots_are_distinct_for_any_level_sizes():
     assert {u: (t[u][0], t[u][1], t[u][2]) for u in t} == {
         1: (1, None, 0.0), 2: (2, 1, -0.5), 3: (2, 1, 0.5), 4: (3, 2, -0.5), 5: (3, 3, 0.5)}
     rng = np.random.default_rng(0)
-    for _ in range(50):
+    for q in range(150):
         sizes = [1] + list(rng.integers(1, 40, rng.integers(1, 8)))
         ids = list(range(1, sum(sizes) + 1))
-        t = topology(ids, sizes)
+        reach = (1.0, 2.5, np.inf)[q % 3]              # lateral units: the runtime's, from the radius
+        t = topology(ids, sizes, reach)
         slots = np.array([(t[u][2], -(t[u][0] - 1)) for u in ids])     # (lateral, longitudinal) units
         D = np.linalg.norm(slots[:, None] - slots[None], axis=2) + 1e9 * np.eye(len(ids))
         assert D.min() >= 1.0 - 1e-12                                  # >= spacing apart
-        for u in ids:                                                  # predecessor one level up
-            s, pre = t[u][0], t[u][1]
-            assert (pre is None) == (s == 1) and (pre is None or t[pre][0] == s - 1)
+        for u in ids:      # a predecessor one level up at most one unit aside, or in the level one unit aside
+            s, pre, lat, _ = t[u]
+            assert (pre is None) == (s == 1)
+            if pre is None:
+                continue
+            ps, _, plat, _ = t[pre]
+            above = [t[v][2] for v in ids if t[v][0] == s - 1]
+            near = min(above, key=lambda a: abs(a - lat))
+            if abs(near - lat) <= reach:
+                assert ps == s - 1 and plat == near
+            else:                       # the neighbour towards the level above (no cycle: nearer to it)
+                assert ps == s and abs(plat - lat) == 1.0 and abs(plat - near) < abs(lat - near)
+            gap = np.hypot(lat - plat, s - ps)                         # slot to the predecessor's slot
+            assert gap <= np.hypot(reach, 1.0) + 1e-12                 # local: within hypot(reach, 1) spacing
+    with pytest.raises(ValueError, match="reach"):
+        topology([1, 2], [1, 1], 0.5)
 
 
 # ------------------------------------------------------------------ the assumptions are checked (A3)-(A5)
@@ -426,3 +440,58 @@ def test_start_check_box_prefilter_keeps_the_verdict():
     sq = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     assert not may_overlap(sq.min(0), sq.max(0), sq.min(0) + [1.0, 0.0], sq.max(0) + [1.0, 0.0])
     assert may_overlap(sq.min(0), sq.max(0), sq.min(0) + [1.0 - 1e-6, 0.0], sq.max(0) + [1.0 - 1e-6, 0.0])
+
+
+def _outside_wide_level_yaml(L: int = 51, width: int = 25, sp: float = 3.0, steps: int = 60) -> str:
+    """A scenario written as an outside script would (not by setsynth.generate): the team heads +x
+    (not the generator's +y), a leader then levels of ``width`` on their slots, the default
+    communication radius (13 m) far below the level's width (72 m)."""
+    levels, uid = [[1]], 2
+    while uid <= L:
+        levels.append(list(range(uid, min(uid + width, L + 1))))
+        uid += width
+    start = {1: (0.0, 0.0)}
+    for k, lv in enumerate(levels[1:], start=1):       # lateral −w .. w along right = (0, −1)
+        for i, u in enumerate(lv):
+            start[u] = (-k * sp, -(i - (len(lv) - 1) / 2) * sp)
+    ys = [p[1] for p in start.values()]
+    lo, hi, x0 = min(ys) - 20, max(ys) + 20, 400.0
+    st = ", ".join(f"{u}: [{p[0]}, {p[1]}]" for u, p in start.items())
+    return f"""name: outside-wide
+model: {{kind: double_integrator, dim: 2, Ts: 0.5}}
+constraints: {{input_box: [0.5, 0.5], velocity_box: [2.0, 2.0], arena: {{lower: [{-sp * len(levels) - 20}, {lo}], upper: [{x0 + 60}, {hi}]}}}}
+disturbance: {{Bd: input, box: [0.05, 0.05]}}
+terminal: {{kind: max_rpi, Q: [1, 1, 1, 1], R: [10, 10]}}
+corridors:
+  - {{name: E, entrance: [{x0}, 0.3, 0, 0], exit: [{x0 + 20}, 0.3, 0, 0], R_in: 1.0, R_fin: 1.0, max_sets: 60,
+     region: [[{x0 - 1.5}, -0.7], [{x0 + 21.5}, -0.7], [{x0 + 21.5}, 1.3], [{x0 - 1.5}, 1.3]]}}
+obstacles:
+  - [[{x0}, {lo}], [{x0 + 20}, {lo}], [{x0 + 20}, -0.7], [{x0}, -0.7]]
+  - [[{x0}, 1.3], [{x0 + 20}, 1.3], [{x0 + 20}, {hi}], [{x0}, {hi}]]
+team: {{levels: {levels}, start: {{{st}}}, goal: [{x0 + 50}, 0.3, 0, 0], spacing: {sp}}}
+coordination: {{alpha_min: 0.5, alpha_max: 30.0}}
+perception: {{radius: 6.5}}
+simulation: {{steps: {steps}, seed: 3}}
+"""
+
+
+def test_a_wide_level_keeps_formation_with_the_default_radius(tmp_path):
+    """Levels of 25 behind a leader, 72 m wide, heading +x, communication radius 13 m: every follower
+    hears its predecessor (the local rule of docs §5) and flies in the leader's frame from t = 0, so
+    the team keeps its slots with no hold and no fallback. (Before: a level-2 member 36 m from the
+    leader never heard it and flew the route; the followers started in the +y frame: 235 holds and
+    fallbacks in 60 steps, slots missed by up to 46 m.)"""
+    from setsynth.pipeline import build
+    from setsynth.runtime import simulate
+    y = tmp_path / "wide.yaml"
+    y.write_text(_outside_wide_level_yaml())
+    fams = build(y, tmp_path / "f.h5", progress=None)
+    run = simulate(fams.scenario, fams, steps=60)
+    assert run.metrics["safe"] and not run.events, run.events[:5]
+    X, lv, pre, lat, hd = run.state[-1], run.level[-1], run.predecessor[-1], run.lateral[-1], run.heading[-1]
+    sp = fams.scenario.team.spacing
+    for k in np.flatnonzero(lv > 1):                # the documented slot, from the logged topology
+        q = int(pre[k]) - 1
+        h = hd[k].astype(float)
+        slot = X[q, :2] + sp * ((lat[k] - lat[q]) * np.array([h[1], -h[0]]) - (lv[k] - lv[q]) * h)
+        assert np.linalg.norm(X[k, :2] - slot) <= 2.0, (k + 1, X[k, :2], slot)

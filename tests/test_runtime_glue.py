@@ -107,7 +107,8 @@ def test_slot_offset_2d_same_bits_as_the_array_formula(team):
         h = rng.normal(size=2)
         h /= np.linalg.norm(h)
         md.lateral, md.pre_lateral = (int(v) for v in rng.integers(-3, 4, size=2))
-        want = team.spacing * ((md.lateral - md.pre_lateral) * right_of(h) - h)
+        md.pre_rise = float(rng.integers(0, 2))         # the predecessor one level up, or in the same level
+        want = team.spacing * ((md.lateral - md.pre_lateral) * right_of(h) - md.pre_rise * h)
         got = md.slot_offset(h)
         assert got.tobytes() == want.tobytes() and not got.flags.writeable
 
