@@ -22,12 +22,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import kernels, kernels_merge
 from .knowledge import Need, Work, ages_of, by_id, freshest, near_mask, pack_relays, relay_select, table_dist
 from .messages import pack_blocks
 from .separation import bounds, certify_rows, isclose, rowdot, rownorm
 
 
-def merge_inboxes(store, knows, R, S, TS, messages) -> None:
+def merge_inboxes(store, knows, R, S, TS, messages, compiled=None) -> None:
     """Merge the deliveries of one step into every receiver's table, as ``Knowledge.read`` would.
 
     Parameters
@@ -37,8 +38,18 @@ def merge_inboxes(store, knows, R, S, TS, messages) -> None:
     R, S, TS : ndarray (k,) int   receiver rows, sender rows, sending steps, sorted by (R, S, TS)
                              (``Network.due``): the order in which ``read`` merges an inbox
     messages : ndarray (k,) object   the message of each delivery
+    compiled : bool, optional   True: the compiled merge (:func:`~.kernels_merge.merge`, numba
+                             required); False: the numpy code below (the reference); None (default):
+                             compiled when numba is available and either the step has at least
+                             ``kernels_merge.MIN_DELIVERIES`` deliveries or a compiled kernel already
+                             ran in this process (docs §7.8, "compiled merge"). The same Store either way.
     """
     if not len(R):
+        return
+    if compiled is None:        # (the size test first: below it, numba is not even imported)
+        compiled = (len(R) >= kernels_merge.MIN_DELIVERIES or kernels.path() == "numba") and kernels.enabled()
+    if compiled:
+        kernels_merge.merge(store, knows, R, S, TS, messages)
         return
     L = store.L
     d = store.C.shape[2]

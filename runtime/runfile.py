@@ -6,6 +6,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
+from . import kernels
 from .messages import MODES
 
 SCHEMA = "setsynth.run"
@@ -20,7 +21,8 @@ def write_run(path, run) -> None:
         f.attrs.update({"schema": SCHEMA, "schema_version": 1, "scenario_sha256": sc.sha256(),
                         "families_sha256": run.families_sha256, "seed": run.seed, "setsynth_version": __version__,
                         "created": datetime.now(timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z"),
-                        "scenario_name": sc.name, "disturbance": getattr(run, "disturbance", "uniform")})
+                        "scenario_name": sc.name, "disturbance": getattr(run, "disturbance", "uniform"),
+                        "kernels": kernels.path()})
         f.create_dataset("scenario", data=sc.canonical_yaml()).attrs["description"] = \
             "the validated scenario, canonical YAML text"
         f.create_dataset("time", data=run.time).attrs.update({"units": "s", "description": "time of each logged row"})

@@ -1,0 +1,279 @@
+"""The batched inbox merge as compiled loops (issue 9; :mod:`~.kernels`, numba): the same Store as
+:func:`~.batch.merge_inboxes`' numpy path, bit for bit, without its (k, W) gathers.
+
+The numpy path pads every message's packed entries to W rows and gathers, for every delivery, its
+W slots, then sorts out the winners with two scatter passes (:func:`~.knowledge.freshest`). Here
+the merge is what its specification says (``Knowledge.read``, docs/method.md §7.8): a sequential
+loop over the deliveries in the order (receiver, sender, step) and over each message's entries
+(own first, then relayed), that writes an entry into the receiver's cell when its step is strictly
+newer than the cell's *current* step — freshest wins, the first among equals, by construction.
+
+Compiled passes, and the structural part in numpy between them:
+
+1. :func:`message_index`: the distinct messages of the step (first appearance) and the message of
+   every delivery, from the (sender, step) pairs (no sort). Python then takes each distinct
+   message's packed block (``Message._block``, own entry first: rows of ``pack_blocks``' array on
+   the batched path) and concatenates them into one float array ``B`` with offsets (about 1 000
+   blocks of at most 17 rows at L = 1000: the (k, W) gathers are never made);
+2. :func:`scan`: the sequential merge itself, for every entry about an *explicit* cell. An entry
+   is first tested against the int32 step mirror ``tsm`` of its (receiver, UAV) cell (a lower
+   bound of the cell's step, 2³¹ − 1 for the receiver itself: never beaten), then against the
+   cell's step. An entry newer than ``tsm`` about an *implicit* cell is deferred, and the cell is
+   listed to be made explicit (so is every delivery's implicit sender);
+3. ``Store.insert`` (numpy) of the listed cells: rare after the first steps; the Store may grow
+   (its arrays are copied: the writes of 2 are kept);
+4. :func:`apply`: the sequential merge of the deferred entries. A cell is either explicit for the
+   whole of 2 or implicit for the whole of 2, so each cell sees its entries in merge order either
+   way: the result is the one sequential merge;
+5. :func:`latest`: the latest message of every sender (``lt``; the indices of the winning deliveries
+   are returned and ``lm``, an object array, is written in numpy) and the deliveries whose event
+   logs carry events not applied yet (applied in Python, ``Knowledge.merge_events``).
+
+Entries about a UAV without a team row (``row_of_uid`` −1: not in the team) are skipped, as
+``Knowledge.read`` skips them (the batched runs never send one).
+
+When (:data:`MIN_DELIVERIES`, measured in docs/method.md §7.8, "compiled merge"): the compiled merge
+runs when numba is available (``kernels.enabled()``) and the step has at least ``MIN_DELIVERIES``
+deliveries. Below that the numpy path's fixed cost is small, and a process that never reaches the
+threshold never imports numba (~0.2 s) nor loads the compiled functions from the disk cache (~0.1 s
+more): the reference mission (5 UAVs, at most 20 deliveries a step) stays on numpy.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import kernels
+
+#: the compiled merge runs from this many deliveries in a step (docs/method.md §7.8, "compiled merge")
+MIN_DELIVERIES = 2000
+
+
+@kernels.kernel
+def message_index(S, TS, L):
+    """The distinct messages of a step's deliveries and the message of each delivery.
+
+    Parameters
+    ----------
+    S, TS : ndarray (k,) int64   sender rows and sending steps (k >= 1)
+    L : int                      team size (sender rows < L)
+
+    Returns
+    -------
+    first : ndarray (m,) int64   a delivery of each distinct message, in order of first appearance
+    inv : ndarray (k,) int64     delivery k carries distinct message ``inv[k]``
+    """
+    k = len(S)
+    lo, hi = TS[0], TS[0]
+    for i in range(k):
+        lo = min(lo, TS[i])
+        hi = max(hi, TS[i])
+    table = np.full((hi - lo + 1) * L, -1, np.int64)
+    first = np.empty(k, np.int64)
+    inv = np.empty(k, np.int64)
+    m = 0
+    for i in range(k):
+        key = (TS[i] - lo) * L + S[i]
+        if table[key] < 0:
+            table[key] = m
+            first[m] = i
+            m += 1
+        inv[i] = table[key]
+    return first[:m], inv
+
+
+@kernels.kernel
+def scan(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su):
+    """The sequential merge of every entry into an explicit cell, in merge order; the entries about
+    implicit cells and the cells to make explicit are returned (the structural part, in numpy).
+
+    An entry can only win if its step beats the int32 mirror ``tsm`` of its (receiver, UAV) cell (a
+    lower bound of the cell's step; 2³¹ − 1 for the receiver itself). Such an entry about an
+    explicit cell is merged at once (strict ``>`` against the cell's current step: freshest wins,
+    the first among equals); one about an implicit cell is deferred: the cell is made explicit
+    first, and since a cell is either explicit or implicit for the whole step, its entries stay in
+    merge order either way.
+
+    Parameters
+    ----------
+    R, S : ndarray (k,) int64     receiver and sender rows of every delivery, in merge order
+    inv : ndarray (k,) int64      the distinct message of every delivery
+    boff : ndarray (m + 1,) int64 message i's packed entries are ``B[boff[i]:boff[i+1]]``
+    B : ndarray (E, 5 + 2d) float packed entries (:class:`~.messages.Relay` columns), own first
+    row_of_uid : ndarray int64    uid → team row (−1: none)
+    pos, tsm : ndarray (n, L + 1) int32   the Store's column map and step mirror (tsm written)
+    C, sa : ndarray (n, K, d) float; ts : (n, K) int64; fz, su : (n, K) int32; sb : (n, K) float
+                                  the tables (written in place)
+
+    Returns
+    -------
+    dr, dj, du : ndarray (c,) int64   receiver row, row of ``B`` and team row of every deferred
+                                      entry, in merge order (for :func:`apply`)
+    ia, iu : ndarray (i,) int64       (receiver row, team row) cells to make explicit: every
+                                      delivery's implicit sender and the deferred entries' cells
+                                      (repeats possible: ``Store.insert`` skips them)
+    """
+    k = len(R)
+    E = len(B)
+    d = C.shape[2]
+    nu = len(row_of_uid)
+    U = np.empty(E, np.int64)                 # every packed entry's team row (−1: none) and step
+    T = np.empty(E, np.int64)
+    for j in range(E):
+        uid = np.int64(B[j, 0])
+        U[j] = row_of_uid[uid] if 0 <= uid < nu else -1
+        T[j] = np.int64(B[j, 1])
+    tot = 0
+    for i in range(k):
+        tot += boff[inv[i] + 1] - boff[inv[i]]
+    dr = np.empty(tot, np.int64)            # (the worst case: only the pages written are touched)
+    dj = np.empty(tot, np.int64)
+    du = np.empty(tot, np.int64)
+    ia = np.empty(tot + k, np.int64)
+    iu = np.empty(tot + k, np.int64)
+    nd = 0
+    ni = 0
+    for i in range(k):
+        r = R[i]
+        if pos[r, S[i]] < 0:
+            ia[ni] = r
+            iu[ni] = S[i]
+            ni += 1
+        for j in range(boff[inv[i]], boff[inv[i] + 1]):
+            u = U[j]
+            if u < 0:
+                continue
+            t = T[j]
+            if t > tsm[r, u]:
+                c = pos[r, u]
+                if c < 0:
+                    dr[nd] = r
+                    dj[nd] = j
+                    du[nd] = u
+                    nd += 1
+                    ia[ni] = r
+                    iu[ni] = u
+                    ni += 1
+                elif t > ts[r, c]:
+                    for q in range(d):
+                        C[r, c, q] = B[j, 4 + q]
+                        sa[r, c, q] = B[j, 4 + d + q]
+                    ts[r, c] = t
+                    fz[r, c] = np.int64(B[j, 2])
+                    sb[r, c] = B[j, 4 + 2 * d]
+                    su[r, c] = np.int64(B[j, 3])
+                    tsm[r, u] = t
+    return dr[:nd], dj[:nd], du[:nd], ia[:ni], iu[:ni]
+
+
+@kernels.kernel
+def apply(cr, cj, cu, B, pos, C, ts, fz, sa, sb, su, tsm):
+    """The sequential freshest-wins merge of candidate entries (all their cells explicit): entry
+    ``B[cj[e]]`` about team row ``cu[e]`` replaces receiver ``cr[e]``'s cell if its step is strictly
+    newer than the cell's current one; ``tsm`` follows. Writes the tables in place.
+
+    Parameters
+    ----------
+    cr, cj, cu : ndarray (c,) int64   from :func:`scan`, in merge order
+    B : ndarray (E, 5 + 2d) float
+    pos : ndarray (n, L + 1) int32
+    C, sa : ndarray (n, K, d) float; ts : (n, K) int64; fz, su : (n, K) int32; sb : (n, K) float
+    tsm : ndarray (n, L + 1) int32
+    """
+    d = C.shape[2]
+    for e in range(len(cr)):
+        r, j, u = cr[e], cj[e], cu[e]
+        c = pos[r, u]
+        t = np.int64(B[j, 1])
+        if t > ts[r, c]:
+            for i in range(d):
+                C[r, c, i] = B[j, 4 + i]
+                sa[r, c, i] = B[j, 4 + d + i]
+            ts[r, c] = t
+            fz[r, c] = np.int64(B[j, 2])
+            sb[r, c] = B[j, 4 + 2 * d]
+            su[r, c] = np.int64(B[j, 3])
+            tsm[r, u] = t
+
+
+@kernels.kernel
+def latest(R, S, TS, inv, nev, pos, lt, sn, win):
+    """The latest message of every sender (``lt`` written in place) and the deliveries with event
+    logs longer than what the receiver applied from that sender.
+
+    Parameters
+    ----------
+    R, S, TS : ndarray (k,) int64   the deliveries, in merge order (senders explicit)
+    inv : ndarray (k,) int64; nev : ndarray (m,) int64   each distinct message's number of events
+    pos : ndarray (n, L + 1) int32
+    lt, sn : ndarray (n, K) int32   latest message's step and events applied, per cell
+    win : ndarray (n K,) int64      scratch (any content)
+
+    Returns
+    -------
+    sel : ndarray (w,) int64   the deliveries whose message becomes the cell's latest (one per cell,
+                               in delivery order: a strictly later step, the first among equals)
+    cell : ndarray (w,) int64  their flat cells of the (n, K) tables
+    new : ndarray (v,) int64   the deliveries whose events are to be applied, in delivery order
+    """
+    k = len(R)
+    K = lt.shape[1]
+    ltf = lt.reshape(-1)
+    snf = sn.reshape(-1)
+    lc = np.empty(k, np.int64)
+    wrote = np.empty(k, np.int64)
+    new = np.empty(k, np.int64)
+    nw = 0
+    nn = 0
+    for i in range(k):
+        c = R[i] * K + pos[R[i], S[i]]
+        lc[i] = c
+        if TS[i] > ltf[c]:
+            ltf[c] = TS[i]
+            win[c] = i
+            wrote[nw] = i
+            nw += 1
+        if nev[inv[i]] > snf[c]:
+            new[nn] = i
+            nn += 1
+    sel = np.empty(nw, np.int64)
+    cell = np.empty(nw, np.int64)
+    m = 0
+    for w in range(nw):
+        i = wrote[w]
+        if win[lc[i]] == i:
+            sel[m] = i
+            cell[m] = lc[i]
+            m += 1
+    return sel[:m], cell[:m], new[:nn]
+
+
+def merge(store, knows, R, S, TS, messages) -> None:
+    """:func:`~.batch.merge_inboxes` with the compiled passes (same arguments, same result, bit for
+    bit; ``kernels.enabled()`` must be true). See the module docstring."""
+    if not len(R):
+        return
+    R, S, TS = (np.ascontiguousarray(a, np.int64) for a in (R, S, TS))
+    first, inv = message_index(S, TS, store.L)
+    fl = first.tolist()
+    blocks = [messages[k]._block for k in fl]
+    boff = np.zeros(len(blocks) + 1, np.int64)
+    np.cumsum(np.fromiter((len(b) for b in blocks), np.int64, len(blocks)), out=boff[1:])
+    B = np.ascontiguousarray(np.concatenate(blocks), float)
+    dr, dj, du, ia, iu = scan(R, S, inv, boff, B, store.row_of_uid, store.pos, store.tsm, store.C, store.ts,
+                              store.fz, store.sa, store.sb, store.su)
+    if len(ia):
+        store.insert(ia, iu)              # (may grow the Store: the arrays below are read after it)
+    if len(dr):
+        apply(dr, dj, du, B, store.pos, store.C, store.ts, store.fz, store.sa, store.sb, store.su, store.tsm)
+    cur = store.ts.reshape(-1)
+    if store.scratch is None or len(store.scratch[0]) != cur.size:
+        store.scratch = (np.empty(cur.size, np.int64), np.empty(cur.size, np.int64))
+    nev = np.fromiter((len(messages[k].events) for k in fl), np.int64, len(fl))
+    sel, cell, new = latest(R, S, TS, inv, nev, store.pos, store.lt, store.sn, store.scratch[1])
+    if len(sel):
+        store.lm.reshape(-1)[cell] = messages[sel]
+    for k in new.tolist():
+        knows[int(R[k])].merge_events(messages[k])
+
+
+__all__ = ["MIN_DELIVERIES", "merge", "message_index", "scan", "apply", "latest"]
