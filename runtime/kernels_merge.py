@@ -32,11 +32,16 @@ Compiled passes, and the structural part in numpy between them:
 Entries about a UAV without a team row (``row_of_uid`` −1: not in the team) are skipped, as
 ``Knowledge.read`` skips them (the batched runs never send one).
 
-When (:data:`MIN_DELIVERIES`, measured in docs/method.md §7.8, "compiled merge"): the compiled merge
-runs when numba is available (``kernels.enabled()``) and the step has at least ``MIN_DELIVERIES``
-deliveries. Below that the numpy path's fixed cost is small, and a process that never reaches the
-threshold never imports numba (~0.2 s) nor loads the compiled functions from the disk cache (~0.1 s
-more): the reference mission (5 UAVs, at most 20 deliveries a step) stays on numpy.
+When (:data:`MIN_DELIVERIES`; the numbers in docs/method.md §7.8, "compiled merge",
+``benchmarks/merge_kernel.py``): the compiled merge runs when numba is available
+(``kernels.enabled()``) and either the step has at least ``MIN_DELIVERIES`` deliveries or a
+compiled kernel already ran in the process (``kernels.path() == "numba"``). The first compiled
+call of a process costs ``import numba`` (~0.13 s CPU) and numba's start (~0.3 s); the merge's own
+functions then load from the disk cache in ~0.016 s. Per step the compiled merge is faster at every
+size measured (0.21 → 0.09 ms at 86 deliveries, 90 → 18 ms at 70 761, L = 1000), but below ~2 000
+deliveries a step it would take more than ~500 steps to pay for numba's start: the reference
+mission (5 UAVs, 18 deliveries a step, 622 steps) saves 0.07 s for 0.43 s, and stays on numpy
+without importing numba — unless another kernel already paid the start.
 """
 from __future__ import annotations
 
