@@ -88,8 +88,8 @@ def load_costs() -> dict:
     p = np.full((1, 2), -1, np.int32)
     tab = (np.zeros((1, 1, 2)), np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int32), np.zeros((1, 1, 2)),
            np.zeros((1, 1)), np.zeros((1, 1), np.int32))
-    dr, dj, du, _, _ = km.scan(i1, i1, inv, np.array([0, 1], np.int64), B, np.zeros(1, np.int64), p, p, *tab)
-    km.apply(dr, dj, du, B, p, *tab, p)
+    D, _ = km.scan(i1, i1, inv, np.array([0, 1], np.int64), B, np.zeros(1, np.int64), p, p, *tab)
+    km.apply(D, B, p, *tab, p)
     z = np.zeros((1, 1), np.int32)
     km.latest(i1, i1, i1, inv, i1, np.zeros((1, 2), np.int32), z, z.copy(), np.zeros(1, np.int64))
     t2 = time.process_time()

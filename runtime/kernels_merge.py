@@ -111,11 +111,11 @@ def scan(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su):
 
     Returns
     -------
-    dr, dj, du : ndarray (c,) int64   receiver row, row of ``B`` and team row of every deferred
-                                      entry, in merge order (for :func:`apply`)
-    ia, iu : ndarray (i,) int64       (receiver row, team row) cells to make explicit: every
-                                      delivery's implicit sender and the deferred entries' cells
-                                      (repeats possible: ``Store.insert`` skips them)
+    D : ndarray (c, 3) int64     receiver row, row of ``B`` and team row of every deferred entry, in
+                                 merge order (for :func:`apply`)
+    ins : ndarray (i, 2) int64   (receiver row, team row) cells to make explicit: every delivery's
+                                 implicit sender and the deferred entries' cells (repeats possible:
+                                 ``Store.insert`` skips them)
     """
     k = len(R)
     E = len(B)
@@ -127,21 +127,19 @@ def scan(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su):
         uid = np.int64(B[j, 0])
         U[j] = row_of_uid[uid] if 0 <= uid < nu else -1
         T[j] = np.int64(B[j, 1])
-    tot = 0
-    for i in range(k):
-        tot += boff[inv[i] + 1] - boff[inv[i]]
-    dr = np.empty(tot, np.int64)            # (the worst case: only the pages written are touched)
-    dj = np.empty(tot, np.int64)
-    du = np.empty(tot, np.int64)
-    ia = np.empty(tot + k, np.int64)
-    iu = np.empty(tot + k, np.int64)
+    D = np.empty((max(16, k // 16), 3), np.int64)      # deferred entries, cells to make explicit:
+    ins = np.empty((max(16, k // 16), 2), np.int64)    # (grown by doubling; rare after the first steps)
     nd = 0
     ni = 0
     for i in range(k):
         r = R[i]
         if pos[r, S[i]] < 0:
-            ia[ni] = r
-            iu[ni] = S[i]
+            if ni == len(ins):
+                g = np.empty((2 * ni, 2), np.int64)
+                g[:ni] = ins
+                ins = g
+            ins[ni, 0] = r
+            ins[ni, 1] = S[i]
             ni += 1
         for j in range(boff[inv[i]], boff[inv[i] + 1]):
             u = U[j]
@@ -151,12 +149,20 @@ def scan(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su):
             if t > tsm[r, u]:
                 c = pos[r, u]
                 if c < 0:
-                    dr[nd] = r
-                    dj[nd] = j
-                    du[nd] = u
+                    if nd == len(D):
+                        h = np.empty((2 * nd, 3), np.int64)
+                        h[:nd] = D
+                        D = h
+                    D[nd, 0] = r
+                    D[nd, 1] = j
+                    D[nd, 2] = u
                     nd += 1
-                    ia[ni] = r
-                    iu[ni] = u
+                    if ni == len(ins):
+                        g = np.empty((2 * ni, 2), np.int64)
+                        g[:ni] = ins
+                        ins = g
+                    ins[ni, 0] = r
+                    ins[ni, 1] = u
                     ni += 1
                 elif t > ts[r, c]:
                     for q in range(d):
@@ -167,26 +173,26 @@ def scan(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su):
                     sb[r, c] = B[j, 4 + 2 * d]
                     su[r, c] = np.int64(B[j, 3])
                     tsm[r, u] = t
-    return dr[:nd], dj[:nd], du[:nd], ia[:ni], iu[:ni]
+    return D[:nd], ins[:ni]
 
 
 @kernels.kernel
-def apply(cr, cj, cu, B, pos, C, ts, fz, sa, sb, su, tsm):
-    """The sequential freshest-wins merge of candidate entries (all their cells explicit): entry
-    ``B[cj[e]]`` about team row ``cu[e]`` replaces receiver ``cr[e]``'s cell if its step is strictly
-    newer than the cell's current one; ``tsm`` follows. Writes the tables in place.
+def apply(D, B, pos, C, ts, fz, sa, sb, su, tsm):
+    """The sequential freshest-wins merge of deferred entries (all their cells explicit now): entry
+    ``B[D[e, 1]]`` about team row ``D[e, 2]`` replaces receiver ``D[e, 0]``'s cell if its step is
+    strictly newer than the cell's current one; ``tsm`` follows. Writes the tables in place.
 
     Parameters
     ----------
-    cr, cj, cu : ndarray (c,) int64   from :func:`scan`, in merge order
+    D : ndarray (c, 3) int64   from :func:`scan`, in merge order
     B : ndarray (E, 5 + 2d) float
     pos : ndarray (n, L + 1) int32
     C, sa : ndarray (n, K, d) float; ts : (n, K) int64; fz, su : (n, K) int32; sb : (n, K) float
     tsm : ndarray (n, L + 1) int32
     """
     d = C.shape[2]
-    for e in range(len(cr)):
-        r, j, u = cr[e], cj[e], cu[e]
+    for e in range(len(D)):
+        r, j, u = D[e, 0], D[e, 1], D[e, 2]
         c = pos[r, u]
         t = np.int64(B[j, 1])
         if t > ts[r, c]:
@@ -264,12 +270,12 @@ def merge(store, knows, R, S, TS, messages) -> None:
     boff = np.zeros(len(blocks) + 1, np.int64)
     np.cumsum(np.fromiter((len(b) for b in blocks), np.int64, len(blocks)), out=boff[1:])
     B = np.ascontiguousarray(np.concatenate(blocks), float)
-    dr, dj, du, ia, iu = scan(R, S, inv, boff, B, store.row_of_uid, store.pos, store.tsm, store.C, store.ts,
-                              store.fz, store.sa, store.sb, store.su)
-    if len(ia):
-        store.insert(ia, iu)              # (may grow the Store: the arrays below are read after it)
-    if len(dr):
-        apply(dr, dj, du, B, store.pos, store.C, store.ts, store.fz, store.sa, store.sb, store.su, store.tsm)
+    D, ins = scan(R, S, inv, boff, B, store.row_of_uid, store.pos, store.tsm, store.C, store.ts, store.fz, store.sa,
+                  store.sb, store.su)
+    if len(ins):
+        store.insert(ins[:, 0], ins[:, 1])    # (may grow the Store: the arrays below are read after it)
+    if len(D):
+        apply(D, B, store.pos, store.C, store.ts, store.fz, store.sa, store.sb, store.su, store.tsm)
     cur = store.ts.reshape(-1)
     if store.scratch is None or len(store.scratch[0]) != cur.size:
         store.scratch = (np.empty(cur.size, np.int64), np.empty(cur.size, np.int64))
