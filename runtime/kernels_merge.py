@@ -36,12 +36,12 @@ When (:data:`MIN_DELIVERIES`; the numbers in docs/method.md §7.8, "compiled mer
 ``benchmarks/merge_kernel.py``): the compiled merge runs when numba is available
 (``kernels.enabled()``) and either the step has at least ``MIN_DELIVERIES`` deliveries or a
 compiled kernel already ran in the process (``kernels.path() == "numba"``). The first compiled
-call of a process costs ``import numba`` (~0.13 s CPU) and numba's start (~0.3 s); the merge's own
-functions then load from the disk cache in ~0.016 s. Per step the compiled merge is faster at every
-size measured (0.21 → 0.09 ms at 86 deliveries, 90 → 18 ms at 70 761, L = 1000), but below ~2 000
-deliveries a step it would take more than ~500 steps to pay for numba's start: the reference
-mission (5 UAVs, 18 deliveries a step, 622 steps) saves 0.07 s for 0.43 s, and stays on numpy
-without importing numba — unless another kernel already paid the start.
+call of a process costs ``import numba`` (~0.14 s CPU) and numba's start (~0.25–0.3 s); the merge's
+own functions then load from the disk cache in ~0.02 s. Per step the compiled merge is faster at
+every size measured (CPU: 0.19 → 0.07 ms at 86 deliveries, 80 → 20 ms at 70 761, L = 1000), but
+below ~2 000 deliveries a step it would take more than ~500 steps to pay for numba's start: the
+reference mission (5 UAVs, 18 deliveries a step, 622 steps) would save 0.07 s for ~0.4 s, and stays
+on numpy without importing numba — unless another kernel already paid the start.
 """
 from __future__ import annotations
 

@@ -183,3 +183,14 @@ print(repr(out + [kernels.path(), calls, int((store.ts == 2).sum()), kernels.ena
         assert got[3:] == ["numba", [100, 20], 20, True]
     else:
         assert got[3:] == ["numpy", [], 20, False]
+
+
+def test_the_run_file_records_the_path(reference, tmp_path):
+    """``/@kernels``: the path this process took (docs/contract-runtime.md)."""
+    import h5py
+
+    from setsynth.runtime import simulate
+    out = tmp_path / "r.h5"
+    simulate(reference.scenario, reference, seed=0, steps=3, output=out)
+    with h5py.File(out, "r") as f:
+        assert f.attrs["kernels"] == kernels.path() and kernels.path() in ("numpy", "numba")
