@@ -69,6 +69,7 @@ class Agent:
         self._homog = not getattr(team, "heterogeneous", False)
         self._pass = None
         self._disk_rows = (np.zeros(0, int), np.zeros(0, int))     # table columns, logical rows (ids)
+        self._regions = None             # per corridor: its region's rows on r and free-space piece
 
     # ------------------------------------------------------------------ rows
     def _rows(self, pre=None):
@@ -97,12 +98,16 @@ class Agent:
             Gs, gs, N, Q = self._certify(k.C[rows], a, dense, k.sides(self.t, rows))
         self._disk_rows = (rows, dense)
         Gm, gm = motion_rows(self.r, T.delta)
-        G, g = [Gs, Gm], [gs, gm]
-        self.sides = [p for p in self.sides if p[2] >= self.t]
-        for axis, b, _ in self.sides:                           # keep my own side promises (P)
-            G.append(-axis[None, :])
-            g.append(np.array([-b]))
-        return (np.vstack(G), np.concatenate(g)), (ids, N, Q, a)
+        t = self.t
+        sides = self.sides
+        if sides and any(p[2] < t for p in sides):
+            sides = self.sides = [p for p in sides if p[2] >= t]
+        if not sides:
+            return (np.concatenate([Gs, Gm]), np.concatenate([gs, gm])), (ids, N, Q, a)
+        # keep my own side promises (P): rows −axis·r <= −b (negations: exact)
+        Gp = np.array([p[0] for p in sides], float).reshape(len(sides), -1)
+        gp = np.array([-p[1] for p in sides], float)
+        return (np.concatenate([Gs, Gm, -Gp]), np.concatenate([gs, gm, gp])), (ids, N, Q, a)
 
     def _certify(self, C, a, rows, sides):
         """(C) against the UAVs of the given knowledge-table rows, one call per type of the others:
@@ -128,64 +133,78 @@ class Agent:
     def _free_options(self):
         """Convex pieces of the free space, as rows on r (already tightened by P Ξ_0)."""
         T, tb = self.T, self.T.tube
-        d = T.model.dim
         Ga, ga = tb.arena_piece()                      # the arena's rows, tightened by 1e-6 (cached)
-        rows, rhs = [Ga], [ga]
         r = self.r
-        for k in T.obstacles_near(r, T.R):
-            q, inside = closest_point(T.obstacles[k], r)
-            v = r - q
-            nv = np.sqrt(v @ v)
-            if inside or nv < 1e-9:                     # impossible while the hold set is clear (§7.3 e)
-                raise RuntimeError(f"UAV {self.id}: reference {r} inside obstacles[{k}]")
-            if nv > T.R:
-                continue
-            n, off = obstacle_row(T.obstacles[k], T.ob_normals[k], T.shape, r, v / nv)
-            rows.append(-n[None, :])
-            rhs.append(-off)
+        rows = rhs = None
+        near = T.obstacles_near(r, T.R)
+        if len(near):
+            rows, rhs = [Ga], []
+            for k in near.tolist():
+                ob = T.obstacles[k]
+                q, inside = closest_point(ob, r)
+                v = r - q
+                nv = np.sqrt(v @ v)
+                if inside or nv < 1e-9:                 # impossible while the hold set is clear (§7.3 e)
+                    raise RuntimeError(f"UAV {self.id}: reference {r} inside obstacles[{k}]")
+                if nv > T.R:
+                    continue
+                n, off = obstacle_row(ob, T.ob_normals[k], T.shape, r, v / nv)
+                rows.append(-n[None, :])
+                rhs.append(-off)
         if self.modes.mode in ("grid", "depart", "done"):
             # liveness only: keep a corridor exit clear while a team member has still to come out
             # (a row the current reference already violates is left out: safety never needs it)
+            know = self.know
             for c, cor in enumerate(T.corridors):
-                if len(self.know.exited.get(c, {})) >= T.n_uav or c not in self.know.aggregated:
+                if c not in know.aggregated or len(know.exited.get(c, {})) >= T.n_uav:
                     continue
+                d = T.model.dim
                 e = cor.exit[:d]
                 v = r - e
                 nv = np.sqrt(v @ v)
                 n = v / nv if nv > 1e-9 else cor.axis
                 rr = cor.R_fin + T.shape.radius + T.alpha_min
                 if n @ v >= rr:
+                    if rows is None:
+                        rows, rhs = [Ga], []
                     rows.append(-n[None, :])
                     rhs.append(-(n @ e + rr))
         # the arena alone: its cached (read-only) piece, the same values as stacked
-        options = [(Ga, ga) if len(rows) == 1 else
-                   (np.concatenate(rows), np.concatenate([ga, np.array(rhs[1:], float)]))]
-        for cor in T.corridors:        # a corridor's free region, while the hold set lies in it
-            A, b = tb.region_rows(cor.region)
+        options = [(Ga, ga) if rows is None or len(rows) == 1 else
+                   (np.concatenate(rows), np.concatenate([ga, np.array(rhs, float)]))]
+        regions = self._regions
+        if regions is None:            # the corridors' region rows and pieces (the tube's cached arrays)
+            regions = self._regions = [tb.region_rows(cor.region) + tb.region_piece(cor.region)
+                                       for cor in T.corridors]
+        for A, b, G, g in regions:     # a corridor's free region, while the hold set lies in it
             if (A @ r <= b).all():
-                options.append(tb.region_piece(cor.region))
+                options.append((G, g))
         return options
 
     def _assumed(self, preds, r):
         """Assumed trajectory (16), (max(len(preds), H), d): the plan's positions, then the hold law
         towards r; computed on first use (:class:`~.messages.Assumed`: ``preds`` and ``r`` are not
-        changed afterwards, so its value is the one computed here at once)."""
-        H = self.ASSUMED_HORIZON
-        return Assumed(max(len(preds), H), lambda: self._assumed_now(preds, r))
+        changed afterwards, so its value is the one computed here at once), and only as many of
+        its first rows as are read when a follower reads a slice (``head``)."""
+        n = max(len(preds), self.ASSUMED_HORIZON)
+        return Assumed(n, lambda: self._assumed_now(preds, r, n), lambda k: self._assumed_now(preds, r, k))
 
-    def _assumed_now(self, preds, r):
-        """:meth:`_assumed`'s array."""
+    def _assumed_now(self, preds, r, k):
+        """The first ``k`` rows of :meth:`_assumed`'s array (each row depends on the ones before it
+        only: the same values whatever ``k``)."""
         T, tb = self.T, self.T.tube
-        H, d = self.ASSUMED_HORIZON, T.model.dim
+        d = T.model.dim
         if not len(preds):
-            return np.repeat(r[None, :], H, axis=0)
-        out = np.empty((max(len(preds), H), d))
-        for i, z in enumerate(preds):
+            return np.repeat(r[None, :], k, axis=0)
+        out = np.empty((k, d))
+        for i, z in enumerate(preds[:k]):
             out[i] = z[:d]                              # P z
-        z, Sr = preds[-1], tb.S @ r
-        for i in range(len(preds), H):                  # z ← r̄ + (A + BK)(z − r̄): the hold law
-            z = tb.AK @ (z - Sr) + Sr
-            out[i] = z[:d]
+        if k > len(preds):
+            z, Sr = preds[-1], tb.S @ r
+            AK = tb.AK
+            for i in range(len(preds), k):              # z ← r̄ + (A + BK)(z − r̄): the hold law
+                z = AK @ (z - Sr) + Sr
+                out[i] = z[:d]
         return out
 
     def _evidence(self, disks, r_new):

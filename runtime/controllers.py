@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .qp import qp2
+from .qp import FEAS_TOL, SMALL, _qp2_walk, qp2
 from .separation import Shape
 from .smallqp import TIGHTEN, DenseQP, solve_qp
 
@@ -140,11 +140,15 @@ class Governor:
         Gr, gr = rows
         nh = len(tb.h0)
         nb = nh + len(gr)
-        target = np.asarray(target, float)
         best, best_cost = None, np.inf
         hx = tb.h0 - tb.H0 @ x                          # the same for every piece
-        q2 = -2 * (target - r_prev) if d == 2 else None
         one = len(free_options) == 1                    # then no cost to compare
+        target = np.asarray(target, float)
+        if d == 2:
+            # in z = r − r_prev the problem is centred: q = −2 (target − r_prev), in Python floats
+            # (the same two IEEE operations per entry as on arrays)
+            (t0, t1), (p0, p1) = target.tolist(), r_prev.tolist()
+            q2 = (-2 * (t0 - p0), -2 * (t1 - p1))
         for G, g in free_options:
             # rows on r: x ∈ r̄ ⊕ Ξ_0 (−H0 S r <= h0 − H0 x), the separation and motion rows, the piece
             GG = np.empty((nb + len(g), d))
@@ -154,19 +158,34 @@ class Governor:
             gg = np.concatenate([hx, gr, g])
             if d == 2:
                 # in z = r − r_prev the problem is centred: exact 2-variable QP
-                z = qp2(self._Q2, q2, GG, gg - GG @ r_prev - TIGHTEN)
-                r = None if z is None else r_prev + z
-                if r is not None and not (GG @ r <= gg).all():
-                    r = None
-            else:
-                r = solve_qp(self._Qd, -2 * target, GG, gg)
-            if r is not None:
+                gz = gg - GG @ r_prev
+                gz -= TIGHTEN
+                if len(gz) <= SMALL:                    # qp2's own path, without its wrapper
+                    z = _qp2_walk(self._Q2, q2, GG, gz, FEAS_TOL)
+                    if z is None:
+                        continue
+                    r = np.array([p0 + z[0], p1 + z[1]])     # r_prev + z, entry by entry
+                else:
+                    z = qp2(self._Q2, q2, GG, gz)
+                    if z is None:
+                        continue
+                    r = r_prev + z
+                if not (GG @ r <= gg).all():
+                    continue
                 if one:
                     return r
                 e = r - target
                 cost = float(e @ e)
-                if cost < best_cost:
-                    best, best_cost = r, cost
+            else:
+                r = solve_qp(self._Qd, -2 * target, GG, gg)
+                if r is None:
+                    continue
+                if one:
+                    return r
+                e = r - target
+                cost = float(e @ e)
+            if cost < best_cost:
+                best, best_cost = r, cost
         return best
 
     def control(self, x, r):

@@ -84,13 +84,19 @@ class Assumed:
     n : int
         Its number of rows.
     make : callable () -> ndarray (n, d)
+    head : callable k -> ndarray (k, d), optional
+        Its first k rows alone (1 <= k <= n), the same values as those of ``make()`` (the rows of
+        (16) are computed one after the other: a row never depends on the ones after it). A slice
+        ``[a:b]`` (no step, 0 <= a <= b <= n) is then taken from the first b rows, without the
+        others (a follower reads the first ``shift + level − 1`` rows only).
     """
 
-    __slots__ = ("n", "_make", "_value")
+    __slots__ = ("n", "_make", "_value", "_head", "_part")
 
-    def __init__(self, n: int, make):
+    def __init__(self, n: int, make, head=None):
         self.n, self._make = int(n), make
         self._value: np.ndarray | None = None
+        self._head, self._part = head, None
 
     def __len__(self) -> int:
         return self.n
@@ -104,10 +110,28 @@ class Assumed:
             if v.shape[0] != self.n:
                 raise ValueError(f"assumed trajectory: {v.shape[0]} rows, {self.n} announced")
             v.setflags(write=False)
-            self._value, self._make = v, None
+            self._value, self._make, self._head, self._part = v, None, None, None
         return v
 
+    def rows(self, k: int) -> np.ndarray:
+        """The first ``k`` rows (k <= n), (k, d), read-only: from ``head(k)`` when the whole array
+        has not been computed (kept: a later call for as many rows or fewer reuses them)."""
+        if self._value is None and self._head is not None and 0 < k < self.n:
+            p = self._part
+            if p is None or len(p) < k:
+                p = np.asarray(self._head(k), float)
+                if p.shape[0] != k:
+                    raise ValueError(f"assumed trajectory: {p.shape[0]} rows, {k} asked for")
+                p.setflags(write=False)
+                self._part = p
+            return p[:k]
+        return self.array[:k]
+
     def __getitem__(self, k):
+        if type(k) is slice and k.step is None and self._value is None and self._head is not None:
+            a, b = k.start or 0, k.stop
+            if type(a) is int and type(b) is int and 0 <= a <= b <= self.n:
+                return self.rows(b)[a:b]
         return self.array[k]
 
     def __array__(self, dtype=None, copy=None):
