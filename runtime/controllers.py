@@ -125,6 +125,7 @@ class Governor:
     def __init__(self, tube: Tube):
         self.tube = tube
         self._Q2 = 2 * np.eye(2)
+        self._Q2.setflags(write=False)                  # constant (qp's Q⁻¹ cache keys on the object)
         self._Qd = 2 * np.eye(tube.m.dim)
         self._mHS = -tube.HS                            # the tube's rows on r (read-only)
         self._mHS.setflags(write=False)

@@ -19,6 +19,8 @@ is set up once per (N, row budget) on first use and updated in place).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .smallqp import daqp_solve, solve_paths
@@ -96,6 +98,8 @@ class FollowerDMPC:
         self._2w = 2 * self.w                        # (2 w) s_N, as the cost (17) is written
         self._H0T = cg.H0.T
         self._lows: dict = {}
+        self._works: dict = {}
+        self._ubox_l = self._ubox.tolist()
         self._h13 = self._h0 - 1e-7                  # (13) tightened for the solvers, like the other rows
 
     def _setup_osqp(self):
@@ -126,19 +130,26 @@ class FollowerDMPC:
             return None
         return res.x
 
-    def _check(self, x, z, Ge, ge, pbar_prev):
+    def _check(self, x, z, Ge, ge, pbar_prev, h13=None):
         """The explicit check of every constraint, without the solver's tolerance: (u_k ∈ U, the
         free-space and separation rows, every prediction in its tightened moving set, (13)
-        ``x̄_{t−1} ∈ x̄ ⊕ Ξ_0``) -> predicted states (N, n), or None."""
+        ``x̄_{t−1} ∈ x̄ ⊕ Ξ_0``) -> predicted states (N, n), or None. ``h13``: (13)'s right-hand side
+        ``h0 − HS p̄_{t−1}`` when the caller has it (the same product)."""
         nm = self._nm
-        if z is None or len(z) != self.nz or not np.isfinite(z).all():
+        if z is None or len(z) != self.nz:
             return None
-        if not (np.abs(z[:nm]) <= self._ubox).all():
+        zl = np.asarray(z, float).tolist()  # finite, and |u| <= u_box entry by entry (exact tests)
+        if not all(map(math.isfinite, zl)):
             return None
+        for v, b in zip(zl, self._ubox_l):
+            if not abs(v) <= b:
+                return None
         pbar = z[nm:]
         if not (Ge @ pbar <= ge).all():
             return None
-        if not (-(self._HS @ pbar) <= self._h0 - self._HS @ pbar_prev).all():       # (13)
+        if h13 is None:
+            h13 = self._h0 - self._HS @ pbar_prev
+        if not (-(self._HS @ pbar) <= h13).all():       # (13)
             return None
         X = (self._PhiS @ x + self._GamS @ z).reshape(self.N, -1)
         if not ((X - self.cg.S @ pbar) @ self._H0T <= self._hcheck).all():
@@ -164,7 +175,9 @@ class FollowerDMPC:
         slots = np.asarray(slots, float)
         lin = self._Lx @ x - self._Ls @ slots[: self.N].ravel()
         lin[nm:] -= self._2w * slots[-1]            # the last slot given (s_{level−1} when N is capped)
-        uf = np.concatenate([self._ub, self._hfix - self._H0Phi @ x, self._h13 - self._HS @ pbar_prev])
+        hsp = self._HS @ pbar_prev                  # (13): in the solver's rows and in the check
+        uf = np.concatenate([self._ub, self._hfix - self._H0Phi @ x, self._h13 - hsp])
+        h13 = self._h0 - hsp
         lf = self._lf
         Gs, gs = sep
         best = None
@@ -174,16 +187,14 @@ class FollowerDMPC:
 
             def daqp_once(Ge=Ge, ge=ge):
                 k = len(ge)
-                A = np.zeros((nf + k, self.nz))
-                A[:nf] = self.fixed
+                A, bu = self._work(k)               # the fixed rows and zeros stay as set up
                 A[nf:, nm:] = Ge
-                bu = np.empty(nf + k)
                 bu[:nf] = uf
                 np.subtract(ge, 1e-7, out=bu[nf:])
                 return daqp_solve(self.Pq, lin, A, bu, self._lower(k))
 
             def check(z, Ge=Ge, ge=ge):
-                X = self._check(x, z, Ge, ge, pbar_prev)
+                X = self._check(x, z, Ge, ge, pbar_prev, h13)
                 return None if X is None else (z, X)
 
             out = solve_paths(daqp_once, lambda Ge=Ge, ge=ge: self._osqp(lin, lf, uf, Ge, ge), check)
@@ -198,6 +209,17 @@ class FollowerDMPC:
                 cost = None
             best = (cost, z[: self._nu].copy(), z[nm:].copy(), X)
         return None if best is None else best[1:]
+
+    def _work(self, k):
+        """This solver's DAQP arrays for k extra rows: A (n_fixed + k, nz) with the fixed rows and
+        the zero block of the extra rows set once (a solve writes only the extra rows' p̄ columns;
+        DAQP does not write its inputs), and bu (n_fixed + k,)."""
+        w = self._works.get(k)
+        if w is None:
+            A = np.zeros((self.n_fixed + k, self.nz))
+            A[: self.n_fixed] = self.fixed
+            w = self._works[k] = (A, np.empty(self.n_fixed + k))
+        return w
 
     def _lower(self, k):
         """The lower bounds of the fixed rows and of k extra rows (−∞), as given to DAQP (read-only,

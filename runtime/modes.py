@@ -94,6 +94,38 @@ def _norm(v: np.ndarray) -> float:
     return math.sqrt(v.dot(v))
 
 
+def _far(a, b, dist: float) -> bool:
+    """``np.sqrt(e @ e) >= dist`` for ``e = a − b`` (float64 (d,) arrays), the same answer: decided
+    from ``max|e_k| <= ‖e‖ <= Σ|e_k|`` (Python floats: the same subtractions) when one of them is
+    beyond ``dist`` by a relative 1e-9 (far above the rounding of the dot product and the root) or
+    the sum below it with an absolute 1e-150 to spare (any underflow of the squares), else by the
+    array formula itself."""
+    s = m = 0.0
+    for ak, bk in zip(a.tolist(), b.tolist()):
+        v = abs(ak - bk)
+        s += v
+        if v > m:
+            m = v
+    if m >= dist * (1.0 + 1e-9):
+        return True
+    if s * (1.0 + 1e-9) + 1e-150 < dist:
+        return False
+    e = a - b
+    return bool(np.sqrt(e @ e) >= dist)
+
+
+def _length_bound(a, b) -> float:
+    """An upper bound of ``sqrt((b − a)·(b − a))`` as computed (rounded): ``Σ|b_k − a_k|`` (at least
+    the Euclidean length) with a relative margin of 1e-9 (far above the rounding of the sum, the
+    dot product and the root) and an absolute one of 1e-150 (beyond any underflow of the squares).
+    A point farther than this plus ρ from every obstacle is farther than the computed length plus
+    ρ: :meth:`Modes.visible` then returns True without the length (monotone rounding of ``+ ρ``)."""
+    s = 0.0
+    for ak, bk in zip(a.tolist(), b.tolist()):
+        s += abs(bk - ak)
+    return s * (1.0 + 1e-9) + 1e-150
+
+
 def _readonly(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)
     return a
@@ -126,6 +158,7 @@ class Modes:
         self.depart_to = None
         self.dep_axis = None
         self._queue: dict = {}           # corridor -> (queue slots, all on one lane)
+        self._off = None                 # slot_offset's last ((heading bits, Δlateral, spacing), offset)
 
     def set_topology(self, order):
         self.trail: list = []            # the predecessor's references, as heard (breadcrumbs)
@@ -229,11 +262,19 @@ class Modes:
         operations as on arrays (read-only)."""
         T = self.T
         c = self.lateral - self.pre_lateral
-        if len(heading) == 2:
-            h0, h1 = np.asarray(heading, float).tolist()
+        h = np.asarray(heading, float)
+        key = (h.tobytes(), c, T.spacing)   # the heading's bits: the same offset for the same bits
+        hit = self._off
+        if hit is not None and hit[0] == key:
+            return hit[1]
+        if len(h) == 2:
+            h0, h1 = h.tolist()
             sp = T.spacing
-            return _readonly(np.array([sp * (c * h1 - h0), sp * (c * -h0 - h1)]))
-        return _readonly(T.spacing * (c * right_of(heading) - heading))
+            off = _readonly(np.array([sp * (c * h1 - h0), sp * (c * -h0 - h1)]))
+        else:
+            off = _readonly(T.spacing * (c * right_of(h) - h))
+        self._off = (key, off)
+        return off
 
     def follower_slots(self, t, know, r):
         """(target, slots for DMPC or None): the predecessor's reference plus the slot offset, and
@@ -243,14 +284,13 @@ class Modes:
         pm = know.message(self.pre)
         if pm is None or pm.mode not in ("grid", "done"):
             return None, None
-        ref = know.reference(self.pre)           # the freshest, relayed if need be
-        e = self.trail[-1] - ref if self.trail else None
-        if e is None or np.sqrt(e @ e) >= 0.5:                  # ‖e‖, as np.linalg.norm computes it
-            self.trail.append(ref.copy())
+        ref = know.reference(self.pre)           # the freshest, relayed if need be (a copy)
+        if not self.trail or _far(self.trail[-1], ref, 0.5):   # ‖trail[-1] − ref‖ >= 0.5
+            self.trail.append(ref)
             del self.trail[:-200]
         self.heading = pm.heading
         off = self.slot_offset(pm.heading)
-        target = self.T.clip_slot(ref + off)
+        target = self.T.clip_slot(ref, off)                     # clip(ref + off)
         if not self.visible(r, target):
             # follow the trail: from the trail point nearest to r, the farthest one in sight
             E = np.array(self.trail) - r
@@ -272,6 +312,8 @@ class Modes:
         if not T.obstacles:
             return True
         rho = _half_width(T.shape)                       # the hold set's smallest half-width
+        if T.obstacles_far(a, _length_bound(a, b) + rho):
+            return True                                  # no obstacle near (see _length_bound)
         D = b - a
         L = np.sqrt(D @ D)
         near = T.obstacles_near(a, L + rho)

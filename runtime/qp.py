@@ -62,9 +62,15 @@ _QC: dict = {}
 _INF = float("inf")
 
 
+_QC_ID: list = [None, None]        # the last Q object asked for (kept, so that its id is not reused) and its entry
+
+
 def _qconst(Q):
     """``(a, b, c, ia, ib, ic)`` of a 2×2 Q: its entries (b: the mean of the off-diagonal ones) and
-    those of Q⁻¹, computed as :func:`_qp2_small` computes them; cached by Q's bytes."""
+    those of Q⁻¹, computed as :func:`_qp2_small` computes them; cached by Q's bytes (and the last
+    read-only Q by the object itself: the governor's Q is one constant array)."""
+    if Q is _QC_ID[0]:
+        return _QC_ID[1]
     key = Q.tobytes() if type(Q) is np.ndarray and Q.dtype == np.float64 and Q.shape == (2, 2) else None
     hit = _QC.get(key) if key is not None else None
     if hit is None:
@@ -75,6 +81,8 @@ def _qconst(Q):
             if len(_QC) > 64:
                 _QC.clear()
             _QC[key] = hit
+            if not Q.flags.writeable and Q.base is None:       # cannot change: remembered by identity
+                _QC_ID[0], _QC_ID[1] = Q, hit
     return hit
 
 
@@ -116,6 +124,12 @@ def _qp2_walk(Q, q, G, g, tol):
         rows = list(zip(G[:, 0].tolist(), G[:, 1].tolist(), g.tolist(), lim.tolist()))
     else:
         rows = [(r0, r1, gi, gi + tol * max(1.0, abs(gi))) for (r0, r1), gi in zip(G, g)]
+    for r0, r1, _, li in rows:             # feasible(u0, u1), inline
+        if r0 * u0 + r1 * u1 > li:
+            break
+    else:
+        COUNTS["u0"] += 1
+        return (u0, u1)
 
     def feasible(x, y):
         for r0, r1, _, li in rows:
@@ -130,9 +144,6 @@ def _qp2_walk(Q, q, G, g, tol):
         COUNTS["enumeration"] += 1
         return _qp2_small(Q, q, [(r[0], r[1]) for r in rows], [r[2] for r in rows], tol)
 
-    if feasible(u0, u1):
-        COUNTS["u0"] += 1
-        return (u0, u1)
     zero = DEN_REL * (ia + ic)
     nn = []                                 # the rows' squared norms
     cand = []

@@ -21,6 +21,7 @@ that compares the two in one run, and for tests.
 from __future__ import annotations
 
 import contextlib
+import math
 import threading
 from collections import Counter
 
@@ -95,6 +96,7 @@ def use_solver(name: str):
 
 _SENSE: dict = {}
 _LOW: dict = {}
+_CLIPPED: dict = {}            # id -> (a read-only lower-bound array, its clipped copy)
 _DAQP: list = [None]          # daqp.solve, imported on first use
 
 
@@ -127,13 +129,27 @@ def daqp_solve(H, f, A, bu, bl=None):
     if k not in _SENSE:
         _SENSE[k] = np.zeros(k, dtype=np.intc)
         _LOW[k] = np.full(k, -_INF)
-    bl = _LOW[k] if bl is None else np.maximum(np.asarray(bl, float), -_INF)
+    if bl is None:
+        bl = _LOW[k]
+    else:
+        hit = _CLIPPED.get(id(bl))
+        if hit is not None and hit[0] is bl:
+            bl = hit[1]
+        else:
+            src = bl
+            bl = np.maximum(np.asarray(bl, float), -_INF)
+            # a read-only array owning its data cannot change: its clipped copy is kept (with it,
+            # so that its id is not reused), e.g. the DMPC's constant lower bounds
+            if isinstance(src, np.ndarray) and not src.flags.writeable and src.base is None:
+                if len(_CLIPPED) > 256:
+                    _CLIPPED.clear()
+                _CLIPPED[id(src)] = (src, bl)
     z, _, flag, _ = solve(np.ascontiguousarray(H, dtype=float), np.ascontiguousarray(f, dtype=float),
                           np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(bu, dtype=float),
                           np.ascontiguousarray(bl, dtype=float), _SENSE[k], **DAQP_SETTINGS)
     if flag == 1:
         z = np.asarray(z, float)
-        return (z, "optimal") if np.isfinite(z).all() else (None, "failed")
+        return (z, "optimal") if all(map(math.isfinite, z.tolist())) else (None, "failed")
     if flag == -1:
         return None, "infeasible"
     return None, "failed"

@@ -237,16 +237,24 @@ class Team:
         return FollowerDMPC(self.model, self.tube, N, cache=self._dmpc_cache)
 
 
-    def clip_slot(self, p):
-        """A slot moved into the arena shrunk by the tube's extent (the references' feasible box)."""
+    def clip_slot(self, p, off=None):
+        """A slot moved into the arena shrunk by the tube's extent (the references' feasible box):
+        ``clip(p)``, or ``clip(p + off)`` (the sum entry by entry in Python floats: the same IEEE
+        additions as ``p + off`` on arrays)."""
         key = (id(self.model), id(self.shape))
         box = self._slot_box.get(key)
-        if box is None:
+        if box is None or box[0] is not self.model or box[1] is not self.shape:
             lo = self.model.arena_lo + self.shape.support(-np.eye(self.model.dim))   # h(−e) = −min: inward
             hi = self.model.arena_hi - self.shape.support(np.eye(self.model.dim))
             box = self._slot_box[key] = (self.model, self.shape, lo, hi, lo.tolist(), hi.tolist())
+        pl = p.tolist() if off is None else [a + b for a, b in zip(p.tolist(), off.tolist())]
         # np.clip's values (a min and a max: no rounding), in Python floats
-        return np.array([min(max(pk, lk), hk) for pk, lk, hk in zip(p.tolist(), box[4], box[5])])
+        return np.array([min(max(pk, lk), hk) for pk, lk, hk in zip(pl, box[4], box[5])])
+
+    def obstacles_far(self, p, radius: float) -> bool:
+        """True when no obstacle is near p: :meth:`obstacles_near` ``(p, radius)`` would be empty by its
+        first test (the box of all obstacles farther than ``radius``; also True without obstacles)."""
+        return self._ob_box is None or _box_gap(p.tolist(), *self._ob_box) > radius
 
     def obstacles_near(self, p, radius: float):
         """Indices of the obstacles whose bounding box is within ``radius`` of p.
