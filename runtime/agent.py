@@ -197,8 +197,12 @@ class Agent:
         if not len(preds):
             return np.repeat(r[None, :], k, axis=0)
         out = np.empty((k, d))
-        for i, z in enumerate(preds[:k]):
-            out[i] = z[:d]                              # P z
+        m = min(k, len(preds))
+        if isinstance(preds, np.ndarray) and preds.ndim == 2:
+            out[:m] = preds[:m, :d]                     # P z, row by row (copies)
+        else:
+            for i, z in enumerate(preds[:m]):
+                out[i] = z[:d]
         if k > len(preds):
             z, Sr = preds[-1], tb.S @ r
             AK = tb.AK
@@ -244,8 +248,12 @@ class Agent:
         """Promise ``axis·r >= b`` for the next ``side_horizon`` steps; a promise it dominates
         (same axis, looser and shorter) is dropped, the others stay binding until they expire."""
         until = self.t + self.T.side_horizon
-        tol = 1e-8 + 1e-5 * np.abs(axis)                # np.allclose(p[0], axis), without its overhead
-        self.sides = [p for p in self.sides if not (p[1] <= b and p[2] <= until and (np.abs(p[0] - axis) <= tol).all())]
+        al = axis.tolist()
+        tol = [1e-8 + 1e-5 * abs(v) for v in al]       # np.allclose(p[0], axis), in Python floats
+
+        def same_axis(a):
+            return all(abs(u - v) <= tk for u, v, tk in zip(a.tolist(), al, tol))
+        self.sides = [p for p in self.sides if not (p[1] <= b and p[2] <= until and same_axis(p[0]))]
         self.sides.append((axis.copy(), b, until))
 
     def _maybe_yield(self, disks, target):

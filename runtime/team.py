@@ -103,6 +103,8 @@ class Team:
         self._pairs: dict = {}
         self._views: dict = {}
         self._slot_box: dict = {}           # clip_slot's box, by (model, shape) of the view
+        self._slot_last = None              # the last one used (a view sets its own)
+        self._gap_last = None               # (point, gap) of the last read-only point (_gap_all)
         self._dmpc_cache: dict = {}         # FollowerDMPC's constant matrices, by (model, tube, N)
         self.sizes = [len(lv) for lv in sc.team.levels]
         #: DMPC-P_F horizon cap: N = min(level − 1, max_horizon). The paper's N = level − 1 makes a
@@ -241,12 +243,15 @@ class Team:
         """A slot moved into the arena shrunk by the tube's extent (the references' feasible box):
         ``clip(p)``, or ``clip(p + off)`` (the sum entry by entry in Python floats: the same IEEE
         additions as ``p + off`` on arrays)."""
-        key = (id(self.model), id(self.shape))
-        box = self._slot_box.get(key)
+        box = self._slot_last
         if box is None or box[0] is not self.model or box[1] is not self.shape:
-            lo = self.model.arena_lo + self.shape.support(-np.eye(self.model.dim))   # h(−e) = −min: inward
-            hi = self.model.arena_hi - self.shape.support(np.eye(self.model.dim))
-            box = self._slot_box[key] = (self.model, self.shape, lo, hi, lo.tolist(), hi.tolist())
+            key = (id(self.model), id(self.shape))
+            box = self._slot_box.get(key)
+            if box is None or box[0] is not self.model or box[1] is not self.shape:
+                lo = self.model.arena_lo + self.shape.support(-np.eye(self.model.dim))   # h(−e) = −min: inward
+                hi = self.model.arena_hi - self.shape.support(np.eye(self.model.dim))
+                box = self._slot_box[key] = (self.model, self.shape, lo, hi, lo.tolist(), hi.tolist())
+            self._slot_last = box
         pl = p.tolist() if off is None else [a + b for a, b in zip(p.tolist(), off.tolist())]
         # np.clip's values (a min and a max: no rounding), in Python floats
         return np.array([min(max(pk, lk), hk) for pk, lk, hk in zip(pl, box[4], box[5])])
@@ -254,7 +259,19 @@ class Team:
     def obstacles_far(self, p, radius: float) -> bool:
         """True when no obstacle is near p: :meth:`obstacles_near` ``(p, radius)`` would be empty by its
         first test (the box of all obstacles farther than ``radius``; also True without obstacles)."""
-        return self._ob_box is None or _box_gap(p.tolist(), *self._ob_box) > radius
+        return self._ob_box is None or self._gap_all(p) > radius
+
+    def _gap_all(self, p) -> float:
+        """:func:`_box_gap` of p to the box of all obstacles; remembered for the last point given that
+        cannot change (a read-only array owning its data, kept so that its id is not reused): an
+        agent asks for its reference twice in a step (free space, visibility)."""
+        hit = self._gap_last
+        if hit is not None and hit[0] is p:
+            return hit[1]
+        g = _box_gap(p.tolist(), *self._ob_box)
+        if type(p) is np.ndarray and not p.flags.writeable and p.base is None:
+            self._gap_last = (p, g)
+        return g
 
     def obstacles_near(self, p, radius: float):
         """Indices of the obstacles whose bounding box is within ``radius`` of p.
@@ -265,9 +282,9 @@ class Team:
         indices), beyond that on arrays."""
         if self._ob_box is None:
             return _NO_OBSTACLES
-        pl = p.tolist()
-        if _box_gap(pl, *self._ob_box) > radius:
+        if self._gap_all(p) > radius:
             return _NO_OBSTACLES
+        pl = p.tolist()
         if self._ob_boxes is not None:       # a few obstacles: the same formula in Python floats
             return np.array([k for k, (lo, hi) in enumerate(self._ob_boxes) if _box_gap(pl, lo, hi) <= radius],
                             np.intp)
