@@ -80,6 +80,21 @@ def test_visible_same_answer_with_and_without_the_early_exit(team, monkeypatch):
 
 
 # ------------------------------------------------------------------ the assumed trajectory, by rows
+def _assumed_eager(team, preds, r, H):
+    """The assumed trajectory (16) at once, as Agent._assumed computed it before (main ea5f1aa)."""
+    tb, d = team.tube, team.model.dim
+    if not len(preds):
+        return np.repeat(r[None, :], H, axis=0)
+    out = np.empty((max(len(preds), H), d))
+    for i, z in enumerate(preds):
+        out[i] = z[:d]
+    z, Sr = preds[-1], tb.S @ r
+    for i in range(len(preds), H):
+        z = tb.AK @ (z - Sr) + Sr
+        out[i] = z[:d]
+    return out
+
+
 def test_assumed_rows_read_without_the_rest_same_bits(team):
     a = _agent(team)
     H = a.ASSUMED_HORIZON
@@ -88,7 +103,8 @@ def test_assumed_rows_read_without_the_rest_same_bits(team):
     for k in (0, 1, 2, 4, H, H + 3):
         preds = rng.normal(size=(k, n)) * 3 if k else []
         r = rng.normal(size=team.model.dim) * 10
-        full = np.asarray(a._assumed(preds, r)).copy()
+        full = _assumed_eager(team, preds, r, H)
+        assert np.asarray(a._assumed(preds, r)).tobytes() == full.tobytes()
         for lo, hi in ((0, 1), (1, 3), (2, 5), (0, len(full)), (3, H)):
             lazy = a._assumed(preds, r)
             part = lazy[lo:hi]
@@ -96,6 +112,8 @@ def test_assumed_rows_read_without_the_rest_same_bits(team):
             assert lazy._value is None or hi == len(full)          # the rest is not computed
             assert not part.flags.writeable
             assert lazy[lo:hi].tobytes() == part.tobytes() and lazy[0:1].tobytes() == full[0:1].tobytes()
+            wider = lazy[max(lo - 1, 0):min(hi + 2, len(full))]    # more rows than kept: computed
+            assert wider.tobytes() == full[max(lo - 1, 0):min(hi + 2, len(full))].tobytes()
         lazy = a._assumed([row for row in preds] if k else [], r)  # a list of plan states
         assert lazy[1:4].tobytes() == full[1:4].tobytes()
 
