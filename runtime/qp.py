@@ -118,18 +118,30 @@ def _qp2_walk(Q, q, G, g, tol):
     a, b, c, ia, ib, ic = _qconst(Q)
     q0, q1 = _floats2(q)
     u0, u1 = -(ia * q0 + ib * q1), -(ib * q0 + ic * q1)
-    if isinstance(G, np.ndarray):          # the rows' bounds at once (each operation rounded alike)
+    if isinstance(G, np.ndarray) and tol >= 0:
         g = np.asarray(g, float)
-        lim = g + tol * np.maximum(1.0, np.abs(g))
+        # feasible(u0, u1) first, without the rows' bounds: a row met with its bound g_i is met with
+        # g_i + tol·max(1, |g_i|) >= g_i; a row that is not gets that bound in Python floats (the same
+        # IEEE operations as the array form below)
+        for (r0, r1), gi in zip(G.tolist(), g.tolist()):
+            v = r0 * u0 + r1 * u1
+            if v > gi and v > gi + tol * max(1.0, abs(gi)):
+                break
+        else:
+            COUNTS["u0"] += 1
+            return (u0, u1)
+        lim = g + tol * np.maximum(1.0, np.abs(g))          # the rows' bounds at once (rounded alike)
         rows = list(zip(G[:, 0].tolist(), G[:, 1].tolist(), g.tolist(), lim.tolist()))
     else:
+        if isinstance(G, np.ndarray):
+            G = G.tolist()
         rows = [(r0, r1, gi, gi + tol * max(1.0, abs(gi))) for (r0, r1), gi in zip(G, g)]
-    for r0, r1, _, li in rows:             # feasible(u0, u1), inline
-        if r0 * u0 + r1 * u1 > li:
-            break
-    else:
-        COUNTS["u0"] += 1
-        return (u0, u1)
+        for r0, r1, _, li in rows:         # feasible(u0, u1), inline
+            if r0 * u0 + r1 * u1 > li:
+                break
+        else:
+            COUNTS["u0"] += 1
+            return (u0, u1)
 
     def feasible(x, y):
         for r0, r1, _, li in rows:

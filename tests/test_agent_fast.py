@@ -289,3 +289,32 @@ def test_side_promise_dominance_same_as_allclose(team):
         assert len(a.sides) == len(want) + 1
         assert all(g is w for g, w in zip(a.sides, want))
         assert a.sides[-1][1] == b and a.sides[-1][2] == until
+
+
+# ------------------------------------------------------------------ the QP's unconstrained test
+def test_qp2_unconstrained_minimiser_within_the_tolerance_same_as_enumeration():
+    """Rows through the unconstrained minimiser u0, moved by ± a fraction of the feasibility
+    tolerance tol·max(1, |g|): u0 is taken or refused exactly as the enumeration does (the walk tests
+    u0 against g first and computes a bound only for a row that g refuses)."""
+    from setsynth.runtime import qp
+    rng = np.random.default_rng(12)
+    taken = refused = 0
+    for _ in range(3000):
+        M = rng.normal(size=(2, 2))
+        Q = M @ M.T + 0.1 * np.eye(2)
+        q = rng.normal(size=2) * 5
+        u0 = -np.linalg.solve(Q, q)
+        m = int(rng.integers(2, 20))
+        G = rng.normal(size=(m, 2)) * 10.0 ** rng.integers(-1, 2)
+        g = G @ u0 + rng.uniform(0.01, 1.0, m)
+        k = rng.integers(m)
+        gk = float(G[k] @ u0) * (1.0 + rng.choice([0.0, 1e-17]))
+        g[k] = gk - rng.choice([-1.0, 1.0]) * rng.choice([0.5, 0.999, 1.001, 2.0]) * qp.FEAS_TOL * max(1.0, abs(gk))
+        want = qp._qp2_small(Q, q, G.tolist(), g.tolist(), qp.FEAS_TOL)
+        got = qp._qp2_walk(Q, q, G, g, qp.FEAS_TOL)
+        assert got == want
+        if want is not None and np.allclose(want, u0, rtol=0, atol=1e-12):
+            taken += 1
+        else:
+            refused += 1
+    assert taken > 300 and refused > 300
