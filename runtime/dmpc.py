@@ -223,12 +223,22 @@ class FollowerDMPC:
 
     def _lower(self, k):
         """The lower bounds of the fixed rows and of k extra rows (−∞), as given to DAQP (read-only,
-        cached per k)."""
+        cached per k, shared by the solvers with the same constants: one array per (N, k), so that
+        :func:`~.smallqp.daqp_solve` keeps its clipped copy)."""
         lo = self._lows.get(k)
         if lo is None:
-            lo = self._lows[k] = np.concatenate([self._lf, np.full(k, -np.inf)])
-            lo.setflags(write=False)
+            hit = _LOWS.get((id(self._lf), k))
+            if hit is None or hit[0] is not self._lf:
+                lo = np.concatenate([self._lf, np.full(k, -np.inf)])
+                lo.setflags(write=False)
+                if len(_LOWS) > 1024:
+                    _LOWS.clear()
+                hit = _LOWS[(id(self._lf), k)] = (self._lf, lo)       # the constant kept: its id stays
+            lo = self._lows[k] = hit[1]
         return lo
+
+
+_LOWS: dict = {}        # (id of a shared _lf, k) -> (_lf, its lower bounds with k extra rows)
 
 
 def _constants(model, cg, N, r_u, w_term):
