@@ -17,6 +17,7 @@ from .knowledge import Knowledge, Need, ages_of
 from .messages import Assumed, Message, Relay
 from .modes import Modes, closest_point
 from .obstacles import obstacle_row
+from .qp import le_all
 from .separation import bounds, certify_rows, isclose, motion_rows, rowdot, rownorm
 
 
@@ -177,7 +178,7 @@ class Agent:
             regions = self._regions = [tb.region_rows(cor.region) + tb.region_piece(cor.region)
                                        for cor in T.corridors]
         for A, b, G, g in regions:     # a corridor's free region, while the hold set lies in it
-            if (A @ r <= b).all():
+            if le_all(A @ r, b):
                 options.append((G, g))
         return options
 

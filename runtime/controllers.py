@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .qp import FEAS_TOL, SMALL, _qp2_walk, qp2
+from .qp import FEAS_TOL, SMALL, _qp2_walk, le_all, qp2
 from .separation import Shape
 from .smallqp import TIGHTEN, DenseQP, solve_qp
 
@@ -171,7 +171,7 @@ class Governor:
                     if z is None:
                         continue
                     r = r_prev + z
-                if not (GG @ r <= gg).all():
+                if not le_all(GG @ r, gg):
                     continue
                 if one:
                     return r

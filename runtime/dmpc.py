@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from .qp import le_all
 from .smallqp import daqp_solve, solve_paths
 
 MAX_EXTRA = 48          # rows budget for free-space and separation rows (padded with inactive rows)
@@ -145,11 +146,11 @@ class FollowerDMPC:
             if not abs(v) <= b:
                 return None
         pbar = z[nm:]
-        if not (Ge @ pbar <= ge).all():
+        if not le_all(Ge @ pbar, ge):
             return None
         if h13 is None:
             h13 = self._h0 - self._HS @ pbar_prev
-        if not (-(self._HS @ pbar) <= h13).all():       # (13)
+        if not le_all(-(self._HS @ pbar), h13):           # (13)
             return None
         X = (self._PhiS @ x + self._GamS @ z).reshape(self.N, -1)
         if not ((X - self.cg.S @ pbar) @ self._H0T <= self._hcheck).all():

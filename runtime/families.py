@@ -5,6 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .qp import le_all
+
 
 @dataclass
 class CorridorData:
@@ -26,9 +28,14 @@ class CorridorData:
 
 
     def index_of(self, x, tol: float = 1e-9) -> int:
-        """``min {j : x ∈ T_j}``, −1 outside every set."""
-        for j, (H, h) in enumerate(self.sets):
-            if (H @ x <= h + tol).all():
+        """``min {j : x ∈ T_j}``, −1 outside every set (``H x <= h + tol``; ``h + tol`` computed once
+        per set and tolerance, the same values)."""
+        sets = self.sets
+        hit = getattr(self, "_htol", None)
+        if hit is None or hit[0] != tol or hit[1] is not sets or len(hit[2]) != len(sets):
+            hit = self._htol = (tol, sets, [(H, h, h + tol) for H, h in sets])
+        for j, (H, _, ht) in enumerate(hit[2]):
+            if le_all(H @ x, ht):
                 return j
         return -1
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from operator import le as _le
 
 import numpy as np
 
@@ -60,6 +61,12 @@ COUNTS: Counter = Counter()
 
 _QC: dict = {}
 _INF = float("inf")
+
+
+def le_all(a, b) -> bool:
+    """``(a <= b).all()`` for two float64 vectors (k,) — the same answer (a NaN compares False
+    either way), without numpy's per-call overhead on a few entries (Python floats, short-circuit)."""
+    return all(map(_le, a.tolist(), b.tolist()))
 
 
 _QC_ID: list = [None, None]        # the last Q object asked for (kept, so that its id is not reused) and its entry

@@ -27,6 +27,8 @@ from collections import Counter
 
 import numpy as np
 
+from .qp import le_all
+
 TIGHTEN = 1e-7
 
 #: DAQP settings: a primal tolerance well inside :data:`TIGHTEN` (an answer within it of the tightened
@@ -159,7 +161,7 @@ def _checked(z, G, g, n):
     """z if it is a finite (n,) vector meeting every row ``G z <= g`` exactly, else None."""
     if z is None or len(z) != n or not np.isfinite(z).all():
         return None
-    if not (G @ z <= g).all():
+    if not le_all(G @ z, g):
         return None
     return np.array(z)
 

@@ -318,3 +318,36 @@ def test_qp2_unconstrained_minimiser_within_the_tolerance_same_as_enumeration():
         else:
             refused += 1
     assert taken > 300 and refused > 300
+
+
+def test_le_all_same_as_numpy():
+    from setsynth.runtime.qp import le_all
+    rng = np.random.default_rng(13)
+    for _ in range(3000):
+        k = int(rng.integers(0, 12))
+        a = rng.normal(size=k)
+        b = a + rng.choice([-1e-300, 0.0, 1e-12, 1.0], size=k)
+        if k and rng.random() < 0.2:
+            (a if rng.random() < 0.5 else b)[rng.integers(k)] = rng.choice([np.nan, np.inf, -np.inf])
+        assert le_all(a, b) is bool((a <= b).all())
+
+
+def test_index_of_same_as_the_formula(reference):
+    from setsynth.runtime.families import load_runtime_families
+    cors, _, _ = load_runtime_families(reference.path, reference.scenario)
+    cor = cors[0]
+    rng = np.random.default_rng(14)
+    c = np.asarray(cor.centers[0], float)
+    n = len(c)
+    seen = set()
+    for tol in (1e-9, 1e-9, 0.0, 1e-3, 1e-9):
+        for _ in range(300):
+            x = c + rng.normal(size=n) * rng.choice([0.01, 0.5, 3.0])
+            H, h = cor.sets[int(rng.integers(len(cor.sets)))]
+            if rng.random() < 0.3:                    # onto a facet of a set: h_i − H_i x of about tol
+                i = int(rng.integers(len(h)))
+                x = x + (h[i] - H[i] @ x - rng.choice([0.5, 2.0]) * tol) * H[i] / (H[i] @ H[i])
+            want = next((j for j, (H, h) in enumerate(cor.sets) if (H @ x <= h + tol).all()), -1)
+            assert cor.index_of(x, tol) == want
+            seen.add(want)
+    assert -1 in seen and len(seen) > 2
