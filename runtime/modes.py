@@ -114,6 +114,19 @@ def _far(a, b, dist: float) -> bool:
     return bool(np.sqrt(e @ e) >= dist)
 
 
+_SAMPLES: dict = {}
+
+
+def _samples(n: int) -> np.ndarray:
+    """``np.linspace(0, 1, n)``, cached per n (read-only)."""
+    S = _SAMPLES.get(n)
+    if S is None:
+        if len(_SAMPLES) > 4096:
+            _SAMPLES.clear()
+        S = _SAMPLES[n] = _readonly(np.linspace(0.0, 1.0, n))
+    return S
+
+
 def _length_bound(a, b) -> float:
     """An upper bound of ``sqrt((b − a)·(b − a))`` as computed (rounded): ``Σ|b_k − a_k|`` (at least
     the Euclidean length) with a relative margin of 1e-9 (far above the rounding of the sum, the
@@ -320,12 +333,22 @@ class Modes:
         if not len(near):
             return True
         # obstacles whose box (grown by rho) meets the segment's box
-        seg_lo, seg_hi = np.minimum(a, b), np.maximum(a, b)
-        near = near[~(np.any(seg_hi < T.ob_lo[near] - rho, axis=1) | np.any(seg_lo > T.ob_hi[near] + rho, axis=1))]
+        boxes = T._ob_boxes
+        if boxes is not None:           # a few obstacles: the same comparisons in Python floats
+            al, bl = a.tolist(), b.tolist()
+            lo_s = [min(u, v) for u, v in zip(al, bl)]      # np.minimum / np.maximum: exact
+            hi_s = [max(u, v) for u, v in zip(al, bl)]
+            near = [k for k in near.tolist()
+                    if not (any(h < lo - rho for h, lo in zip(hi_s, boxes[k][0]))
+                            or any(lo2 > hi + rho for lo2, hi in zip(lo_s, boxes[k][1])))]
+        else:
+            seg_lo, seg_hi = np.minimum(a, b), np.maximum(a, b)
+            near = near[~(np.any(seg_hi < T.ob_lo[near] - rho, axis=1)
+                          | np.any(seg_lo > T.ob_hi[near] + rho, axis=1))].tolist()
         if not len(near):
             return True
-        S = np.linspace(0.0, 1.0, max(2, int(L / 0.25) + 1))
-        for k in near.tolist():
+        S = _samples(max(2, int(L / 0.25) + 1))
+        for k in near:
             ob = T.obstacles[k]
             if ob.shape[1] == 2:                        # every sample at once
                 if not segment_clear_2d(ob, a + S[:, None] * D, rho):

@@ -159,7 +159,7 @@ def daqp_solve(H, f, A, bu, bl=None):
 
 def _checked(z, G, g, n):
     """z if it is a finite (n,) vector meeting every row ``G z <= g`` exactly, else None."""
-    if z is None or len(z) != n or not np.isfinite(z).all():
+    if z is None or len(z) != n or not all(map(math.isfinite, np.asarray(z, float).ravel().tolist())):
         return None
     if not le_all(G @ z, g):
         return None
@@ -279,6 +279,6 @@ class DenseQP:
         """Return z (n,) meeting ``G z <= g`` exactly, or None (shapes as :func:`solve_qp`)."""
         G = np.asarray(G, float)
         g = np.asarray(g, float)
-        if not np.isfinite(g).all():
+        if not all(map(math.isfinite, g.ravel().tolist())):
             return None
         return _solve(Q, q, G, g, lambda: self._osqp(Q, q, G, g))

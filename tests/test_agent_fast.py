@@ -72,10 +72,17 @@ def test_visible_same_answer_with_and_without_the_early_exit(team, monkeypatch):
     rng = np.random.default_rng(3)
     pts = [rng.uniform(lo - 40.0, hi + 40.0) for _ in range(300)]
     pairs = [(p, p + rng.normal(size=2) * rng.choice([0.1, 2.0, 20.0])) for p in pts]
+    for k in range(len(team.obstacles)):              # segments along an obstacle's box, just clear of it
+        lo_k, hi_k = team.ob_lo[k], team.ob_hi[k]
+        for gap in (-0.05, 0.05):
+            y = hi_k[1] + modes._half_width(team.shape) + gap
+            pairs.append((np.array([lo_k[0] - 3.0, y]), np.array([hi_k[0] + 3.0, y])))
     fast = [md.visible(a, b) for a, b in pairs]
     monkeypatch.setattr(type(team), "obstacles_far", lambda self, p, radius: False)
     slow = [md.visible(a, b) for a, b in pairs]
-    assert fast == slow
+    monkeypatch.setattr(team, "_ob_boxes", None)        # the box filter on arrays too
+    slowest = [md.visible(a, b) for a, b in pairs]
+    assert fast == slow == slowest
     assert 0 < sum(fast) < len(fast)                 # both answers occur
 
 
