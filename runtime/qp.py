@@ -130,7 +130,8 @@ def _qp2_walk(Q, q, G, g, tol):
         # feasible(u0, u1) first, without the rows' bounds: a row met with its bound g_i is met with
         # g_i + tol·max(1, |g_i|) >= g_i; a row that is not gets that bound in Python floats (the same
         # IEEE operations as the array form below)
-        for (r0, r1), gi in zip(G.tolist(), g.tolist()):
+        it = iter(G.ravel().tolist())      # (row-major: r0, r1 of each row in turn; no inner lists)
+        for r0, r1, gi in zip(it, it, g.tolist()):
             v = r0 * u0 + r1 * u1
             if v > gi and v > gi + tol * max(1.0, abs(gi)):
                 break
