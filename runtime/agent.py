@@ -18,7 +18,7 @@ from .messages import Assumed, Message, Relay
 from .modes import Modes, closest_point
 from .obstacles import obstacle_row
 from .qp import le_all
-from .separation import bounds, certify_rows, isclose, motion_rows, rowdot, rownorm
+from .separation import bounds, certify_rows, isclose, motion_bounds, rowdot, rownorm
 
 
 class Agent:
@@ -98,17 +98,17 @@ class Agent:
             dense = k.dense_rows(rows)                          # the others' types: by logical row
             Gs, gs, N, Q = self._certify(k.C[rows], a, dense, k.sides(self.t, rows))
         self._disk_rows = (rows, dense)
-        Gm, gm = motion_rows(self.r, T.delta)
+        Gm, gm = motion_bounds(self.r, T.delta)         # (M), the right-hand side as floats
         t = self.t
         sides = self.sides
         if sides and any(p[2] < t for p in sides):
             sides = self.sides = [p for p in sides if p[2] >= t]
         if not sides:
-            return (np.concatenate([Gs, Gm]), np.concatenate([gs, gm])), (ids, N, Q, a)
+            return (np.concatenate([Gs, Gm]), np.array(gs.tolist() + gm, float)), (ids, N, Q, a)
         # keep my own side promises (P): rows −axis·r <= −b (negations: exact)
         Gp = np.array([p[0] for p in sides], float).reshape(len(sides), -1)
-        gp = np.array([-p[1] for p in sides], float)
-        return (np.concatenate([Gs, Gm, -Gp]), np.concatenate([gs, gm, gp])), (ids, N, Q, a)
+        g = np.array(gs.tolist() + gm + [-p[1] for p in sides], float)
+        return (np.concatenate([Gs, Gm, -Gp]), g), (ids, N, Q, a)
 
     def _certify(self, C, a, rows, sides):
         """(C) against the UAVs of the given knowledge-table rows, one call per type of the others:
@@ -187,8 +187,7 @@ class Agent:
         towards r; computed on first use (:class:`~.messages.Assumed`: ``preds`` and ``r`` are not
         changed afterwards, so its value is the one computed here at once), and only as many of
         its first rows as are read when a follower reads a slice (``head``)."""
-        n = max(len(preds), self.ASSUMED_HORIZON)
-        return Assumed(n, lambda: self._assumed_now(preds, r, n), lambda k: self._assumed_now(preds, r, k))
+        return Assumed(max(len(preds), self.ASSUMED_HORIZON), head=lambda k: self._assumed_now(preds, r, k))
 
     def _assumed_now(self, preds, r, k):
         """The first ``k`` rows of :meth:`_assumed`'s array (each row depends on the ones before it

@@ -83,7 +83,8 @@ class Assumed:
     ----------
     n : int
         Its number of rows.
-    make : callable () -> ndarray (n, d)
+    make : callable () -> ndarray (n, d), optional
+        (default: ``head(n)``)
     head : callable k -> ndarray (k, d), optional
         Its first k rows alone (1 <= k <= n), the same values as those of ``make()`` (the rows of
         (16) are computed one after the other: a row never depends on the ones after it). A slice
@@ -93,7 +94,9 @@ class Assumed:
 
     __slots__ = ("n", "_make", "_value", "_head", "_part")
 
-    def __init__(self, n: int, make, head=None):
+    def __init__(self, n: int, make=None, head=None):
+        if make is None and head is None:
+            raise ValueError("Assumed: give make or head")
         self.n, self._make = int(n), make
         self._value: np.ndarray | None = None
         self._head, self._part = head, None
@@ -106,7 +109,7 @@ class Assumed:
         """The (n, d) array (read-only)."""
         v = self._value
         if v is None:
-            v = np.asarray(self._make(), float)
+            v = np.asarray(self._make() if self._make is not None else self._head(self.n), float)
             if v.shape[0] != self.n:
                 raise ValueError(f"assumed trajectory: {v.shape[0]} rows, {self.n} announced")
             v.setflags(write=False)

@@ -169,6 +169,12 @@ def bounds(shape: Shape, r, N, Q) -> np.ndarray:
 
 def motion_rows(r_prev, delta: float):
     """``|r − r_prev|_∞ <= δ/√d`` as rows ``G r <= g``: implies ``‖r − r_prev‖ <= δ`` (M)."""
+    E, g = motion_bounds(r_prev, delta)
+    return E, np.array(g)
+
+
+def motion_bounds(r_prev, delta: float):
+    """:func:`motion_rows` with the right-hand side as a list of Python floats: (E (2d, d), g list)."""
     d = len(r_prev)
     s = _STEP.get((delta, d))
     if s is None:
@@ -180,7 +186,7 @@ def motion_rows(r_prev, delta: float):
     # (r_prev + s, −(r_prev − s)), element by element in Python floats: the same IEEE operations
     rl = r_prev.tolist() if isinstance(r_prev, np.ndarray) and r_prev.dtype == np.float64 else \
         [float(v) for v in r_prev]
-    return E, np.array([v + s for v in rl] + [-(v - s) for v in rl])
+    return E, [v + s for v in rl] + [-(v - s) for v in rl]
 
 
 _AXES: dict = {}
