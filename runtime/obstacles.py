@@ -167,7 +167,7 @@ def obstacle_row(points, normals, shape, r, v=None):
             W.append(nb)
     r = np.asarray(r, float)
     room = W0 @ r - off0
-    best = int(np.argmax(room))
+    best = int(room.argmax())
     if not W:
         return W0[best], float(off0[best])
     if P.shape[1] == 2 and len(W) == 1:
@@ -175,7 +175,7 @@ def obstacle_row(points, normals, shape, r, v=None):
         # the rows of W @ P.T and (−W) @ V.T)
         w = W[0]
         vals = M @ w
-        off = vals[: len(P)].max() + vals[len(P):].max()
+        off = _MAX(vals[: len(P)]) + _MAX(vals[len(P):])        # .max() without its wrapper
         return (w, float(off)) if w @ r - off > room[best] else (W0[best], float(off0[best]))
     Wx = np.vstack(W)
     offx = np.max(Wx @ P.T, axis=1) + shape.support(-Wx)
@@ -188,6 +188,7 @@ def obstacle_row(points, normals, shape, r, v=None):
 
 _FIXED: dict = {}
 _FIXED_ID: dict = {}
+_MAX = np.maximum.reduce
 
 
 def _fixed_candidates(P, normals, shape):

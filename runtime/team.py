@@ -285,9 +285,20 @@ class Team:
         if self._gap_all(p) > radius:
             return _NO_OBSTACLES
         pl = p.tolist()
-        if self._ob_boxes is not None:       # a few obstacles: the same formula in Python floats
-            return np.array([k for k, (lo, hi) in enumerate(self._ob_boxes) if _box_gap(pl, lo, hi) <= radius],
-                            np.intp)
+        if self._ob_boxes is not None:       # a few obstacles: _box_gap's formula in Python floats, inline
+            out = []
+            sqrt = math.sqrt
+            for k, (lo, hi) in enumerate(self._ob_boxes):
+                s = 0.0
+                for pk, lk, hk in zip(pl, lo, hi):
+                    a, b = lk - pk, pk - hk
+                    gk = b if b > a else a            # max(max(a, b), 0.0), as the builtin picks
+                    if 0.0 > gk:
+                        gk = 0.0
+                    s += gk * gk
+                if sqrt(s) <= radius:
+                    out.append(k)
+            return np.array(out, np.intp)
         gap = np.maximum(np.maximum(self.ob_lo - p, p - self.ob_hi), 0.0)
         # the Euclidean norm of each row, as np.linalg.norm(gap, axis=1) computes it
         return np.flatnonzero(np.sqrt(np.add.reduce(gap * gap, axis=1)) <= radius)
