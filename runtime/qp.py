@@ -168,11 +168,14 @@ def _qp2_walk(Q, q, G, g, tol):
     nn = []                                 # the rows' squared norms
     cand = []
     for i, (r0, r1, gi, _) in enumerate(rows):
-        w0, w1 = ia * r0 + ib * r1, ib * r0 + ic * r1
-        den = r0 * w0 + r1 * w1
         v = r0 * r0 + r1 * r1
         nn.append(v)
-        lam = (r0 * u0 + r1 * u1 - gi) / den if den > zero * v else 0.0
+        e = r0 * u0 + r1 * u1 - gi
+        if not e > 0:                       # met at u0 (or NaN): λ = e/den is not > 0, no candidate
+            continue
+        w0, w1 = ia * r0 + ib * r1, ib * r0 + ic * r1
+        den = r0 * w0 + r1 * w1
+        lam = e / den if den > zero * v else 0.0
         if lam > 0:
             x, y = u0 - lam * w0, u1 - lam * w1
             cc = 0.5 * (a * x * x + 2 * b * x * y + c * y * y) + q0 * x + q1 * y      # cost(x, y)
