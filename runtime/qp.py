@@ -69,15 +69,17 @@ def le_all(a, b) -> bool:
     return all(map(_le, a.tolist(), b.tolist()))
 
 
-_QC_ID: list = [None, None]        # the last Q object asked for (kept, so that its id is not reused) and its entry
+_QC_ID: tuple = (None, None)       # the last read-only Q object asked for (kept: its id is not reused) and its entry
 
 
 def _qconst(Q):
     """``(a, b, c, ia, ib, ic)`` of a 2×2 Q: its entries (b: the mean of the off-diagonal ones) and
     those of Q⁻¹, computed as :func:`_qp2_small` computes them; cached by Q's bytes (and the last
     read-only Q by the object itself: the governor's Q is one constant array)."""
-    if Q is _QC_ID[0]:
-        return _QC_ID[1]
+    global _QC_ID
+    last = _QC_ID                   # one tuple, replaced as a whole (a thread never sees half of it)
+    if Q is last[0]:
+        return last[1]
     key = Q.tobytes() if type(Q) is np.ndarray and Q.dtype == np.float64 and Q.shape == (2, 2) else None
     hit = _QC.get(key) if key is not None else None
     if hit is None:
@@ -88,8 +90,8 @@ def _qconst(Q):
             if len(_QC) > 64:
                 _QC.clear()
             _QC[key] = hit
-            if not Q.flags.writeable and Q.base is None:       # cannot change: remembered by identity
-                _QC_ID[0], _QC_ID[1] = Q, hit
+    if key is not None and not Q.flags.writeable and Q.base is None:   # cannot change: by identity
+        _QC_ID = (Q, hit)
     return hit
 
 

@@ -358,3 +358,21 @@ def test_index_of_same_as_the_formula(reference):
             assert cor.index_of(x, tol) == want
             seen.add(want)
     assert -1 in seen and len(seen) > 2
+
+
+def test_qconst_by_identity_only_for_the_same_constant_object():
+    from setsynth.runtime import qp
+    rng = np.random.default_rng(15)
+    Qs = []
+    for _ in range(6):
+        M = rng.normal(size=(2, 2))
+        Q = M @ M.T + np.eye(2)
+        Q.setflags(write=False)
+        Qs.append(Q)
+    for _ in range(3):                                # read-only ones in turn: each its own constants
+        for Q in Qs:
+            assert qp._qconst(Q) == qp._qconst(np.array(Q))
+    W = np.array(Qs[0])                               # a writable one changed in place: never stale
+    qp._qconst(W)
+    W[0, 0] += 1.0
+    assert qp._qconst(W) == qp._qconst(np.array(W)) != qp._qconst(Qs[0])
