@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from operator import le as _le
 
 import numpy as np
 
@@ -62,9 +63,23 @@ _QC: dict = {}
 _INF = float("inf")
 
 
+def le_all(a, b) -> bool:
+    """``(a <= b).all()`` for two float64 vectors (k,) — the same answer (a NaN compares False
+    either way), without numpy's per-call overhead on a few entries (Python floats, short-circuit)."""
+    return all(map(_le, a.tolist(), b.tolist()))
+
+
+_QC_ID: tuple = (None, None)       # the last read-only Q object asked for (kept: its id is not reused) and its entry
+
+
 def _qconst(Q):
     """``(a, b, c, ia, ib, ic)`` of a 2×2 Q: its entries (b: the mean of the off-diagonal ones) and
-    those of Q⁻¹, computed as :func:`_qp2_small` computes them; cached by Q's bytes."""
+    those of Q⁻¹, computed as :func:`_qp2_small` computes them; cached by Q's bytes (and the last
+    read-only Q by the object itself: the governor's Q is one constant array)."""
+    global _QC_ID
+    last = _QC_ID                   # one tuple, replaced as a whole (a thread never sees half of it)
+    if Q is last[0]:
+        return last[1]
     key = Q.tobytes() if type(Q) is np.ndarray and Q.dtype == np.float64 and Q.shape == (2, 2) else None
     hit = _QC.get(key) if key is not None else None
     if hit is None:
@@ -75,6 +90,8 @@ def _qconst(Q):
             if len(_QC) > 64:
                 _QC.clear()
             _QC[key] = hit
+    if key is not None and not Q.flags.writeable and Q.base is None:   # cannot change: by identity
+        _QC_ID = (Q, hit)
     return hit
 
 
@@ -110,12 +127,31 @@ def _qp2_walk(Q, q, G, g, tol):
     a, b, c, ia, ib, ic = _qconst(Q)
     q0, q1 = _floats2(q)
     u0, u1 = -(ia * q0 + ib * q1), -(ib * q0 + ic * q1)
-    if isinstance(G, np.ndarray):          # the rows' bounds at once (each operation rounded alike)
+    if isinstance(G, np.ndarray) and tol >= 0:
         g = np.asarray(g, float)
-        lim = g + tol * np.maximum(1.0, np.abs(g))
+        # feasible(u0, u1) first, without the rows' bounds: a row met with its bound g_i is met with
+        # g_i + tol·max(1, |g_i|) >= g_i; a row that is not gets that bound in Python floats (the same
+        # IEEE operations as the array form below)
+        it = iter(G.ravel().tolist())      # (row-major: r0, r1 of each row in turn; no inner lists)
+        for r0, r1, gi in zip(it, it, g.tolist()):
+            v = r0 * u0 + r1 * u1
+            if v > gi and v > gi + tol * max(1.0, abs(gi)):
+                break
+        else:
+            COUNTS["u0"] += 1
+            return (u0, u1)
+        lim = g + tol * np.maximum(1.0, np.abs(g))          # the rows' bounds at once (rounded alike)
         rows = list(zip(G[:, 0].tolist(), G[:, 1].tolist(), g.tolist(), lim.tolist()))
     else:
+        if isinstance(G, np.ndarray):
+            G = G.tolist()
         rows = [(r0, r1, gi, gi + tol * max(1.0, abs(gi))) for (r0, r1), gi in zip(G, g)]
+        for r0, r1, _, li in rows:         # feasible(u0, u1), inline
+            if r0 * u0 + r1 * u1 > li:
+                break
+        else:
+            COUNTS["u0"] += 1
+            return (u0, u1)
 
     def feasible(x, y):
         for r0, r1, _, li in rows:
@@ -130,18 +166,18 @@ def _qp2_walk(Q, q, G, g, tol):
         COUNTS["enumeration"] += 1
         return _qp2_small(Q, q, [(r[0], r[1]) for r in rows], [r[2] for r in rows], tol)
 
-    if feasible(u0, u1):
-        COUNTS["u0"] += 1
-        return (u0, u1)
     zero = DEN_REL * (ia + ic)
     nn = []                                 # the rows' squared norms
     cand = []
     for i, (r0, r1, gi, _) in enumerate(rows):
-        w0, w1 = ia * r0 + ib * r1, ib * r0 + ic * r1
-        den = r0 * w0 + r1 * w1
         v = r0 * r0 + r1 * r1
         nn.append(v)
-        lam = (r0 * u0 + r1 * u1 - gi) / den if den > zero * v else 0.0
+        e = r0 * u0 + r1 * u1 - gi
+        if not e > 0:                       # met at u0 (or NaN): λ = e/den is not > 0, no candidate
+            continue
+        w0, w1 = ia * r0 + ib * r1, ib * r0 + ic * r1
+        den = r0 * w0 + r1 * w1
+        lam = e / den if den > zero * v else 0.0
         if lam > 0:
             x, y = u0 - lam * w0, u1 - lam * w1
             cc = 0.5 * (a * x * x + 2 * b * x * y + c * y * y) + q0 * x + q1 * y      # cost(x, y)

@@ -21,10 +21,13 @@ that compares the two in one run, and for tests.
 from __future__ import annotations
 
 import contextlib
+import math
 import threading
 from collections import Counter
 
 import numpy as np
+
+from .qp import le_all
 
 TIGHTEN = 1e-7
 
@@ -95,6 +98,7 @@ def use_solver(name: str):
 
 _SENSE: dict = {}
 _LOW: dict = {}
+_CLIPPED: dict = {}            # id -> (a read-only lower-bound array, its clipped copy)
 _DAQP: list = [None]          # daqp.solve, imported on first use
 
 
@@ -127,13 +131,27 @@ def daqp_solve(H, f, A, bu, bl=None):
     if k not in _SENSE:
         _SENSE[k] = np.zeros(k, dtype=np.intc)
         _LOW[k] = np.full(k, -_INF)
-    bl = _LOW[k] if bl is None else np.maximum(np.asarray(bl, float), -_INF)
+    if bl is None:
+        bl = _LOW[k]
+    else:
+        hit = _CLIPPED.get(id(bl))
+        if hit is not None and hit[0] is bl:
+            bl = hit[1]
+        else:
+            src = bl
+            bl = np.maximum(np.asarray(bl, float), -_INF)
+            # a read-only array owning its data cannot change: its clipped copy is kept (with it,
+            # so that its id is not reused), e.g. the DMPC's constant lower bounds
+            if isinstance(src, np.ndarray) and not src.flags.writeable and src.base is None:
+                if len(_CLIPPED) > 256:
+                    _CLIPPED.clear()
+                _CLIPPED[id(src)] = (src, bl)
     z, _, flag, _ = solve(np.ascontiguousarray(H, dtype=float), np.ascontiguousarray(f, dtype=float),
                           np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(bu, dtype=float),
                           np.ascontiguousarray(bl, dtype=float), _SENSE[k], **DAQP_SETTINGS)
     if flag == 1:
         z = np.asarray(z, float)
-        return (z, "optimal") if np.isfinite(z).all() else (None, "failed")
+        return (z, "optimal") if all(map(math.isfinite, z.tolist())) else (None, "failed")
     if flag == -1:
         return None, "infeasible"
     return None, "failed"
@@ -141,9 +159,9 @@ def daqp_solve(H, f, A, bu, bl=None):
 
 def _checked(z, G, g, n):
     """z if it is a finite (n,) vector meeting every row ``G z <= g`` exactly, else None."""
-    if z is None or len(z) != n or not np.isfinite(z).all():
+    if z is None or len(z) != n or not all(map(math.isfinite, np.asarray(z, float).ravel().tolist())):
         return None
-    if not (G @ z <= g).all():
+    if not le_all(G @ z, g):
         return None
     return np.array(z)
 
@@ -261,6 +279,6 @@ class DenseQP:
         """Return z (n,) meeting ``G z <= g`` exactly, or None (shapes as :func:`solve_qp`)."""
         G = np.asarray(G, float)
         g = np.asarray(g, float)
-        if not np.isfinite(g).all():
+        if not all(map(math.isfinite, g.ravel().tolist())):
             return None
         return _solve(Q, q, G, g, lambda: self._osqp(Q, q, G, g))
