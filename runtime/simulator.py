@@ -1,6 +1,7 @@
 """The simulator: true plants, disturbances, message delivery, logging. Agents only see messages."""
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass, field
 
@@ -183,54 +184,60 @@ def _simulate(scenario, families, seed, steps, disturbance, drop, delay, progres
     ncor = len(corridors)
     Rt = R[0].copy()                                 # every agent's r(t−1)
     T1 = 1
-    for t in range(steps):
-        if batched:
-            Rr, Sr, TSr = net.due(t)
-            merge_inboxes(store, [a.know for a in agents], Rr, Sr, TSr, net.messages(Sr, TSr))
-            boxes = {}
-        else:
-            boxes = net.inboxes(t)
-        u = U[t]
-        times = st[t]
-        out = [None] * L
-        pre = passes.before(t, Rt) if passes is not None else None
-        for n, k in enumerate(visit):
-            if progress and n % 100 == 0:
-                progress(f"step {t}/{steps}, UAV {n + 1}/{L}")
-            t0 = time.perf_counter()
-            u[k], out[k] = agents[k].step(x[k], boxes.get(k, []), None if pre is None else pre.of(k))
-            times[k] = time.perf_counter() - t0
-        Rt = np.array([a.r for a in agents], float)
-        if passes is not None:
-            passes.after(t, agents, out, Rt)
-        for k, a in enumerate(agents):
-            if len(a.log) > nlog[k]:
-                for e in a.log[nlog[k]:]:
-                    events.append((e[0] * sc.model.Ts, ids[k], e[1], corridors[e[2]].name if e[2] >= 0 else ""))
-                nlog[k] = len(a.log)
-        P = x[:, :d]
-        pairs = net.near_pairs(P)                    # one k-d tree query for the network and /safety
-        ev.step(t, P, [a.last for a in agents], None if passes is None else passes.evidence,
-                pairs=pairs if ev.radius == net.radius else None)     # (the same radius: team.comm)
-        net.send(t, P, out, pairs=pairs)
-        if disturbance == "worst":
-            D[t] = worst_disturbance(x, sc)
+    # every object of the set-up (agents, tables, families) lives for the whole run: kept out of the
+    # cyclic garbage collector's passes while the loop allocates (gc.freeze; no value changes)
+    gc.freeze()
+    try:
+        for t in range(steps):
+            if batched:
+                Rr, Sr, TSr = net.due(t)
+                merge_inboxes(store, [a.know for a in agents], Rr, Sr, TSr, net.messages(Sr, TSr))
+                boxes = {}
+            else:
+                boxes = net.inboxes(t)
+            u = U[t]
+            times = st[t]
+            out = [None] * L
+            pre = passes.before(t, Rt) if passes is not None else None
+            for n, k in enumerate(visit):
+                if progress and n % 100 == 0:
+                    progress(f"step {t}/{steps}, UAV {n + 1}/{L}")
+                t0 = time.perf_counter()
+                u[k], out[k] = agents[k].step(x[k], boxes.get(k, []), None if pre is None else pre.of(k))
+                times[k] = time.perf_counter() - t0
+            Rt = np.array([a.r for a in agents], float)
+            if passes is not None:
+                passes.after(t, agents, out, Rt)
+            for k, a in enumerate(agents):
+                if len(a.log) > nlog[k]:
+                    for e in a.log[nlog[k]:]:
+                        events.append((e[0] * sc.model.Ts, ids[k], e[1], corridors[e[2]].name if e[2] >= 0 else ""))
+                    nlog[k] = len(a.log)
+            P = x[:, :d]
+            pairs = net.near_pairs(P)                    # one k-d tree query for the network and /safety
+            ev.step(t, P, [a.last for a in agents], None if passes is None else passes.evidence,
+                    pairs=pairs if ev.radius == net.radius else None)     # (the same radius: team.comm)
+            net.send(t, P, out, pairs=pairs)
+            if disturbance == "worst":
+                D[t] = worst_disturbance(x, sc)
+                if team.heterogeneous:
+                    D[t] = np.sign(D[t]) * dbox
             if team.heterogeneous:
-                D[t] = np.sign(D[t]) * dbox
-        if team.heterogeneous:
-            x = np.einsum("kij,kj->ki", Ak, x) + np.einsum("kij,kj->ki", Bk, u) + np.einsum("kij,kj->ki", Bdk, D[t])
-        else:
-            x = x @ A.T + u @ B.T + D[t] @ Bd.T
-        S[t + 1], R[t + 1] = x, Rt
-        act[t] = [ACTIONS[a.last["action"]] for a in agents]
-        snapshot(t + 1)
-        T1 = t + 2
-        if progress:                                 # every step: the caller throttles (cli: 0.5 s)
-            progress(f"step {t}/{steps}")
-        if all(len(a.modes.crossed) == ncor for a in agents) and \
-                formation_ok(x, ilog[t + 1, :, 2], ilog[t + 1, :, 5], lat[t + 1], head[t + 1], ids, sc,
-                             team.spacing, box):
-            break
+                x = np.einsum("kij,kj->ki", Ak, x) + np.einsum("kij,kj->ki", Bk, u) + np.einsum("kij,kj->ki", Bdk, D[t])
+            else:
+                x = x @ A.T + u @ B.T + D[t] @ Bd.T
+            S[t + 1], R[t + 1] = x, Rt
+            act[t] = [ACTIONS[a.last["action"]] for a in agents]
+            snapshot(t + 1)
+            T1 = t + 2
+            if progress:                                 # every step: the caller throttles (cli: 0.5 s)
+                progress(f"step {t}/{steps}")
+            if all(len(a.modes.crossed) == ncor for a in agents) and \
+                    formation_ok(x, ilog[t + 1, :, 2], ilog[t + 1, :, 5], lat[t + 1], head[t + 1], ids, sc,
+                                 team.spacing, box):
+                break
+    finally:
+        gc.unfreeze()
     il = ilog[:T1]
     res = RunResult(sc, seed, np.arange(T1) * sc.model.Ts, S[:T1].copy(), U[:T1 - 1].copy(),
                     fit(il[..., 0], np.int8), fit(il[..., 1], np.int16), fit(il[..., 2], np.int8),
