@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .knowledge import Need, Work, ages_of, by_id, freshest, near_mask, pack_relays, relay_select, table_dist
+from . import kernels_pass
+from .knowledge import RELAY_MAX, Need, Work, ages_of, by_id, freshest, near_mask, pack_relays, relay_select, table_dist
 from .messages import pack_blocks
 from .separation import bounds, certify_rows, isclose, rowdot, rownorm
 
@@ -129,10 +130,10 @@ class Rows:
 
     __slots__ = ("A", "c", "ids", "ages", "G", "g", "N", "Q", "keep", "off")
 
-    def __init__(self, A, c, ids, ages, G, g, N, Q, keep):
+    def __init__(self, A, c, ids, ages, G, g, N, Q, keep, off=None):
         self.A, self.c, self.ids, self.ages, self.G, self.g, self.N, self.Q, self.keep = \
             A, c, ids, ages, G, g, N, Q, keep
-        self.off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(keep)))])
+        self.off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(keep)))]) if off is None else off
 
     def of(self, k: int):
         """Agent k's part: ``(ids, ages, table columns, G, g, N, Q)``, views."""
@@ -141,7 +142,7 @@ class Rows:
 
 
 def rows_pass(t: int, R, uid, C, ts, fz, sa, sb, su, shape, delta: float, reach: float, alpha_min: float,
-              work=None) -> Rows:
+              work=None, cnt=None, compiled=None, order=None) -> Rows:
     """The disks near each of n agents and their rows (C) (docs §7.2 steps 2–3), entry by entry.
 
     Agent k's rows depend only on its reference ``R[k]`` (r(t−1)) and its own table (row k of the
@@ -158,23 +159,36 @@ def rows_pass(t: int, R, uid, C, ts, fz, sa, sb, su, shape, delta: float, reach:
     shape : Shape               the pair shape (a homogeneous team: the tube's)
     delta, reach, alpha_min : float
     work : Work, optional       scratch arrays (n, K) (``Rows.keep`` is then valid until their next use)
+    cnt : ndarray (n,) int, optional   explicit columns of every row (``Store.cnt``; the columns past
+                                them are pads): the compiled path sweeps those only
+    compiled : bool, optional   take the compiled path (:mod:`~.kernels_pass`; default: its size rule
+                                :func:`~.kernels_pass.use`); the same result either way
+    order : kernels_pass.Order, optional   the compiled path's id order of the columns, kept from
+                                step to step (``Step``)
 
     Returns
     -------
     Rows
     """
-    keep, a = near_mask(t, R, C, ts, fz, delta, reach, work)
-    A, c = np.nonzero(keep)
-    A, c = by_id(A, c, uid)                                    # the logical table's order
-    ages = a[A, c]
-    G, g, N, Q = certify_rows(shape, np.asarray(R, float)[A], C[A, c], ages, alpha_min, delta,
+    R = np.asarray(R, float)
+    if kernels_pass.use(C.shape[0] * C.shape[1]) if compiled is None else compiled:    # one sweep, the same bits
+        keep = np.empty(ts.shape, bool) if work is None else work.keep
+        A, c, ages, off = kernels_pass.rows_select(
+            t, R, C, ts, fz, uid, kernels_pass.full_counts(ts.shape) if cnt is None else cnt,
+            float(delta), float(reach + delta), keep, order)
+    else:
+        keep, a = near_mask(t, R, C, ts, fz, delta, reach, work)
+        A, c = np.nonzero(keep)
+        A, c = by_id(A, c, uid)                                    # the logical table's order
+        ages, off = a[A, c], None
+    G, g, N, Q = certify_rows(shape, R[A], C[A, c], ages, alpha_min, delta,
                               (sa[A, c], sb[A, c], su[A, c] >= t))
-    return Rows(A, c, uid[A, c], ages, G, g, N, Q, keep)
+    return Rows(A, c, uid[A, c], ages, G, g, N, Q, keep, off)
 
 
 # ------------------------------------------------------------------ the post-step passes
 def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, delta: float, radius: float,
-                  comm: float, work=None):
+                  comm: float, work=None, cnt=None, far=None):
     """Every agent's certified next-step distance bounds (``Agent.last``'s ids, bound, ages; /safety):
     against the disks of its rows (direction n of the row, q recomputed from the table: the disk's
     or the side promise's when the row used its axis), and against every other known UAV within the
@@ -189,6 +203,9 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     shape : Shape; delta : float (δ_j); radius : float (the others' tube radius); comm : float
     work : Work, optional    the scratch arrays of the :func:`rows_pass` of the same step (its ages
                              are reused: the same table, the same t)
+    cnt : ndarray (n,) int, optional   explicit columns of every row (as in :func:`rows_pass`)
+    far : tuple, optional    the far cells and their bounds ``(A, c, ages, bound, off)`` if already
+                             computed (:func:`~.kernels_pass.after_select` with :func:`evidence_limit`)
 
     Returns
     -------
@@ -202,38 +219,71 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     use = (su[A, c] >= t) & np.all(isclose(N, -sa[A, c]), axis=1)
     Q = np.where(use, np.minimum(Q, -sb[A, c]), Q)
     b = bounds(shape, Rn[A], N, Q)
-    lim = comm + (shape.radius + radius) + 1.0
-    if work is None:
-        aa = ages_of(t, ts, fz)
-        far = table_dist(C, Rn) <= lim + delta * aa
-        far &= ~rows.keep
+    lim = evidence_limit(shape, radius, comm)
+    n, K = ts.shape
+    if far is None and kernels_pass.use(n * K):
+        far = kernels_pass.after_select(t, Rn, (uid, C, ts, fz, sa, sb, su), kernels_pass.full_counts(ts.shape)
+                                        if cnt is None else cnt, rows.keep, shape.hull_vertices, float(delta),
+                                        lim, 0.0, 0, 0, True, False)[:5]
+    if far is not None:
+        Af, cf, af, bf, foff = far
+        fi = Af * K + cf
     else:
-        aa = work.a
-        dist = table_dist(C, Rn, work)
-        rhs = np.multiply(aa, delta, out=work.f2)
-        np.add(lim, rhs, out=rhs)
-        far = np.less_equal(dist, rhs, out=work.far)
-        far &= np.logical_not(rows.keep, out=work.b)
-    Af, cf = np.nonzero(far)
-    Af, cf = by_id(Af, cf, uid)                                # by id: the logical table's order
-    fi = Af * C.shape[1] + cf                                   # flat cells (np.take: fast gathers)
-    Cf, af = np.take(C.reshape(-1, C.shape[2]), fi, axis=0), np.take(aa, fi)
-    D = Rn[Af] - Cf
-    E = D / np.maximum(rownorm(D), 1e-12)[:, None]
-    bf = bounds(shape, Rn[Af], E, rowdot(E, Cf) + delta * af)
-    AA = np.concatenate([A, Af])
-    ids, bb, ag = np.concatenate([rows.ids, np.take(uid, fi)]), np.concatenate([b, bf]), np.concatenate([rows.ages, af])
-    if len(Rn) == 1:                # one agent (Agent._evidence): already in order, rows first, then far
-        return ids, bb, ag, np.array([0, len(AA)]), AA
-    o = np.argsort(AA, kind="stable")                           # by agent: rows first, then far
-    off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(Rn)) + np.bincount(Af, minlength=len(Rn)))])
-    return ids[o], bb[o], ag[o], off, AA[o]
+        foff = None
+        if work is None:
+            aa = ages_of(t, ts, fz)
+            far = table_dist(C, Rn) <= lim + delta * aa
+            far &= ~rows.keep
+        else:
+            aa = work.a
+            dist = table_dist(C, Rn, work)
+            rhs = np.multiply(aa, delta, out=work.f2)
+            np.add(lim, rhs, out=rhs)
+            far = np.less_equal(dist, rhs, out=work.far)
+            far &= np.logical_not(rows.keep, out=work.b)
+        Af, cf = np.nonzero(far)
+        Af, cf = by_id(Af, cf, uid)                            # by id: the logical table's order
+        fi = Af * K + cf                                        # flat cells (np.take: fast gathers)
+        af = np.take(aa, fi)
+        Cf = np.take(C.reshape(-1, C.shape[2]), fi, axis=0)
+        D = Rn[Af] - Cf
+        E = D / np.maximum(rownorm(D), 1e-12)[:, None]
+        bf = bounds(shape, Rn[Af], E, rowdot(E, Cf) + delta * af)
+    if n == 1:                      # one agent (Agent._evidence): already in order, rows first, then far
+        AA = np.concatenate([A, Af])
+        return np.concatenate([rows.ids, np.take(uid, fi)]), np.concatenate([b, bf]), \
+            np.concatenate([rows.ages, af]), np.array([0, len(AA)]), AA
+    if foff is None:
+        AA = np.concatenate([A, Af])
+        ids, bb, ag = np.concatenate([rows.ids, np.take(uid, fi)]), np.concatenate([b, bf]), \
+            np.concatenate([rows.ages, af])
+        o = np.argsort(AA, kind="stable")                       # by agent: rows first, then far
+        off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=n) + np.bincount(Af, minlength=n))])
+        return ids[o], bb[o], ag[o], off, AA[o]
+    # both parts already grouped by agent (offsets known): agent k's rows, then its far cells —
+    # the stable sort by agent above, as positions
+    off = rows.off + foff
+    pr = np.arange(len(A)) + np.take(foff, A)
+    pf = np.arange(len(Af)) + np.take(rows.off, Af + 1)
+    E_ = len(A) + len(Af)
+    ids, bb, ag, AA = np.empty(E_, uid.dtype), np.empty(E_), np.empty(E_, np.int64), np.empty(E_, np.int64)
+    ids[pr], ids[pf] = rows.ids, np.take(uid, fi)
+    bb[pr], bb[pf] = b, bf
+    ag[pr], ag[pf] = rows.ages, af
+    AA[pr], AA[pf] = A, Af
+    return ids, bb, ag, off, AA
+
+
+def evidence_limit(shape, radius: float, comm: float) -> float:
+    """The evidence radius without the disk: ``comm + (own tube radius + the others') + 1``."""
+    return comm + (shape.radius + radius) + 1.0
 
 
 def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: int, work=None, dist=None):
     """Every agent's relay block (``Knowledge.relay``: :func:`~.knowledge.relay_select` and
     :func:`~.knowledge.pack_relays` on its own table and new reference): (k, 5 + 2d) packed
-    entries grouped by agent, and offsets (n + 1,). ``dist``: ``table_dist(C, Rn)`` if known."""
+    entries grouped by agent, and offsets (n + 1,). ``dist``: ``table_dist(C, Rn)`` if known.
+    (The compiled path: :func:`~.kernels_pass.after_select`, from ``Step.after``.)"""
     A, c = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid)
     M = pack_relays(uid, C, ts, fz, sa, sb, su, A, c)
     return M, np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(Rn)))])
@@ -260,6 +310,8 @@ class Step:
         self.evidence: tuple | None = None
         self.need = Need.of(team)           # how far from r(t−1) the step's filters reach (homogeneous)
         self._all = np.arange(store.n)
+        self._compiled = False
+        self.order = kernels_pass.Order()   # the compiled passes' id order of every row's columns
 
     def _tab(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         s = self.s
@@ -273,7 +325,11 @@ class Step:
         s.materialise(self._all, R, self.need.before(t))
         if self.work.a.shape != s.shape:
             self.work = Work(s.shape)
-        self.rows = rows_pass(t, R, *self._tab(), T.shape, T.delta, T.reach, T.alpha_min, self.work)
+        # the compiled path or numpy for this step's three passes (decided once: numpy's evidence
+        # reuses the ages the numpy rows pass left in the scratch arrays)
+        self._compiled = kernels_pass.use(s.n * s.K)
+        self.rows = rows_pass(t, R, *self._tab(), T.shape, T.delta, T.reach, T.alpha_min, self.work, s.cnt,
+                              compiled=self._compiled, order=self.order)
         return self.rows
 
     def after(self, t: int, agents, out, Rn=None) -> None:
@@ -286,10 +342,20 @@ class Step:
         if not self.s.covers(self._all, Rn, self.need.after(t)).all():      # the motion bound (M) broken
             raise RuntimeError(f"step {t}: a reference r(t) left the ball its knowledge table was made explicit "
                                "in around r(t−1) (a move beyond the motion bound δ)")
-        ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius, T.comm,
-                                        self.work)
-        # the evidence pass left table_dist(C, Rn) in work.f1: the relay's distances, the same bits
-        M, roff = relay_pass(t, Rn, *self._tab(), T.relay_radius, T.relay_age, self.work, self.work.f1)
+        s = self.s
+        if self._compiled:                       # the far and relay filters in one compiled sweep
+            s = self.s
+            Af, cf, af, bf, foff, _, roff, M = kernels_pass.after_select(
+                t, Rn, self._tab(), s.cnt, rows.keep, T.shape.hull_vertices, float(T.delta),
+                evidence_limit(T.shape, T.shape.radius, T.comm), float(T.relay_radius),
+                max(t - T.relay_age, 0), RELAY_MAX, True, True, self.order)
+            ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius,
+                                               T.comm, far=(Af, cf, af, bf, foff))
+        else:
+            ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius,
+                                               T.comm, self.work)
+            # the evidence pass left table_dist(C, Rn) in work.f1: the relay's distances, the same bits
+            M, roff = relay_pass(t, Rn, *self._tab(), T.relay_radius, T.relay_age, self.work, self.work.f1)
         self.evidence = (A, ids, b, ag)                 # for Evidence.step (one array per field)
         o, ro = off.tolist(), roff.tolist()
         for k, a in enumerate(agents):

@@ -19,6 +19,7 @@ import itertools
 
 import numpy as np
 
+from . import kernels_pass
 from .messages import Message, Relay
 from .separation import rownorm
 
@@ -201,11 +202,19 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
     A, c : ndarray (k,) int   agent and table column of every relayed entry, sorted by agent, then
                               by id (``uid`` given) or column
     """
+    # a reference heard (s >= 0), not older than max_age: an entry with s = −1 never wins a merge
+    lo = max(t - max_age, 0)
+    if uid is not None and kernels_pass.use(ts.size):         # the compiled sweep (the same selection)
+        n = len(ts)
+        _, _, _, _, _, c, roff, _ = kernels_pass.after_select(
+            t, np.asarray(R, float), (uid, C, ts, ts, C, ts, ts), kernels_pass.full_counts(ts.shape),
+            np.zeros((1, 1), bool), np.zeros((1, C.shape[2])), 0.0, 0.0, float(radius), lo, RELAY_MAX, False, True)
+        A = np.repeat(np.arange(n), np.diff(roff))
+        return A, c
     if dist is None:
         dist = table_dist(C, R, work)
     near = dist <= radius if work is None else np.less_equal(dist, radius, out=work.far)
-    lo = max(t - max_age, 0)          # a reference heard (s >= 0), not older than max_age: an entry with
-    fresh = ts >= lo if work is None else np.greater_equal(ts, lo, out=work.b)     # s = −1 never wins a merge
+    fresh = ts >= lo if work is None else np.greater_equal(ts, lo, out=work.b)
     A, c = np.nonzero(np.logical_and(near, fresh, out=near))
     if uid is not None:
         A, c = by_id(A, c, uid)

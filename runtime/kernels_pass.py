@@ -1,0 +1,365 @@
+"""Compiled selection loops of the batched passes (issue 9): rows, evidence and relay.
+
+The numpy passes (:func:`~.batch.rows_pass`, :func:`~.batch.evidence_pass`,
+:func:`~.batch.relay_pass`) sweep whole (n, K) tables several times: the ages, the distance (d
+sweeps), the filter, ``np.nonzero`` of it, then a sort of the selection by id
+(:func:`~.knowledge.by_id`). The kernels here do it in one loop per agent row over its ``cnt[a]``
+explicit columns (a pad is never selected: its centre is :data:`~.knowledge.PAD`), visited in the
+order of their ids (:class:`Order`, a per-row permutation kept up to date from step to step: the
+columns of a row only ever get appended), so the selected cells come out in the logical table's
+order — by agent, then by id — without a sort. The far evidence's bounds and the relay's packed
+rows are computed in the same sweep.
+
+Every floating-point value is computed by the same IEEE operations as the numpy code, in the same
+order: the age ``max(t − max(ts, fz), 0)`` in integers, its product with δ as a double, the
+squared distance summed coordinate by coordinate in index order (``table_dist`` /
+``separation.rownorm``) then its square root, the same comparisons (``<=``, ``>=``), and for a far
+cell the unit direction ``D / max(‖D‖, 1e-12)``, ``q = E·c + δ a`` and the bound
+``E·r − q − (max_v E·v − min_v E·v)`` (``separation.bounds``/``Shape.width``: dot products summed in
+index order; a max and a min are exact in any order). numba's defaults (no ``fastmath``: no
+reassociation, no contraction into an FMA) keep those operations, so the selections and the
+values are the numpy path's bits; ``tests/test_pass_kernels.py`` compares both paths on random
+tables with ties on every radius. The rows' ``certify_rows`` and their evidence bounds stay numpy
+(on the few selected rows: ~4 per agent).
+
+When (:func:`use`): numba importable and not disabled (``SETSYNTH_JIT=0``, :mod:`~.kernels`), and
+the call is large — at least :data:`MIN_CELLS` table cells (n·K) — or a kernel has already run in
+this process (numba's import and the load of the cached machine code are then paid). Measured
+(docs/method.md §7.8, "compiled passes"): importing numba costs ~0.2 s and loading the cached
+kernels ~0.1 s per process, more than the reference mission (5 UAVs, tables of 4 columns: 20
+cells) spends in these passes over its whole run, so it stays on numpy; the grid runs of
+``benchmarks/scale.py`` (L >= 100: n·K >= 10⁴ cells in the batched passes) take the kernels from
+their first step. The agent-by-agent path (one row per call, n·K < L) stays on numpy unless a
+batched call loaded the kernels first.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import kernels
+
+#: the smallest call (table cells n·K) that takes the kernels while none has run in the process yet
+MIN_CELLS = 4096
+
+
+def use(cells: int) -> bool:
+    """Take the compiled path for a call over ``cells`` table cells (n·K)?"""
+    if cells < MIN_CELLS and kernels.path() != "numba":
+        return False
+    return kernels.enabled()
+
+
+class Order:
+    """The columns of every row of a Store in id order: ``perm[a, :pc[a]]`` (int32) are row a's first
+    ``pc[a]`` columns sorted by their ids. Rows only ever get columns appended (never moved), so
+    the kernels bring it up to date by merging each row's new columns in (:func:`_order_update`);
+    a stale order (a row that changed otherwise) is caught by the kernels, which check that the
+    ids they emit increase and sort the row's selection when they do not."""
+
+    def __init__(self):
+        self.perm = np.zeros((0, 0), np.int32)
+        self.pc = np.zeros(0, np.int64)
+
+    def arrays(self, n: int, K: int):
+        """``(perm (n, K), pc (n,))`` for tables of shape (n, K) (grown, or made afresh)."""
+        if self.perm.shape != (n, K):
+            perm = np.zeros((n, K), np.int32)
+            if len(self.pc) == n and self.perm.shape[1] <= K:
+                perm[:, :self.perm.shape[1]] = self.perm
+            else:
+                self.pc = np.zeros(n, np.int64)
+            self.perm = perm
+        return self.perm, self.pc
+
+
+# ------------------------------------------------------------------ helpers (compiled on first use)
+def _sort_by_uid_py(c, x, lo, hi, u):
+    """Sort ``c[lo:hi]`` (table columns of one row) by their ids ``u[c]`` (unique within a row),
+    ``x[lo:hi]`` along; nothing when already in order."""
+    done = True
+    for e in range(lo + 1, hi):
+        if u[c[e]] < u[c[e - 1]]:
+            done = False
+            break
+    if done:
+        return False
+    k = np.empty(hi - lo, np.int64)
+    for e in range(lo, hi):
+        k[e - lo] = u[c[e]]
+    o = np.argsort(k)
+    cc, xx = c[lo:hi].copy(), x[lo:hi].copy()
+    for e in range(hi - lo):
+        c[lo + e] = cc[o[e]]
+        x[lo + e] = xx[o[e]]
+    return True
+
+
+def _order_update_py(uid, cnt, perm, pc):
+    """Bring :class:`Order` up to date: merge every row's columns ``pc[a]:cnt[a]`` (sorted by id)
+    into ``perm[a, :pc[a]]``."""
+    for a in range(len(cnt)):
+        p0, p1 = pc[a], cnt[a]
+        if p1 == p0:
+            continue
+        if p1 < p0:                       # (never: rows only grow) made afresh
+            p0 = 0
+        u = uid[a]
+        k = p1 - p0
+        keys = np.empty(k, np.int64)
+        for e in range(k):
+            keys[e] = u[p0 + e]
+        o = np.argsort(keys)
+        tmp = np.empty(p1, np.int32)
+        i, jn, w = 0, 0, 0
+        while i < p0 and jn < k:
+            ci, cn = perm[a, i], p0 + o[jn]
+            if u[ci] < u[cn]:
+                tmp[w] = ci
+                i += 1
+            else:
+                tmp[w] = cn
+                jn += 1
+            w += 1
+        while i < p0:
+            tmp[w] = perm[a, i]
+            i += 1
+            w += 1
+        while jn < k:
+            tmp[w] = p0 + o[jn]
+            jn += 1
+            w += 1
+        for e in range(p1):
+            perm[a, e] = tmp[e]
+        pc[a] = p1
+
+
+_sort_by_uid = _sort_by_uid_py
+_order_update = _order_update_py
+
+
+def _link() -> None:
+    """Before the first compiled call: the helpers the kernels call, compiled too (numba resolves
+    a kernel's globals when it compiles it; a :class:`~.kernels.Kernel` object is not callable there)."""
+    global _sort_by_uid, _order_update
+    if _sort_by_uid is _sort_by_uid_py and kernels.enabled():
+        import numba
+        _sort_by_uid = numba.njit(cache=True, nogil=True)(_sort_by_uid_py)
+        _order_update = numba.njit(cache=True, nogil=True)(_order_update_py)
+
+
+# ------------------------------------------------------------------ the kernels
+@kernels.kernel
+def _rows_select(t, R, C, ts, fz, uid, cnt, perm, pc, delta, rhs, keep):
+    n, K, d = C.shape
+    _order_update(uid, cnt, perm, pc)
+    cap = 0
+    for a in range(n):
+        cap += cnt[a]
+    A = np.empty(cap, np.int64)
+    c = np.empty(cap, np.int64)
+    ag = np.empty(cap, np.int64)
+    off = np.zeros(n + 1, np.int64)
+    m = 0
+    for a in range(n):
+        lo = m
+        for j in range(cnt[a], K):
+            keep[a, j] = False
+        for e in range(cnt[a]):
+            j = perm[a, e]
+            s = ts[a, j]
+            f = fz[a, j]
+            age = t - (s if s >= f else f)
+            if age < 0:
+                age = 0
+            x = C[a, j, 0] - R[a, 0]
+            acc = x * x
+            for i in range(1, d):
+                x = C[a, j, i] - R[a, i]
+                acc = acc + x * x
+            k = np.sqrt(acc) - delta * age <= rhs
+            keep[a, j] = k
+            if k:
+                A[m] = a
+                c[m] = j
+                ag[m] = age
+                m += 1
+        _sort_by_uid(c, ag, lo, m, uid[a])          # (a no-op check unless the order was stale)
+        off[a + 1] = m
+    return A[:m].copy(), c[:m].copy(), ag[:m].copy(), off
+
+
+def rows_select(t, R, C, ts, fz, uid, cnt, delta, rhs, keep, order=None):
+    """The rows' near filter (:func:`~.knowledge.near_mask`): ``‖c − r‖ − δ a <= rhs``, compiled.
+
+    Parameters
+    ----------
+    t : int; R : ndarray (n, d) float; C : ndarray (n, K, d); ts, fz : ndarray (n, K) int
+    uid : ndarray (n, K) int   the id of every column
+    cnt : ndarray (n,) int     explicit columns of every row (the rest: pads, never selected)
+    delta : float; rhs : float  ``reach + δ``
+    keep : ndarray (n, K) bool  written: the filter (False on the pads)
+    order : Order, optional     the rows' id order, kept from call to call (default: made afresh)
+
+    Returns
+    -------
+    A, c, ages : ndarray (P,) int   the selected cells by agent, then id; their ages
+    off : ndarray (n + 1,) int      agent k's cells are ``off[k]:off[k+1]``
+    """
+    _link()
+    perm, pc = (order or Order()).arrays(*ts.shape)
+    return _rows_select(t, R, C, ts, fz, uid, cnt, perm, pc, delta, rhs, keep)
+
+
+@kernels.kernel
+def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, V, delta, lim, radius, lo_ts, rmax,
+                  do_far, do_relay):
+    n, K, d = C.shape
+    _order_update(uid, cnt, perm, pc)
+    cap = 0
+    for a in range(n):
+        cap += cnt[a]
+    capf = cap if do_far else 0
+    capr = cap if do_relay else 0
+    Af = np.empty(capf, np.int64)
+    cf = np.empty(capf, np.int64)
+    af = np.empty(capf, np.int64)
+    bf = np.empty(capf)
+    cr = np.empty(capr, np.int64)
+    zr = np.empty(capr, np.int64)
+    foff = np.zeros(n + 1, np.int64)
+    roff = np.zeros(n + 1, np.int64)
+    D = np.empty(d)
+    mf = 0
+    mr = 0
+    for a in range(n):
+        lf = mf
+        lr = mr
+        for e in range(cnt[a]):
+            j = perm[a, e]
+            x = C[a, j, 0] - Rn[a, 0]
+            acc = x * x
+            for i in range(1, d):
+                x = C[a, j, i] - Rn[a, i]
+                acc = acc + x * x
+            dist = np.sqrt(acc)
+            if do_far and not keep[a, j]:
+                s = ts[a, j]
+                f = fz[a, j]
+                age = t - (s if s >= f else f)
+                if age < 0:
+                    age = 0
+                if dist <= lim + delta * age:
+                    Af[mf] = a
+                    cf[mf] = j
+                    af[mf] = age
+                    mf += 1
+            if do_relay and dist <= radius and ts[a, j] >= lo_ts:
+                cr[mr] = j
+                mr += 1
+        if do_far:
+            _sort_by_uid(cf, af, lf, mf, uid[a])         # (a no-op check unless the order was stale)
+            for e in range(lf, mf):                       # the bound along the Euclidean direction
+                j = cf[e]
+                for i in range(d):
+                    D[i] = Rn[a, i] - C[a, j, i]
+                nn = D[0] * D[0]
+                for i in range(1, d):
+                    nn = nn + D[i] * D[i]
+                nn = np.sqrt(nn)
+                den = nn if nn >= 1e-12 else 1e-12
+                for i in range(d):
+                    D[i] = D[i] / den
+                q = D[0] * C[a, j, 0]
+                er = D[0] * Rn[a, 0]
+                for i in range(1, d):
+                    q = q + D[i] * C[a, j, i]
+                    er = er + D[i] * Rn[a, i]
+                q = q + delta * af[e]
+                hi = D[0] * V[0, 0]
+                for i in range(1, d):
+                    hi = hi + D[i] * V[0, i]
+                lo = hi
+                for v in range(1, V.shape[0]):
+                    p = D[0] * V[v, 0]
+                    for i in range(1, d):
+                        p = p + D[i] * V[v, i]
+                    if p > hi:
+                        hi = p
+                    if p < lo:
+                        lo = p
+                bf[e] = er - q - (hi - lo)
+        if do_relay:
+            _sort_by_uid(cr, zr, lr, mr, uid[a])
+            m = mr - lr
+            if m > rmax:                        # the rotating window over the eligible (by id)
+                o = (t * rmax) % m
+                w = lr
+                for p in range(m):
+                    q = p - o
+                    if q < 0:
+                        q += m
+                    if q < rmax:
+                        cr[w] = cr[lr + p]
+                        w += 1
+                mr = w
+        foff[a + 1] = mf
+        roff[a + 1] = mr
+    # the relayed cells packed (messages.Relay's columns: uid, ts, fz, su, ref, sa, sb)
+    M = np.empty((mr, 5 + 2 * d))
+    for a in range(n):
+        for e in range(roff[a], roff[a + 1]):
+            j = cr[e]
+            M[e, 0] = uid[a, j]
+            M[e, 1] = ts[a, j]
+            M[e, 2] = fz[a, j]
+            M[e, 3] = su[a, j]
+            for i in range(d):
+                M[e, 4 + i] = C[a, j, i]
+                M[e, 4 + d + i] = sa[a, j, i]
+            M[e, 4 + 2 * d] = sb[a, j]
+    return Af[:mf].copy(), cf[:mf].copy(), af[:mf].copy(), bf[:mf].copy(), foff, cr[:mr].copy(), roff, M
+
+
+def after_select(t, Rn, tables, cnt, keep, V, delta, lim, radius, lo_ts, rmax, do_far=True, do_relay=True,
+                 order=None):
+    """The evidence's far cells and the relay's block after the step, compiled, in one sweep.
+
+    Far (:func:`~.batch.evidence_pass`): ``‖c − r‖ <= lim + δ a`` and not a row (``keep``), with
+    its bound ``E·r − (E·c + δ a) − σ(E)`` along ``E = (r − c) / max(‖r − c‖, 1e-12)``. Relay
+    (:func:`~.knowledge.relay_select`): ``‖c − r‖ <= radius`` and ``ts >= lo_ts``, at most ``rmax``
+    per agent — when more are eligible, the window of ``rmax`` of them (by id) starting at
+    position ``(t · rmax) mod m`` (m: the eligible count), cyclically — packed
+    (:func:`~.knowledge.pack_relays`).
+
+    Parameters
+    ----------
+    t : int; Rn : ndarray (n, d) float   the new references
+    tables : (uid, C, ts, fz, sa, sb, su)   the tables (n, K[, d]), as in :func:`~.batch.rows_pass`
+    cnt : ndarray (n,) int; keep : ndarray (n, K) bool   explicit columns; the rows' filter
+    V : ndarray (k, d)          the tube's hull vertices (``Shape.hull_vertices``)
+    delta, lim, radius : float; lo_ts, rmax : int; do_far, do_relay : bool   which filters to run
+    order : Order, optional
+
+    Returns
+    -------
+    Af, cf, af : ndarray (F,) int   far cells by agent, then id, and their ages
+    bf : ndarray (F,)               their bounds
+    foff : ndarray (n + 1,) int
+    cr : ndarray (k,) int           relayed columns by agent, then id
+    roff : ndarray (n + 1,) int
+    M : ndarray (k, 5 + 2d)         their packed entries
+    """
+    _link()
+    uid, C, ts, fz, sa, sb, su = tables
+    perm, pc = (order or Order()).arrays(*ts.shape)
+    return _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, V, delta, lim, radius, lo_ts,
+                         rmax, do_far, do_relay)
+
+
+def full_counts(shape) -> np.ndarray:
+    """``cnt`` for tables whose explicit column counts are not known: every column (n,) (pads are
+    then swept too, and never selected)."""
+    return np.full(shape[0], shape[1], np.int64)
+
+
+__all__ = ["use", "Order", "rows_select", "after_select", "full_counts", "MIN_CELLS"]
