@@ -52,9 +52,10 @@ def use(cells: int) -> bool:
 class Order:
     """The columns of every row of a Store in id order: ``perm[a, :pc[a]]`` (int32) are row a's first
     ``pc[a]`` columns sorted by their ids. Rows only ever get columns appended (never moved), so
-    the kernels bring it up to date by merging each row's new columns in (:func:`_order_update`);
-    a stale order (a row that changed otherwise) is caught by the kernels, which check that the
-    ids they emit increase and sort the row's selection when they do not."""
+    the kernels bring it up to date by merging each row's new columns in (:func:`_order_update`).
+    An Order belongs to one Store (``batch.Step`` keeps one). Its rows out of id order would still
+    give the right selection (the kernels check that the ids they emit increase, and sort a row's
+    selection when they do not)."""
 
     def __init__(self):
         self.perm = np.zeros((0, 0), np.int32)
