@@ -204,8 +204,8 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     work : Work, optional    the scratch arrays of the :func:`rows_pass` of the same step (its ages
                              are reused: the same table, the same t)
     cnt : ndarray (n,) int, optional   explicit columns of every row (as in :func:`rows_pass`)
-    far : tuple, optional    the far cells and their bounds ``(A, c, ages, bound, off)`` if already
-                             computed (:func:`~.kernels_pass.after_select` with :func:`evidence_limit`)
+    far : tuple, optional    the evidence's far part, if already computed: the first five outputs of
+                             :func:`~.kernels_pass.after_select` (with :func:`evidence_limit`, ``rows.off``)
 
     Returns
     -------
@@ -223,55 +223,39 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     n, K = ts.shape
     if far is None and kernels_pass.use(n * K):
         far = kernels_pass.after_select(t, Rn, (uid, C, ts, fz, sa, sb, su), kernels_pass.full_counts(ts.shape)
-                                        if cnt is None else cnt, rows.keep, shape.hull_vertices, float(delta),
-                                        lim, 0.0, 0, 0, True, False)[:5]
-    if far is not None:
-        Af, cf, af, bf, foff = far
-        fi = Af * K + cf
+                                        if cnt is None else cnt, rows.keep, rows.off, shape.hull_vertices,
+                                        float(delta), lim, 0.0, 0, 0, True, False)[:5]
+    if far is not None:             # the far part in place (agent k: its rows' slots, then far): the rows'
+        ids, bb, ag, AA, foff = far
+        pr = np.arange(len(A)) + np.take(foff, A)
+        ids[pr], bb[pr], ag[pr], AA[pr] = rows.ids, b, rows.ages, A
+        return ids, bb, ag, rows.off + foff, AA
+    if work is None:
+        aa = ages_of(t, ts, fz)
+        far = table_dist(C, Rn) <= lim + delta * aa
+        far &= ~rows.keep
     else:
-        foff = None
-        if work is None:
-            aa = ages_of(t, ts, fz)
-            far = table_dist(C, Rn) <= lim + delta * aa
-            far &= ~rows.keep
-        else:
-            aa = work.a
-            dist = table_dist(C, Rn, work)
-            rhs = np.multiply(aa, delta, out=work.f2)
-            np.add(lim, rhs, out=rhs)
-            far = np.less_equal(dist, rhs, out=work.far)
-            far &= np.logical_not(rows.keep, out=work.b)
-        Af, cf = np.nonzero(far)
-        Af, cf = by_id(Af, cf, uid)                            # by id: the logical table's order
-        fi = Af * K + cf                                        # flat cells (np.take: fast gathers)
-        af = np.take(aa, fi)
-        Cf = np.take(C.reshape(-1, C.shape[2]), fi, axis=0)
-        D = Rn[Af] - Cf
-        E = D / np.maximum(rownorm(D), 1e-12)[:, None]
-        bf = bounds(shape, Rn[Af], E, rowdot(E, Cf) + delta * af)
+        aa = work.a
+        dist = table_dist(C, Rn, work)
+        rhs = np.multiply(aa, delta, out=work.f2)
+        np.add(lim, rhs, out=rhs)
+        far = np.less_equal(dist, rhs, out=work.far)
+        far &= np.logical_not(rows.keep, out=work.b)
+    Af, cf = np.nonzero(far)
+    Af, cf = by_id(Af, cf, uid)                                # by id: the logical table's order
+    fi = Af * K + cf                                            # flat cells (np.take: fast gathers)
+    af = np.take(aa, fi)
+    Cf = np.take(C.reshape(-1, C.shape[2]), fi, axis=0)
+    D = Rn[Af] - Cf
+    E = D / np.maximum(rownorm(D), 1e-12)[:, None]
+    bf = bounds(shape, Rn[Af], E, rowdot(E, Cf) + delta * af)
+    AA = np.concatenate([A, Af])
+    ids, bb, ag = np.concatenate([rows.ids, np.take(uid, fi)]), np.concatenate([b, bf]), np.concatenate([rows.ages, af])
     if n == 1:                      # one agent (Agent._evidence): already in order, rows first, then far
-        AA = np.concatenate([A, Af])
-        return np.concatenate([rows.ids, np.take(uid, fi)]), np.concatenate([b, bf]), \
-            np.concatenate([rows.ages, af]), np.array([0, len(AA)]), AA
-    if foff is None:
-        AA = np.concatenate([A, Af])
-        ids, bb, ag = np.concatenate([rows.ids, np.take(uid, fi)]), np.concatenate([b, bf]), \
-            np.concatenate([rows.ages, af])
-        o = np.argsort(AA, kind="stable")                       # by agent: rows first, then far
-        off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=n) + np.bincount(Af, minlength=n))])
-        return ids[o], bb[o], ag[o], off, AA[o]
-    # both parts already grouped by agent (offsets known): agent k's rows, then its far cells —
-    # the stable sort by agent above, as positions
-    off = rows.off + foff
-    pr = np.arange(len(A)) + np.take(foff, A)
-    pf = np.arange(len(Af)) + np.take(rows.off, Af + 1)
-    E_ = len(A) + len(Af)
-    ids, bb, ag, AA = np.empty(E_, uid.dtype), np.empty(E_), np.empty(E_, np.int64), np.empty(E_, np.int64)
-    ids[pr], ids[pf] = rows.ids, np.take(uid, fi)
-    bb[pr], bb[pf] = b, bf
-    ag[pr], ag[pf] = rows.ages, af
-    AA[pr], AA[pf] = A, Af
-    return ids, bb, ag, off, AA
+        return ids, bb, ag, np.array([0, len(AA)]), AA
+    o = np.argsort(AA, kind="stable")                           # by agent: rows first, then far
+    off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=n) + np.bincount(Af, minlength=n))])
+    return ids[o], bb[o], ag[o], off, AA[o]
 
 
 def evidence_limit(shape, radius: float, comm: float) -> float:
@@ -312,6 +296,8 @@ class Step:
         self._all = np.arange(store.n)
         self._compiled = False
         self.order = kernels_pass.Order()   # the compiled passes' id order of every row's columns
+        if kernels_pass.use(store.n * store.K):         # load the kernels in the set-up, not in step 0
+            kernels_pass.warm(self._tab(), store.cnt, team.shape.hull_vertices)
 
     def _tab(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         s = self.s
@@ -345,12 +331,12 @@ class Step:
         s = self.s
         if self._compiled:                       # the far and relay filters in one compiled sweep
             s = self.s
-            Af, cf, af, bf, foff, _, roff, M = kernels_pass.after_select(
-                t, Rn, self._tab(), s.cnt, rows.keep, T.shape.hull_vertices, float(T.delta),
+            *far, _, roff, M = kernels_pass.after_select(
+                t, Rn, self._tab(), s.cnt, rows.keep, rows.off, T.shape.hull_vertices, float(T.delta),
                 evidence_limit(T.shape, T.shape.radius, T.comm), float(T.relay_radius),
                 max(t - T.relay_age, 0), RELAY_MAX, True, True, self.order)
             ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius,
-                                               T.comm, far=(Af, cf, af, bf, foff))
+                                               T.comm, far=far)
         else:
             ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius,
                                                T.comm, self.work)

@@ -23,14 +23,17 @@ tables with ties on every radius. The rows' ``certify_rows`` and their evidence 
 (on the few selected rows: ~4 per agent).
 
 When (:func:`use`): numba importable and not disabled (``SETSYNTH_JIT=0``, :mod:`~.kernels`), and
-the call is large — at least :data:`MIN_CELLS` table cells (n·K) — or a kernel has already run in
-this process (numba's import and the load of the cached machine code are then paid). Measured
-(docs/method.md §7.8, "compiled passes"): importing numba costs ~0.2 s and loading the cached
-kernels ~0.1 s per process, more than the reference mission (5 UAVs, tables of 4 columns: 20
-cells) spends in these passes over its whole run, so it stays on numpy; the grid runs of
-``benchmarks/scale.py`` (L >= 100: n·K >= 10⁴ cells in the batched passes) take the kernels from
-their first step. The agent-by-agent path (one row per call, n·K < L) stays on numpy unless a
-batched call loaded the kernels first.
+either a kernel has already run in this process (numba's import and the load of the cached
+machine code are paid), or the call is large — at least :data:`MIN_CELLS` table cells (n·K) — or
+the calls so far have swept :data:`BUDGET` cells on numpy (a rent-or-buy rule: the load is paid
+once the numpy passes have cost about as much as it). Measured on the 2-core development machine
+(docs/method.md §7.8, "compiled passes"; CPU times): importing numba 0.22 s and the first call
+(loading the cached kernels, numba's dispatch machinery) 0.30 s, once per process; the compiled
+passes save ~40–80 ns per table cell and step (grid runs, batched: 0.8 ms/step at L = 100,
+n·K = 10⁴; 5.8 ms at L = 300, 9·10⁴; ~60 ms at L = 1000, 8·10⁵). So the reference mission (5 UAVs,
+tables of 4 columns: ~60 cells a step) never loads numba — forced, its batched run took 1.25–1.33 s
+CPU against 1.02–1.05 s on numpy —, L = 1000 takes the kernels from its first step, and L = 100
+after ~400 steps.
 """
 from __future__ import annotations
 
@@ -38,14 +41,23 @@ import numpy as np
 
 from . import kernels
 
-#: the smallest call (table cells n·K) that takes the kernels while none has run in the process yet
-MIN_CELLS = 4096
+#: a call of at least this many table cells (n·K) takes the kernels at once (~15 ms saved a step)
+MIN_CELLS = 1 << 18
+
+#: once the calls have swept this many cells on numpy, the kernels are loaded (~0.5 s of numpy
+#: passes at ~60 ns a cell: the price of the load)
+BUDGET = 1 << 23
+
+_swept = 0
 
 
 def use(cells: int) -> bool:
-    """Take the compiled path for a call over ``cells`` table cells (n·K)?"""
-    if cells < MIN_CELLS and kernels.path() != "numba":
-        return False
+    """Take the compiled path for a call over ``cells`` table cells (n·K)? (Counts the call.)"""
+    global _swept
+    if kernels.path() != "numba" and cells < MIN_CELLS:
+        _swept += int(cells)
+        if _swept < BUDGET:
+            return False
     return kernels.enabled()
 
 
@@ -98,6 +110,9 @@ def _sort_by_uid_py(c, x, lo, hi, u):
 def _order_update_py(uid, cnt, perm, pc):
     """Bring :class:`Order` up to date: merge every row's columns ``pc[a]:cnt[a]`` (sorted by id)
     into ``perm[a, :pc[a]]``."""
+    K = perm.shape[1]
+    keys = np.empty(K, np.int64)
+    new = np.empty(K, np.int32)
     for a in range(len(cnt)):
         p0, p1 = pc[a], cnt[a]
         if p1 == p0:
@@ -106,31 +121,27 @@ def _order_update_py(uid, cnt, perm, pc):
             p0 = 0
         u = uid[a]
         k = p1 - p0
-        keys = np.empty(k, np.int64)
+        done = True                       # the new columns: one run sorted by id (one insertion), or sort
         for e in range(k):
-            keys[e] = u[p0 + e]
-        o = np.argsort(keys)
-        tmp = np.empty(p1, np.int32)
-        i, jn, w = 0, 0, 0
-        while i < p0 and jn < k:
-            ci, cn = perm[a, i], p0 + o[jn]
-            if u[ci] < u[cn]:
-                tmp[w] = ci
-                i += 1
+            new[e] = p0 + e
+            if e and u[p0 + e] < u[p0 + e - 1]:
+                done = False
+        if not done:
+            for e in range(k):
+                keys[e] = u[p0 + e]
+            o = np.argsort(keys[:k])
+            for e in range(k):
+                new[e] = p0 + o[e]
+        # merged from the back, in place: the old columns with smaller ids than every new one stay
+        i, jn, w = p0 - 1, k - 1, p1 - 1
+        while jn >= 0:
+            if i >= 0 and u[perm[a, i]] > u[new[jn]]:
+                perm[a, w] = perm[a, i]
+                i -= 1
             else:
-                tmp[w] = cn
-                jn += 1
-            w += 1
-        while i < p0:
-            tmp[w] = perm[a, i]
-            i += 1
-            w += 1
-        while jn < k:
-            tmp[w] = p0 + o[jn]
-            jn += 1
-            w += 1
-        for e in range(p1):
-            perm[a, e] = tmp[e]
+                perm[a, w] = new[jn]
+                jn -= 1
+            w -= 1
         pc[a] = p1
 
 
@@ -212,19 +223,22 @@ def rows_select(t, R, C, ts, fz, uid, cnt, delta, rhs, keep, order=None):
 
 
 @kernels.kernel
-def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, V, delta, lim, radius, lo_ts, rmax,
-                  do_far, do_relay):
+def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_off, V, delta, lim, radius, lo_ts,
+                  rmax, do_far, do_relay):
     n, K, d = C.shape
     _order_update(uid, cnt, perm, pc)
     cap = 0
     for a in range(n):
         cap += cnt[a]
-    capf = cap if do_far else 0
+    P = rows_off[n]
+    capf = P + cap if do_far else 0
     capr = cap if do_relay else 0
-    Af = np.empty(capf, np.int64)
-    cf = np.empty(capf, np.int64)
-    af = np.empty(capf, np.int64)
-    bf = np.empty(capf)
+    ids = np.empty(capf, np.int64)          # the evidence, by agent: its P rows' slots (left), then far
+    bnd = np.empty(capf)
+    ag = np.empty(capf, np.int64)
+    AA = np.empty(capf, np.int64)
+    cf = np.empty(cap if do_far else 0, np.int64)
+    af = np.empty(cap if do_far else 0, np.int64)
     cr = np.empty(capr, np.int64)
     zr = np.empty(capr, np.int64)
     foff = np.zeros(n + 1, np.int64)
@@ -250,7 +264,6 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, V, del
                 if age < 0:
                     age = 0
                 if dist <= lim + delta * age:
-                    Af[mf] = a
                     cf[mf] = j
                     af[mf] = age
                     mf += 1
@@ -288,7 +301,11 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, V, del
                         hi = p
                     if p < lo:
                         lo = p
-                bf[e] = er - q - (hi - lo)
+                w = rows_off[a + 1] + e                   # after agent a's rows and its earlier far cells
+                ids[w] = uid[a, j]
+                bnd[w] = er - q - (hi - lo)
+                ag[w] = af[e]
+                AA[w] = a
         if do_relay:
             _sort_by_uid(cr, zr, lr, mr, uid[a])
             m = mr - lr
@@ -318,34 +335,38 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, V, del
                 M[e, 4 + i] = C[a, j, i]
                 M[e, 4 + d + i] = sa[a, j, i]
             M[e, 4 + 2 * d] = sb[a, j]
-    return Af[:mf].copy(), cf[:mf].copy(), af[:mf].copy(), bf[:mf].copy(), foff, cr[:mr].copy(), roff, M
+    E = P + mf if do_far else 0
+    return ids[:E], bnd[:E], ag[:E], AA[:E], foff, cr[:mr], roff, M
 
 
-def after_select(t, Rn, tables, cnt, keep, V, delta, lim, radius, lo_ts, rmax, do_far=True, do_relay=True,
-                 order=None):
+def after_select(t, Rn, tables, cnt, keep, rows_off, V, delta, lim, radius, lo_ts, rmax, do_far=True,
+                 do_relay=True, order=None):
     """The evidence's far cells and the relay's block after the step, compiled, in one sweep.
 
     Far (:func:`~.batch.evidence_pass`): ``‖c − r‖ <= lim + δ a`` and not a row (``keep``), with
-    its bound ``E·r − (E·c + δ a) − σ(E)`` along ``E = (r − c) / max(‖r − c‖, 1e-12)``. Relay
-    (:func:`~.knowledge.relay_select`): ``‖c − r‖ <= radius`` and ``ts >= lo_ts``, at most ``rmax``
-    per agent — when more are eligible, the window of ``rmax`` of them (by id) starting at
-    position ``(t · rmax) mod m`` (m: the eligible count), cyclically — packed
-    (:func:`~.knowledge.pack_relays`).
+    its bound ``E·r − (E·c + δ a) − σ(E)`` along ``E = (r − c) / max(‖r − c‖, 1e-12)``, written
+    into the evidence's final layout (by agent: its rows, then its far cells by id), the rows'
+    slots left for :func:`~.batch.evidence_pass` to fill. Relay (:func:`~.knowledge.relay_select`):
+    ``‖c − r‖ <= radius`` and ``ts >= lo_ts``, at most ``rmax`` per agent — when more are eligible,
+    the window of ``rmax`` of them (by id) starting at position ``(t · rmax) mod m`` (m: the
+    eligible count), cyclically — packed (:func:`~.knowledge.pack_relays`).
 
     Parameters
     ----------
     t : int; Rn : ndarray (n, d) float   the new references
     tables : (uid, C, ts, fz, sa, sb, su)   the tables (n, K[, d]), as in :func:`~.batch.rows_pass`
     cnt : ndarray (n,) int; keep : ndarray (n, K) bool   explicit columns; the rows' filter
+    rows_off : ndarray (n + 1,) int   the rows' offsets (``Rows.off``): agent k has
+                                ``rows_off[k+1] − rows_off[k]`` rows
     V : ndarray (k, d)          the tube's hull vertices (``Shape.hull_vertices``)
     delta, lim, radius : float; lo_ts, rmax : int; do_far, do_relay : bool   which filters to run
     order : Order, optional
 
     Returns
     -------
-    Af, cf, af : ndarray (F,) int   far cells by agent, then id, and their ages
-    bf : ndarray (F,)               their bounds
-    foff : ndarray (n + 1,) int
+    ids, bound, ages, agent : ndarray (P + F,)   the evidence (the rows' P slots unset): the far
+                                cells' ids, bounds, ages and agents
+    foff : ndarray (n + 1,) int     agent k's far cells: ``foff[k+1] − foff[k]``
     cr : ndarray (k,) int           relayed columns by agent, then id
     roff : ndarray (n + 1,) int
     M : ndarray (k, 5 + 2d)         their packed entries
@@ -353,8 +374,19 @@ def after_select(t, Rn, tables, cnt, keep, V, delta, lim, radius, lo_ts, rmax, d
     _link()
     uid, C, ts, fz, sa, sb, su = tables
     perm, pc = (order or Order()).arrays(*ts.shape)
-    return _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, V, delta, lim, radius, lo_ts,
-                         rmax, do_far, do_relay)
+    return _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_off, V, delta, lim, radius,
+                         lo_ts, rmax, do_far, do_relay)
+
+
+def warm(tables, cnt, V) -> None:
+    """Load the kernels now (the set-up of a run that will use them: ``batch.Step``), for tables of
+    these dtypes and layouts (``tables`` as in :func:`after_select`, ``cnt`` (n,), ``V`` (k, d)), so that
+    the first step does not pay numba's import and load. Computes nothing kept."""
+    uid, C, ts, fz, sa, sb, su = (x[:1] for x in tables)
+    keep = np.zeros(ts.shape, bool)
+    R = np.zeros((1, C.shape[2]))
+    rows_select(0, R, C, ts, fz, uid, cnt[:1], 0.0, 0.0, keep)
+    after_select(0, R, (uid, C, ts, fz, sa, sb, su), cnt[:1], keep, np.zeros(2, np.int64), V, 0.0, 0.0, 0.0, 0, 1)
 
 
 def full_counts(shape) -> np.ndarray:
@@ -363,4 +395,4 @@ def full_counts(shape) -> np.ndarray:
     return np.full(shape[0], shape[1], np.int64)
 
 
-__all__ = ["use", "Order", "rows_select", "after_select", "full_counts", "MIN_CELLS"]
+__all__ = ["use", "Order", "rows_select", "after_select", "warm", "full_counts", "MIN_CELLS", "BUDGET"]

@@ -208,7 +208,8 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
         n = len(ts)
         _, _, _, _, _, c, roff, _ = kernels_pass.after_select(
             t, np.asarray(R, float), (uid, C, ts, ts, C, ts, ts), kernels_pass.full_counts(ts.shape),
-            np.zeros((1, 1), bool), np.zeros((1, C.shape[2])), 0.0, 0.0, float(radius), lo, RELAY_MAX, False, True)
+            np.zeros((1, 1), bool), np.zeros(n + 1, np.int64), np.zeros((1, C.shape[2])), 0.0, 0.0, float(radius),
+            lo, RELAY_MAX, False, True)
         A = np.repeat(np.arange(n), np.diff(roff))
         return A, c
     if dist is None:

@@ -130,10 +130,10 @@ def test_evidence_and_relay_compiled_equal_numpy(d, n, K, t, seed, monkeypatch):
     lim = evidence_limit(sh, sh.radius, COMM)
     order = kernels_pass.Order()
     for c, o in ((None, None), (cnt, order), (cnt, order)):
-        Af, cf, af, bf, foff, cr, roff_k, Mk = kernels_pass.after_select(
-            t, Rn, tab, kernels_pass.full_counts((n, K)) if c is None else c, rows.keep, sh.hull_vertices,
-            DELTA, lim, RELAY_R, max(t - RELAY_AGE, 0), RELAY_MAX, True, True, o)
-        got = evidence_pass(t, Rn, *tab, rows, sh, DELTA, sh.radius, COMM, far=(Af, cf, af, bf, foff))
+        *far, cr, roff_k, Mk = kernels_pass.after_select(
+            t, Rn, tab, kernels_pass.full_counts((n, K)) if c is None else c, rows.keep, rows.off,
+            sh.hull_vertices, DELTA, lim, RELAY_R, max(t - RELAY_AGE, 0), RELAY_MAX, True, True, o)
+        got = evidence_pass(t, Rn, *tab, rows, sh, DELTA, sh.radius, COMM, far=far)
         for f, x, y in zip(("ids", "bound", "ages", "off", "agent"), ref, got):
             assert np.array_equal(x, y), f
         assert np.array_equal(M, Mk) and np.array_equal(roff, roff_k)
@@ -148,9 +148,8 @@ def test_evidence_and_relay_compiled_equal_numpy(d, n, K, t, seed, monkeypatch):
     uid, C, ts, fz = tab[:4]
     age = np.maximum(t - np.maximum(ts, fz), 0)
     dist = np.sqrt(((C - Rn[:, None]) ** 2).sum(-1))
-    sel = np.zeros((n, K), bool)
-    sel[Af, cf] = True
-    assert ((dist == lim + DELTA * age) & sel).sum() >= 2
+    far = (dist <= lim + DELTA * age) & ~rows.keep
+    assert ((dist == lim + DELTA * age) & far).sum() >= 2 and len(ref[0]) > rows.off[-1]
     elig = (dist <= RELAY_R) & (ts >= max(t - RELAY_AGE, 0))
     assert ((dist == RELAY_R) & elig).any() and ((ts == max(t - RELAY_AGE, 0)) & elig).any()
     assert elig.sum(1).max() > RELAY_MAX and np.diff(roff).max() == RELAY_MAX
@@ -173,14 +172,13 @@ def test_far_bounds_bits_on_many_generic_cells(d, monkeypatch):
     uid = np.argsort(rng.random((n, K)), axis=1) + 1
     tab = (uid, C, ts, fz, np.zeros((n, K, d)), np.zeros((n, K)), np.full((n, K), -1, np.int32))
     keep = np.zeros((n, K), bool)
-    Af, cf, af, bf, foff = kernels_pass.after_select(t, R, tab, kernels_pass.full_counts((n, K)), keep,
-                                                     sh.hull_vertices, DELTA, lim, 0.0, 0, 0, True, False)[:5]
-    assert len(Af) > 5000
     rows = Rows(*(np.zeros(0, np.int64),) * 4, np.zeros((0, d)), np.zeros(0), np.zeros((0, d)), np.zeros(0), keep)
+    far = kernels_pass.after_select(t, R, tab, kernels_pass.full_counts((n, K)), keep, rows.off,
+                                    sh.hull_vertices, DELTA, lim, 0.0, 0, 0, True, False)[:5]
+    assert len(far[0]) > 5000
     _force(monkeypatch, False)
     ids, b, ag, off, A = evidence_pass(t, R, *tab, rows, sh, DELTA, sh.radius, 1.0)
-    ids_k, b_k, ag_k, off_k, A_k = evidence_pass(t, R, *tab, rows, sh, DELTA, sh.radius, 1.0,
-                                                 far=(Af, cf, af, bf, foff))
+    ids_k, b_k, ag_k, off_k, A_k = evidence_pass(t, R, *tab, rows, sh, DELTA, sh.radius, 1.0, far=far)
     for x, y in ((ids, ids_k), (b, b_k), (ag, ag_k), (off, off_k), (A, A_k)):
         assert np.array_equal(x, y)
 
@@ -239,8 +237,14 @@ def test_whole_reference_mission_on_the_kernels_is_the_numpy_run(reference, monk
 
 def test_size_rule(monkeypatch):
     monkeypatch.setattr(kernels, "_USED", False)
+    monkeypatch.setattr(kernels_pass, "_swept", 0)
     assert not kernels_pass.use(kernels_pass.MIN_CELLS - 1)
     assert kernels_pass.use(kernels_pass.MIN_CELLS)
+    small = 1000
+    for _ in range(kernels_pass.BUDGET // small - kernels_pass.MIN_CELLS // small):
+        assert not kernels_pass.use(small)
+    assert kernels_pass.use(small)                        # the budget swept on numpy: load them
+    monkeypatch.setattr(kernels_pass, "_swept", 0)
     monkeypatch.setattr(kernels, "_USED", True)              # loaded already: every size
     assert kernels_pass.use(1)
     monkeypatch.setenv("SETSYNTH_JIT", "0")
