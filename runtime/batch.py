@@ -16,7 +16,8 @@ row a: agent a's table). The passes (docs/method.md §7.8):
 :class:`Step` runs the last three around the agents' steps (homogeneous teams only: a
 heterogeneous team's agents compute them per type themselves). Every value is computed entry by
 entry (:mod:`~.separation`'s row-wise arithmetic), so one agent alone and the whole team give the
-same bits (``tests/test_batch.py``).
+same bits (``tests/test_batch.py``). Large calls take compiled loops for the passes' selections
+(:mod:`~.kernels_pass`, numba, when installed; the same bits: ``tests/test_pass_kernels.py``).
 """
 from __future__ import annotations
 
@@ -225,7 +226,7 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
         far = kernels_pass.after_select(t, Rn, (uid, C, ts, fz, sa, sb, su), kernels_pass.full_counts(ts.shape)
                                         if cnt is None else cnt, rows.keep, rows.off, shape.hull_vertices,
                                         float(delta), lim, 0.0, 0, 0, True, False)[:5]
-    if far is not None:             # the far part in place (agent k: its rows' slots, then far): the rows'
+    if far is not None:             # the far part in place (agent k: its rows' slots, then its far cells)
         ids, bb, ag, AA, foff = far
         pr = np.arange(len(A)) + np.take(foff, A)
         ids[pr], bb[pr], ag[pr], AA[pr] = rows.ids, b, rows.ages, A
@@ -244,8 +245,7 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     Af, cf = np.nonzero(far)
     Af, cf = by_id(Af, cf, uid)                                # by id: the logical table's order
     fi = Af * K + cf                                            # flat cells (np.take: fast gathers)
-    af = np.take(aa, fi)
-    Cf = np.take(C.reshape(-1, C.shape[2]), fi, axis=0)
+    Cf, af = np.take(C.reshape(-1, C.shape[2]), fi, axis=0), np.take(aa, fi)
     D = Rn[Af] - Cf
     E = D / np.maximum(rownorm(D), 1e-12)[:, None]
     bf = bounds(shape, Rn[Af], E, rowdot(E, Cf) + delta * af)

@@ -30,10 +30,10 @@ once the numpy passes have cost about as much as it). Measured on the 2-core dev
 (docs/method.md §7.8, "compiled passes"; CPU times): importing numba 0.22 s and the first call
 (loading the cached kernels, numba's dispatch machinery) 0.30 s, once per process; the compiled
 passes save ~40–80 ns per table cell and step (grid runs, batched: 0.8 ms/step at L = 100,
-n·K = 10⁴; 5.8 ms at L = 300, 9·10⁴; ~60 ms at L = 1000, 8·10⁵). So the reference mission (5 UAVs,
+n·K = 10⁴; 5.8 ms at L = 300, 9·10⁴; 33 ms at L = 1000, 8·10⁵: 20 against 53 ms/step). So the reference mission (5 UAVs,
 tables of 4 columns: ~60 cells a step) never loads numba — forced, its batched run took 1.25–1.33 s
-CPU against 1.02–1.05 s on numpy —, L = 1000 takes the kernels from its first step, and L = 100
-after ~400 steps.
+CPU against 1.02–1.05 s on numpy —, L = 1000 loads them in its set-up (``batch.Step``) and uses
+them from the first step, L = 100 after ~400 steps.
 """
 from __future__ import annotations
 

@@ -204,8 +204,8 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
     """
     # a reference heard (s >= 0), not older than max_age: an entry with s = −1 never wins a merge
     lo = max(t - max_age, 0)
-    if uid is not None and kernels_pass.use(ts.size):         # the compiled sweep (the same selection)
-        n = len(ts)
+    if uid is not None and kernels_pass.use(ts.size):         # the compiled sweep (the same selection;
+        n = len(ts)                                           # its packed rows, of placeholders, unused)
         _, _, _, _, _, c, roff, _ = kernels_pass.after_select(
             t, np.asarray(R, float), (uid, C, ts, ts, C, ts, ts), kernels_pass.full_counts(ts.shape),
             np.zeros((1, 1), bool), np.zeros(n + 1, np.int64), np.zeros((1, C.shape[2])), 0.0, 0.0, float(radius),
