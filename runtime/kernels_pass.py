@@ -67,7 +67,8 @@ class Order:
     the kernels bring it up to date by merging each row's new columns in (:func:`_order_update`).
     An Order belongs to one Store (``batch.Step`` keeps one). Its rows out of id order would still
     give the right selection (the kernels check that the ids they emit increase, and sort a row's
-    selection when they do not)."""
+    selection when they do not); a row whose order is not a permutation of its columns (a sum
+    check in the rows' sweep) raises."""
 
     def __init__(self):
         self.perm = np.zeros((0, 0), np.int32)
@@ -176,8 +177,10 @@ def _rows_select(t, R, C, ts, fz, uid, cnt, perm, pc, delta, rhs, keep):
         lo = m
         for j in range(cnt[a], K):
             keep[a, j] = False
+        chk = 0
         for e in range(cnt[a]):
             j = perm[a, e]
+            chk += j
             s = ts[a, j]
             f = fz[a, j]
             age = t - (s if s >= f else f)
@@ -195,6 +198,9 @@ def _rows_select(t, R, C, ts, fz, uid, cnt, perm, pc, delta, rhs, keep):
                 c[m] = j
                 ag[m] = age
                 m += 1
+        if chk != cnt[a] * (cnt[a] - 1) // 2:
+            raise RuntimeError("kernels_pass.Order is not a permutation of a row's columns (a Store "
+                               "row changed other than by appending columns)")
         _sort_by_uid(c, ag, lo, m, uid[a])          # (a no-op check unless the order was stale)
         off[a + 1] = m
     return A[:m].copy(), c[:m].copy(), ag[:m].copy(), off

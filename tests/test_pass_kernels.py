@@ -199,6 +199,17 @@ def test_a_stale_order_is_caught(monkeypatch):
     _rows_equal(ref, rows_pass(9, R, *tab, sh, DELTA, REACH, 0.5, cnt=cnt, compiled=True, order=order))
 
 
+def test_an_order_that_lost_a_column_raises(monkeypatch):
+    rng = np.random.default_rng(9)
+    tab, cnt, R, Rn, sh = _tables(rng, 6, 40, 2, 9)
+    order = kernels_pass.Order()
+    rows_pass(9, R, *tab, sh, DELTA, REACH, 0.5, cnt=cnt, compiled=True, order=order)
+    perm, _ = order.arrays(6, 40)
+    perm[0, 1] = perm[0, 0]                                  # a column twice, another missing
+    with pytest.raises(RuntimeError, match="not a permutation"):
+        rows_pass(9, R, *tab, sh, DELTA, REACH, 0.5, cnt=cnt, compiled=True, order=order)
+
+
 def test_the_order_follows_appended_columns(monkeypatch):
     """Columns appended between calls (as ``Store.insert`` does) are merged into the kept order."""
     rng = np.random.default_rng(8)
