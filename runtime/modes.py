@@ -185,7 +185,6 @@ class Modes:
         self.corridor = -1
         self.crossed: set = set()
         self.chain, self.j = 0, -1
-        d = team.model.dim
         # the leader's heading at t = 0 (public data: its start and the first target, as
         # leader_target computes it), so that no member flies its first steps in another frame
         # while the leader's heading travels down its chain of predecessors; replaced, never

@@ -459,7 +459,10 @@ def _outside_wide_level_yaml(L: int = 51, width: int = 25, sp: float = 3.0, step
     st = ", ".join(f"{u}: [{p[0]}, {p[1]}]" for u, p in start.items())
     return f"""name: outside-wide
 model: {{kind: double_integrator, dim: 2, Ts: 0.5}}
-constraints: {{input_box: [0.5, 0.5], velocity_box: [2.0, 2.0], arena: {{lower: [{-sp * len(levels) - 20}, {lo}], upper: [{x0 + 60}, {hi}]}}}}
+constraints:
+  input_box: [0.5, 0.5]
+  velocity_box: [2.0, 2.0]
+  arena: {{lower: [{-sp * len(levels) - 20}, {lo}], upper: [{x0 + 60}, {hi}]}}
 disturbance: {{Bd: input, box: [0.05, 0.05]}}
 terminal: {{kind: max_rpi, Q: [1, 1, 1, 1], R: [10, 10]}}
 corridors:

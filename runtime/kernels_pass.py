@@ -1,0 +1,404 @@
+"""Compiled selection loops of the batched passes (issue 9): rows, evidence and relay.
+
+The numpy passes (:func:`~.batch.rows_pass`, :func:`~.batch.evidence_pass`,
+:func:`~.batch.relay_pass`) sweep whole (n, K) tables several times: the ages, the distance (d
+sweeps), the filter, ``np.nonzero`` of it, then a sort of the selection by id
+(:func:`~.knowledge.by_id`). The kernels here do it in one loop per agent row over its ``cnt[a]``
+explicit columns (a pad is never selected: its centre is :data:`~.knowledge.PAD`), visited in the
+order of their ids (:class:`Order`, a per-row permutation kept up to date from step to step: the
+columns of a row only ever get appended), so the selected cells come out in the logical table's
+order — by agent, then by id — without a sort. The far evidence's bounds and the relay's packed
+rows are computed in the same sweep.
+
+Every floating-point value is computed by the same IEEE operations as the numpy code, in the same
+order: the age ``max(t − max(ts, fz), 0)`` in integers, its product with δ as a double, the
+squared distance summed coordinate by coordinate in index order (``table_dist`` /
+``separation.rownorm``) then its square root, the same comparisons (``<=``, ``>=``), and for a far
+cell the unit direction ``D / max(‖D‖, 1e-12)``, ``q = E·c + δ a`` and the bound
+``E·r − q − (max_v E·v − min_v E·v)`` (``separation.bounds``/``Shape.width``: dot products summed in
+index order; a max and a min are exact in any order). numba's defaults (no ``fastmath``: no
+reassociation, no contraction into an FMA) keep those operations, so the selections and the
+values are the numpy path's bits; ``tests/test_pass_kernels.py`` compares both paths on random
+tables with ties on every radius. The rows' ``certify_rows`` and their evidence bounds stay numpy
+(on the few selected rows: ~4 per agent).
+
+When (:func:`use`): numba importable and not disabled (``SETSYNTH_JIT=0``, :mod:`~.kernels`), and
+either a kernel has already run in this process (numba's import and the load of the cached
+machine code are paid), or the call is large — at least :data:`MIN_CELLS` table cells (n·K) — or
+the calls so far have swept :data:`BUDGET` cells on numpy (a rent-or-buy rule: the load is paid
+once the numpy passes have cost about as much as it). Measured on the 2-core development machine
+(docs/method.md §7.8, "compiled passes"; CPU times): importing numba 0.22 s and the first call
+(loading the cached kernels, numba's dispatch machinery) 0.30 s, once per process; the compiled
+passes save ~40–80 ns per table cell and step (grid runs, batched: 0.8 ms/step at L = 100,
+n·K = 10⁴; 5.8 ms at L = 300, 9·10⁴; 33 ms at L = 1000, 8·10⁵: 20 against 53 ms/step). So the reference mission (5 UAVs,
+tables of 4 columns: ~60 cells a step) never loads numba — forced, its batched run took 1.25–1.33 s
+CPU against 1.02–1.05 s on numpy —, L = 1000 loads them in its set-up (``batch.Step``) and uses
+them from the first step, L = 100 after ~400 steps.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import kernels
+
+#: a call of at least this many table cells (n·K) takes the kernels at once (~15 ms saved a step)
+MIN_CELLS = 1 << 18
+
+#: once the calls have swept this many cells on numpy, the kernels are loaded (~0.5 s of numpy
+#: passes at ~60 ns a cell: the price of the load)
+BUDGET = 1 << 23
+
+_swept = 0
+
+
+def use(cells: int) -> bool:
+    """Take the compiled path for a call over ``cells`` table cells (n·K)? (Counts the call.)"""
+    global _swept
+    if kernels.path() != "numba" and cells < MIN_CELLS:
+        _swept += int(cells)
+        if _swept < BUDGET:
+            return False
+    return kernels.enabled()
+
+
+class Order:
+    """The columns of every row of a Store in id order: ``perm[a, :pc[a]]`` (int32) are row a's first
+    ``pc[a]`` columns sorted by their ids. Rows only ever get columns appended (never moved), so
+    the kernels bring it up to date by merging each row's new columns in (:func:`_order_update`).
+    An Order belongs to one Store (``batch.Step`` keeps one). Its rows out of id order would still
+    give the right selection (the kernels check that the ids they emit increase, and sort a row's
+    selection when they do not); a row whose order is not a permutation of its columns (a sum
+    check in the rows' sweep) raises."""
+
+    def __init__(self):
+        self.perm = np.zeros((0, 0), np.int32)
+        self.pc = np.zeros(0, np.int64)
+
+    def arrays(self, n: int, K: int):
+        """``(perm (n, K), pc (n,))`` for tables of shape (n, K) (grown, or made afresh)."""
+        if self.perm.shape != (n, K):
+            perm = np.zeros((n, K), np.int32)
+            if len(self.pc) == n and self.perm.shape[1] <= K:
+                perm[:, :self.perm.shape[1]] = self.perm
+            else:
+                self.pc = np.zeros(n, np.int64)
+            self.perm = perm
+        return self.perm, self.pc
+
+
+# ------------------------------------------------------------------ helpers (compiled on first use)
+def _sort_by_uid_py(c, x, lo, hi, u):
+    """Sort ``c[lo:hi]`` (table columns of one row) by their ids ``u[c]`` (unique within a row),
+    ``x[lo:hi]`` along; nothing when already in order."""
+    done = True
+    for e in range(lo + 1, hi):
+        if u[c[e]] < u[c[e - 1]]:
+            done = False
+            break
+    if done:
+        return False
+    k = np.empty(hi - lo, np.int64)
+    for e in range(lo, hi):
+        k[e - lo] = u[c[e]]
+    o = np.argsort(k)
+    cc, xx = c[lo:hi].copy(), x[lo:hi].copy()
+    for e in range(hi - lo):
+        c[lo + e] = cc[o[e]]
+        x[lo + e] = xx[o[e]]
+    return True
+
+
+def _order_update_py(uid, cnt, perm, pc):
+    """Bring :class:`Order` up to date: merge every row's columns ``pc[a]:cnt[a]`` (sorted by id)
+    into ``perm[a, :pc[a]]``."""
+    K = perm.shape[1]
+    keys = np.empty(K, np.int64)
+    new = np.empty(K, np.int32)
+    for a in range(len(cnt)):
+        p0, p1 = pc[a], cnt[a]
+        if p1 == p0:
+            continue
+        if p1 < p0:                       # (never: rows only grow) made afresh
+            p0 = 0
+        u = uid[a]
+        k = p1 - p0
+        done = True                       # the new columns: one run sorted by id (one insertion), or sort
+        for e in range(k):
+            new[e] = p0 + e
+            if e and u[p0 + e] < u[p0 + e - 1]:
+                done = False
+        if not done:
+            for e in range(k):
+                keys[e] = u[p0 + e]
+            o = np.argsort(keys[:k])
+            for e in range(k):
+                new[e] = p0 + o[e]
+        # merged from the back, in place: the old columns with smaller ids than every new one stay
+        i, jn, w = p0 - 1, k - 1, p1 - 1
+        while jn >= 0:
+            if i >= 0 and u[perm[a, i]] > u[new[jn]]:
+                perm[a, w] = perm[a, i]
+                i -= 1
+            else:
+                perm[a, w] = new[jn]
+                jn -= 1
+            w -= 1
+        pc[a] = p1
+
+
+_sort_by_uid = _sort_by_uid_py
+_order_update = _order_update_py
+
+
+def _link() -> None:
+    """Before the first compiled call: the helpers the kernels call, compiled too (numba resolves
+    a kernel's globals when it compiles it; a :class:`~.kernels.Kernel` object is not callable there)."""
+    global _sort_by_uid, _order_update
+    if _sort_by_uid is _sort_by_uid_py and kernels.enabled():
+        import numba
+        _sort_by_uid = numba.njit(cache=True, nogil=True)(_sort_by_uid_py)
+        _order_update = numba.njit(cache=True, nogil=True)(_order_update_py)
+
+
+# ------------------------------------------------------------------ the kernels
+@kernels.kernel
+def _rows_select(t, R, C, ts, fz, uid, cnt, perm, pc, delta, rhs, keep):
+    n, K, d = C.shape
+    _order_update(uid, cnt, perm, pc)
+    cap = 0
+    for a in range(n):
+        cap += cnt[a]
+    A = np.empty(cap, np.int64)
+    c = np.empty(cap, np.int64)
+    ag = np.empty(cap, np.int64)
+    off = np.zeros(n + 1, np.int64)
+    m = 0
+    for a in range(n):
+        lo = m
+        for j in range(cnt[a], K):
+            keep[a, j] = False
+        chk = 0
+        for e in range(cnt[a]):
+            j = perm[a, e]
+            chk += j
+            s = ts[a, j]
+            f = fz[a, j]
+            age = t - (s if s >= f else f)
+            if age < 0:
+                age = 0
+            x = C[a, j, 0] - R[a, 0]
+            acc = x * x
+            for i in range(1, d):
+                x = C[a, j, i] - R[a, i]
+                acc = acc + x * x
+            k = np.sqrt(acc) - delta * age <= rhs
+            keep[a, j] = k
+            if k:
+                A[m] = a
+                c[m] = j
+                ag[m] = age
+                m += 1
+        if chk != cnt[a] * (cnt[a] - 1) // 2:
+            raise RuntimeError("kernels_pass.Order is not a permutation of a row's columns (a Store "
+                               "row changed other than by appending columns)")
+        _sort_by_uid(c, ag, lo, m, uid[a])          # (a no-op check unless the order was stale)
+        off[a + 1] = m
+    return A[:m].copy(), c[:m].copy(), ag[:m].copy(), off
+
+
+def rows_select(t, R, C, ts, fz, uid, cnt, delta, rhs, keep, order=None):
+    """The rows' near filter (:func:`~.knowledge.near_mask`): ``‖c − r‖ − δ a <= rhs``, compiled.
+
+    Parameters
+    ----------
+    t : int; R : ndarray (n, d) float; C : ndarray (n, K, d); ts, fz : ndarray (n, K) int
+    uid : ndarray (n, K) int   the id of every column
+    cnt : ndarray (n,) int     explicit columns of every row (the rest: pads, never selected)
+    delta : float; rhs : float  ``reach + δ``
+    keep : ndarray (n, K) bool  written: the filter (False on the pads)
+    order : Order, optional     the rows' id order, kept from call to call (default: made afresh)
+
+    Returns
+    -------
+    A, c, ages : ndarray (P,) int   the selected cells by agent, then id; their ages
+    off : ndarray (n + 1,) int      agent k's cells are ``off[k]:off[k+1]``
+    """
+    _link()
+    perm, pc = (order or Order()).arrays(*ts.shape)
+    return _rows_select(t, R, C, ts, fz, uid, cnt, perm, pc, delta, rhs, keep)
+
+
+@kernels.kernel
+def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_off, V, delta, lim, radius, lo_ts,
+                  rmax, do_far, do_relay):
+    n, K, d = C.shape
+    _order_update(uid, cnt, perm, pc)
+    cap = 0
+    for a in range(n):
+        cap += cnt[a]
+    P = rows_off[n]
+    capf = P + cap if do_far else 0
+    capr = cap if do_relay else 0
+    ids = np.empty(capf, np.int64)          # the evidence, by agent: its P rows' slots (left), then far
+    bnd = np.empty(capf)
+    ag = np.empty(capf, np.int64)
+    AA = np.empty(capf, np.int64)
+    cf = np.empty(cap if do_far else 0, np.int64)
+    af = np.empty(cap if do_far else 0, np.int64)
+    cr = np.empty(capr, np.int64)
+    zr = np.empty(capr, np.int64)
+    foff = np.zeros(n + 1, np.int64)
+    roff = np.zeros(n + 1, np.int64)
+    D = np.empty(d)
+    mf = 0
+    mr = 0
+    for a in range(n):
+        lf = mf
+        lr = mr
+        for e in range(cnt[a]):
+            j = perm[a, e]
+            x = C[a, j, 0] - Rn[a, 0]
+            acc = x * x
+            for i in range(1, d):
+                x = C[a, j, i] - Rn[a, i]
+                acc = acc + x * x
+            dist = np.sqrt(acc)
+            if do_far and not keep[a, j]:
+                s = ts[a, j]
+                f = fz[a, j]
+                age = t - (s if s >= f else f)
+                if age < 0:
+                    age = 0
+                if dist <= lim + delta * age:
+                    cf[mf] = j
+                    af[mf] = age
+                    mf += 1
+            if do_relay and dist <= radius and ts[a, j] >= lo_ts:
+                cr[mr] = j
+                mr += 1
+        if do_far:
+            _sort_by_uid(cf, af, lf, mf, uid[a])         # (a no-op check unless the order was stale)
+            for e in range(lf, mf):                       # the bound along the Euclidean direction
+                j = cf[e]
+                for i in range(d):
+                    D[i] = Rn[a, i] - C[a, j, i]
+                nn = D[0] * D[0]
+                for i in range(1, d):
+                    nn = nn + D[i] * D[i]
+                nn = np.sqrt(nn)
+                den = nn if nn >= 1e-12 else 1e-12
+                for i in range(d):
+                    D[i] = D[i] / den
+                q = D[0] * C[a, j, 0]
+                er = D[0] * Rn[a, 0]
+                for i in range(1, d):
+                    q = q + D[i] * C[a, j, i]
+                    er = er + D[i] * Rn[a, i]
+                q = q + delta * af[e]
+                hi = D[0] * V[0, 0]
+                for i in range(1, d):
+                    hi = hi + D[i] * V[0, i]
+                lo = hi
+                for v in range(1, V.shape[0]):
+                    p = D[0] * V[v, 0]
+                    for i in range(1, d):
+                        p = p + D[i] * V[v, i]
+                    if p > hi:
+                        hi = p
+                    if p < lo:
+                        lo = p
+                w = rows_off[a + 1] + e                   # after agent a's rows and its earlier far cells
+                ids[w] = uid[a, j]
+                bnd[w] = er - q - (hi - lo)
+                ag[w] = af[e]
+                AA[w] = a
+        if do_relay:
+            _sort_by_uid(cr, zr, lr, mr, uid[a])
+            m = mr - lr
+            if m > rmax:                        # the rotating window over the eligible (by id)
+                o = (t * rmax) % m
+                w = lr
+                for p in range(m):
+                    q = p - o
+                    if q < 0:
+                        q += m
+                    if q < rmax:
+                        cr[w] = cr[lr + p]
+                        w += 1
+                mr = w
+        foff[a + 1] = mf
+        roff[a + 1] = mr
+    # the relayed cells packed (messages.Relay's columns: uid, ts, fz, su, ref, sa, sb)
+    M = np.empty((mr, 5 + 2 * d))
+    for a in range(n):
+        for e in range(roff[a], roff[a + 1]):
+            j = cr[e]
+            M[e, 0] = uid[a, j]
+            M[e, 1] = ts[a, j]
+            M[e, 2] = fz[a, j]
+            M[e, 3] = su[a, j]
+            for i in range(d):
+                M[e, 4 + i] = C[a, j, i]
+                M[e, 4 + d + i] = sa[a, j, i]
+            M[e, 4 + 2 * d] = sb[a, j]
+    E = P + mf if do_far else 0
+    return ids[:E], bnd[:E], ag[:E], AA[:E], foff, cr[:mr], roff, M
+
+
+def after_select(t, Rn, tables, cnt, keep, rows_off, V, delta, lim, radius, lo_ts, rmax, do_far=True,
+                 do_relay=True, order=None):
+    """The evidence's far cells and the relay's block after the step, compiled, in one sweep.
+
+    Far (:func:`~.batch.evidence_pass`): ``‖c − r‖ <= lim + δ a`` and not a row (``keep``), with
+    its bound ``E·r − (E·c + δ a) − σ(E)`` along ``E = (r − c) / max(‖r − c‖, 1e-12)``, written
+    into the evidence's final layout (by agent: its rows, then its far cells by id), the rows'
+    slots left for :func:`~.batch.evidence_pass` to fill. Relay (:func:`~.knowledge.relay_select`):
+    ``‖c − r‖ <= radius`` and ``ts >= lo_ts``, at most ``rmax`` per agent — when more are eligible,
+    the window of ``rmax`` of them (by id) starting at position ``(t · rmax) mod m`` (m: the
+    eligible count), cyclically — packed (:func:`~.knowledge.pack_relays`).
+
+    Parameters
+    ----------
+    t : int; Rn : ndarray (n, d) float   the new references
+    tables : (uid, C, ts, fz, sa, sb, su)   the tables (n, K[, d]), as in :func:`~.batch.rows_pass`
+    cnt : ndarray (n,) int; keep : ndarray (n, K) bool   explicit columns; the rows' filter
+    rows_off : ndarray (n + 1,) int   the rows' offsets (``Rows.off``): agent k has
+                                ``rows_off[k+1] − rows_off[k]`` rows
+    V : ndarray (k, d)          the tube's hull vertices (``Shape.hull_vertices``)
+    delta, lim, radius : float; lo_ts, rmax : int; do_far, do_relay : bool   which filters to run
+    order : Order, optional
+
+    Returns
+    -------
+    ids, bound, ages, agent : ndarray (P + F,)   the evidence (the rows' P slots unset): the far
+                                cells' ids, bounds, ages and agents
+    foff : ndarray (n + 1,) int     agent k's far cells: ``foff[k+1] − foff[k]``
+    cr : ndarray (k,) int           relayed columns by agent, then id
+    roff : ndarray (n + 1,) int
+    M : ndarray (k, 5 + 2d)         their packed entries
+    """
+    _link()
+    uid, C, ts, fz, sa, sb, su = tables
+    perm, pc = (order or Order()).arrays(*ts.shape)
+    return _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_off, V, delta, lim, radius,
+                         lo_ts, rmax, do_far, do_relay)
+
+
+def warm(tables, cnt, V) -> None:
+    """Load the kernels now (the set-up of a run that will use them: ``batch.Step``), for tables of
+    these dtypes and layouts (``tables`` as in :func:`after_select`, ``cnt`` (n,), ``V`` (k, d)), so that
+    the first step does not pay numba's import and load. Computes nothing kept."""
+    uid, C, ts, fz, sa, sb, su = (x[:1] for x in tables)
+    keep = np.zeros(ts.shape, bool)
+    R = np.zeros((1, C.shape[2]))
+    rows_select(0, R, C, ts, fz, uid, cnt[:1], 0.0, 0.0, keep)
+    after_select(0, R, (uid, C, ts, fz, sa, sb, su), cnt[:1], keep, np.zeros(2, np.int64), V, 0.0, 0.0, 0.0, 0, 1)
+
+
+def full_counts(shape) -> np.ndarray:
+    """``cnt`` for tables whose explicit column counts are not known: every column (n,) (pads are
+    then swept too, and never selected)."""
+    return np.full(shape[0], shape[1], np.int64)
+
+
+__all__ = ["use", "Order", "rows_select", "after_select", "warm", "full_counts", "MIN_CELLS", "BUDGET"]
