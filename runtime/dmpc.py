@@ -78,6 +78,8 @@ class FollowerDMPC:
         (DAQP takes it as a writable buffer and does not write it).
     """
 
+    _ubox: np.ndarray                  # (one of _SHARED: set through __dict__ in __init__)
+
     w: float                      # (the shared constants of _SHARED, set from the cache below)
     _h0: np.ndarray
 

@@ -16,8 +16,9 @@ on disk (``cache=True``: compiled once per machine, loaded in ~0.1 s afterwards)
 from __future__ import annotations
 
 import os
+from typing import Any
 
-_NUMBA = None          # the module once imported; False: not available or disabled
+_NUMBA: Any = None     # the module once imported; False: not available or disabled
 _USED = False
 
 

@@ -99,7 +99,8 @@ class Assumed:
             raise ValueError("Assumed: give make or head")
         self.n, self._make = int(n), make
         self._value: np.ndarray | None = None
-        self._head, self._part = head, None
+        self._head = head
+        self._part: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.n
