@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import kernels, kernels_merge, kernels_pass
+from . import kernels_merge, kernels_pass
 from .knowledge import RELAY_MAX, Need, Work, ages_of, by_id, freshest, near_mask, pack_relays, relay_select, table_dist
 from .messages import pack_blocks
 from .separation import bounds, certify_rows, isclose, rowdot, rownorm
@@ -41,14 +41,14 @@ def merge_inboxes(store, knows, R, S, TS, messages, compiled=None) -> None:
     messages : ndarray (k,) object   the message of each delivery
     compiled : bool, optional   True: the compiled merge (:func:`~.kernels_merge.merge`, numba
                              required); False: the numpy code below (the reference); None (default):
-                             compiled when numba is available and either the step has at least
-                             ``kernels_merge.MIN_DELIVERIES`` deliveries or a compiled kernel already
-                             ran in this process (docs §7.8, "compiled merge"). The same Store either way.
+                             compiled when ``kernels_merge.use`` says so (numba available, and a
+                             big step, or enough merged on numpy so far, or a compiled kernel already
+                             ran in this process: docs §7.8, "compiled merge"). The same Store either way.
     """
     if not len(R):
         return
     if compiled is None:        # (the size test first: below it, numba is not even imported)
-        compiled = (len(R) >= kernels_merge.MIN_DELIVERIES or kernels.path() == "numba") and kernels.enabled()
+        compiled = kernels_merge.use(len(R))
     if compiled:
         kernels_merge.merge(store, knows, R, S, TS, messages)
         return

@@ -32,16 +32,18 @@ Compiled passes, and the structural part in numpy between them:
 Entries about a UAV without a team row (``row_of_uid`` −1: not in the team) are skipped, as
 ``Knowledge.read`` skips them (the batched runs never send one).
 
-When (:data:`MIN_DELIVERIES`; the numbers in docs/method.md §7.8, "compiled merge",
+When (:func:`use`; the numbers in docs/method.md §7.8, "compiled merge",
 ``benchmarks/merge_kernel.py``): the compiled merge runs when numba is available
-(``kernels.enabled()``) and either the step has at least ``MIN_DELIVERIES`` deliveries or a
-compiled kernel already ran in the process (``kernels.path() == "numba"``). The first compiled
+(``kernels.enabled()``) and the step has at least :data:`MIN_DELIVERIES` deliveries, or the
+process has merged :data:`BUDGET` deliveries on numpy so far, or a compiled kernel already ran in
+the process (``kernels.path() == "numba"``). The first compiled
 call of a process costs ``import numba`` (~0.14 s CPU) and numba's start (~0.25–0.3 s); the merge's
 own functions then load from the disk cache in ~0.02 s. Per step the compiled merge is faster at
 every size measured (CPU: 0.19 → 0.07 ms at 86 deliveries, 80 → 20 ms at 70 761, L = 1000), but
-below ~2 000 deliveries a step it would take more than ~500 steps to pay for numba's start: the
-reference mission (5 UAVs, 18 deliveries a step, 622 steps) would save 0.07 s for ~0.4 s, and stays
-on numpy without importing numba — unless another kernel already paid the start.
+a short run would not pay for numba's start: the reference mission (5 UAVs, 18 deliveries a step,
+622 steps: 11 000 deliveries) would save 0.07 s for ~0.4 s, and stays on numpy without importing
+numba — unless another kernel already paid the start; a 20-step run at L = 100 (4 800 deliveries a
+step) stays on numpy too, a long one switches after ~110 steps.
 """
 from __future__ import annotations
 
@@ -49,8 +51,27 @@ import numpy as np
 
 from . import kernels
 
-#: the compiled merge runs from this many deliveries in a step (docs/method.md §7.8, "compiled merge")
-MIN_DELIVERIES = 2000
+#: a step of at least this many deliveries takes the compiled merge at once (L = 1000: ~74 500; it
+#: saves ~0.85 µs a delivery, ~28 ms at this size: numba's start is paid back within ~15 steps)
+MIN_DELIVERIES = 1 << 15
+
+#: once this many deliveries have been merged on numpy (~1.1 µs each: ~0.5 s, the price of numba's
+#: start), the compiled merge is taken (rent or buy: a run never pays more than about twice the
+#: cheaper of the two; docs/method.md §7.8, "compiled merge")
+BUDGET = 1 << 19
+
+_merged = 0
+
+
+def use(deliveries: int) -> bool:
+    """Take the compiled merge for a step of ``deliveries`` deliveries? (Counts the step.) The size
+    tests come first: below them numba is not even imported."""
+    global _merged
+    if kernels.path() != "numba" and deliveries < MIN_DELIVERIES:
+        _merged += int(deliveries)
+        if _merged < BUDGET:
+            return False
+    return kernels.enabled()
 
 
 @kernels.kernel
@@ -287,4 +308,4 @@ def merge(store, knows, R, S, TS, messages) -> None:
         knows[int(R[k])].merge_events(messages[k])
 
 
-__all__ = ["MIN_DELIVERIES", "merge", "message_index", "scan", "apply", "latest"]
+__all__ = ["MIN_DELIVERIES", "BUDGET", "use", "merge", "message_index", "scan", "apply", "latest"]

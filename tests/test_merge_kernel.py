@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from conftest import deliveries
-from setsynth.runtime import kernels
+from setsynth.runtime import kernels, kernels_merge
 from setsynth.runtime.batch import merge_inboxes
 from setsynth.runtime.knowledge import Knowledge, Store
 from setsynth.runtime.messages import Message, Relay, pack_blocks
@@ -194,3 +194,24 @@ def test_the_run_file_records_the_path(reference, tmp_path):
     simulate(reference.scenario, reference, seed=0, steps=3, output=out)
     with h5py.File(out, "r") as f:
         assert f.attrs["kernels"] == kernels.path() and kernels.path() in ("numpy", "numba")
+
+
+def test_the_budget_rule(monkeypatch):
+    """Rent or buy: small steps stay on numpy until ``BUDGET`` deliveries were merged on numpy; a
+    step of ``MIN_DELIVERIES`` switches at once; once a kernel ran, every size; never when disabled."""
+    if not kernels.enabled():
+        pytest.skip("numba not installed (extra 'fast')")
+    monkeypatch.setattr(kernels, "_USED", False)
+    monkeypatch.setattr(kernels_merge, "_merged", 0)
+    assert not kernels_merge.use(kernels_merge.MIN_DELIVERIES - 1)
+    assert kernels_merge.use(kernels_merge.MIN_DELIVERIES)
+    monkeypatch.setattr(kernels_merge, "_merged", 0)
+    small = 4800                                     # L = 100's deliveries a step
+    n = -(-kernels_merge.BUDGET // small)            # steps until the budget is reached
+    assert not any(kernels_merge.use(small) for _ in range(n - 1))
+    assert kernels_merge.use(small)
+    monkeypatch.setattr(kernels_merge, "_merged", 0)
+    monkeypatch.setattr(kernels, "_USED", True)      # a kernel already ran: its start is paid
+    assert kernels_merge.use(1)
+    monkeypatch.setenv("SETSYNTH_JIT", "0")
+    assert not kernels_merge.use(10 ** 9)
