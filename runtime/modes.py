@@ -155,26 +155,6 @@ def _half_width(shape) -> float:
     return hit[1]
 
 
-def _initial_heading(team) -> np.ndarray:
-    """The heading the leader takes at t = 0 (:meth:`Modes.leader_target` at its start, at rest):
-    towards the first corridor's entrance (or the goal), horizontal in 3-D; e_y if that is within
-    0.5 m. Read-only, one array per team."""
-    hit = _HEAD.get(id(team))
-    if hit is None or hit[0] is not team:
-        d = team.model.dim
-        lead = np.asarray(team.starts[team.initial_order[0]], float)[:d]
-        tgt = team.corridors[0].entrance[:d] if len(team.corridors) else team.goal[:d]
-        v = tgt - lead
-        if d == 3:
-            v = v * np.array([1.0, 1.0, 0.0])
-        h = v / np.linalg.norm(v) if np.linalg.norm(v) > 0.5 else np.eye(d)[1].copy()
-        hit = _HEAD[id(team)] = (team, _readonly(h))
-    return hit[1]
-
-
-_HEAD: dict = {}
-
-
 class Modes:
     """The mode state of one agent and its transitions."""
 
@@ -189,7 +169,7 @@ class Modes:
         # leader_target computes it), so that no member flies its first steps in another frame
         # while the leader's heading travels down its chain of predecessors; replaced, never
         # changed in place (messages share it)
-        self.heading = _initial_heading(team)
+        self.heading = team.initial_heading
         self.my_exit = None
         self.depart_to = None
         self.dep_axis = None

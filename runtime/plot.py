@@ -75,11 +75,12 @@ def levels_at(run, k: int) -> np.ndarray:
     return out
 
 
-def formation_links(P: np.ndarray, levels: np.ndarray, max_length: float = np.inf) -> list:
-    """Segments linking each UAV of level l >= 2 to its nearest UAV of level l − 1.
+def formation_links(P: np.ndarray, levels: np.ndarray, max_length: float = np.inf, pre=None, ids=None) -> list:
+    """Segments linking each UAV of level l >= 2 to its predecessor: the logged one (``pre``, by id:
+    in the level above, or in its own level — docs/method.md §5, "Formation"), else (a run file
+    without the topology) its nearest UAV of level l − 1.
 
-    A UAV whose nearest UAV of the level ahead is farther than ``max_length`` is not (yet) in
-    formation and gets no link.
+    A UAV farther than ``max_length`` from its predecessor is not (yet) in formation and gets no link.
 
     Parameters
     ----------
@@ -88,13 +89,21 @@ def formation_links(P: np.ndarray, levels: np.ndarray, max_length: float = np.in
     levels : ndarray, shape (L,)
         Grid level per UAV (0: not in the grid, not linked).
     max_length : float
+    pre : ndarray, shape (L,), optional
+        Predecessor id per UAV (0: none), with ``ids`` (L,) the UAV id of every row.
 
     Returns
     -------
     list of ndarray, shape (2, 2)
     """
     segs = []
+    row = {int(u): k for k, u in enumerate(ids)} if pre is not None else None
     for k in np.where(levels >= 2)[0]:
+        if row is not None:
+            q = row.get(int(pre[k]))
+            if q is not None and levels[q] >= 1 and np.linalg.norm(P[q] - P[k]) <= max_length:
+                segs.append(np.array([P[k], P[q]]))
+            continue
         prev = np.where(levels == levels[k] - 1)[0]
         if prev.size:
             dist = np.linalg.norm(P[prev] - P[k], axis=1)
@@ -352,7 +361,10 @@ def draw_paths(ax, run, colors, dims=(0, 1), detail=True):
     reach = 3.0 * float(getattr(run.scenario.team, "spacing", 2.0) or 2.0)     # a grid link is ~√2 spacing
     links = ((0, dict(colors="0.4", lw=0.7, linestyles=(0, (2, 2)))), (-1, dict(colors="k", lw=0.9)))
     for k_step, style in links if detail else ():
-        segs = formation_links(P[k_step], levels_at(run, k_step if k_step >= 0 else len(P) - 1), reach)
+        row = k_step if k_step >= 0 else len(P) - 1
+        pre = getattr(run, "predecessor", None)
+        pre = np.asarray(pre[row]) if pre is not None and len(pre) > row else None
+        segs = formation_links(P[k_step], levels_at(run, row), reach, pre, uav_ids(run))
         if segs:
             ax.add_collection(LineCollection(segs, zorder=5.5, **style))
     ms = 4 if many else 6

@@ -150,6 +150,7 @@ class Team:
         # that predecessor's slot is within half the communication radius (else its neighbour in
         # its own level): in formation, every follower then hears its predecessor
         self.topo_reach = max(1.0, math.sqrt(max((self.comm / (2.0 * self.spacing)) ** 2 - 1.0, 0.0)))
+        self.initial_heading = self._initial_heading()
         self.queue_spacing = max(self.pair_shape(a, b).diameter + sc.alpha_min
                                  + self.kinds[b].delta * (2 + self.max_delay) + 0.2 for a, b in pairs)
         # a disk beyond this distance (after the disk's growth) cannot constrain a move
@@ -242,6 +243,20 @@ class Team:
         from .dmpc import FollowerDMPC
         return FollowerDMPC(self.model, self.tube, N, cache=self._dmpc_cache)
 
+
+    def _initial_heading(self) -> np.ndarray:
+        """The heading the leader takes at t = 0 (``Modes.leader_target`` at its start, at rest):
+        towards the first corridor's entrance (or the goal), horizontal in 3-D; e_y if that is within
+        0.5 m. Every agent starts with it (docs §5, "Formation"). Read-only."""
+        d = self.model.dim
+        lead = np.asarray(self.starts[self.initial_order[0]], float)[:d]
+        tgt = self.corridors[0].entrance[:d] if len(self.corridors) else self.goal[:d]
+        v = tgt - lead
+        if d == 3:
+            v = v * np.array([1.0, 1.0, 0.0])
+        h = v / np.linalg.norm(v) if np.linalg.norm(v) > 0.5 else np.eye(d)[1].copy()
+        h.setflags(write=False)
+        return h
 
     def clip_slot(self, p, off=None):
         """A slot moved into the arena shrunk by the tube's extent (the references' feasible box):

@@ -2,8 +2,8 @@
 
 :func:`grid_scenario` writes the YAML text of a mission for ``n_uav`` UAVs: a leader, then levels of
 ``level_width`` (the last one takes what is left), standing at rest on the grid slots of the
-runtime's formation rule (:mod:`setsynth.formation`), heading north (+y, the runtime's
-initial heading). Slot of a member of level s with lateral coordinate l (leader at ``start``)::
+runtime's formation rule (:mod:`setsynth.formation`), heading north (+y: the leader's first heading,
+its corridor straight ahead). Slot of a member of level s with lateral coordinate l (leader at ``start``)::
 
     start + spacing · (l, −(s − 1))
 

@@ -27,7 +27,7 @@ def check_big_run(path, sc):
     """From the run file alone, with a k-d tree per step: no pair closer than α_min at any logged
     step; every UAV aggregated and disaggregated every corridor (in that order); the run ended in
     formation at the goal (leader in B(x_f, 1) in full state, every follower within 1 m of its slot =
-    predecessor + spacing ((lat − lat_pre) right − heading), every speed <= 0.2 m/s)."""
+    predecessor + spacing ((lat − lat_pre) right − (level − level_pre) heading), every speed <= 0.2 m/s)."""
     with h5py.File(path, "r") as f:
         X = f["uav/state"][()]
         ev = f["events"][()]
@@ -54,7 +54,7 @@ def check_big_run(path, sc):
     for k in np.flatnonzero(level > 1):
         q, h = row[int(pre[k])], heading[k]
         right = np.array([h[1], -h[0]])
-        slot = xf[q, :d] + spacing * ((lat[k] - lat[q]) * right - h)
+        slot = xf[q, :d] + spacing * ((lat[k] - lat[q]) * right - (level[k] - level[q]) * h)   # Δlevel 1 or 0
         assert np.linalg.norm(xf[k, :d] - slot) <= 1.0, (ids[k], xf[k, :d], slot)
 
 

@@ -86,6 +86,13 @@ def test_formation_links():
                                  int(np.argmin(np.linalg.norm(P - s[1], axis=1)))))) for s in segs)
     assert pairs == [(0, 1), (0, 2), (1, 3)]         # UAV 4 (index 4) is 22 m away: not in formation
     assert plot.formation_links(P, np.zeros(5, int)) == []
+    # the logged predecessors: UAV 13 (row 2) follows 12 (row 1) in its own level, not the nearest above
+    ids = [10, 11, 12, 13, 14]
+    P2 = np.array([[0.0, 0.0], [-2.0, 0.0], [-2.0, 2.0], [-2.0, 4.0], [-4.0, 0.0]])
+    lev2 = np.array([1, 2, 2, 2, 3])
+    segs = plot.formation_links(P2, lev2, 5.0, pre=np.array([0, 10, 11, 12, 11]), ids=ids)
+    got = sorted(tuple(int(np.argmin(np.linalg.norm(P2 - e, axis=1))) for e in s) for s in segs)
+    assert got == [(1, 0), (2, 1), (3, 2), (4, 1)]
 
 
 def test_unknown_modes_get_their_own_colour():

@@ -478,23 +478,77 @@ simulation: {{steps: {steps}, seed: 3}}
 """
 
 
-def test_a_wide_level_keeps_formation_with_the_default_radius(tmp_path):
-    """Levels of 25 behind a leader, 72 m wide, heading +x, communication radius 13 m: every follower
-    hears its predecessor (the local rule of docs §5) and flies in the leader's frame from t = 0, so
-    the team keeps its slots with no hold and no fallback. (Before: a level-2 member 36 m from the
-    leader never heard it and flew the route; the followers started in the +y frame: 235 holds and
-    fallbacks in 60 steps, slots missed by up to 46 m.)"""
-    from setsynth.pipeline import build
-    from setsynth.runtime import simulate
-    y = tmp_path / "wide.yaml"
-    y.write_text(_outside_wide_level_yaml())
-    fams = build(y, tmp_path / "f.h5", progress=None)
-    run = simulate(fams.scenario, fams, steps=60)
-    assert run.metrics["safe"] and not run.events, run.events[:5]
-    X, lv, pre, lat, hd = run.state[-1], run.level[-1], run.predecessor[-1], run.lateral[-1], run.heading[-1]
-    sp = fams.scenario.team.spacing
-    for k in np.flatnonzero(lv > 1):                # the documented slot, from the logged topology
+def _slot_errors(run, t, spacing):
+    """Every follower's distance to its documented slot at logged step t (from the logged topology)."""
+    X, lv, pre, lat, hd = run.state[t], run.level[t], run.predecessor[t], run.lateral[t], run.heading[t]
+    err = []
+    for k in np.flatnonzero(lv > 1):
         q = int(pre[k]) - 1
         h = hd[k].astype(float)
-        slot = X[q, :2] + sp * ((lat[k] - lat[q]) * np.array([h[1], -h[0]]) - (lv[k] - lv[q]) * h)
-        assert np.linalg.norm(X[k, :2] - slot) <= 2.0, (k + 1, X[k, :2], slot)
+        slot = X[q, :2] + spacing * ((lat[k] - lat[q]) * np.array([h[1], -h[0]]) - (lv[k] - lv[q]) * h)
+        err.append(float(np.linalg.norm(X[k, :2] - slot)))
+    return np.array(err)
+
+
+def test_a_wide_level_keeps_formation_with_the_default_radius(tmp_path, monkeypatch):
+    """Levels of 25 behind a leader, 72 m wide, heading +x, communication radius 13 m (relays over
+    80 m, so that the disks of the level's far members do not grow until they freeze it: docs §7.4):
+    every follower hears its predecessor (the local rule of docs §5) and starts in the leader's frame,
+    so in 240 steps there is no hold and no fallback and every follower stays within 2 m of its slot.
+    The same run with the rule without chains (reach = ∞) misses slots by more than 5 m: level-2
+    members 13 m or more from the leader never hear it. (With the default relay radius, 26 m, the far
+    members freeze after ~120 steps under either rule: the liveness limit of §7.4, not solved here.)"""
+    from setsynth.pipeline import build
+    from setsynth.runtime import modes, simulate
+    y = tmp_path / "wide.yaml"
+    y.write_text(_outside_wide_level_yaml(steps=240).replace(
+        "perception: {radius: 6.5}", "perception: {radius: 6.5}\ncommunication: {radius: 13.0, relay_radius: 80.0}"))
+    fams = build(y, tmp_path / "f.h5", progress=None)
+    run = simulate(fams.scenario, fams, steps=240)
+    sp = fams.scenario.team.spacing
+    assert run.metrics["safe"] and not run.events, run.events[:5]
+    assert np.any(run.level[-1][np.asarray(run.predecessor[-1]) - 1] == run.level[-1])     # chains flown
+    assert _slot_errors(run, 240, sp).max() <= 2.0
+    real = modes._topology
+    monkeypatch.setattr(modes, "_topology", lambda o, z, r: real(o, z, float("inf")))
+    old = simulate(fams.scenario, fams, steps=240)
+    assert _slot_errors(old, 240, sp).max() > 5.0
+
+
+def test_a_mission_with_a_chained_level_completes(tmp_path):
+    """A leader and a level of 7 at the default radius (13 m, spacing 2.5: reach 2.4 lateral units):
+    the outer members follow their neighbours in the level (Δlevel = 0), the mission crosses its
+    corridor and ends in formation, and the outside check recomputes every slot from the run file."""
+    from setsynth.generate import grid_scenario
+    from setsynth.pipeline import build
+    from setsynth.runtime import simulate
+    y = tmp_path / "g8.yaml"
+    y.write_text(grid_scenario(8, 7, corridor=True))
+    fams = build(y, tmp_path / "f.h5", progress=None)
+    out = tmp_path / "g8.run.h5"
+    run = simulate(fams.scenario, fams, output=out)
+    pre, lv = np.asarray(run.predecessor[-1]), run.level[-1]
+    assert np.sum((lv > 1) & (lv[np.maximum(pre, 1) - 1] == lv)) >= 2          # same-level predecessors
+    assert run.metrics["safe"] and run.metrics["complete"], run.metrics
+    check_run_file(out, fams.scenario)
+
+
+@pytest.mark.parametrize("comm,spacing,want", [(13.0, 2.5, np.sqrt(2.6 ** 2 - 1)), (13.0, 6.5, 1.0),
+                                               (13.0, 3.0, np.sqrt((13 / 6) ** 2 - 1)), (100.0, 2.5, np.sqrt(399.0)),
+                                               (4.0, 2.5, 1.0)])
+def test_the_formation_reach_is_half_the_radius(reference, comm, spacing, want):
+    """Team.topo_reach: the largest lateral offset whose slot (one level up) is within comm / 2, at
+    least one unit."""
+    import dataclasses
+
+    from setsynth.runtime.families import load_runtime_families
+    from setsynth.runtime.team import Team
+    sc = reference.scenario
+    sc = dataclasses.replace(sc, comm_radius=comm, team=dataclasses.replace(sc.team, spacing=spacing))
+    corridors, grid, _ = load_runtime_families(reference.path, sc)
+    team = Team(sc, corridors, grid)
+    assert team.spacing == max(spacing, team.spacing)
+    s = team.spacing                                   # (raised to the certified spacing if below it)
+    assert team.topo_reach == pytest.approx(max(1.0, np.sqrt(max((comm / (2 * s)) ** 2 - 1, 0.0))), rel=1e-12)
+    if s == spacing:
+        assert team.topo_reach == pytest.approx(want, rel=1e-12)
