@@ -282,7 +282,7 @@ def plot(rows, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4.5))
+    fig, ax = plt.subplots(1, 3, figsize=(15, 6.2))
     for pth, ls in (("batched", "-"), ("agent", "--")):
         rr = [r for r in rows if r["path"] == pth]
         if not rr:
@@ -311,8 +311,8 @@ def plot(rows, path):
     ax[0].set(xlabel="UAVs L", ylabel="ms per step", title="time per step (stepping loop)")
     ax[1].set(xlabel="UAVs L", ylabel="ms per UAV per step", title="cost per UAV per step")
     ax[2].set(xlabel="UAVs L", title="deliveries and memory")
-    for a in ax:
-        a.legend(fontsize=7)
+    for a in ax:                         # below the axes: the lines stay visible
+        a.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
