@@ -10,8 +10,11 @@ environment variable ``SETSYNTH_JIT=0``, every caller takes its numpy path.
 Which path a process took is :func:`path` (``"numba"`` once a kernel has run, else ``"numpy"``); the
 simulator records it in the run file (``/`` attribute ``kernels``).
 
-numba is imported on the first kernel call only (it costs ~0.2 s), and compiled functions are cached
-on disk (``cache=True``: compiled once per machine, loaded in ~0.1 s afterwards).
+numba is imported only when a caller's size rule asks for a kernel (``kernels_merge.use``,
+``kernels_pass.use``: rent or buy). Measured here (CPU): the import ~0.14–0.22 s, numba's start at
+the first compiled call ~0.25–0.3 s, then ~5–20 ms per further kernel module; compiled functions are
+cached on disk (``cache=True``: compiled once per machine and after every edit of their module,
+~8 s for the passes, a few seconds for the merge).
 """
 from __future__ import annotations
 
