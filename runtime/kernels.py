@@ -39,6 +39,24 @@ def enabled() -> bool:
     return _NUMBA is not False
 
 
+def rent_or_buy(size: int, at_once: int, spent: int, budget: int) -> tuple[bool, int]:
+    """A caller's size rule (rent or buy): take its compiled path for a call of ``size`` (cells,
+    deliveries) if a kernel already ran in the process (numba's start is paid), or ``size >=
+    at_once``, or the calls so far on numpy (``spent``, this one included) reached ``budget``
+    (about the price of numba's start: a run never pays more than about twice the cheaper way).
+    The size tests come first: below them numba is not even imported.
+
+    Returns
+    -------
+    (use, spent) : the answer, and the numpy work counted after this call
+    """
+    if path() != "numba" and size < at_once:
+        spent += int(size)
+        if spent < budget:
+            return False, spent
+    return enabled(), spent
+
+
 def path() -> str:
     """``"numba"`` if a compiled kernel ran in this process, else ``"numpy"``."""
     return "numba" if _USED else "numpy"

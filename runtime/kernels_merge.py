@@ -67,11 +67,8 @@ def use(deliveries: int) -> bool:
     """Take the compiled merge for a step of ``deliveries`` deliveries? (Counts the step.) The size
     tests come first: below them numba is not even imported."""
     global _merged
-    if kernels.path() != "numba" and deliveries < MIN_DELIVERIES:
-        _merged += int(deliveries)
-        if _merged < BUDGET:
-            return False
-    return kernels.enabled()
+    ok, _merged = kernels.rent_or_buy(deliveries, MIN_DELIVERIES, _merged, BUDGET)
+    return ok
 
 
 @kernels.kernel

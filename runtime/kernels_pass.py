@@ -54,11 +54,8 @@ _swept = 0
 def use(cells: int) -> bool:
     """Take the compiled path for a call over ``cells`` table cells (n·K)? (Counts the call.)"""
     global _swept
-    if kernels.path() != "numba" and cells < MIN_CELLS:
-        _swept += int(cells)
-        if _swept < BUDGET:
-            return False
-    return kernels.enabled()
+    ok, _swept = kernels.rent_or_buy(cells, MIN_CELLS, _swept, BUDGET)
+    return ok
 
 
 class Order:

@@ -36,3 +36,20 @@ def deliveries(due, sent):
     for i, (_, s, ts) in enumerate(due):
         M[i] = sent[ts][s]
     return R, S, TS, M
+
+
+def assumed_eager(team, preds, r, H):
+    """The assumed trajectory (16) computed at once, as ``Agent._assumed`` did before it became lazy
+    and row by row (the reference of the tests of both): the plan's positions, then the hold law."""
+    import numpy as np
+    tb, d = team.tube, team.model.dim
+    if not len(preds):
+        return np.repeat(r[None, :], H, axis=0)
+    out = np.empty((max(len(preds), H), d))
+    for i, z in enumerate(preds):
+        out[i] = z[:d]
+    z, Sr = preds[-1], tb.S @ r
+    for i in range(len(preds), H):
+        z = tb.AK @ (z - Sr) + Sr
+        out[i] = z[:d]
+    return out

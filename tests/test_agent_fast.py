@@ -7,6 +7,7 @@ comparison would get wrong. The runs themselves are checked by the run hashes (t
 import numpy as np
 import pytest
 
+from conftest import assumed_eager
 from setsynth.runtime import dmpc, modes, smallqp
 from setsynth.runtime.agent import Agent
 
@@ -87,19 +88,6 @@ def test_visible_same_answer_with_and_without_the_early_exit(team, monkeypatch):
 
 
 # ------------------------------------------------------------------ the assumed trajectory, by rows
-def _assumed_eager(team, preds, r, H):
-    """The assumed trajectory (16) at once, as Agent._assumed computed it before (main ea5f1aa)."""
-    tb, d = team.tube, team.model.dim
-    if not len(preds):
-        return np.repeat(r[None, :], H, axis=0)
-    out = np.empty((max(len(preds), H), d))
-    for i, z in enumerate(preds):
-        out[i] = z[:d]
-    z, Sr = preds[-1], tb.S @ r
-    for i in range(len(preds), H):
-        z = tb.AK @ (z - Sr) + Sr
-        out[i] = z[:d]
-    return out
 
 
 def test_assumed_rows_read_without_the_rest_same_bits(team):
@@ -110,7 +98,7 @@ def test_assumed_rows_read_without_the_rest_same_bits(team):
     for k in (0, 1, 2, 4, H, H + 3):
         preds = rng.normal(size=(k, n)) * 3 if k else []
         r = rng.normal(size=team.model.dim) * 10
-        full = _assumed_eager(team, preds, r, H)
+        full = assumed_eager(team, preds, r, H)
         assert np.asarray(a._assumed(preds, r)).tobytes() == full.tobytes()
         for lo, hi in ((0, 1), (1, 3), (2, 5), (0, len(full)), (3, H)):
             lazy = a._assumed(preds, r)

@@ -7,6 +7,7 @@ read-only, so nothing can change them in place.
 import numpy as np
 import pytest
 
+from conftest import assumed_eager
 from setsynth.runtime import modes, separation
 from setsynth.runtime.agent import Agent
 from setsynth.runtime.messages import Assumed
@@ -20,21 +21,6 @@ def team(reference):
     return Team(reference.scenario, cors, grid)
 
 
-def _assumed_eager(team, preds, r, H):
-    """The assumed trajectory (16) as Agent._assumed computed it before (at once)."""
-    tb, d = team.tube, team.model.dim
-    if not len(preds):
-        return np.repeat(r[None, :], H, axis=0)
-    out = np.empty((max(len(preds), H), d))
-    for i, z in enumerate(preds):
-        out[i] = z[:d]
-    z, Sr = preds[-1], tb.S @ r
-    for i in range(len(preds), H):
-        z = tb.AK @ (z - Sr) + Sr
-        out[i] = z[:d]
-    return out
-
-
 def test_assumed_on_first_use_same_bits_and_read_only(team):
     rng = np.random.default_rng(0)
     uid = min(team.starts)
@@ -44,7 +30,7 @@ def test_assumed_on_first_use_same_bits_and_read_only(team):
         preds = rng.normal(size=(k, team.model.A.shape[0])) * 3
         r = rng.normal(size=team.model.dim) * 10
         lazy = a._assumed(preds if k else [], r)
-        want = _assumed_eager(team, preds if k else [], r, H)
+        want = assumed_eager(team, preds if k else [], r, H)
         assert isinstance(lazy, Assumed) and len(lazy) == len(want)      # its length without computing it
         a.r = np.zeros(team.model.dim)                                   # the agent moves on: no effect
         np.testing.assert_array_equal(np.asarray(lazy), want)
