@@ -144,7 +144,7 @@ class Rows:
     def __init__(self, A, c, ids, ages, G, g, N, Q, keep, off=None):
         self.A, self.c, self.ids, self.ages, self.G, self.g, self.N, self.Q, self.keep = \
             A, c, ids, ages, G, g, N, Q, keep
-        self.off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(keep)))]) if off is None else off
+        self.off = offsets(np.bincount(A, minlength=len(keep))) if off is None else off
 
     def of(self, k: int):
         """Agent k's part: ``(ids, ages, table columns, G, g, N, Q)``, views."""
@@ -226,10 +226,12 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     """
     Rn = np.asarray(Rn, float)
     A, c, N = rows.A, rows.c, rows.N
-    Q = rowdot(N, C[A, c]) + delta * rows.ages
-    use = (su[A, c] >= t) & np.all(isclose(N, -sa[A, c]), axis=1)
-    Q = np.where(use, np.minimum(Q, -sb[A, c]), Q)
-    b = bounds(shape, Rn[A], N, Q)
+    fc = A * ts.shape[1] + c                                    # the rows' flat cells
+    Q = rowdot(N, np.take(C.reshape(-1, C.shape[2]), fc, axis=0)) + delta * rows.ages
+    valid = np.take(su, fc) >= t
+    if np.count_nonzero(valid):     # (none valid: np.where below would return Q's values)
+        use = valid & np.all(isclose(N, -np.take(sa.reshape(-1, sa.shape[2]), fc, axis=0)), axis=1)
+        Q = np.where(use, np.minimum(Q, -np.take(sb, fc)), Q)
     lim = evidence_limit(shape, radius, comm)
     n, K = ts.shape
     if far is None and kernels_pass.use(n * K):
@@ -237,6 +239,7 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
                                         if cnt is None else cnt, rows.keep, rows.off, shape.hull_vertices,
                                         float(delta), lim, 0.0, 0, 0, True, False)[:5]
     if far is not None:             # the far part in place (agent k: its rows' slots, then its far cells)
+        b = bounds(shape, Rn[A], N, Q)
         ids, bb, ag, AA, foff = far
         pr = np.arange(len(A)) + np.take(foff, A)
         ids[pr], bb[pr], ag[pr], AA[pr] = rows.ids, b, rows.ages, A
@@ -256,16 +259,26 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     Af, cf = by_id(Af, cf, uid)                                # by id: the logical table's order
     fi = Af * K + cf                                            # flat cells (np.take: fast gathers)
     Cf, af = np.take(C.reshape(-1, C.shape[2]), fi, axis=0), np.take(aa, fi)
-    D = Rn[Af] - Cf
+    Rf = np.take(Rn, Af, axis=0)
+    D = Rf - Cf
     E = D / np.maximum(rownorm(D), 1e-12)[:, None]
-    bf = bounds(shape, Rn[Af], E, rowdot(E, Cf) + delta * af)
     AA = np.concatenate([A, Af])
-    ids, bb, ag = np.concatenate([rows.ids, np.take(uid, fi)]), np.concatenate([b, bf]), np.concatenate([rows.ages, af])
+    # the rows' bounds and the far ones in one call (row by row: the same bits as two calls)
+    bb = bounds(shape, np.take(Rn, AA, axis=0), np.concatenate([N, E]),
+                np.concatenate([Q, rowdot(E, Cf) + delta * af]))
+    ids, ag = np.concatenate([rows.ids, np.take(uid, fi)]), np.concatenate([rows.ages, af])
     if n == 1:                      # one agent (Agent._evidence): already in order, rows first, then far
         return ids, bb, ag, np.array([0, len(AA)]), AA
     o = np.argsort(AA, kind="stable")                           # by agent: rows first, then far
-    off = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=n) + np.bincount(Af, minlength=n))])
-    return ids[o], bb[o], ag[o], off, AA[o]
+    return ids[o], bb[o], ag[o], offsets(np.bincount(AA, minlength=n)), AA[o]
+
+
+def offsets(counts) -> np.ndarray:
+    """``[0, cumsum(counts)...]`` (n + 1,) int64 of per-group counts (n,): group k is
+    ``off[k]:off[k+1]``."""
+    off = np.zeros(len(counts) + 1, np.int64)
+    np.cumsum(counts, out=off[1:])
+    return off
 
 
 def evidence_limit(shape, radius: float, comm: float) -> float:
@@ -280,7 +293,7 @@ def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: i
     (The compiled path: :func:`~.kernels_pass.after_select`, from ``Step.after``.)"""
     A, c = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid)
     M = pack_relays(uid, C, ts, fz, sa, sb, su, A, c)
-    return M, np.concatenate([[0], np.cumsum(np.bincount(A, minlength=len(Rn)))])
+    return M, offsets(np.bincount(A, minlength=len(Rn)))
 
 
 class Step:

@@ -373,6 +373,7 @@ class Store:
         self.K = 0
         self.scratch = None              # freshest's work arrays (n K,), made by the first merge
         self.requeries = 0               # k-d tree queries made (one per agent and re-query)
+        self._full = False               # True: every row's ball is the whole plane (mr = inf, mc finite)
         self.bound: list = []            # the Knowledge objects whose arrays are views of a row
         self._grow(min(8, max(L, 1)))
 
@@ -453,7 +454,10 @@ class Store:
         """(m,) bool: whether row ``rows[k]``'s explicit ball contains ``B(p[k], need)`` (every start
         within ``need`` of p[k] is explicit). ``rows`` (m,) int, ``p`` (m, d), ``need`` float or (m,)."""
         rows = np.asarray(rows, np.int64)
-        return rownorm(np.asarray(p, float).reshape(len(rows), self.d) - self.mc[rows]) + _widen(need) <= self.mr[rows]
+        p = np.asarray(p, float).reshape(len(rows), self.d)
+        if self._full and _finite(p, need):     # every row's ball is everything: the same answer, True
+            return np.ones(len(rows), bool)
+        return rownorm(p - self.mc[rows]) + _widen(need) <= self.mr[rows]
 
     def materialise(self, rows, p, need) -> int:
         """Make explicit, in every row ``rows[k]``, each implicit UAV whose start lies within
@@ -471,6 +475,8 @@ class Store:
         """
         rows = np.asarray(rows, np.int64)
         p = np.asarray(p, float).reshape(len(rows), self.d)
+        if self._full and _finite(p, need):     # (covers: every row's ball is everything)
+            return 0
         need = np.broadcast_to(np.asarray(need, float), rows.shape)
         todo = np.flatnonzero(~self.covers(rows, p, need))
         if not len(todo):
@@ -486,6 +492,8 @@ class Store:
         self.mc[r], self.mr[r] = q, rad
         full = self.cnt[r] >= self.L - (self.owner[r] >= 0)         # every other UAV explicit
         self.mr[r[full]] = np.inf
+        # (Knowledge.attach only raises a row's radius: it never undoes this)
+        self._full = bool(np.all(self.mr == np.inf)) and bool(np.isfinite(self.mc).all())
         self.requeries += len(todo)
         return len(todo)
 
@@ -494,6 +502,17 @@ class Store:
         table (−1 where implicit)."""
         c = self.pos[agent_row, uid_row].astype(np.int64)
         return np.where(c >= 0, np.asarray(agent_row) * self.K + c, -1)
+
+
+def _finite(p, need) -> bool:
+    """Are all of ``p`` finite and ``need`` (float or array) > −inf (not NaN)? Then, for a row whose
+    ball is everything (``mr = inf``, ``mc`` finite), :meth:`Store.covers`' test ``‖p − mc‖ +
+    widen(need) <= inf`` holds (the left side is a number or +inf, never NaN)."""
+    if type(need) is float:
+        ok = need > -np.inf
+    else:
+        ok = bool(np.all(np.asarray(need) > -np.inf))
+    return ok and bool(np.isfinite(p).all())
 
 
 class _Starts:

@@ -45,6 +45,37 @@ def _latest_per_key(key, *vals):
     return (k[last],) + tuple(v[sel] for v in vals)
 
 
+def _upsert(key, vals, new, nvals):
+    """The pair memory updated in place: ``key`` (k,) sorted and distinct, ``vals`` its value
+    arrays (k,); ``new`` (m,) sorted and distinct, ``nvals`` their values, which win. The result —
+    keys sorted, every key's value the new one if it has one — is that of
+    ``_latest_per_key(concatenate([key, new]), ...)``, without sorting the whole memory: the new
+    keys already known are written in place (the memory's arrays are its own), and only the
+    others are inserted (:func:`numpy.insert` at their ``searchsorted`` positions: sorted, and
+    equal positions keep the new keys' order).
+
+    Returns
+    -------
+    (key, *vals) : the updated arrays (new ones if a key was inserted, else ``key``, ``vals``)
+    """
+    if not len(new):
+        return (key,) + tuple(vals)
+    if not len(key):
+        return (np.array(new, np.int64),) + tuple(np.array(nv, v.dtype) for v, nv in zip(vals, nvals))
+    p = np.searchsorted(key, new)
+    hit = key[np.minimum(p, len(key) - 1)] == new
+    if np.count_nonzero(hit) == len(new):
+        for v, nv in zip(vals, nvals):
+            v[p] = nv
+        return (key,) + tuple(vals)
+    ph = p[hit]
+    for v, nv in zip(vals, nvals):
+        v[ph] = nv[hit]
+    miss = ~hit
+    pm = p[miss]
+    return (np.insert(key, pm, new[miss]),) + tuple(np.insert(v, pm, nv[miss]) for v, nv in zip(vals, nvals))
+
+
 def _first_max_per_key(key, val) -> np.ndarray:
     """For every distinct key, the index of its entry with the largest value (ties: the first);
     sorted by key. A NaN value is larger than every number: a key with a NaN entry gets its first
@@ -202,10 +233,12 @@ class Evidence:
             q = pc[inc]
             bound[inc], by[inc], age[inc] = cb[q], cby[q], cage[q]
         # the pair memory: old, then the certificates, then the uncertified moves (later wins; the
-        # two are disjoint)
-        self.key, self.bound, self.by, self.age = _latest_per_key(
-            np.concatenate([self.key, ck, pk[nocert]]), np.concatenate([self.bound, cb, bound[nocert]]),
-            np.concatenate([self.by, cby, by[nocert]]), np.concatenate([self.age, cage, age[nocert]]))
+        # two are disjoint, each sorted: two in-place updates, the same as one _latest_per_key)
+        mem = (self.bound, self.by, self.age)
+        k, *mem = _upsert(self.key, mem, ck, (cb, cby, cage))
+        if np.count_nonzero(nocert):
+            k, *mem = _upsert(k, mem, pk[nocert], (bound[nocert], by[nocert], age[nocert]))
+        self.key, (self.bound, self.by, self.age) = k, mem
         if len(pk):
             blk = np.empty(len(pk), dtype=DTYPE)
             blk["t"], blk["uav_i"], blk["uav_j"] = t, self.ids[i], self.ids[j]
