@@ -54,46 +54,64 @@ def merge_inboxes(store, knows, R, S, TS, messages, compiled=None) -> None:
         return
     L = store.L
     d = store.C.shape[2]
-    # the distinct messages of the step and their packed entries (own first, then relayed), padded
-    # to W rows each: slot (message, w); a pad slot is about no UAV (row −1)
-    mid = TS * L + S
-    _, first, inv = np.unique(mid, return_index=True, return_inverse=True)
-    blocks = [messages[k]._block for k in first.tolist()]
-    blen = np.fromiter((len(b) for b in blocks), np.int64, len(blocks))
-    W = int(blen.max())
-    B = np.concatenate(blocks)
-    slot = np.repeat(np.arange(len(blocks)) * W - np.concatenate([[0], np.cumsum(blen)[:-1]]), blen) + np.arange(len(B))
-    Bp = np.zeros((len(blocks) * W, B.shape[1]))
-    Bp[slot] = B
-    # (int32: half the memory traffic of the (k, W) arrays below; rows, cells and steps fit)
-    urow = np.full(len(blocks) * W, -1, np.int32)
-    urow[slot] = store.row_of_uid[B[:, 0].astype(np.int64)]
-    tsp = np.full(len(blocks) * W, -1, np.int32)
-    tsp[slot] = B[:, 1].astype(np.int64)
-    # every delivery's W slots, in merge order (receiver, sender, step, entry): (k, W)
-    # (np.take: a row gather several times faster than fancy indexing; the same values)
-    U, Te = np.take(urow.reshape(-1, W), inv, axis=0), np.take(tsp.reshape(-1, W), inv, axis=0)
-    Rc = R.astype(np.int32)[:, None]
-    # older entries can never win: the test against the step of every (receiver, UAV) cell, from the
-    # int32 mirror ``tsm`` of the steps (−1: implicit; a pad slot, U = −1, reads the previous row's
-    # column L, always −1 like its Te; the receiver's own cell is 2³¹ − 1: never beaten)
-    at = Rc * np.int32(L + 1)
-    at = at + U
-    live = np.flatnonzero(Te > np.take(store.tsm.reshape(-1), at))
-    Te, at = Te.reshape(-1), at.reshape(-1)
-    ar, tl = np.take(at, live), np.take(Te, live)
-    col = np.take(store.pos.reshape(-1), ar)
+    Rl = R * (L + 1)
+    rs = Rl + S                                  # the (receiver, sender) cells of the map (L + 1 wide)
+    if len(R) <= SMALL_MERGE:
+        # few deliveries: every delivery's entries one after the other (merge order), no padding
+        msgs = messages.tolist()
+        blocks = [m._block for m in msgs]
+        blen = np.fromiter(map(len, blocks), np.int64, len(blocks))
+        Bd = np.concatenate(blocks)
+        Re = np.repeat(R, blen)                  # the receiver of every entry
+        at = Re * (L + 1) + store.row_of_uid[Bd[:, 0].astype(np.int64)]
+        Te = Bd[:, 1].astype(np.int64)
+        live = np.flatnonzero(Te > store.tsm.reshape(-1)[at])
+        ar, tl = at[live], Te[live]
+        Rlive = Re[live]
+        nev = np.fromiter((len(m.events) for m in msgs), np.int64, len(msgs))
+    else:
+        # the distinct messages of the step and their packed entries (own first, then relayed), padded
+        # to W rows each: slot (message, w); a pad slot is about no UAV (row −1)
+        mid = TS * L + S
+        _, first, inv = np.unique(mid, return_index=True, return_inverse=True)
+        blocks = [messages[k]._block for k in first.tolist()]
+        blen = np.fromiter((len(b) for b in blocks), np.int64, len(blocks))
+        W = int(blen.max())
+        B = np.concatenate(blocks)
+        slot = np.repeat(np.arange(len(blocks)) * W - offsets(blen)[:-1], blen) + np.arange(len(B))
+        Bp = np.zeros((len(blocks) * W, B.shape[1]))
+        Bp[slot] = B
+        # (int32: half the memory traffic of the (k, W) arrays below; rows, cells and steps fit)
+        urow = np.full(len(blocks) * W, -1, np.int32)
+        urow[slot] = store.row_of_uid[B[:, 0].astype(np.int64)]
+        tsp = np.full(len(blocks) * W, -1, np.int32)
+        tsp[slot] = B[:, 1].astype(np.int64)
+        # every delivery's W slots, in merge order (receiver, sender, step, entry): (k, W)
+        # (np.take: a row gather several times faster than fancy indexing; the same values)
+        U, Te = np.take(urow.reshape(-1, W), inv, axis=0), np.take(tsp.reshape(-1, W), inv, axis=0)
+        Rc = R.astype(np.int32)[:, None]
+        # older entries can never win: the test against the step of every (receiver, UAV) cell, from the
+        # int32 mirror ``tsm`` of the steps (−1: implicit; a pad slot, U = −1, reads the previous row's
+        # column L, always −1 like its Te; the receiver's own cell is 2³¹ − 1: never beaten)
+        at = Rc * np.int32(L + 1)
+        at = at + U
+        live = np.flatnonzero(Te > np.take(store.tsm.reshape(-1), at))
+        Te, at = Te.reshape(-1), at.reshape(-1)
+        ar, tl = np.take(at, live), np.take(Te, live)
+        Rlive = R[live // W]
+        nev = np.fromiter((len(messages[k].events) for k in first.tolist()), np.int64, len(first))[inv]
+    col = store.pos.reshape(-1)[ar]
     # a live entry about an implicit UAV (ts >= 0 beats its −1), and every sender, make their cell
     # explicit first (with the implicit values: the merge then runs on explicit cells only)
     imp = np.flatnonzero(col < 0)
-    sc = np.take(store.pos.reshape(-1), R * (L + 1) + S) < 0
+    sc = store.pos.reshape(-1)[rs] < 0
     if len(imp) or sc.any():
-        store.insert(np.concatenate([R[live[imp] // W], R[sc]]), np.concatenate([ar[imp] % (L + 1), S[sc]]))
-        col[imp] = np.take(store.pos.reshape(-1), ar[imp])
+        store.insert(np.concatenate([Rlive[imp], R[sc]]), np.concatenate([ar[imp] % (L + 1), S[sc]]))
+        col[imp] = store.pos.reshape(-1)[ar[imp]]
     K = store.K
-    cl = R[live // W] * K + col                           # the live entries' cells of the (n, K) tables
+    cl = Rlive * K + col                                  # the live entries' cells of the (n, K) tables
     cur = store.ts.reshape(-1)
-    g = tl > np.take(cur, cl)                             # (the same test on the table: tsm is a lower bound)
+    g = tl > cur[cl]                                      # (the same test on the table: tsm is a lower bound)
     if not g.all():
         live, cl, tl, ar = live[g], cl[g], tl[g], ar[g]
     if store.scratch is None or len(store.scratch[0]) != cur.size:
@@ -101,7 +119,8 @@ def merge_inboxes(store, knows, R, S, TS, messages, compiled=None) -> None:
     sel = freshest(cl, tl, cur, store.scratch, np.arange(len(cl)))      # (in slot order: merge order)
     if len(sel):
         e = live[sel]
-        c, b = cl[sel], np.take(Bp, inv[e // W] * W + e % W, axis=0)
+        c = cl[sel]
+        b = Bd[e] if len(R) <= SMALL_MERGE else np.take(Bp, inv[e // W] * W + e % W, axis=0)
         store.C.reshape(-1, d)[c] = b[:, 4:4 + d]
         store.ts.reshape(-1)[c] = tl[sel]
         store.fz.reshape(-1)[c] = b[:, 2]
@@ -110,16 +129,27 @@ def merge_inboxes(store, knows, R, S, TS, messages, compiled=None) -> None:
         store.su.reshape(-1)[c] = b[:, 3]
         store.tsm.reshape(-1)[ar[sel]] = tl[sel]
     # the latest message of each sender
-    lc = R * K + store.pos.reshape(-1)[R * (L + 1) + S]
-    sel = freshest(lc, TS, store.lt.reshape(-1), store.scratch)
+    lc = R * K + store.pos.reshape(-1)[rs]
+    lt = store.lt.reshape(-1)
+    if TS[0] == TS[-1] and (TS == TS[0]).all() and (rs[1:] != rs[:-1]).all():
+        # one sending step, every (receiver, sender) once (rs sorted: repeats are neighbours):
+        # every cell has one delivery, freshest's answer is the deliveries newer than the cell
+        sel = np.flatnonzero(TS > lt[lc])
+    else:
+        sel = freshest(lc, TS, lt, store.scratch)
     if len(sel):
-        store.lt.reshape(-1)[lc[sel]] = TS[sel]
+        lt[lc[sel]] = TS[sel]
         store.lm.reshape(-1)[lc[sel]] = messages[sel]
     # event logs: only deliveries that carry events the receiver has not applied from that sender
-    nev = np.fromiter((len(messages[k].events) for k in first.tolist()), np.int64, len(first))[inv]
     new = np.flatnonzero(nev > store.sn.reshape(-1)[lc])
     for k in new.tolist():
         knows[int(R[k])].merge_events(messages[k])
+
+
+#: a step of at most this many deliveries is merged entry by entry of every delivery (no padding,
+#: no search for the distinct messages); above, the distinct messages' blocks are padded to one
+#: width and gathered per delivery. Either way the same merge: the entries in merge order
+SMALL_MERGE = 1024
 
 
 # ------------------------------------------------------------------ the pre-step pass: rows (C)
@@ -367,7 +397,8 @@ class Step:
             M, roff = relay_pass(t, Rn, *self._tab(), T.relay_radius, T.relay_age, self.work, self.work.f1)
         self.evidence = (A, ids, b, ag)                 # for Evidence.step (one array per field)
         o, ro = off.tolist(), roff.tolist()
-        for k, a in enumerate(agents):
-            a.last.update(ids=ids[o[k]:o[k + 1]], bound=b[o[k]:o[k + 1]], ages=ag[o[k]:o[k + 1]])
-            out[k].relay.M = M[ro[k]:ro[k + 1]]
+        for a, m, i, j, ri, rj in zip(agents, out, o, o[1:], ro, ro[1:]):
+            last = a.last                        # (as last.update(ids=..., bound=..., ages=...))
+            last["ids"], last["bound"], last["ages"] = ids[i:j], b[i:j], ag[i:j]
+            m.relay.M = M[ri:rj]
         pack_blocks(out, M, roff)       # every message's packed entries for the merge, in one array

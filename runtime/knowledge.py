@@ -45,6 +45,9 @@ def _starts_array(starts: dict) -> _Starts:
     return hit[1]
 
 
+_I64_MIN, _I64_MAX = int(np.iinfo(np.int64).min), int(np.iinfo(np.int64).max)
+
+
 def freshest(key, ts, cur_ts, scratch=None, live=None):
     """Indices of the entries a freshest-wins merge keeps, and their keys.
 
@@ -74,11 +77,11 @@ def freshest(key, ts, cur_ts, scratch=None, live=None):
         return live
     k, s = key[live].astype(np.int64), ts[live].astype(np.int64)    # (ufunc.at's fast path: one dtype)
     mx, win = scratch if scratch is not None else (np.empty(len(cur_ts), np.int64), np.empty(len(cur_ts), np.int64))
-    mx[k] = np.iinfo(np.int64).min
+    mx[k] = _I64_MIN
     np.maximum.at(mx, k, s)
     top = s == mx[k]                                  # the newest entries of each key
     kt, lt = k[top], live[top]
-    win[kt] = np.iinfo(np.int64).max
+    win[kt] = _I64_MAX
     np.minimum.at(win, kt, lt)                        # the first of them, in merge order
     return lt[win[kt] == lt]
 
@@ -167,7 +170,7 @@ def by_id(A, c, uid):
         return A, c
     k = uid[A, c]
     if A[0] == A[-1]:                                  # one agent: by id alone
-        if np.all(k[1:] > k[:-1]):
+        if (k[1:] > k[:-1]).all():
             return A, c
         o = np.argsort(k, kind="stable")
         return A[o], c[o]
@@ -176,7 +179,7 @@ def by_id(A, c, uid):
         o = np.lexsort((k, A))
     else:
         key = A * top + k
-        if np.all(key[1:] > key[:-1]):                 # already in order (columns inserted in id order)
+        if (key[1:] > key[:-1]).all():                 # already in order (columns inserted in id order)
             return A, c
         o = np.argsort(key, kind="stable")             # (runs: the columns appended at each insertion)
     return A[o], c[o]
@@ -221,7 +224,7 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
         A, c = by_id(A, c, uid)
     cnt = np.bincount(A, minlength=len(R))
     m = cnt[A]
-    if np.any(m > RELAY_MAX):
+    if (m > RELAY_MAX).any():
         p = np.arange(len(A)) - (np.cumsum(cnt) - cnt)[A]            # position among the agent's eligible
         off = (t * RELAY_MAX) % np.maximum(m, 1)
         sel = (m <= RELAY_MAX) | ((p - off) % np.maximum(m, 1) < RELAY_MAX)
@@ -393,15 +396,18 @@ class Store:
         """Capacity K columns (the new ones pads), the explicit columns copied."""
         n, d, k0 = self.n, self.d, self.K
         # (fz, su, lt, sn, cu in int32: steps, counts and rows fit, and the values are the same; ts
-        # stays int64, the dtype of the ages computed from it)
-        new = {"C": np.full((n, K, d), PAD), "ts": np.full((n, K), -1, np.int64), "fz": np.full((n, K), -1, np.int32),
-               "sa": np.zeros((n, K, d)), "sb": np.zeros((n, K)), "su": np.full((n, K), -1, np.int32),
-               "lt": np.full((n, K), -1, np.int32), "lm": np.empty((n, K), dtype=object),
-               "sn": np.zeros((n, K), np.int32), "cu": np.full((n, K), self.L, np.int32),
-               "col_ids": np.full((n, K), -1, np.int64)}
-        for name, a in new.items():
+        # stays int64, the dtype of the ages computed from it). Every cell written once: the old
+        # columns copied, the new ones filled with the pad values (a table of 10⁶ cells is ~80 MB)
+        pads = {"C": ((n, K, d), np.float64, PAD), "ts": ((n, K), np.int64, -1), "fz": ((n, K), np.int32, -1),
+                "sa": ((n, K, d), np.float64, 0.0), "sb": ((n, K), np.float64, 0.0), "su": ((n, K), np.int32, -1),
+                "lt": ((n, K), np.int32, -1), "lm": ((n, K), object, None), "sn": ((n, K), np.int32, 0),
+                "cu": ((n, K), np.int32, self.L), "col_ids": ((n, K), np.int64, -1)}
+        for name, (shape, dtype, v) in pads.items():
+            a = np.empty(shape, dtype)         # (object: every cell None)
             if k0:
                 a[:, :k0] = getattr(self, name)
+            if dtype is not object:
+                a[:, k0:] = v
             setattr(self, name, a)
         self.K = K
         self.scratch = None
@@ -431,7 +437,7 @@ class Store:
             if not one.all():
                 a, u = a[one], u[one]
             key = a * (L + 1) + u
-            if np.any(key[1:] < key[:-1]):
+            if (key[1:] < key[:-1]).any():
                 o = np.argsort(key, kind="stable")       # by row, then by id (fewer runs for by_id)
                 a, u = a[o], u[o]
         if not len(a):

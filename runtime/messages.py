@@ -148,13 +148,20 @@ def own_rows(msgs) -> np.ndarray:
     reference known from the sending step, the hold promise, the side promise (none: zero axis,
     bound 0, until −1)."""
     n, d = len(msgs), len(msgs[0].ref)
+    M = np.empty((n, 5 + 2 * d))
+    M[:, 0] = [m.sender for m in msgs]
+    M[:, 1] = [m.t for m in msgs]
+    M[:, 2] = [m.frozen for m in msgs]
+    M[:, 4:4 + d] = np.array([m.ref for m in msgs], float).reshape(n, d)
     sides = [m.side for m in msgs]
+    if all(sd is None for sd in sides):          # (no side promise: the packed "none")
+        M[:, 3], M[:, 4 + d:4 + 2 * d], M[:, -1] = -1, 0.0, 0.0
+        return M
     none = np.zeros(d)
-    return Relay.pack([m.sender for m in msgs], np.array([m.ref for m in msgs], float).reshape(n, d),
-                      [m.t for m in msgs], [m.frozen for m in msgs],
-                      np.array([none if sd is None else sd[0] for sd in sides], float).reshape(n, d),
-                      [0.0 if sd is None else sd[1] for sd in sides],
-                      [-1 if sd is None else sd[2] for sd in sides]).M
+    M[:, 3] = [-1 if sd is None else sd[2] for sd in sides]
+    M[:, 4 + d:4 + 2 * d] = np.array([none if sd is None else sd[0] for sd in sides], float).reshape(n, d)
+    M[:, -1] = [0.0 if sd is None else sd[1] for sd in sides]
+    return M
 
 
 def pack_blocks(msgs, M, off) -> None:
@@ -175,11 +182,13 @@ def pack_blocks(msgs, M, off) -> None:
     off = np.asarray(off, np.int64)
     own = off[:-1] + np.arange(n)                  # the row of message k's own entry
     B = np.empty((len(M) + n, M.shape[1]))
-    B[np.delete(np.arange(len(B)), own)] = M
+    rel = np.ones(len(B), bool)                    # the relayed rows: all but the own ones, in order
+    rel[own] = False
+    B[rel] = M
     B[own] = own_rows(msgs)
-    ends = off[1:] + np.arange(1, n + 1)
-    for k, m in enumerate(msgs):                   # a frozen dataclass: the cache is its __dict__
-        m.__dict__["_block"] = B[own[k]:ends[k]]
+    a, b = own.tolist(), (off[1:] + np.arange(1, n + 1)).tolist()
+    for m, i, j in zip(msgs, a, b):                # a frozen dataclass: the cache is its __dict__
+        m.__dict__["_block"] = B[i:j]
 
 
 class Relay:
