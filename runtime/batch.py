@@ -139,7 +139,7 @@ def merge_inboxes(store, knows, R, S, TS, messages, compiled=None) -> None:
         sel = freshest(lc, TS, lt, store.scratch)
     if len(sel):
         lt[lc[sel]] = TS[sel]
-        store.lm.reshape(-1)[lc[sel]] = messages[sel]
+        store.lm.reshape(-1)[lc[sel]] = messages if len(sel) == len(messages) else messages[sel]
     # event logs: only deliveries that carry events the receiver has not applied from that sender
     new = np.flatnonzero(nev > store.sn.reshape(-1)[lc])
     for k in new.tolist():
@@ -321,9 +321,9 @@ def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: i
     :func:`~.knowledge.pack_relays` on its own table and new reference): (k, 5 + 2d) packed
     entries grouped by agent, and offsets (n + 1,). ``dist``: ``table_dist(C, Rn)`` if known.
     (The compiled path: :func:`~.kernels_pass.after_select`, from ``Step.after``.)"""
-    A, c = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid)
+    A, c, cnt = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid, counts=True)
     M = pack_relays(uid, C, ts, fz, sa, sb, su, A, c)
-    return M, offsets(np.bincount(A, minlength=len(Rn)))
+    return M, offsets(cnt)
 
 
 class Step:

@@ -299,8 +299,8 @@ def merge(store, knows, R, S, TS, messages) -> None:
         store.scratch = (np.empty(cur.size, np.int64), np.empty(cur.size, np.int64))
     nev = np.fromiter((len(messages[k].events) for k in fl), np.int64, len(fl))
     sel, cell, new = latest(R, S, TS, inv, nev, store.pos, store.lt, store.sn, store.scratch[1])
-    if len(sel):
-        store.lm.reshape(-1)[cell] = messages[sel]
+    if len(sel):          # (every delivery the latest of its cell, as usual: sel is 0..k−1)
+        store.lm.reshape(-1)[cell] = messages if len(sel) == len(messages) else messages[sel]
     for k in new.tolist():
         knows[int(R[k])].merge_events(messages[k])
 

@@ -185,7 +185,7 @@ def by_id(A, c, uid):
     return A[o], c[o]
 
 
-def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=None, uid=None):
+def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=None, uid=None, counts=False):
     """The entries each of n agents relays at step t (the rule of :meth:`Knowledge.relay`): fresh
     (heard, ``s >= 0``, and age <= ``max_age``) and within ``radius`` of its new reference, at most
     :data:`RELAY_MAX` —
@@ -200,10 +200,13 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
     uid : ndarray (n, K) int, optional   the id of every column: the eligible entries are then
                               taken by id (the logical table's order), else by column
 
+    counts : bool             also return every agent's number of relayed entries
+
     Returns
     -------
     A, c : ndarray (k,) int   agent and table column of every relayed entry, sorted by agent, then
                               by id (``uid`` given) or column
+    cnt : ndarray (n,) int    (``counts``) ``bincount(A, minlength=n)``
     """
     # a reference heard (s >= 0), not older than max_age: an entry with s = −1 never wins a merge
     lo = max(t - max_age, 0)
@@ -213,8 +216,9 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
             t, np.asarray(R, float), (uid, C, ts, ts, C, ts, ts), kernels_pass.full_counts(ts.shape),
             np.zeros((1, 1), bool), np.zeros(n + 1, np.int64), np.zeros((1, C.shape[2])), 0.0, 0.0, float(radius),
             lo, RELAY_MAX, False, True)
-        A = np.repeat(np.arange(n), np.diff(roff))
-        return A, c
+        cnt = np.diff(roff)
+        A = np.repeat(np.arange(n), cnt)
+        return (A, c, cnt) if counts else (A, c)
     if dist is None:
         dist = table_dist(C, R, work)
     near = dist <= radius if work is None else np.less_equal(dist, radius, out=work.far)
@@ -229,13 +233,20 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
         off = (t * RELAY_MAX) % np.maximum(m, 1)
         sel = (m <= RELAY_MAX) | ((p - off) % np.maximum(m, 1) < RELAY_MAX)
         A, c = A[sel], c[sel]
-    return A, c
+        cnt = np.minimum(cnt, RELAY_MAX)         # (the window: RELAY_MAX of an agent's m > RELAY_MAX)
+    return (A, c, cnt) if counts else (A, c)
 
 
 def pack_relays(uid, C, ts, fz, sa, sb, su, A, c) -> np.ndarray:
     """The packed entries (see :class:`~.messages.Relay`) of table cells ``(A, c)``: (k, 5 + 2d).
     ``uid`` (n, K) is the id of every table column, the other arrays the tables (n, K[, d])."""
-    return Relay.pack(uid[A, c], C[A, c], ts[A, c], fz[A, c], sa[A, c], sb[A, c], su[A, c]).M
+    d = C.shape[-1]
+    fi = np.asarray(A) * uid.shape[1] + c                  # flat cells (1-D gathers, the same values)
+    M = np.empty((len(fi), 5 + 2 * d))
+    M[:, 0], M[:, 1], M[:, 2], M[:, 3] = (x.reshape(-1)[fi] for x in (uid, ts, fz, su))
+    M[:, 4:4 + d], M[:, 4 + d:4 + 2 * d] = C.reshape(-1, d)[fi], sa.reshape(-1, d)[fi]
+    M[:, -1] = sb.reshape(-1)[fi]
+    return M
 
 
 #: the centre of a pad cell (a column past a row's explicit ones): finite, so that no arithmetic on
@@ -427,19 +438,22 @@ class Store:
         a, u = np.asarray(a, np.int64).reshape(-1), np.asarray(u, np.int64).reshape(-1)
         if not len(a):
             return
-        new = self.pos[a, u] < 0
+        pf = self.pos.reshape(-1)      # (a view: flat cells a (L + 1) + u, the 2-D cells' values)
+        f = a * (L + 1) + u
+        if int(u.min()) < 0:           # (a negative column index: the cell numpy reads as pos[a, u])
+            f = np.where(u < 0, f + (L + 1), f)
+        new = pf[f] < 0
         if not new.all():
-            a, u = a[new], u[new]
+            a, u, f = a[new], u[new], f[new]
         if len(a) > 1:                 # repeats: keep one of each (pos as a scratch, reset below)
             i = np.arange(len(a), dtype=np.int32)
-            self.pos[a, u] = i
-            one = self.pos[a, u] == i
+            pf[f] = i
+            one = pf[f] == i
             if not one.all():
-                a, u = a[one], u[one]
-            key = a * (L + 1) + u
-            if (key[1:] < key[:-1]).any():
-                o = np.argsort(key, kind="stable")       # by row, then by id (fewer runs for by_id)
-                a, u = a[o], u[o]
+                a, u, f = a[one], u[one], f[one]
+            if (f[1:] < f[:-1]).any():
+                o = np.argsort(f, kind="stable")         # by row, then by id (fewer runs for by_id)
+                a, u, f = a[o], u[o], f[o]
         if not len(a):
             return
         add = np.bincount(a, minlength=self.n)
@@ -452,8 +466,10 @@ class Store:
             self._grow(min(K, max(L, 1)))
         start = np.cumsum(add) - add
         slot = self.cnt[a] + np.arange(len(a)) - start[a]          # after the row's explicit columns
-        self.cu[a, slot], self.col_ids[a, slot], self.C[a, slot] = u, self.ids[u], self.P[u]
-        self.pos[a, u] = slot
+        fc = a * self.K + slot                                     # (flat cells of the (n, K) tables)
+        self.cu.reshape(-1)[fc], self.col_ids.reshape(-1)[fc] = u, self.ids[u]
+        self.C.reshape(-1, self.d)[fc] = self.P[u]
+        pf[f] = slot
         self.cnt += add
 
     def covers(self, rows, p, need) -> np.ndarray:

@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 SHORT = 256
 
 DTYPE = [("t", "i4"), ("uav_i", "i4"), ("uav_j", "i4"), ("bound", "f8"), ("by", "i4"), ("age", "i4")]
+_DTYPE = np.dtype(DTYPE)           # (made once: a dtype from a list is parsed at every use)
 
 
 def _sort_by_key(key):
@@ -240,7 +241,7 @@ class Evidence:
             k, *mem = _upsert(k, mem, pk[nocert], (bound[nocert], by[nocert], age[nocert]))
         self.key, (self.bound, self.by, self.age) = k, mem
         if len(pk):
-            blk = np.empty(len(pk), dtype=DTYPE)
+            blk = np.empty(len(pk), dtype=_DTYPE)
             blk["t"], blk["uav_i"], blk["uav_j"] = t, self.ids[i], self.ids[j]
             blk["bound"], blk["by"], blk["age"] = bound, by, age
             self.rows.append(blk)
