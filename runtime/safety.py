@@ -16,8 +16,16 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import kernels
+
 #: up to this many entries a stable argsort is quicker than packing keys for a value sort
 SHORT = 256
+
+#: from this many certificates a step, once numba is loaded (``kernels.path() == "numba"``: a
+#: compiled kernel already ran, so this costs no import and no start), the per-pair choice and the
+#: pair memory's update are the compiled loops :func:`_first_max_sorted` and :func:`_pair_memory`
+#: (the numpy code's values, bit for bit: ``tests/test_sim_fast.py``)
+COMPILED = 1 << 12
 
 DTYPE = [("t", "i4"), ("uav_i", "i4"), ("uav_j", "i4"), ("bound", "f8"), ("by", "i4"), ("age", "i4")]
 _DTYPE = np.dtype(DTYPE)           # (made once: a dtype from a list is parsed at every use)
@@ -131,6 +139,137 @@ def _first_max_per_key(key, val) -> np.ndarray:
     return o[first]
 
 
+@kernels.kernel
+def _first_max_sorted(ko, o, val, me, ag, ids):
+    """:func:`_first_max_per_key` after its sort, with the gathers of the winners: for every run of
+    equal keys of ``ko`` (sorted; ``o`` the stable order, so a run is in entry order) the entry with
+    the largest ``val`` (ties: the first), a NaN beating every number (the first NaN).
+
+    Parameters
+    ----------
+    ko, o : ndarray (E,) int64   ``_sort_by_key(key)``
+    val : ndarray (E,) float; me, ag : ndarray (E,) int64   value, agent row, age of every entry
+    ids : ndarray (L,) int64      the UAV id of every row
+
+    Returns
+    -------
+    key, bound, by, age : ndarray (k,)   one per distinct key, by increasing key: the key, the
+                                  winner's value, its agent's id, its age
+    """
+    E = len(ko)
+    ck = np.empty(E, np.int64)
+    cb = np.empty(E, np.float64)
+    cby = np.empty(E, np.int64)
+    cage = np.empty(E, np.int64)
+    m = 0
+    s = 0
+    while s < E:
+        e = s + 1
+        while e < E and ko[e] == ko[s]:
+            e += 1
+        best = o[s]
+        bv = val[best]
+        if bv == bv:                          # (a first NaN wins at once)
+            for q in range(s + 1, e):
+                v = val[o[q]]
+                if v != v:                    # the first NaN of the run
+                    best = o[q]
+                    break
+                if v > bv:
+                    best = o[q]
+                    bv = v
+        ck[m] = ko[s]
+        cb[m] = val[best]
+        cby[m] = ids[me[best]]
+        cage[m] = ag[best]
+        m += 1
+        s = e
+    return ck[:m], cb[:m], cby[:m], cage[:m]
+
+
+@kernels.kernel
+def _pair_memory(pk, moved, L, ck, cb, cby, cage, key, mb, mby, mage):
+    """The /safety rows of the pairs in range and the updated pair memory, by merging sorted keys
+    (``Evidence.step``'s numpy code: its two searches and :func:`_upsert`, the same values).
+
+    Parameters
+    ----------
+    pk : ndarray (P,) int64       the pairs in range, sorted keys ``a L + b`` (a < b)
+    moved : ndarray (L,) bool     which rows moved
+    ck, cb, cby, cage : ndarray (C,)   this step's certificates by increasing key (:func:`_first_max_sorted`)
+    key, mb, mby, mage : ndarray (M,)  the pair memory, by increasing key
+
+    Returns
+    -------
+    bound, by, age : ndarray (P,)        the rows of ``pk``: the certificate; else, when one of the
+                                         two moved, −inf, −1, −1; else the memory's bound and age, by 0
+                                         (none: −inf, 0, −1)
+    key, mb, mby, mage : ndarray (M',)   the memory: its old entries, then the certificates, then
+                                         the uncertified moves (later wins)
+    """
+    P, C, M = len(pk), len(ck), len(key)
+    bound = np.empty(P, np.float64)
+    by = np.zeros(P, np.int64)
+    age = np.empty(P, np.int64)
+    nocert = np.zeros(P, np.bool_)
+    ic = 0
+    im = 0
+    for q in range(P):
+        k = pk[q]
+        while ic < C and ck[ic] < k:
+            ic += 1
+        while im < M and key[im] < k:
+            im += 1
+        if ic < C and ck[ic] == k:
+            bound[q] = cb[ic]
+            by[q] = cby[ic]
+            age[q] = cage[ic]
+        elif moved[k // L] or moved[k % L]:
+            bound[q] = -np.inf
+            by[q] = -1
+            age[q] = -1
+            nocert[q] = True
+        elif im < M and key[im] == k:
+            bound[q] = mb[im]
+            age[q] = mage[im]
+        else:
+            bound[q] = -np.inf
+            age[q] = -1
+    n = M + C + P
+    nk = np.empty(n, np.int64)
+    nb = np.empty(n, np.float64)
+    nby = np.empty(n, np.int64)
+    nage = np.empty(n, np.int64)
+    i = 0
+    j = 0
+    q = 0
+    while q < P and not nocert[q]:
+        q += 1
+    w = 0
+    while j < C or q < P:
+        if j < C and (q >= P or ck[j] < pk[q]):
+            k, b, y, a = ck[j], cb[j], cby[j], cage[j]
+            j += 1
+        else:
+            k, b, y, a = pk[q], -np.inf, -1, -1
+            q += 1
+            while q < P and not nocert[q]:
+                q += 1
+        while i < M and key[i] < k:
+            nk[w], nb[w], nby[w], nage[w] = key[i], mb[i], mby[i], mage[i]
+            w += 1
+            i += 1
+        if i < M and key[i] == k:             # (replaced)
+            i += 1
+        nk[w], nb[w], nby[w], nage[w] = k, b, y, a
+        w += 1
+    while i < M:
+        nk[w], nb[w], nby[w], nage[w] = key[i], mb[i], mby[i], mage[i]
+        w += 1
+        i += 1
+    return bound, by, age, nk[:w], nb[:w], nby[:w], nage[:w]
+
+
 class Evidence:
     """Builds the /safety rows step by step (vectorised: per step O(pairs log pairs)).
 
@@ -205,9 +344,6 @@ class Evidence:
                 me = other = ag = np.zeros(0, np.int64)
                 b = np.zeros(0)
         ck = np.minimum(me, other) * L + np.maximum(me, other)
-        # the largest bound per pair (ties: the first, in the order of rows then records)
-        sel = _first_max_per_key(ck, b)
-        ck, cb, cby, cage = ck[sel], b[sel], self.ids[me[sel]], ag[sel]       # sorted by key
         if pairs is not None:
             pr = pairs
         else:
@@ -215,6 +351,26 @@ class Evidence:
         pr = np.asarray(pr, np.int64).reshape(-1, 2)
         pk = np.sort(np.minimum(pr[:, 0], pr[:, 1]) * L + np.maximum(pr[:, 0], pr[:, 1]))
         i, j = np.divmod(pk, L)
+        if len(ck) >= COMPILED and kernels.path() == "numba":
+            # the same choices and memory in two compiled sweeps over sorted keys
+            ko, o = _sort_by_key(ck)
+            ck, cb, cby, cage = _first_max_sorted(ko, o, b, me, ag, self.ids)
+            bound, by, age, self.key, self.bound, self.by, self.age = _pair_memory(
+                pk, moved, L, ck, cb, cby, cage, self.key, self.bound, self.by, self.age)
+        else:
+            bound, by, age = self._numpy_pairs(pk, i, j, moved, ck, b, me, ag)
+        if len(pk):
+            blk = np.empty(len(pk), dtype=_DTYPE)
+            blk["t"], blk["uav_i"], blk["uav_j"] = t, self.ids[i], self.ids[j]
+            blk["bound"], blk["by"], blk["age"] = bound, by, age
+            self.rows.append(blk)
+
+    def _numpy_pairs(self, pk, i, j, moved, ck, b, me, ag):
+        """:meth:`step`'s certificates and pair memory in numpy (what :func:`_first_max_sorted` and
+        :func:`_pair_memory` compute): the rows ``(bound, by, age)`` of the pairs ``pk``."""
+        # the largest bound per pair (ties: the first, in the order of rows then records)
+        sel = _first_max_per_key(ck, b)
+        ck, cb, cby, cage = ck[sel], b[sel], self.ids[me[sel]], ag[sel]       # sorted by key
         # certified this step (a key past the end compares unequal to the last one)
         pc = np.minimum(np.searchsorted(ck, pk), len(ck) - 1)
         inc = ck[pc] == pk if len(ck) else np.zeros(len(pk), bool)
@@ -240,11 +396,7 @@ class Evidence:
         if np.count_nonzero(nocert):
             k, *mem = _upsert(k, mem, pk[nocert], (bound[nocert], by[nocert], age[nocert]))
         self.key, (self.bound, self.by, self.age) = k, mem
-        if len(pk):
-            blk = np.empty(len(pk), dtype=_DTYPE)
-            blk["t"], blk["uav_i"], blk["uav_j"] = t, self.ids[i], self.ids[j]
-            blk["bound"], blk["by"], blk["age"] = bound, by, age
-            self.rows.append(blk)
+        return bound, by, age
 
     def table(self) -> np.ndarray:
         return np.concatenate(self.rows) if self.rows else np.zeros(0, dtype=DTYPE)
