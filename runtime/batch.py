@@ -148,8 +148,10 @@ def merge_inboxes(store, knows, R, S, TS, messages, compiled=None) -> None:
 
 #: a step of at most this many deliveries is merged entry by entry of every delivery (no padding,
 #: no search for the distinct messages); above, the distinct messages' blocks are padded to one
-#: width and gathered per delivery. Either way the same merge: the entries in merge order
-SMALL_MERGE = 1024
+#: width and gathered per delivery. Either way the same merge: the entries in merge order.
+#: Measured (grid runs, 20 steps, CPU ms per step of the merge, entry by entry / padded): 18
+#: deliveries (the reference mission) 0.09 / 0.16, 240 (L = 16) 0.21 / 0.24, 376 (L = 20) 0.31 / 0.28
+SMALL_MERGE = 256
 
 
 # ------------------------------------------------------------------ the pre-step pass: rows (C)

@@ -57,7 +57,9 @@ class Network:
             i, j = _TRIU[L]
             D = P[i] - P[j]
             keep = rowdot(D, D) <= self.radius * self.radius     # (squares summed in axis order)
-            return np.column_stack([i[keep], j[keep]])
+            out = np.empty((np.count_nonzero(keep), 2), np.intp)  # (np.column_stack's array)
+            out[:, 0], out[:, 1] = i[keep], j[keep]
+            return out
         return cKDTree(P).query_pairs(self.radius, output_type="ndarray")
 
     def keys(self, P, near=None) -> np.ndarray:
