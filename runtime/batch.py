@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import kernels_merge, kernels_pass
+from . import kernels, kernels_merge, kernels_pass
 from .knowledge import RELAY_MAX, Need, Work, ages_of, by_id, freshest, near_mask, pack_relays, relay_select, table_dist
 from .messages import pack_blocks
 from .separation import bounds, certify_rows, isclose, rowdot, rownorm
@@ -345,7 +345,6 @@ class Step:
     def __init__(self, store, team):
         self.s, self.T = store, team
         self.rows: Rows | None = None
-        self.work = Work(store.shape)
         self.evidence: tuple | None = None
         self.need = Need.of(team)           # how far from r(t−1) the step's filters reach (homogeneous)
         self._all = np.arange(store.n)
@@ -353,6 +352,12 @@ class Step:
         self.order = kernels_pass.Order()   # the compiled passes' id order of every row's columns
         if kernels_pass.use(store.n * store.K):         # load the kernels in the set-up, not in step 0
             kernels_pass.warm(self._tab(), store.cnt, team.shape.hull_vertices)
+        self.work = self._work(store.shape)
+
+    def _work(self, shape) -> Work:
+        """Scratch arrays for tables of ``shape``: the compiled passes' ``keep`` only once numba is
+        loaded (the rule then stays compiled), else all the numpy passes' (made now: the set-up)."""
+        return Work(shape, only=("keep",) if kernels.path() == "numba" else None)
 
     def _tab(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         s = self.s
@@ -364,8 +369,8 @@ class Step:
         # docs §7.3, "compact tables": every implicit UAV that a filter of this step can select (the
         # rows' here, the evidence's and relay's after the step) is made explicit first
         s.materialise(self._all, R, self.need.before(t))
-        if self.work.a.shape != s.shape:
-            self.work = Work(s.shape)
+        if self.work.shape != s.shape:
+            self.work = self._work(s.shape)
         # the compiled path or numpy for this step's three passes (decided once: numpy's evidence
         # reuses the ages the numpy rows pass left in the scratch arrays)
         self._compiled = kernels_pass.use(s.n * s.K)

@@ -11,8 +11,10 @@ Which path a process took is :func:`path` (``"numba"`` once a kernel has run, el
 simulator records it in the run file (``/`` attribute ``kernels``).
 
 numba is imported only when a caller's size rule asks for a kernel (``kernels_merge.use``,
-``kernels_pass.use``: rent or buy). Measured here (CPU): the import ~0.14–0.22 s, numba's start at
-the first compiled call ~0.25–0.3 s, then ~5–20 ms per further kernel module; compiled functions are
+``kernels_pass.use``: rent or buy); ``safety.Evidence.step`` takes its compiled loops only once a
+kernel has run (``path() == "numba"``) and never imports numba itself. Measured here (CPU): the
+import ~0.14–0.22 s, numba's start at the first compiled call ~0.25–0.3 s, then ~5–20 ms per
+further kernel module; compiled functions are
 cached on disk (``cache=True``: compiled once per machine and after every edit of their module,
 ~8 s for the passes, a few seconds for the merge).
 """

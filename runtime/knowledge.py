@@ -99,12 +99,23 @@ class Work:
     an (L, L−1) temporary allocated afresh every step costs more in page faults than its arithmetic.
     The values computed in them are those of the same expressions without ``out``."""
 
-    def __init__(self, shape):
-        self.a = np.empty(shape, np.int64)
-        self.f1, self.f2 = np.empty(shape), np.empty(shape)
-        self.keep, self.far, self.b = np.empty(shape, bool), np.empty(shape, bool), np.empty(shape, bool)
-        for v in vars(self).values():          # touch every page now (set-up), not in the first step
-            v.fill(0)
+    _DTYPES = {"a": np.int64, "f1": np.float64, "f2": np.float64, "keep": bool, "far": bool, "b": bool}
+
+    def __init__(self, shape, only=None):
+        """``only``: the names to make now (default all); the others are made on first use (the
+        compiled passes need ``keep`` only: an (L, K) table of 10⁶ cells makes 23 MB of them)."""
+        self.shape = tuple(shape)
+        for name in self._DTYPES if only is None else only:
+            getattr(self, name)
+
+    def __getattr__(self, name):
+        dt = Work._DTYPES.get(name)
+        if dt is None:
+            raise AttributeError(name)
+        v = np.empty(self.shape, dt)
+        v.fill(0)                              # touch every page now (set-up), not in the first step
+        setattr(self, name, v)
+        return v
 
 
 def table_dist(C, R, work=None) -> np.ndarray:
