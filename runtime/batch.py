@@ -171,16 +171,20 @@ class Rows:
     off : ndarray (n + 1,) int
     """
 
-    __slots__ = ("A", "c", "ids", "ages", "G", "g", "N", "Q", "keep", "off")
+    __slots__ = ("A", "c", "ids", "ages", "G", "g", "N", "Q", "keep", "off", "_ol")
 
     def __init__(self, A, c, ids, ages, G, g, N, Q, keep, off=None):
         self.A, self.c, self.ids, self.ages, self.G, self.g, self.N, self.Q, self.keep = \
             A, c, ids, ages, G, g, N, Q, keep
         self.off = offsets(np.bincount(A, minlength=len(keep))) if off is None else off
+        self._ol: list | None = None
 
     def of(self, k: int):
         """Agent k's part: ``(ids, ages, table columns, G, g, N, Q)``, views."""
-        s = slice(self.off[k], self.off[k + 1])
+        ol = self._ol
+        if ol is None:                  # (the offsets as Python ints, once: L calls a step)
+            ol = self._ol = self.off.tolist()
+        s = slice(ol[k], ol[k + 1])
         return self.ids[s], self.ages[s], self.c[s], self.G[s], self.g[s], self.N[s], self.Q[s]
 
 
