@@ -283,8 +283,8 @@ def merge(store, knows, R, S, TS, messages) -> None:
         return
     R, S, TS = (np.ascontiguousarray(a, np.int64) for a in (R, S, TS))
     first, inv = message_index(S, TS, store.L)
-    fl = first.tolist()
-    blocks = [messages[k]._block for k in fl]
+    ms = messages[first].tolist()              # the distinct messages (one gather)
+    blocks = [m._block for m in ms]
     boff = np.zeros(len(blocks) + 1, np.int64)
     np.cumsum(np.fromiter((len(b) for b in blocks), np.int64, len(blocks)), out=boff[1:])
     B = np.ascontiguousarray(np.concatenate(blocks), float)
@@ -297,7 +297,7 @@ def merge(store, knows, R, S, TS, messages) -> None:
     cur = store.ts.reshape(-1)
     if store.scratch is None or len(store.scratch[0]) != cur.size:
         store.scratch = (np.empty(cur.size, np.int64), np.empty(cur.size, np.int64))
-    nev = np.fromiter((len(messages[k].events) for k in fl), np.int64, len(fl))
+    nev = np.fromiter((len(m.events) for m in ms), np.int64, len(ms))
     sel, cell, new = latest(R, S, TS, inv, nev, store.pos, store.lt, store.sn, store.scratch[1])
     if len(sel):          # (every delivery the latest of its cell, as usual: sel is 0..k−1)
         store.lm.reshape(-1)[cell] = messages if len(sel) == len(messages) else messages[sel]
