@@ -14,11 +14,24 @@ import numpy as np
 
 from .batch import evidence_pass, rows_pass
 from .knowledge import Knowledge, Need, ages_of
-from .messages import Assumed, Message, Relay
+from .messages import Assumed, HoldBatch, Message, Relay
 from .modes import Modes, closest_point
 from .obstacles import obstacle_row
 from .qp import le_all
 from .separation import bounds, certify_rows, isclose, motion_bounds, rowdot, rownorm
+
+
+_HOLD: dict = {}
+
+
+def _hold_batch(tube) -> HoldBatch:
+    """The :class:`~.messages.HoldBatch` of a tube (its A + BK and S), one per tube object."""
+    hit = _HOLD.get(id(tube))
+    if hit is None or hit[0] is not tube:
+        if len(_HOLD) > 64:
+            _HOLD.clear()
+        hit = _HOLD[id(tube)] = (tube, HoldBatch(tube.AK, tube.S))
+    return hit[1]
 
 
 class Agent:
@@ -71,6 +84,7 @@ class Agent:
         self._pass = None
         self._disk_rows = (np.zeros(0, int), np.zeros(0, int))     # table columns, logical rows (ids)
         self._regions = None             # per corridor: its region's rows on r and free-space piece
+        self._hold = None                # (tube, its HoldBatch): its messages' assumed trajectories
 
     # ------------------------------------------------------------------ rows
     def _rows(self, pre=None):
@@ -182,12 +196,21 @@ class Agent:
                 options.append((G, g))
         return options
 
-    def _assumed(self, preds, r):
+    def _assumed(self, preds, r, batch: bool = True):
         """Assumed trajectory (16), (max(len(preds), H), d): the plan's positions, then the hold law
         towards r; computed on first use (:class:`~.messages.Assumed`: ``preds`` and ``r`` are not
         changed afterwards, so its value is the one computed here at once), and only as many of
-        its first rows as are read when a follower reads a slice (``head``)."""
-        return Assumed(max(len(preds), self.ASSUMED_HORIZON), head=lambda k: self._assumed_now(preds, r, k))
+        its first rows as are read when a follower reads a slice (``head``). A plan given as an
+        array joins the tube's :class:`~.messages.HoldBatch` of this step: the first read computes
+        the trajectories of all the step's messages together (the same values); ``batch=False``:
+        not (its own rows, when read)."""
+        a = Assumed(max(len(preds), self.ASSUMED_HORIZON), head=lambda k: self._assumed_now(preds, r, k))
+        if batch and type(preds) is np.ndarray and preds.ndim == 2 and len(preds) and preds.dtype == np.float64:
+            hb, tb = self._hold, self.T.tube
+            if hb is None or hb[0] is not tb:
+                hb = self._hold = (tb, _hold_batch(tb))
+            hb[1].add(self.t, a, preds, r)
+        return a
 
     def _assumed_now(self, preds, r, k):
         """The first ``k`` rows of :meth:`_assumed`'s array (each row depends on the ones before it
@@ -355,7 +378,7 @@ class Agent:
         axis = None
         if md.mode == "platoon":                        # never back along the corridor: a side promise
             axis = T.corridors[md.corridor].axis
-        elif md.mode in ("grid", "done") and md.next_corridor() < 0 and self.modes.crossed:
+        elif md.mode in ("grid", "done") and md.crossed and md.next_corridor() < 0:
             axis = T.final_axis                         # the last leg: never back towards the last exit
         if axis is not None:
             axis = np.asarray(axis, float)

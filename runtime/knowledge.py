@@ -571,6 +571,9 @@ class Knowledge:
         s, r = self._s, self._r
         self.C, self.ts, self.fz, self.sa, self.sb = s.C[r], s.ts[r], s.fz[r], s.sa[r], s.sb[r]
         self.su, self.lt, self.lm, self.sn, self.cols = s.su[r], s.lt[r], s.lm[r], s.sn[r], s.col_ids[r]
+        # uid -> column of the explicit UAVs looked up so far (a column never moves within a Store:
+        # columns are appended, a growth copies them in place; emptied when the table moves, attach)
+        self._cc: dict = {}
 
     # ---------------------------------------------------------------- layout
     def _team_row(self, uid) -> int:
@@ -579,9 +582,15 @@ class Knowledge:
         return int(self._s.row_of_uid[u]) if 0 <= u < len(self._s.row_of_uid) else -1
 
     def _col(self, uid) -> int:
-        """The column of ``uid`` (−1: implicit, me, or not in the team)."""
+        """The column of ``uid`` (−1: implicit, me, or not in the team); remembered once explicit."""
+        c = self._cc.get(uid)
+        if c is not None:
+            return c
         tr = self._team_row(uid)
-        return int(self._s.pos[self._r, tr]) if tr >= 0 else -1
+        c = int(self._s.pos[self._r, tr]) if tr >= 0 else -1
+        if c >= 0:
+            self._cc[uid] = c
+        return c
 
     def col(self, uid) -> int:
         """The column of ``uid``, making it explicit first if it is implicit (its logical entry
@@ -649,6 +658,8 @@ class Knowledge:
     # ---------------------------------------------------------------- input
     def read(self, inbox) -> None:
         """Merge an inbox (messages sent at earlier steps, in any order): freshest wins."""
+        if isinstance(inbox, (list, tuple)) and not inbox:
+            return                                  # (the batched path: merged before the step)
         msgs = sorted((m for m in inbox if m.sender != self.me), key=lambda m: (m.sender, m.t))
         if not msgs:
             return
@@ -780,6 +791,9 @@ class Knowledge:
 
     def reference(self, uid):
         """The freshest known reference of ``uid`` (d,) (its public start if never heard of)."""
+        c = self._cc.get(uid)
+        if c is not None:                       # explicit (its column remembered): self.C is row r of s.C
+            return self.C[c].copy()
         s = self._s
         tr = s.row_of_uid[int(uid)]
         c = s.pos[self._r, tr]
@@ -787,8 +801,12 @@ class Knowledge:
 
     def message(self, uid):
         """The latest message received from ``uid`` (None before any)."""
-        k = self._col(uid) if uid is not None else -1
-        return self.lm[k] if k >= 0 else None
+        k = self._cc.get(uid)
+        if k is None:
+            k = self._col(uid) if uid is not None else -1
+            if k < 0:
+                return None
+        return self.lm[k]
 
     def known(self, t: int, max_age: int):
         """Latest messages not older than ``max_age`` steps (for liveness decisions only), by id."""

@@ -13,7 +13,7 @@ import numpy as np
 MODES = {"grid": 0, "approach": 1, "platoon": 2, "done": 3, "depart": 4}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class Message:
     """One broadcast, sent every step by every UAV (docs/method.md §7, the protocol).
 
@@ -60,6 +60,14 @@ class Message:
     frozen: int = -1
     side: tuple | None = None
 
+    def __init__(self, sender, t, x, ref, mode, corridor, chain, j, level, heading, events=(), assumed=None,
+                 relay=(), frozen=-1, side=None):
+        # what the dataclass's own __init__ does (one object.__setattr__ per field: it is frozen),
+        # with the fields' defaults (``tuple()`` is ``()``), set at once
+        self.__dict__.update({"sender": sender, "t": t, "x": x, "ref": ref, "mode": mode, "corridor": corridor,
+                              "chain": chain, "j": j, "level": level, "heading": heading, "events": events,
+                              "assumed": assumed, "relay": relay, "frozen": frozen, "side": side})
+
     @functools.cached_property
     def _own(self) -> Relay:
         """The sender's own entry as a one-row :class:`Relay` (for the vectorised merge)."""
@@ -90,9 +98,12 @@ class Assumed:
         (16) are computed one after the other: a row never depends on the ones after it). A slice
         ``[a:b]`` (no step, 0 <= a <= b <= n) is then taken from the first b rows, without the
         others (a follower reads the first ``shift + level − 1`` rows only).
+
+    A :class:`HoldBatch` may compute the whole array together with those of the other messages of
+    the same step (the same values: ``make``/``head`` are then not called).
     """
 
-    __slots__ = ("n", "_make", "_value", "_head", "_part")
+    __slots__ = ("n", "_make", "_value", "_head", "_part", "_batch")
 
     def __init__(self, n: int, make=None, head=None):
         if make is None and head is None:
@@ -101,25 +112,42 @@ class Assumed:
         self._value: np.ndarray | None = None
         self._head = head
         self._part: np.ndarray | None = None
+        self._batch = None               # (HoldBatch, step) while pending in one
 
     def __len__(self) -> int:
         return self.n
+
+    def _set(self, v: np.ndarray) -> None:
+        """Its value (read-only, n rows), computed elsewhere (:meth:`HoldBatch.run`)."""
+        self._value, self._make, self._head, self._part, self._batch = v, None, None, None, None
+
+    def _from_batch(self) -> np.ndarray | None:
+        """Its value from the batch it is pending in (computed there for the whole step), if any."""
+        b = self._batch
+        if b is not None:
+            self._batch = None
+            b[0].run(b[1])
+        return self._value
 
     @property
     def array(self) -> np.ndarray:
         """The (n, d) array (read-only)."""
         v = self._value
+        if v is None and self._batch is not None:
+            v = self._from_batch()
         if v is None:
             v = np.asarray(self._make() if self._make is not None else self._head(self.n), float)
             if v.shape[0] != self.n:
                 raise ValueError(f"assumed trajectory: {v.shape[0]} rows, {self.n} announced")
             v.setflags(write=False)
-            self._value, self._make, self._head, self._part = v, None, None, None
+            self._set(v)
         return v
 
     def rows(self, k: int) -> np.ndarray:
         """The first ``k`` rows (k <= n), (k, d), read-only: from ``head(k)`` when the whole array
         has not been computed (kept: a later call for as many rows or fewer reuses them)."""
+        if self._value is None and self._batch is not None:
+            self._from_batch()
         if self._value is None and self._head is not None and 0 < k < self.n:
             p = self._part
             if p is None or len(p) < k:
@@ -132,7 +160,12 @@ class Assumed:
         return self.array[:k]
 
     def __getitem__(self, k):
-        if type(k) is slice and k.step is None and self._value is None and self._head is not None:
+        v = self._value
+        if v is None and self._batch is not None:
+            v = self._from_batch()
+        if v is not None:
+            return v[k]
+        if type(k) is slice and k.step is None and self._head is not None:
             a, b = k.start or 0, k.stop
             if type(a) is int and type(b) is int and 0 <= a <= b <= self.n:
                 return self.rows(b)[a:b]
@@ -141,6 +174,68 @@ class Assumed:
     def __array__(self, dtype=None, copy=None):
         a = self.array
         return a.astype(dtype) if dtype is not None else (a.copy() if copy else a)
+
+
+class HoldBatch:
+    """The assumed trajectories (16) of the messages of one step computed together (one tube): for
+    each, the plan's positions, then ``z ← AK (z − S r) + S r`` from the plan's last state, for the
+    rows beyond the plan. Every message of a step is added when it is sent; the first read of one of
+    them (the next step: a follower's slots) computes them all, row by row for all of them at once.
+
+    The same bits as each message's own ``Agent._assumed_now``: the same operations on each one's
+    data — differences and sums elementwise, and ``AK @ w`` as a stack of matrix–vector products
+    (``np.matmul(AK, W[:, :, None])``, which numpy evaluates as one product ``AK @ w_k`` per item,
+    not as a matrix–matrix product; tests/test_slots_fast.py). Nothing of one message depends on
+    another's: a batch only shares the calls. A step whose messages are not read within
+    :attr:`KEEP` steps is dropped (its messages compute their own when read).
+
+    Parameters
+    ----------
+    AK : ndarray (n, n)   the closed loop A + BK;  S : ndarray (n, d)   the reference's embedding
+    """
+
+    KEEP = 8
+
+    def __init__(self, AK, S):
+        self.AK, self.S = AK, S
+        self.d = S.shape[1]
+        self._pending: dict = {}             # step -> [(Assumed, preds (p, n), r (d,))]
+
+    def add(self, t: int, a: Assumed, preds: np.ndarray, r: np.ndarray) -> None:
+        """Add message step ``t``'s trajectory ``a`` (n rows, n >= len(preds) >= 1) of plan ``preds``
+        (p, n) and reference ``r`` (d,); neither may change afterwards."""
+        p = self._pending.get(t)
+        if p is None:
+            for s in [s for s in self._pending if s < t - self.KEEP]:
+                for m in self._pending.pop(s):
+                    m[0]._batch = None
+            p = self._pending[t] = []
+        p.append((a, preds, r))
+        a._batch = (self, t)
+
+    def run(self, t: int) -> None:
+        """Compute every trajectory of step ``t`` still pending (grouped by plan length and rows)."""
+        members = self._pending.pop(t, None)
+        if not members:
+            return
+        groups: dict = {}
+        for m in members:
+            groups.setdefault((m[1].shape, m[0].n), []).append(m)
+        AK, S, d = self.AK, self.S, self.d
+        for ((p, _), n), ms in groups.items():
+            P = np.array([m[1] for m in ms], float)             # (G, p, nx)
+            out = np.empty((len(ms), n, d))
+            out[:, :p] = P[:, :, :d]
+            if n > p:
+                R = np.array([m[2] for m in ms], float)          # (G, d)
+                SR = np.matmul(S, R[:, :, None])[:, :, 0]       # S @ r, for each
+                Z = P[:, -1]
+                for i in range(p, n):                           # z ← AK (z − S r) + S r, for each
+                    Z = np.matmul(AK, (Z - SR)[:, :, None])[:, :, 0] + SR
+                    out[:, i] = Z[:, :d]
+            out.setflags(write=False)
+            for g, m in enumerate(ms):
+                m[0]._set(out[g])
 
 
 def own_rows(msgs) -> np.ndarray:

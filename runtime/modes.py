@@ -100,12 +100,20 @@ def _far(a, b, dist: float) -> bool:
     beyond ``dist`` by a relative 1e-9 (far above the rounding of the dot product and the root) or
     the sum below it with an absolute 1e-150 to spare (any underflow of the squares), else by the
     array formula itself."""
-    s = m = 0.0
-    for ak, bk in zip(a.tolist(), b.tolist()):
-        v = abs(ak - bk)
-        s += v
-        if v > m:
-            m = v
+    al, bl = a.tolist(), b.tolist()
+    if len(al) == 2:                       # the loop below, unrolled (s = 0.0 + v0 = v0: v0 >= 0)
+        v0, v1 = abs(al[0] - bl[0]), abs(al[1] - bl[1])
+        s = v0 + v1
+        m = v0 if v0 > 0.0 else 0.0
+        if v1 > m:
+            m = v1
+    else:
+        s = m = 0.0
+        for ak, bk in zip(al, bl):
+            v = abs(ak - bk)
+            s += v
+            if v > m:
+                m = v
     if m >= dist * (1.0 + 1e-9):
         return True
     if s * (1.0 + 1e-9) + 1e-150 < dist:
@@ -133,9 +141,13 @@ def _length_bound(a, b) -> float:
     dot product and the root) and an absolute one of 1e-150 (beyond any underflow of the squares).
     A point farther than this plus ρ from every obstacle is farther than the computed length plus
     ρ: :meth:`Modes.visible` then returns True without the length (monotone rounding of ``+ ρ``)."""
-    s = 0.0
-    for ak, bk in zip(a.tolist(), b.tolist()):
-        s += abs(bk - ak)
+    al, bl = a.tolist(), b.tolist()
+    if len(al) == 2:                       # the loop below, unrolled (0.0 + x = x for x >= 0)
+        s = abs(bl[0] - al[0]) + abs(bl[1] - al[1])
+    else:
+        s = 0.0
+        for ak, bk in zip(al, bl):
+            s += abs(bk - ak)
     return s * (1.0 + 1e-9) + 1e-150
 
 
@@ -174,7 +186,8 @@ class Modes:
         self.depart_to = None
         self.dep_axis = None
         self._queue: dict = {}           # corridor -> (queue slots, all on one lane)
-        self._off = None                 # slot_offset's last ((heading bits, Δlateral, Δlevel, spacing), offset)
+        self._off = None                 # slot_offset's last (heading bits, Δlateral, Δlevel, spacing, offset)
+        self._rho = None                 # visible's (shape, half width) of the agent's own shape
 
     def set_topology(self, order):
         self.trail: list = []            # the predecessor's references, as heard (breadcrumbs)
@@ -280,18 +293,18 @@ class Modes:
         (h_1, −h_0), the same IEEE operations as on arrays (read-only); ``1.0 · h`` is h exactly."""
         T = self.T
         c, e = self.lateral - self.pre_lateral, self.pre_rise
-        h = np.asarray(heading, float)
-        key = (h.tobytes(), c, e, T.spacing)   # the heading's bits: the same offset for the same bits
+        h = heading if type(heading) is np.ndarray and heading.dtype == np.float64 else np.asarray(heading, float)
+        hb = h.tobytes()                       # the heading's bits: the same offset for the same bits
+        sp = T.spacing
         hit = self._off
-        if hit is not None and hit[0] == key:
-            return hit[1]
+        if hit is not None and hit[0] == hb and hit[1] == c and hit[2] == e and hit[3] == sp:
+            return hit[4]
         if len(h) == 2:
             h0, h1 = h.tolist()
-            sp = T.spacing
             off = _readonly(np.array([sp * (c * h1 - e * h0), sp * (c * -h0 - e * h1)]))
         else:
-            off = _readonly(T.spacing * (c * right_of(h) - e * h))
-        self._off = (key, off)
+            off = _readonly(sp * (c * right_of(h) - e * h))
+        self._off = (hb, c, e, sp, off)
         return off
 
     def follower_slots(self, t, know, r):
@@ -299,15 +312,18 @@ class Modes:
         its assumed trajectory shifted by the message's age (16). When an obstacle hides the slot
         from the reference ``r``, the target is the latest visible point of the predecessor's trail
         (it flew round the obstacle) and there are no DMPC slots."""
-        pm = know.message(self.pre)
+        pre = self.pre
+        pm = know.message(pre)
         if pm is None or pm.mode not in ("grid", "done"):
             return None, None
-        ref = know.reference(self.pre)           # the freshest, relayed if need be (a copy)
-        if not self.trail or _far(self.trail[-1], ref, 0.5):   # ‖trail[-1] − ref‖ >= 0.5
-            self.trail.append(ref)
-            del self.trail[:-200]
-        self.heading = pm.heading
-        off = self.slot_offset(pm.heading)
+        ref = know.reference(pre)                # the freshest, relayed if need be (a copy)
+        trail = self.trail
+        if not trail or _far(trail[-1], ref, 0.5):             # ‖trail[-1] − ref‖ >= 0.5
+            trail.append(ref)
+            if len(trail) > 200:
+                del trail[:-200]
+        h = self.heading = pm.heading
+        off = self.slot_offset(h)
         target = self.T.clip_slot(ref, off)                     # clip(ref + off)
         if not self.visible(r, target):
             # follow the trail: from the trail point nearest to r, the farthest one in sight
@@ -318,10 +334,12 @@ class Modes:
                     return q, None
             return self.trail[min(k0 + 1, len(self.trail) - 1)], None
         shift = t - pm.t
-        slots = None
-        if pm.assumed is not None and len(pm.assumed) >= shift + self.level - 1:
-            slots = pm.assumed[shift: shift + self.level - 1] + off
-        return target, slots
+        A = pm.assumed
+        if A is not None:
+            b = shift + self.level - 1
+            if len(A) >= b:
+                return target, A[shift: b] + off
+        return target, None
 
     def visible(self, a, b) -> bool:
         """Does the segment a–b keep clear (by the tube radius) of every obstacle? (sampled: points
@@ -329,7 +347,10 @@ class Modes:
         T = self.T
         if not T.obstacles:
             return True
-        rho = _half_width(T.shape)                       # the hold set's smallest half-width
+        hw = self._rho
+        if hw is None or hw[0] is not T.shape:
+            hw = self._rho = (T.shape, _half_width(T.shape))
+        rho = hw[1]                                      # the hold set's smallest half-width
         if T.obstacles_far(a, _length_bound(a, b) + rho):
             return True                                  # no obstacle near (see _length_bound)
         D = b - a

@@ -271,9 +271,26 @@ class Team:
                 hi = self.model.arena_hi - self.shape.support(np.eye(self.model.dim))
                 box = self._slot_box[key] = (self.model, self.shape, lo, hi, lo.tolist(), hi.tolist())
             self._slot_last = box
-        pl = p.tolist() if off is None else [a + b for a, b in zip(p.tolist(), off.tolist())]
+        pl = p.tolist()
+        lo, hi = box[4], box[5]
+        if len(pl) == 2 and off is not None:     # the general form below, unrolled (the same operations)
+            o0, o1 = off.tolist()
+            q0, q1 = pl[0] + o0, pl[1] + o1
+            # min(max(q, l), h) as the builtins pick (the first argument unless the other is beyond it)
+            l0, l1, h0, h1 = lo[0], lo[1], hi[0], hi[1]
+            if l0 > q0:
+                q0 = l0
+            if h0 < q0:
+                q0 = h0
+            if l1 > q1:
+                q1 = l1
+            if h1 < q1:
+                q1 = h1
+            return np.array([q0, q1])
+        if off is not None:
+            pl = [a + b for a, b in zip(pl, off.tolist())]
         # np.clip's values (a min and a max: no rounding), in Python floats
-        return np.array([min(max(pk, lk), hk) for pk, lk, hk in zip(pl, box[4], box[5])])
+        return np.array([min(max(pk, lk), hk) for pk, lk, hk in zip(pl, lo, hi)])
 
     def obstacles_far(self, p, radius: float) -> bool:
         """True when no obstacle is near p: :meth:`obstacles_near` ``(p, radius)`` would be empty by its
@@ -326,6 +343,16 @@ class Team:
 def _box_gap(pl, lo, hi) -> float:
     """The distance from point ``pl`` to the box [lo, hi] (sequences of floats), each operation
     rounded as numpy rounds it in :meth:`Team.obstacles_near`'s array form (squares summed in axis order)."""
+    if len(pl) == 2:                 # the loop below, unrolled: the builtins' picks, 0.0 + x = x (x >= 0)
+        a, b = lo[0] - pl[0], pl[0] - hi[0]
+        g0 = b if b > a else a
+        if 0.0 > g0:
+            g0 = 0.0
+        a, b = lo[1] - pl[1], pl[1] - hi[1]
+        g1 = b if b > a else a
+        if 0.0 > g1:
+            g1 = 0.0
+        return math.sqrt(g0 * g0 + g1 * g1)
     s = 0.0
     for pk, lk, hk in zip(pl, lo, hi):
         gk = max(max(lk - pk, pk - hk), 0.0)

@@ -101,7 +101,7 @@ def test_assumed_rows_read_without_the_rest_same_bits(team):
         full = assumed_eager(team, preds, r, H)
         assert np.asarray(a._assumed(preds, r)).tobytes() == full.tobytes()
         for lo, hi in ((0, 1), (1, 3), (2, 5), (0, len(full)), (3, H)):
-            lazy = a._assumed(preds, r)
+            lazy = a._assumed(preds, r, batch=False)                 # (the step's batch: test_slots_fast)
             part = lazy[lo:hi]
             assert part.tobytes() == full[lo:hi].tobytes()
             assert lazy._value is None or hi == len(full)          # the rest is not computed
