@@ -57,6 +57,8 @@ def test_hold_batch_same_bits_as_each_message_alone(nx, d):
         if not dense:
             AK[rng.random((nx, nx)) < 0.6] = 0.0
         S = np.vstack([np.eye(d), np.zeros((nx - d, d))])
+        if dense:                                       # (any S: the same stack of products)
+            S = S + rng.normal(size=S.shape) * 0.3
         hb = HoldBatch(AK, S)
         cases = []
         for t in (0, 1):
