@@ -186,8 +186,10 @@ class HoldBatch:
     data — differences and sums elementwise, and ``AK @ w`` as a stack of matrix–vector products
     (``np.matmul(AK, W[:, :, None])``, which numpy evaluates as one product ``AK @ w_k`` per item,
     not as a matrix–matrix product; tests/test_slots_fast.py). Nothing of one message depends on
-    another's: a batch only shares the calls. A step whose messages are not read within
-    :attr:`KEEP` steps is dropped (its messages compute their own when read).
+    another's: a batch only shares the calls. A step with fewer than :attr:`MIN` trajectories is
+    not computed together (each one computes the rows read of it, when read: fewer calls for a
+    small team, whose followers read few rows), nor is a step whose messages are not read within
+    :attr:`KEEP` steps (dropped).
 
     Parameters
     ----------
@@ -195,6 +197,7 @@ class HoldBatch:
     """
 
     KEEP = 8
+    MIN = 8
 
     def __init__(self, AK, S):
         self.AK, self.S = AK, S
@@ -214,10 +217,12 @@ class HoldBatch:
         a._batch = (self, t)
 
     def run(self, t: int) -> None:
-        """Compute every trajectory of step ``t`` still pending (grouped by plan length and rows)."""
-        members = self._pending.pop(t, None)
-        if not members:
-            return
+        """Compute every trajectory of step ``t`` still pending (grouped by plan length and rows), if
+        there are at least :attr:`MIN` of them."""
+        members = self._pending.get(t)
+        if not members or len(members) < self.MIN:
+            return                  # a few: each one computes its own rows when read (fewer calls)
+        del self._pending[t]
         groups: dict = {}
         for m in members:
             groups.setdefault((m[1].shape, m[0].n), []).append(m)

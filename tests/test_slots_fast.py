@@ -89,16 +89,31 @@ def test_hold_batch_of_an_agent_same_bits_as_the_eager_trajectory(team):
     made = []
     for t in range(3):
         a.t = t
-        for k in (0, 1, 2, 4, 5, H, H + 2):
+        for k in (0, 1, 2, 4, 5, H, H + 2) * (1 + t):     # fewer than HoldBatch.MIN, or more
             preds = _signed_zeros(rng, rng.normal(size=(k, n)) * 3) if k else []
             r = rng.normal(size=team.model.dim) * 10
             made.append((a._assumed(preds, r), assumed_eager(team, preds, r, H)))
             if k:
                 made.append((a._assumed(list(preds), r), assumed_eager(team, preds, r, H)))
     assert a._hold is not None and a._hold[0] is team.tube
+    assert sum(lazy._batch is not None for lazy, _ in made) == 6 + 12 + 18       # the plans given as arrays
     for lazy, want in reversed(made):
         assert lazy[1:3].tobytes() == want[1:3].tobytes()
         assert np.asarray(lazy).tobytes() == want.tobytes()
+    assert a._hold[1]._pending.keys() == {0}         # step 0: 6 < MIN, left to its messages
+
+
+def test_hold_batch_leaves_a_small_step_to_its_messages():
+    AK, S = np.eye(4) * 0.5, np.vstack([np.eye(2), np.zeros((2, 2))])
+    hb = HoldBatch(AK, S)
+    preds, r = np.ones((2, 4)), np.zeros(2)
+    calls = []
+    few = [Assumed(5, head=lambda k: calls.append(k) or _hold_eager(AK, S, preds, r, 5, 2)[:k])
+           for _ in range(HoldBatch.MIN - 1)]
+    for a in few:
+        hb.add(0, a, preds, r)
+    assert few[0][1:3].tobytes() == _hold_eager(AK, S, preds, r, 5, 2)[1:3].tobytes()
+    assert calls == [3] and few[1]._value is None and few[1]._batch is not None
 
 
 def test_hold_batch_forgets_steps_never_read():
