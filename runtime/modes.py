@@ -266,7 +266,8 @@ class Modes:
                 self.set_topology(self._order(know))
                 self.chain, self.j, self.corridor = 0, -1, -1
                 self.mode, self.depart_to, self.dep_axis = "depart", cor.departure, cor.axis
-        self._refresh_topology(know)
+        if self.crossed:                             # (_refresh_topology does nothing before a crossing)
+            self._refresh_topology(know)
         if self.mode == "grid" and self.level == 1 and self.next_corridor() < 0 \
                 and _norm(x - T.goal) <= 1.0:
             self.mode = "done"
@@ -397,6 +398,25 @@ class Modes:
             slots = queue_snake(T, self.corridor)
             self._queue[self.corridor] = (slots, straight_queue(slots, cor.entrance[:d]))
         slots, straight = self._queue[self.corridor]
+        if straight and d == 2:
+            # the one-lane rule below in Python floats: ‖p − x_in‖ as np.linalg.norm(·, axis=1) computes
+            # it for d = 2 (differences, squares, one sum of two: its order does not matter), then the rank
+            c = self.corridor
+            x0, x1 = cor.entrance[:2].tolist()
+            sqrt = math.sqrt
+            p0, p1 = x[:2].tolist()
+            e0, e1 = p0 - x0, p1 - x1
+            mine = sqrt(e0 * e0 + e1 * e1)
+            rank, me = 0, self.id
+            for uid, msg in know.known(t, 2 + T.max_delay).items():
+                if msg.mode == "approach" and msg.corridor == c:
+                    p0, p1 = msg.x[:2].tolist()
+                    e0, e1 = p0 - x0, p1 - x1
+                    q = sqrt(e0 * e0 + e1 * e1)
+                    if q < mine or (q == mine and uid < me):
+                        rank += 1
+            rank = min(rank, len(slots) - 1)
+            return cor.entrance[:d].copy() if rank == 0 else slots[rank].copy()
         others = [(uid, msg.x[:d]) for uid, msg in know.known(t, 2 + T.max_delay).items()
                   if msg.mode == "approach" and msg.corridor == self.corridor]
         xin = cor.entrance[:d]

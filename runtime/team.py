@@ -105,6 +105,7 @@ class Team:
         self._slot_box: dict = {}           # clip_slot's box, by (model, shape) of the view
         self._slot_last = None              # the last one used (a view sets its own)
         self._gap_last = None               # (point, gap) of the last read-only point (_gap_all)
+        self._near_last = None              # (point, gaps to each obstacle box) of the same (obstacles_near)
         self._dmpc_cache: dict = {}         # FollowerDMPC's constant matrices, by (model, tube, N)
         self.sizes = [len(lv) for lv in sc.team.levels]
         #: DMPC-P_F horizon cap: N = min(level − 1, max_horizon). The paper's N = level − 1 makes a
@@ -320,21 +321,26 @@ class Team:
             return _NO_OBSTACLES
         if self._gap_all(p) > radius:
             return _NO_OBSTACLES
-        pl = p.tolist()
         if self._ob_boxes is not None:       # a few obstacles: _box_gap's formula in Python floats, inline
-            out = []
-            sqrt = math.sqrt
-            for k, (lo, hi) in enumerate(self._ob_boxes):
-                s = 0.0
-                for pk, lk, hk in zip(pl, lo, hi):
-                    a, b = lk - pk, pk - hk
-                    gk = b if b > a else a            # max(max(a, b), 0.0), as the builtin picks
-                    if 0.0 > gk:
-                        gk = 0.0
-                    s += gk * gk
-                if sqrt(s) <= radius:
-                    out.append(k)
-            return np.array(out, np.intp)
+            hit = self._near_last
+            if hit is not None and hit[0] is p:       # (kept for a point that cannot change, as _gap_all)
+                gaps = hit[1]
+            else:
+                pl = p.tolist()
+                gaps = []
+                sqrt = math.sqrt
+                for lo, hi in self._ob_boxes:
+                    s = 0.0
+                    for pk, lk, hk in zip(pl, lo, hi):
+                        a, b = lk - pk, pk - hk
+                        gk = b if b > a else a            # max(max(a, b), 0.0), as the builtin picks
+                        if 0.0 > gk:
+                            gk = 0.0
+                        s += gk * gk
+                    gaps.append(sqrt(s))
+                if type(p) is np.ndarray and not p.flags.writeable and p.base is None:
+                    self._near_last = (p, gaps)
+            return np.array([k for k, g in enumerate(gaps) if g <= radius], np.intp)
         gap = np.maximum(np.maximum(self.ob_lo - p, p - self.ob_hi), 0.0)
         # the Euclidean norm of each row, as np.linalg.norm(gap, axis=1) computes it
         return np.flatnonzero(np.sqrt(np.add.reduce(gap * gap, axis=1)) <= radius)

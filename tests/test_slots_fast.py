@@ -240,3 +240,63 @@ def test_unrolled_clip_slot_same_bits_on_ties_and_boundaries(team):
         got = team.clip_slot(p, off)
         assert got.tobytes() == want.tobytes()
         assert got.tobytes() == np.clip(p + off, lo, hi).tobytes() or 0.0 in s
+
+
+# ------------------------------------------------------------------ the one-lane queue, in Python floats
+class _Known:
+    def __init__(self, msgs):
+        self.msgs = msgs
+
+    def known(self, t, max_age):
+        return self.msgs
+
+
+def _queue_rank_on_arrays(md, x, msgs):
+    """queue_target's one-lane rule as written on arrays before (main 5f6489f)."""
+    T, d = md.T, md.T.model.dim
+    slots, _ = md._queue[md.corridor]
+    others = [(uid, m.x[:d]) for uid, m in msgs.items() if m.mode == "approach" and m.corridor == md.corridor]
+    xin = T.corridors[md.corridor].entrance[:d]
+
+    def key(P):
+        return np.linalg.norm(np.array(P) - xin, axis=1)
+    mine = key([x[:d]])[0]
+    if others:
+        pos = key(np.array([p for _, p in others]))
+        ids = np.array([u for u, _ in others])
+        rank = int(np.sum((pos < mine) | ((pos == mine) & (ids < md.id))))
+    else:
+        rank = 0
+    rank = min(rank, len(slots) - 1)
+    return xin.copy() if rank == 0 else slots[rank].copy()
+
+
+def test_one_lane_queue_target_same_bits_as_the_array_rule(team):
+    """Random queues (other corridors and modes among them, ties in distance: the same point, the
+    mirrored one, and by id): the target is the array rule's, bit for bit."""
+    c = 0
+    xin = team.corridors[c].entrance[:2]
+    slots = xin - np.arange(len(team.starts))[:, None] * 0.7 * team.corridors[c].axis[None, :2]
+    rng = np.random.default_rng(21)
+    ranks = set()
+    for trial in range(400):
+        me = int(rng.integers(1, 12))
+        md = modes.Modes(min(team.starts), team)
+        md.id, md.mode, md.corridor = me, "approach", c
+        md._queue[c] = (slots, True)
+        x = np.r_[xin + rng.normal(size=2) * 10.0 ** rng.integers(-3, 2), rng.normal(size=2)]
+        msgs = {}
+        for uid in rng.permutation(np.arange(1, 14)).tolist()[: int(rng.integers(0, 9))]:
+            if uid == me:
+                continue
+            e = x[:2] - xin
+            p = rng.choice(4)
+            q = [xin + rng.normal(size=2) * 5, x[:2].copy(), xin + e[::-1], xin - e][p]
+            m = Message(uid, trial, np.r_[q, 0.0, 0.0], q, rng.choice(["approach", "approach", "grid"]),
+                        int(rng.choice([c, c, 1])), 0, -1, 2, np.array([0.0, 1.0]))
+            msgs[uid] = m
+        want = _queue_rank_on_arrays(md, x, msgs)
+        got = md.queue_target(x, trial, _Known(msgs))
+        assert got.tobytes() == want.tobytes()
+        ranks.add(int(np.argmin(np.linalg.norm(slots - got, axis=1))))
+    assert len(ranks) >= 4                              # several ranks occur
