@@ -300,3 +300,28 @@ def test_one_lane_queue_target_same_bits_as_the_array_rule(team):
         assert got.tobytes() == want.tobytes()
         ranks.add(int(np.argmin(np.linalg.norm(slots - got, axis=1))))
     assert len(ranks) >= 4                              # several ranks occur
+
+
+def test_obstacle_gaps_remembered_only_for_constant_points(team):
+    """obstacles_near with the gaps of the last read-only point: the array form's indices for every
+    radius; a writable point changed in place (or a view) is not mistaken for the one kept."""
+    rng = np.random.default_rng(4)
+
+    def array_form(p, radius):
+        gap = np.maximum(np.maximum(team.ob_lo - p, p - team.ob_hi), 0.0)
+        return np.flatnonzero(np.sqrt(np.add.reduce(gap * gap, axis=1)) <= radius).tolist()
+    lo, hi = team.ob_lo.min(axis=0) - 5, team.ob_hi.max(axis=0) + 5
+    for _ in range(200):
+        q = rng.uniform(lo, hi)
+        q.setflags(write=False)
+        w = rng.uniform(lo, hi)
+        for radius in rng.uniform(0, 30, 5):
+            assert team.obstacles_near(q, radius).tolist() == array_form(q, radius)
+            assert team.obstacles_near(w, radius).tolist() == array_form(w, radius)
+            w += rng.normal(size=2) * 3                  # changed in place, asked again
+            assert team.obstacles_near(w, radius).tolist() == array_form(w, radius)
+            v = np.r_[rng.uniform(lo, hi), 0.0][:2]
+            v.setflags(write=False)                      # a read-only view of a writable array
+            assert team.obstacles_near(v, radius).tolist() == array_form(v, radius)
+            v.base[:2] = rng.uniform(lo, hi)
+            assert team.obstacles_near(v, radius).tolist() == array_form(v, radius)
