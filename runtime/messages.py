@@ -239,8 +239,10 @@ class HoldBatch:
                     Z = np.matmul(AK, (Z - SR)[:, :, None])[:, :, 0] + SR
                     out[:, i] = Z[:, :d]
             out.setflags(write=False)
-            for g, m in enumerate(ms):
-                m[0]._set(out[g])
+            for m, v in zip(ms, out):                          # (the rows' read-only views)
+                a = m[0]
+                a._value = v
+                a._make = a._head = a._part = a._batch = None
 
 
 def own_rows(msgs) -> np.ndarray:
