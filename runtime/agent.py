@@ -20,7 +20,6 @@ from .obstacles import obstacle_row
 from .qp import le_all
 from .separation import bounds, certify_rows, isclose, motion_bounds, rowdot, rownorm
 
-
 _HOLD: dict = {}
 
 
@@ -84,7 +83,7 @@ class Agent:
         self._pass = None
         self._disk_rows = (np.zeros(0, int), np.zeros(0, int))     # table columns, logical rows (ids)
         self._regions = None             # per corridor: its region's rows on r and free-space piece
-        self._hold = None                # (tube, its HoldBatch): its messages' assumed trajectories
+        self._hold: tuple | None = None  # (tube, its HoldBatch): its messages' assumed trajectories
 
     # ------------------------------------------------------------------ rows
     def _rows(self, pre=None):

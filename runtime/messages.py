@@ -112,7 +112,7 @@ class Assumed:
         self._value: np.ndarray | None = None
         self._head = head
         self._part: np.ndarray | None = None
-        self._batch = None               # (HoldBatch, step) while pending in one
+        self._batch: tuple | None = None  # (HoldBatch, step) while pending in one
 
     def __len__(self) -> int:
         return self.n
