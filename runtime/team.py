@@ -105,6 +105,7 @@ class Team:
         self._slot_box: dict = {}           # clip_slot's box, by (model, shape) of the view
         self._slot_last = None              # the last one used (a view sets its own)
         self._gap_last = None               # (point, gap) of the last read-only point (_gap_all)
+        self._near_last = None              # (point, gaps to each obstacle box) of the same (obstacles_near)
         self._dmpc_cache: dict = {}         # FollowerDMPC's constant matrices, by (model, tube, N)
         self.sizes = [len(lv) for lv in sc.team.levels]
         #: DMPC-P_F horizon cap: N = min(level − 1, max_horizon). The paper's N = level − 1 makes a
@@ -271,9 +272,26 @@ class Team:
                 hi = self.model.arena_hi - self.shape.support(np.eye(self.model.dim))
                 box = self._slot_box[key] = (self.model, self.shape, lo, hi, lo.tolist(), hi.tolist())
             self._slot_last = box
-        pl = p.tolist() if off is None else [a + b for a, b in zip(p.tolist(), off.tolist())]
+        pl = p.tolist()
+        lo, hi = box[4], box[5]
+        if len(pl) == 2 and off is not None:     # the general form below, unrolled (the same operations)
+            o0, o1 = off.tolist()
+            q0, q1 = pl[0] + o0, pl[1] + o1
+            # min(max(q, l), h) as the builtins pick (the first argument unless the other is beyond it)
+            l0, l1, h0, h1 = lo[0], lo[1], hi[0], hi[1]
+            if l0 > q0:
+                q0 = l0
+            if h0 < q0:
+                q0 = h0
+            if l1 > q1:
+                q1 = l1
+            if h1 < q1:
+                q1 = h1
+            return np.array([q0, q1])
+        if off is not None:
+            pl = [a + b for a, b in zip(pl, off.tolist())]
         # np.clip's values (a min and a max: no rounding), in Python floats
-        return np.array([min(max(pk, lk), hk) for pk, lk, hk in zip(pl, box[4], box[5])])
+        return np.array([min(max(pk, lk), hk) for pk, lk, hk in zip(pl, lo, hi)])
 
     def obstacles_far(self, p, radius: float) -> bool:
         """True when no obstacle is near p: :meth:`obstacles_near` ``(p, radius)`` would be empty by its
@@ -303,21 +321,26 @@ class Team:
             return _NO_OBSTACLES
         if self._gap_all(p) > radius:
             return _NO_OBSTACLES
-        pl = p.tolist()
         if self._ob_boxes is not None:       # a few obstacles: _box_gap's formula in Python floats, inline
-            out = []
-            sqrt = math.sqrt
-            for k, (lo, hi) in enumerate(self._ob_boxes):
-                s = 0.0
-                for pk, lk, hk in zip(pl, lo, hi):
-                    a, b = lk - pk, pk - hk
-                    gk = b if b > a else a            # max(max(a, b), 0.0), as the builtin picks
-                    if 0.0 > gk:
-                        gk = 0.0
-                    s += gk * gk
-                if sqrt(s) <= radius:
-                    out.append(k)
-            return np.array(out, np.intp)
+            hit = self._near_last
+            if hit is not None and hit[0] is p:       # (kept for a point that cannot change, as _gap_all)
+                gaps = hit[1]
+            else:
+                pl = p.tolist()
+                gaps = []
+                sqrt = math.sqrt
+                for lo, hi in self._ob_boxes:
+                    s = 0.0
+                    for pk, lk, hk in zip(pl, lo, hi):
+                        a, b = lk - pk, pk - hk
+                        gk = b if b > a else a            # max(max(a, b), 0.0), as the builtin picks
+                        if 0.0 > gk:
+                            gk = 0.0
+                        s += gk * gk
+                    gaps.append(sqrt(s))
+                if type(p) is np.ndarray and not p.flags.writeable and p.base is None:
+                    self._near_last = (p, gaps)
+            return np.array([k for k, g in enumerate(gaps) if g <= radius], np.intp)
         gap = np.maximum(np.maximum(self.ob_lo - p, p - self.ob_hi), 0.0)
         # the Euclidean norm of each row, as np.linalg.norm(gap, axis=1) computes it
         return np.flatnonzero(np.sqrt(np.add.reduce(gap * gap, axis=1)) <= radius)
@@ -326,6 +349,16 @@ class Team:
 def _box_gap(pl, lo, hi) -> float:
     """The distance from point ``pl`` to the box [lo, hi] (sequences of floats), each operation
     rounded as numpy rounds it in :meth:`Team.obstacles_near`'s array form (squares summed in axis order)."""
+    if len(pl) == 2:                 # the loop below, unrolled: the builtins' picks, 0.0 + x = x (x >= 0)
+        a, b = lo[0] - pl[0], pl[0] - hi[0]
+        g0 = b if b > a else a
+        if 0.0 > g0:
+            g0 = 0.0
+        a, b = lo[1] - pl[1], pl[1] - hi[1]
+        g1 = b if b > a else a
+        if 0.0 > g1:
+            g1 = 0.0
+        return math.sqrt(g0 * g0 + g1 * g1)
     s = 0.0
     for pk, lk, hk in zip(pl, lo, hi):
         gk = max(max(lk - pk, pk - hk), 0.0)
