@@ -29,15 +29,49 @@ class CorridorData:
 
     def index_of(self, x, tol: float = 1e-9) -> int:
         """``min {j : x ∈ T_j}``, −1 outside every set (``H x <= h + tol``; ``h + tol`` computed once
-        per set and tolerance, the same values)."""
+        per set and tolerance, the same values).
+
+        Every set is first screened at once, with one product of all the sets' rows stacked: a set
+        with a row above its bound by more than :data:`SCREEN` of the row's scale (``‖H_i‖₁ ‖x‖_∞ +
+        |h_i + tol|``, far above the rounding of any order of summation of ``H_i x``) fails the exact
+        test ``H x <= h + tol`` too, and is skipped; the exact test decides for the others, in order.
+        """
         sets = self.sets
         hit = getattr(self, "_htol", None)
         if hit is None or hit[0] != tol or hit[1] is not sets or len(hit[2]) != len(sets):
-            hit = self._htol = (tol, sets, [(H, h, h + tol) for H, h in sets])
+            hit = self._htol = (tol, sets, [(H, h, h + tol) for H, h in sets], _screen(sets, tol))
+        x = np.asarray(x, float)
+        if hit[3] is None:
+            out = [False] * len(sets)
+        else:
+            Hall, lim, scale, starts = hit[3]
+            xm = max(map(abs, x.tolist()))                          # ‖x‖_∞ (NaN: no set is skipped)
+            out = np.logical_or.reduceat(Hall @ x > lim + scale * xm, starts).tolist()
         for j, (H, _, ht) in enumerate(hit[2]):
-            if le_all(H @ x, ht):
+            if not out[j] and le_all(H @ x, ht):
                 return j
         return -1
+
+
+#: the screen of :meth:`CorridorData.index_of`, relative to a row's scale: any floating-point
+#: evaluation of an n-term dot product ``H_i x`` is within n·2⁻⁵³/(1 − n·2⁻⁵³) ``Σ|H_ik x_k|`` of the
+#: exact value, and ``Σ|H_ik x_k| <= ‖H_i‖₁ ‖x‖_∞``; 1e-12 leaves room for both products (the
+#: screen's and the exact test's) and the rounding of the screen's bound, for n up to ~1000
+SCREEN = 1e-12
+
+
+def _screen(sets, tol):
+    """All the sets' rows stacked (read-only): H (K, n), the screen's bound ``h + tol + SCREEN |h + tol|``
+    and scale ``SCREEN ‖H_i‖₁`` (K,), each set's first row; None when a set has no rows (or no set)."""
+    if not sets or any(len(h) == 0 for _, h in sets):
+        return None
+    H = np.vstack([H for H, _ in sets])
+    ht = np.concatenate([h + tol for _, h in sets])
+    starts = np.cumsum([0] + [len(h) for _, h in sets[:-1]])
+    out = (H, ht + SCREEN * np.abs(ht), SCREEN * np.abs(H).sum(axis=1), starts)
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 @dataclass

@@ -127,31 +127,55 @@ def _qp2_walk(Q, q, G, g, tol):
     a, b, c, ia, ib, ic = _qconst(Q)
     q0, q1 = _floats2(q)
     u0, u1 = -(ia * q0 + ib * q1), -(ib * q0 + ic * q1)
-    if isinstance(G, np.ndarray) and tol >= 0:
-        g = np.asarray(g, float)
-        # feasible(u0, u1) first, without the rows' bounds: a row met with its bound g_i is met with
-        # g_i + tol·max(1, |g_i|) >= g_i; a row that is not gets that bound in Python floats (the same
-        # IEEE operations as the array form below)
-        it = iter(G.ravel().tolist())      # (row-major: r0, r1 of each row in turn; no inner lists)
-        for r0, r1, gi in zip(it, it, g.tolist()):
-            v = r0 * u0 + r1 * u1
-            if v > gi and v > gi + tol * max(1.0, abs(gi)):
-                break
-        else:
-            COUNTS["u0"] += 1
-            return (u0, u1)
-        lim = g + tol * np.maximum(1.0, np.abs(g))          # the rows' bounds at once (rounded alike)
-        rows = list(zip(G[:, 0].tolist(), G[:, 1].tolist(), g.tolist(), lim.tolist()))
+    if isinstance(G, np.ndarray):
+        Gl, gl = G.ravel().tolist(), np.asarray(g, float).tolist()   # (row-major: r0, r1 of each row)
+        if tol >= 0:
+            # feasible(u0, u1) first, without the rows' bounds: a row met with its bound g_i is met
+            # with g_i + tol·max(1, |g_i|) >= g_i; a row that is not gets that bound
+            it = iter(Gl)
+            for r0, r1, gi in zip(it, it, gl):
+                v = r0 * u0 + r1 * u1
+                if v > gi and v > gi + tol * max(1.0, abs(gi)):
+                    break
+            else:
+                COUNTS["u0"] += 1
+                return (u0, u1)
+        it = iter(Gl)
+        src = zip(it, it, gl)
     else:
-        if isinstance(G, np.ndarray):
-            G = G.tolist()
-        rows = [(r0, r1, gi, gi + tol * max(1.0, abs(gi))) for (r0, r1), gi in zip(G, g)]
-        for r0, r1, _, li in rows:         # feasible(u0, u1), inline
-            if r0 * u0 + r1 * u1 > li:
-                break
-        else:
-            COUNTS["u0"] += 1
-            return (u0, u1)
+        src = ((r0, r1, gi) for (r0, r1), gi in zip(G, g))
+    # one pass over the rows, in Python floats: each row's bound ``g_i + tol·max(1, |g_i|)`` (the
+    # IEEE operations of the array form), its squared norm, whether u0 meets it, and its one-row
+    # candidate; u0 is returned when it meets every row (its candidates, formed before that is
+    # known, are then not used: the same answer as testing u0 first)
+    zero = DEN_REL * (ia + ic)
+    rows = []
+    nn = []                                 # the rows' squared norms
+    cand = []
+    met = True
+    for i, (r0, r1, gi) in enumerate(src):
+        ag = abs(gi)
+        li = gi + tol * (ag if ag > 1.0 else 1.0)                   # max(1.0, |g_i|) as the builtin picks
+        rows.append((r0, r1, gi, li))
+        v = r0 * r0 + r1 * r1
+        nn.append(v)
+        s = r0 * u0 + r1 * u1
+        if s > li:
+            met = False
+        e = s - gi
+        if not e > 0:                       # met at u0 (or NaN): λ = e/den is not > 0, no candidate
+            continue
+        w0, w1 = ia * r0 + ib * r1, ib * r0 + ic * r1
+        den = r0 * w0 + r1 * w1
+        lam = e / den if den > zero * v else 0.0
+        if lam > 0:
+            x, y = u0 - lam * w0, u1 - lam * w1
+            cc = 0.5 * (a * x * x + 2 * b * x * y + c * y * y) + q0 * x + q1 * y      # cost(x, y)
+            if cc < _INF:
+                cand.append((cc, i, x, y))
+    if met:
+        COUNTS["u0"] += 1
+        return (u0, u1)
 
     def feasible(x, y):
         for r0, r1, _, li in rows:
@@ -166,23 +190,6 @@ def _qp2_walk(Q, q, G, g, tol):
         COUNTS["enumeration"] += 1
         return _qp2_small(Q, q, [(r[0], r[1]) for r in rows], [r[2] for r in rows], tol)
 
-    zero = DEN_REL * (ia + ic)
-    nn = []                                 # the rows' squared norms
-    cand = []
-    for i, (r0, r1, gi, _) in enumerate(rows):
-        v = r0 * r0 + r1 * r1
-        nn.append(v)
-        e = r0 * u0 + r1 * u1 - gi
-        if not e > 0:                       # met at u0 (or NaN): λ = e/den is not > 0, no candidate
-            continue
-        w0, w1 = ia * r0 + ib * r1, ib * r0 + ic * r1
-        den = r0 * w0 + r1 * w1
-        lam = e / den if den > zero * v else 0.0
-        if lam > 0:
-            x, y = u0 - lam * w0, u1 - lam * w1
-            cc = 0.5 * (a * x * x + 2 * b * x * y + c * y * y) + q0 * x + q1 * y      # cost(x, y)
-            if cc < _INF:
-                cand.append((cc, i, x, y))
     cand.sort()
     for cc, i, x, y in cand:
         if feasible(x, y):
@@ -205,14 +212,19 @@ def _qp2_walk(Q, q, G, g, tol):
                 continue
             al = s0 * d0 + s1 * d1
             be = lk - (s0 * x + s1 * y)
+            # (lo only grows and hi only shrinks: once lo > hi the line is skipped, whatever follows)
             if al > thm or (al > 0.0 and al > math.sqrt(nn[k]) * PAR_REL * ni):
                 t = be / al
                 if t < hi:
                     hi, khi = t, k
+                    if lo > hi:
+                        break
             elif al < nthm or (al < 0.0 and -al > math.sqrt(nn[k]) * PAR_REL * ni):
                 t = be / al
                 if t > lo:
                     lo, klo = t, k
+                    if lo > hi:
+                        break
             elif be < 0:                     # parallel to the line (|al| within the row's threshold)
                 lo, hi = 1.0, 0.0
                 break
