@@ -13,11 +13,11 @@ from __future__ import annotations
 import numpy as np
 
 from .batch import evidence_pass, rows_pass
+from .families import SCREEN
 from .knowledge import Knowledge, Need, ages_of
 from .messages import Assumed, Message, Relay
 from .modes import Modes, closest_point
 from .obstacles import obstacle_row
-from .qp import le_all
 from .separation import bounds, certify_rows, isclose, motion_bounds, rowdot, rownorm
 
 
@@ -152,12 +152,13 @@ class Agent:
                 n, off = obstacle_row(ob, T.ob_normals[k], T.shape, r, v / nv)
                 rows.append(-n[None, :])
                 rhs.append(-off)
-        if self.modes.mode in ("grid", "depart", "done"):
+        agg = self.know.aggregated
+        if agg and self.modes.mode in ("grid", "depart", "done"):
             # liveness only: keep a corridor exit clear while a team member has still to come out
             # (a row the current reference already violates is left out: safety never needs it)
             know = self.know
             for c, cor in enumerate(T.corridors):
-                if c not in know.aggregated or len(know.exited.get(c, {})) >= T.n_uav:
+                if c not in agg or len(know.exited.get(c, {})) >= T.n_uav:
                     continue
                 d = T.model.dim
                 e = cor.exit[:d]
@@ -175,11 +176,33 @@ class Agent:
                    (np.concatenate(rows), np.concatenate([ga, np.array(rhs, float)]))]
         regions = self._regions
         if regions is None:            # the corridors' region rows and pieces (the tube's cached arrays)
-            regions = self._regions = [tb.region_rows(cor.region) + tb.region_piece(cor.region)
-                                       for cor in T.corridors]
-        for A, b, G, g in regions:     # a corridor's free region, while the hold set lies in it
-            if le_all(A @ r, b):
-                options.append((G, g))
+            regions = self._regions = []
+            for cor in T.corridors:    # (A, b, G, g, A and b as Python floats)
+                A, b = tb.region_rows(cor.region)
+                regions.append((A, b) + tb.region_piece(cor.region) + (A.tolist(), b.tolist()))
+            self._region_last = [0] * len(regions)      # per region: the row that failed last
+        if regions:
+            last = self._region_last
+            rl = r.tolist()
+            # a corridor's free region, while the hold set lies in it
+            for j, (A, b, G, g, Al, bl) in enumerate(regions):
+                # first the row that failed last time, in Python floats: when it is above its bound by
+                # far more than any rounding of A r (SCREEN of its scale), the exact test fails too
+                i = last[j]
+                s = sa = 0.0
+                for ak, rk in zip(Al[i], rl):
+                    v = ak * rk
+                    s += v
+                    sa += abs(v)
+                bi = bl[i]
+                if s > bi + SCREEN * (sa + abs(bi)):
+                    continue
+                for i, (v, bi) in enumerate(zip((A @ r).tolist(), bl)):     # le_all(A @ r, b)
+                    if not v <= bi:
+                        last[j] = i
+                        break
+                else:
+                    options.append((G, g))
         return options
 
     def _assumed(self, preds, r):

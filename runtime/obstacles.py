@@ -158,6 +158,17 @@ def obstacle_row(points, normals, shape, r, v=None):
     """
     P = np.asarray(points, float)
     W0, off0, M = _fixed_candidates(P, normals, shape)
+    if v is not None and P.shape[1] == 2:
+        # one more candidate (2-D): its offset from one product with [P; −V] (the same bits as
+        # the rows of W @ P.T and (−W) @ V.T)
+        r = np.asarray(r, float)
+        w = np.asarray(v, float)
+        room = W0 @ r - off0
+        best = int(room.argmax())
+        vals = M @ w
+        k = len(P)
+        off = _MAX(vals[:k]) + _MAX(vals[k:])        # .max() without its wrapper
+        return (w, float(off)) if w @ r - off > room[best] else (W0[best], float(off0[best]))
     W = []
     if v is not None:
         W.append(np.asarray(v, float))
@@ -170,13 +181,6 @@ def obstacle_row(points, normals, shape, r, v=None):
     best = int(room.argmax())
     if not W:
         return W0[best], float(off0[best])
-    if P.shape[1] == 2 and len(W) == 1:
-        # one more candidate (2-D): its offset from one product with [P; −V] (the same bits as
-        # the rows of W @ P.T and (−W) @ V.T)
-        w = W[0]
-        vals = M @ w
-        off = _MAX(vals[: len(P)]) + _MAX(vals[len(P):])        # .max() without its wrapper
-        return (w, float(off)) if w @ r - off > room[best] else (W0[best], float(off0[best]))
     Wx = np.vstack(W)
     offx = np.max(Wx @ P.T, axis=1) + shape.support(-Wx)
     roomx = Wx @ r - offx
