@@ -20,6 +20,7 @@ is set up once per (N, row budget) on first use and updated in place).
 from __future__ import annotations
 
 import math
+from operator import le as _le
 
 import numpy as np
 
@@ -104,6 +105,7 @@ class FollowerDMPC:
         self._works: dict = {}
         self._ubox_l = self._ubox.tolist()
         self._h13 = self._h0 - 1e-7                  # (13) tightened for the solvers, like the other rows
+        self._hcheck_l = self._hcheck.ravel().tolist()   # the moving sets' bounds, row-major, as floats
 
     def _setup_osqp(self):
         """The OSQP workspace (fallback path, or OSQP as the primary solver), set up on first use."""
@@ -155,7 +157,8 @@ class FollowerDMPC:
         if not le_all(-(self._HS @ pbar), h13):           # (13)
             return None
         X = (self._PhiS @ x + self._GamS @ z).reshape(self.N, -1)
-        if not ((X - self.cg.S @ pbar) @ self._H0T <= self._hcheck).all():
+        # ((X − S p̄) H0ᵀ <= hcheck).all(), entry by entry in row-major order (a NaN fails either way)
+        if not all(map(_le, ((X - self.cg.S @ pbar) @ self._H0T).ravel().tolist(), self._hcheck_l)):
             return None
         return X
 
