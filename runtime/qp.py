@@ -150,15 +150,12 @@ def _qp2_walk(Q, q, G, g, tol):
     # known, are then not used: the same answer as testing u0 first)
     zero = DEN_REL * (ia + ic)
     rows = []
-    nn = []                                 # the rows' squared norms
     cand = []
     met = True
     for i, (r0, r1, gi) in enumerate(src):
         ag = abs(gi)
         li = gi + tol * (ag if ag > 1.0 else 1.0)                   # max(1.0, |g_i|) as the builtin picks
         rows.append((r0, r1, gi, li))
-        v = r0 * r0 + r1 * r1
-        nn.append(v)
         s = r0 * u0 + r1 * u1
         if s > li:
             met = False
@@ -167,7 +164,7 @@ def _qp2_walk(Q, q, G, g, tol):
             continue
         w0, w1 = ia * r0 + ib * r1, ib * r0 + ic * r1
         den = r0 * w0 + r1 * w1
-        lam = e / den if den > zero * v else 0.0
+        lam = e / den if den > zero * (r0 * r0 + r1 * r1) else 0.0
         if lam > 0:
             x, y = u0 - lam * w0, u1 - lam * w1
             cc = 0.5 * (a * x * x + 2 * b * x * y + c * y * y) + q0 * x + q1 * y      # cost(x, y)
@@ -196,6 +193,7 @@ def _qp2_walk(Q, q, G, g, tol):
             COUNTS["one"] += 1
             return (x, y)
     # two active rows: one of them is violated at u0; walk along each such line
+    nn = [r0 * r0 + r1 * r1 for r0, r1, _, _ in rows]       # the rows' squared norms
     big = math.sqrt(max(nn)) * PAR_REL      # PAR_REL |r_k| <= big for every row k
     best, bc = None, _INF
     for cc, i, x, y in cand:
