@@ -10,6 +10,8 @@ The inbox holds messages sent at earlier steps only; the agent never reads anoth
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .batch import evidence_pass, rows_pass
@@ -144,7 +146,7 @@ class Agent:
                 ob = T.obstacles[k]
                 q, inside = closest_point(ob, r)
                 v = r - q
-                nv = np.sqrt(v @ v)
+                nv = math.sqrt(v @ v)                   # np.sqrt's value (both correctly rounded), as a float
                 if inside or nv < 1e-9:                 # impossible while the hold set is clear (§7.3 e)
                     raise RuntimeError(f"UAV {self.id}: reference {r} inside obstacles[{k}]")
                 if nv > T.R:
@@ -163,7 +165,7 @@ class Agent:
                 d = T.model.dim
                 e = cor.exit[:d]
                 v = r - e
-                nv = np.sqrt(v @ v)
+                nv = math.sqrt(v @ v)
                 n = v / nv if nv > 1e-9 else cor.axis
                 rr = cor.R_fin + T.shape.radius + T.alpha_min
                 if n @ v >= rr:
