@@ -323,7 +323,9 @@ def scenario():
 @click.option("--spacing", type=float, default=None, help="Grid slot spacing (m, default 2.5).")
 @click.option("--far", type=float, default=1000.0, help="Distance of the corridor with --no-corridor (m).")
 @click.option("--comm-radius", type=float, default=None, help="communication.radius (m).")
-@click.option("--relay-radius", type=float, default=None, help="communication.relay_radius (m).")
+@click.option("--relay-radius", type=float, default=None,
+              help="communication.relay_radius (m); default: the team's span at its start "
+                   "when wider than twice the radius.")
 @click.option("--steps", type=int, default=None, help="simulation.steps.")
 @click.option("--name", type=str, default=None, help="Scenario name (default grid-<L>x<W>).")
 @click.option("-o", "--output", type=str, default=None, help="File to write (default: stdout).")

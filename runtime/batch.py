@@ -322,12 +322,14 @@ def evidence_limit(shape, radius: float, comm: float) -> float:
     return comm + (shape.radius + radius) + 1.0
 
 
-def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: int, work=None, dist=None):
+def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: int, work=None, dist=None,
+               own=None):
     """Every agent's relay block (``Knowledge.relay``: :func:`~.knowledge.relay_select` and
     :func:`~.knowledge.pack_relays` on its own table and new reference): (k, 5 + 2d) packed
-    entries grouped by agent, and offsets (n + 1,). ``dist``: ``table_dist(C, Rn)`` if known.
+    entries grouped by agent, and offsets (n + 1,). ``dist``: ``table_dist(C, Rn)`` if known;
+    ``own`` (n,): the agents' own ids (the relay window's stagger).
     (The compiled path: :func:`~.kernels_pass.after_select`, from ``Step.after``.)"""
-    A, c, cnt = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid, counts=True)
+    A, c, cnt = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid, counts=True, own=own)
     M = pack_relays(uid, C, ts, fz, sa, sb, su, A, c)
     return M, offsets(cnt)
 
@@ -354,6 +356,7 @@ class Step:
         self._all = np.arange(store.n)
         self._compiled = False
         self.order = kernels_pass.Order()   # the compiled passes' id order of every row's columns
+        self._own: np.ndarray | None = None  # the agents' own ids, by row (Step.after)
         if kernels_pass.use(store.n * store.K):         # load the kernels in the set-up, not in step 0
             kernels_pass.warm(self._tab(), store.cnt, team.shape.hull_vertices)
         self.work = self._work(store.shape)
@@ -393,19 +396,21 @@ class Step:
             raise RuntimeError(f"step {t}: a reference r(t) left the ball its knowledge table was made explicit "
                                "in around r(t−1) (a move beyond the motion bound δ)")
         s = self.s
+        own = self._own
+        if own is None or len(own) != len(agents):      # the agents' own ids (the relay window's stagger)
+            own = self._own = np.fromiter((a.id for a in agents), np.int64, len(agents))
         if self._compiled:                       # the far and relay filters in one compiled sweep
-            s = self.s
             *far, _, roff, M = kernels_pass.after_select(
                 t, Rn, self._tab(), s.cnt, rows.keep, rows.off, T.shape.hull_vertices, float(T.delta),
                 evidence_limit(T.shape, T.shape.radius, T.comm), float(T.relay_radius),
-                max(t - T.relay_age, 0), RELAY_MAX, True, True, self.order)
+                max(t - T.relay_age, 0), RELAY_MAX, True, True, self.order, own)
             ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius,
                                                T.comm, far=far)
         else:
             ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius,
                                                T.comm, self.work)
             # the evidence pass left table_dist(C, Rn) in work.f1: the relay's distances, the same bits
-            M, roff = relay_pass(t, Rn, *self._tab(), T.relay_radius, T.relay_age, self.work, self.work.f1)
+            M, roff = relay_pass(t, Rn, *self._tab(), T.relay_radius, T.relay_age, self.work, self.work.f1, own)
         self.evidence = (A, ids, b, ag)                 # for Evidence.step (one array per field)
         o, ro = off.tolist(), roff.tolist()
         for a, m, i, j, ri, rj in zip(agents, out, o, o[1:], ro, ro[1:]):

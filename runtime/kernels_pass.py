@@ -227,7 +227,7 @@ def rows_select(t, R, C, ts, fz, uid, cnt, delta, rhs, keep, order=None):
 
 @kernels.kernel
 def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_off, V, delta, lim, radius, lo_ts,
-                  rmax, do_far, do_relay):
+                  rmax, do_far, do_relay, own):
     n, K, d = C.shape
     _order_update(uid, cnt, perm, pc)
     cap = 0
@@ -312,8 +312,8 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
         if do_relay:
             _sort_by_uid(cr, zr, lr, mr, uid[a])
             m = mr - lr
-            if m > rmax:                        # the rotating window over the eligible (by id)
-                o = (t * rmax) % m
+            if m > rmax:                        # the rotating window over the eligible (by id),
+                o = ((t + own[a]) * rmax) % m   # staggered by the relayer's own id
                 w = lr
                 for p in range(m):
                     q = p - o
@@ -343,7 +343,7 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
 
 
 def after_select(t, Rn, tables, cnt, keep, rows_off, V, delta, lim, radius, lo_ts, rmax, do_far=True,
-                 do_relay=True, order=None):
+                 do_relay=True, order=None, own=None):
     """The evidence's far cells and the relay's block after the step, compiled, in one sweep.
 
     Far (:func:`~.batch.evidence_pass`): ``‖c − r‖ <= lim + δ a`` and not a row (``keep``), with
@@ -351,8 +351,8 @@ def after_select(t, Rn, tables, cnt, keep, rows_off, V, delta, lim, radius, lo_t
     into the evidence's final layout (by agent: its rows, then its far cells by id), the rows'
     slots left for :func:`~.batch.evidence_pass` to fill. Relay (:func:`~.knowledge.relay_select`):
     ``‖c − r‖ <= radius`` and ``ts >= lo_ts``, at most ``rmax`` per agent — when more are eligible,
-    the window of ``rmax`` of them (by id) starting at position ``(t · rmax) mod m`` (m: the
-    eligible count), cyclically — packed (:func:`~.knowledge.pack_relays`).
+    the window of ``rmax`` of them (by id) starting at position ``((t + own) · rmax) mod m`` (m: the
+    eligible count, own: the agent's own id), cyclically — packed (:func:`~.knowledge.pack_relays`).
 
     Parameters
     ----------
@@ -364,6 +364,7 @@ def after_select(t, Rn, tables, cnt, keep, rows_off, V, delta, lim, radius, lo_t
     V : ndarray (k, d)          the tube's hull vertices (``Shape.hull_vertices``)
     delta, lim, radius : float; lo_ts, rmax : int; do_far, do_relay : bool   which filters to run
     order : Order, optional
+    own : ndarray (n,) int, optional   every agent's own id (the relay window's stagger; default 0)
 
     Returns
     -------
@@ -377,8 +378,9 @@ def after_select(t, Rn, tables, cnt, keep, rows_off, V, delta, lim, radius, lo_t
     _link()
     uid, C, ts, fz, sa, sb, su = tables
     perm, pc = (order or Order()).arrays(*ts.shape)
+    own = np.zeros(len(ts), np.int64) if own is None else np.ascontiguousarray(own, np.int64)
     return _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_off, V, delta, lim, radius,
-                         lo_ts, rmax, do_far, do_relay)
+                         lo_ts, rmax, do_far, do_relay, own)
 
 
 def warm(tables, cnt, V) -> None:

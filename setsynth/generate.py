@@ -44,6 +44,7 @@ terminal: {{kind: max_rpi, Q: [1, 1, 1, 1], R: [10, 10]}}
 
 #: corridor region width (m) and wall length (m), as the reference C1
 CORRIDOR_WIDTH = 2.0
+PERCEPTION_RADIUS = 6.5          # R (m): the scenario's default communication radius is 2 R
 CORRIDOR_LENGTH = 21.5
 
 
@@ -108,11 +109,13 @@ def grid_scenario(n_uav: int, level_width: int, corridor: bool = True, spacing: 
     seed : int
         ``simulation.seed``.
     comm_radius, relay_radius : float, optional
-        ``communication.radius`` and ``communication.relay_radius`` (m); default: the scenario
-        defaults (2 R = 13 m, twice the radius). A long mission needs every UAV to hear of every
-        other (directly or by relay) or its disks grow until they freeze it (docs/method.md §7.4):
-        a radius that spans the mission area with a small relay radius does that at O(L²)
-        deliveries per step (``data/team100.yaml``).
+        ``communication.radius`` and ``communication.relay_radius`` (m); default: the scenario's
+        radius (2 R = 13 m) and a relay radius that spans the team at its start: the diagonal of
+        the starts' bounding box, rounded up to a metre, when that exceeds the scenario default
+        (twice the radius). A UAV farther than radius + relay radius from every other's neighbours
+        is never refreshed, and its disk grows until it freezes them (docs/method.md §7.4, §7.8
+        "relays"); the relayed entries per message are capped (``RELAY_MAX``), so the wide relay
+        radius costs no more deliveries.
 
     Returns
     -------
@@ -158,6 +161,10 @@ def grid_scenario(n_uav: int, level_width: int, corridor: bool = True, spacing: 
         com["radius"] = _check_pos("comm_radius", comm_radius)
     if relay_radius is not None:
         com["relay_radius"] = _check_pos("relay_radius", relay_radius)
+    else:                           # the team's span at the start, if wider than the default 2 · radius
+        span = float(np.ceil(np.hypot(*(P.max(axis=0) - P.min(axis=0))))) if len(P) else 0.0
+        if span > 2.0 * (com.get("radius", 2.0 * PERCEPTION_RADIUS)):
+            com["relay_radius"] = span
     f = _num
     opts = "".join(f" --{k.replace('_', '-')} {f(v)}" for k, v in (("comm_radius", comm_radius),
                                                                       ("relay_radius", relay_radius),
@@ -184,7 +191,7 @@ def grid_scenario(n_uav: int, level_width: int, corridor: bool = True, spacing: 
     lines += [f"  goal: {_vec([0.0, goal_y if corridor else y_in, 0.0, 0.0])}",
               f"  spacing: {f(spacing)}",
               "coordination: {alpha_min: 0.5, alpha_max: 30.0}",
-              "perception: {radius: 6.5}"]
+              f"perception: {{radius: {f(PERCEPTION_RADIUS)}}}"]
     if com:
         lines.append("communication: {" + ", ".join(f"{k}: {f(v)}" for k, v in com.items()) + "}")
     lines += [

@@ -125,12 +125,13 @@ def test_evidence_pass_team_equals_one_agent_and_the_formulas(d, n, K, t):
     assert nfar > 0
 
 
-def _old_relay(t, r, C, ts, radius, max_age):
-    """The relay rule as written before the batched pass (np.roll of the eligible ones)."""
+def _old_relay(t, r, C, ts, radius, max_age, own=0):
+    """The relay rule as written before the batched pass (np.roll of the eligible ones), the window
+    staggered by the relayer's own id ``own``."""
     keep = np.flatnonzero(ts >= t - max_age)
     keep = keep[np.linalg.norm(C[keep] - r, axis=1) <= radius]
     if len(keep) > RELAY_MAX:
-        off = (t * RELAY_MAX) % len(keep)
+        off = ((t + own) * RELAY_MAX) % len(keep)
         keep = np.sort(np.roll(keep, -off)[:RELAY_MAX])
     return keep
 
@@ -142,19 +143,42 @@ def test_relay_pass_team_equals_the_rotating_window_of_each_agent():
         uid, C, ts, fz, sa, sb, su, _ = _tables(rng, n, K, d, t)
         ts[:3] = t - 1                                # agents 0-2: every entry fresh (windows rotate)
         Rn = rng.uniform(-3, 3, (n, d))
-        M, off = relay_pass(t, Rn, uid, C, ts, fz, sa, sb, su, 7.0, 5, Work(ts.shape))
+        own = np.arange(n) + 1                        # the agents' own ids
+        M, off = relay_pass(t, Rn, uid, C, ts, fz, sa, sb, su, 7.0, 5, Work(ts.shape), own=own)
         full = 0
         for k in range(n):
-            keep = _old_relay(t, Rn[k], C[k], ts[k], 7.0, 5)
+            keep = _old_relay(t, Rn[k], C[k], ts[k], 7.0, 5, own[k])
             Mk = M[off[k]:off[k + 1]]
             assert Mk[:, 0].astype(int).tolist() == uid[k, keep].tolist()
             assert np.array_equal(Mk[:, 4:4 + d], C[k, keep]) and np.array_equal(Mk[:, 1], ts[k, keep])
             assert np.array_equal(Mk[:, 2], fz[k, keep]) and np.array_equal(Mk[:, 3], su[k, keep])
             assert np.array_equal(Mk[:, 4 + d:4 + 2 * d], sa[k, keep]) and np.array_equal(Mk[:, -1], sb[k, keep])
-            A, c = relay_select(t, Rn[k:k + 1], C[k:k + 1], ts[k:k + 1], 7.0, 5)
+            A, c = relay_select(t, Rn[k:k + 1], C[k:k + 1], ts[k:k + 1], 7.0, 5, own=own[k:k + 1])
             assert c.tolist() == keep.tolist()
             full += len(keep) == RELAY_MAX
         assert full >= 3
+
+
+def test_relay_windows_are_staggered_by_the_relayer():
+    """Two relayers with the same table and reference relay different windows at the same step
+    (their own ids differ), and RELAY_MAX consecutive ids cover every eligible entry at once — the
+    rule of docs §7.8 ("relays"): without the stagger, neighbours that know the same UAVs relay the
+    same few of them at every step and the others age (the freeze of wide teams)."""
+    rng = np.random.default_rng(9)
+    K, d, t = 5 * RELAY_MAX, 2, 30
+    uid, C, ts, fz, sa, sb, su, _ = _tables(rng, 1, K, d, t)
+    ts[:] = t - 1                                     # every entry fresh
+    C[:] = rng.uniform(-1, 1, (1, K, d))              # every entry within the radius
+    n = 5                                             # five relayers with one table
+    tab = [np.repeat(x, n, axis=0) for x in (uid, C, ts, fz, sa, sb, su)]
+    Rn = np.zeros((n, d))
+    for own in (np.arange(n) + 1, np.arange(n) + 1 + 7 * n):
+        M, off = relay_pass(t, Rn, *tab, 7.0, 5, Work(tab[2].shape), own=own)
+        got = [set(M[off[k]:off[k + 1], 0].astype(int).tolist()) for k in range(n)]
+        assert all(len(g) == RELAY_MAX for g in got)
+        assert len(set().union(*got)) == n * RELAY_MAX == K        # disjoint windows, all entries
+    M, off = relay_pass(t, Rn, *tab, 7.0, 5, Work(tab[2].shape))   # no stagger: all relay the same
+    assert len({tuple(M[off[k]:off[k + 1], 0].tolist()) for k in range(n)}) == 1
 
 
 def test_near_mask_with_work_arrays_is_the_plain_expression():

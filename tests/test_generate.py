@@ -204,3 +204,19 @@ def test_team100_mission_is_safe_and_complete(tmp_path):
     assert run.metrics["safe"] and run.metrics["complete"], run.metrics
     check_big_run(out, fams.scenario)
     check_run_file(out, fams.scenario)
+
+
+@pytest.mark.parametrize("L, W", [(1000, 32), (51, 25), (100, 10), (10, 3)])
+def test_a_wide_generated_team_gets_a_relay_radius_that_spans_it(tmp_path, L, W):
+    """The generator's default relay radius (docs §7.8, "Bounded relays"): at least the largest
+    distance between two starts when the team is wider than 2 · comm (else the scenario default);
+    an explicit --relay-radius wins."""
+    sc = _load(tmp_path, grid_scenario(L, W, corridor=False))
+    P = np.array([sc.team.start[i][:2] for i in sorted(sc.team.start)])
+    span = max(np.linalg.norm(P - p, axis=1).max() for p in P[:: max(1, L // 200)])
+    if span > 2.0 * sc.comm_radius:
+        assert sc.relay_radius is not None and sc.relay_radius >= span
+        assert sc.relay_radius <= span + 60.0            # the bounding box's diagonal, not the arena's
+    else:
+        assert sc.relay_radius is None
+    assert _load(tmp_path, grid_scenario(L, W, corridor=False, relay_radius=7.0), "h.yaml").relay_radius == 7.0

@@ -126,13 +126,14 @@ def test_evidence_and_relay_compiled_equal_numpy(d, n, K, t, seed, monkeypatch):
     ref = evidence_pass(t, Rn, *tab, rows, sh, DELTA, sh.radius, COMM, work)
     assert all(np.array_equal(x, y) for x, y in zip(ref, evidence_pass(t, Rn, *tab, rows, sh, DELTA, sh.radius,
                                                                        COMM)))
-    M, roff = relay_pass(t, Rn, *tab, RELAY_R, RELAY_AGE)
+    own = rng.integers(0, 3 * K, n)             # the agents' own ids: the relay window's stagger
+    M, roff = relay_pass(t, Rn, *tab, RELAY_R, RELAY_AGE, own=own)
     lim = evidence_limit(sh, sh.radius, COMM)
     order = kernels_pass.Order()
     for c, o in ((None, None), (cnt, order), (cnt, order)):
         *far, cr, roff_k, Mk = kernels_pass.after_select(
             t, Rn, tab, kernels_pass.full_counts((n, K)) if c is None else c, rows.keep, rows.off,
-            sh.hull_vertices, DELTA, lim, RELAY_R, max(t - RELAY_AGE, 0), RELAY_MAX, True, True, o)
+            sh.hull_vertices, DELTA, lim, RELAY_R, max(t - RELAY_AGE, 0), RELAY_MAX, True, True, o, own)
         got = evidence_pass(t, Rn, *tab, rows, sh, DELTA, sh.radius, COMM, far=far)
         for f, x, y in zip(("ids", "bound", "ages", "off", "agent"), ref, got):
             assert np.array_equal(x, y), f
@@ -140,9 +141,9 @@ def test_evidence_and_relay_compiled_equal_numpy(d, n, K, t, seed, monkeypatch):
     _force(monkeypatch, True)                   # the same, through the functions' own size rule
     for x, y in zip(ref, evidence_pass(t, Rn, *tab, rows, sh, DELTA, sh.radius, COMM, cnt=cnt)):
         assert np.array_equal(x, y)
-    A1, c1 = relay_select(t, Rn, tab[1], tab[2], RELAY_R, RELAY_AGE, uid=tab[0])
+    A1, c1 = relay_select(t, Rn, tab[1], tab[2], RELAY_R, RELAY_AGE, uid=tab[0], own=own)
     _force(monkeypatch, False)
-    A0, c0 = relay_select(t, Rn, tab[1], tab[2], RELAY_R, RELAY_AGE, uid=tab[0])
+    A0, c0 = relay_select(t, Rn, tab[1], tab[2], RELAY_R, RELAY_AGE, uid=tab[0], own=own)
     assert np.array_equal(A0, A1) and np.array_equal(c0, c1)
     # the guard's power: ties on the far radius and the relay's, a window in use, far ids unsorted
     uid, C, ts, fz = tab[:4]
@@ -239,8 +240,8 @@ def test_whole_reference_mission_on_the_kernels_is_the_numpy_run(reference, monk
     a = simulate(reference.scenario, reference, steps=150, delay=1, drop=0.1)
     _force(monkeypatch, True)
     calls = []
-    monkeypatch.setattr(kernels_pass, "after_select", lambda *x, f=kernels_pass.after_select: calls.append(1)
-                        or f(*x))
+    monkeypatch.setattr(kernels_pass, "after_select", lambda *x, f=kernels_pass.after_select, **kw: calls.append(1)
+                        or f(*x, **kw))
     b = simulate(reference.scenario, reference, steps=150, delay=1, drop=0.1, batched=batched)
     _same(a, b)
     assert calls and len(a.safety)
