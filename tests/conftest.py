@@ -53,3 +53,22 @@ def assumed_eager(team, preds, r, H):
         z = tb.AK @ (z - Sr) + Sr
         out[i] = z[:d]
     return out
+
+
+def store_team(ids, starts):
+    """A team-wide Store and every UAV's Knowledge attached to its row (the batched path's tables):
+    ``(store, [Knowledge])``."""
+    import numpy as np
+
+    from setsynth.runtime.knowledge import Knowledge, Store
+    store = Store(ids, np.array([starts[u] for u in ids]))
+    team = [Knowledge(u, starts) for u in ids]
+    for k, kn in enumerate(team):
+        kn.attach(store, k)
+    return store, team
+
+
+def store_arrays():
+    """The names of every array of a Store that two merges of the same deliveries leave equal."""
+    from setsynth.runtime.knowledge import Store
+    return Store.FIELDS + ("cu", "col_ids", "pos", "tsm", "cnt", "mc", "mr")

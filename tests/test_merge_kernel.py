@@ -17,7 +17,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import deliveries
+from conftest import deliveries, store_arrays, store_team
 from setsynth.runtime import kernels, kernels_merge
 from setsynth.runtime.batch import merge_inboxes
 from setsynth.runtime.knowledge import Knowledge, Store
@@ -25,16 +25,8 @@ from setsynth.runtime.messages import Message, Relay, pack_blocks
 
 needs_numba = pytest.mark.skipif(not kernels.enabled(), reason="numba not installed (extra 'fast') or SETSYNTH_JIT=0")
 
-ARRAYS = Store.FIELDS + ("cu", "col_ids", "pos", "tsm", "cnt", "mc", "mr")
+ARRAYS = store_arrays()
 EVENTS = (("detect", 0), ("aggregate", 0, 1, 7), ("detect", 1), ("disaggregate", 0, 1, 7), ("aggregate", 1, 2, 9))
-
-
-def _team(ids, starts):
-    store = Store(ids, np.array([starts[u] for u in ids]))
-    team = [Knowledge(u, starts) for u in ids]
-    for k, kn in enumerate(team):
-        kn.attach(store, k)
-    return store, team
 
 
 def _messages(rng, t, ids, d, packed):
@@ -75,7 +67,7 @@ def _fly(d, seed, steps=25, L=30):
     rng = np.random.default_rng([d, seed])
     ids = sorted(rng.choice(np.arange(1, 300), L, replace=False).tolist())
     starts = {u: rng.uniform(-50, 50, d) for u in ids}
-    (sn, tn), (sc, tc) = _team(ids, starts), _team(ids, starts)
+    (sn, tn), (sc, tc) = store_team(ids, starts), store_team(ids, starts)
     sent = {}
     for t in range(steps):
         sent[t] = _messages(rng, t, ids, d, packed=t % 2 == 0)

@@ -14,24 +14,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import deliveries
+from conftest import deliveries, store_arrays, store_team
 from setsynth.runtime import batch, kernels, safety
 from setsynth.runtime.batch import merge_inboxes
-from setsynth.runtime.knowledge import Knowledge, Store, _widen
+from setsynth.runtime.knowledge import Store, _widen
 from setsynth.runtime.messages import Message, Relay, own_rows, pack_blocks
 from setsynth.runtime.separation import rownorm
 
-ARRAYS = Store.FIELDS + ("cu", "col_ids", "pos", "tsm", "cnt", "mc", "mr")
+ARRAYS = store_arrays()
 EVENTS = (("detect", 0), ("aggregate", 0, 1, 7), ("detect", 1), ("disaggregate", 0, 1, 7))
 
 
 # ------------------------------------------------------------------ the merge: small and padded
-def _team(ids, starts):
-    store = Store(ids, np.array([starts[u] for u in ids]))
-    team = [Knowledge(u, starts) for u in ids]
-    for k, kn in enumerate(team):
-        kn.attach(store, k)
-    return store, team
 
 
 def _messages(rng, t, ids, d):
@@ -61,7 +55,7 @@ def test_small_step_merge_gives_the_padded_merges_store(d, monkeypatch):
     L = 14
     ids = sorted(rng.choice(np.arange(1, 100), L, replace=False).tolist())
     starts = {u: rng.uniform(-50, 50, d) for u in ids}
-    (sa_, ta), (sb_, tb) = _team(ids, starts), _team(ids, starts)
+    (sa_, ta), (sb_, tb) = store_team(ids, starts), store_team(ids, starts)
     sent, grew, singles = {}, False, 0
     for t in range(30):
         sent[t] = _messages(rng, t, ids, d)
