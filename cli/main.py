@@ -326,10 +326,13 @@ def scenario():
 @click.option("--relay-radius", type=float, default=None,
               help="communication.relay_radius (m); default: the team's span at its start "
                    "when wider than twice the radius.")
+@click.option("--relay-max", type=int, default=None,
+              help="communication.relay_max (relayed entries per message); default: 16, or 8·ceil(sqrt(L)/8) "
+                   "with the default spanning relay radius (32 for 1000 UAVs).")
 @click.option("--steps", type=int, default=None, help="simulation.steps.")
 @click.option("--name", type=str, default=None, help="Scenario name (default grid-<L>x<W>).")
 @click.option("-o", "--output", type=str, default=None, help="File to write (default: stdout).")
-def scenario_grid(uavs, width, corridor, spacing, far, comm_radius, relay_radius, steps, name, output):
+def scenario_grid(uavs, width, corridor, spacing, far, comm_radius, relay_radius, relay_max, steps, name, output):
     """A big-team mission: L UAVs in a grid of levels WIDTH wide, one corridor (valid scenario YAML)."""
     import os
     import tempfile
@@ -337,12 +340,12 @@ def scenario_grid(uavs, width, corridor, spacing, far, comm_radius, relay_radius
     from setsynth.generate import grid_scenario
     try:
         text = grid_scenario(uavs, width, corridor, spacing, name=name, far=far, steps=steps,
-                             comm_radius=comm_radius, relay_radius=relay_radius)
+                             comm_radius=comm_radius, relay_radius=relay_radius, relay_max=relay_max)
     except ValueError as exc:
         msg = str(exc)
         for k, opt in (("n_uav", "--uavs"), ("level_width", "--width"), ("comm_radius", "--comm-radius"),
-                       ("relay_radius", "--relay-radius"), ("spacing", "--spacing"), ("far", "--far"),
-                       ("steps", "--steps")):
+                       ("relay_radius", "--relay-radius"), ("relay_max", "--relay-max"), ("spacing", "--spacing"),
+                       ("far", "--far"), ("steps", "--steps")):
             msg = msg.replace(f"{k} must", f"{opt} must")
         _fail(f"scenario grid: {msg}", 2)
     if output is None:

@@ -410,7 +410,7 @@ class Agent:
         # the evidence: certified bounds against every disk considered (docs §7, /safety)
         if batch is None:
             self.last = {"action": kind, "ref": r_new, **self._evidence(disks, r_new)}
-            relay = self.know.relay(self.t, r_new, T.relay_radius, T.relay_age)
+            relay = self.know.relay(self.t, r_new, T.relay_radius, T.relay_age, T.relay_max)
         else:                                           # filled by the post-step pass (batch.Step.after)
             self.last = {"action": kind, "ref": r_new}
             relay = Relay(None)

@@ -323,13 +323,13 @@ def evidence_limit(shape, radius: float, comm: float) -> float:
 
 
 def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: int, work=None, dist=None,
-               own=None):
+               own=None, rmax: int = RELAY_MAX):
     """Every agent's relay block (``Knowledge.relay``: :func:`~.knowledge.relay_select` and
     :func:`~.knowledge.pack_relays` on its own table and new reference): (k, 5 + 2d) packed
     entries grouped by agent, and offsets (n + 1,). ``dist``: ``table_dist(C, Rn)`` if known;
-    ``own`` (n,): the agents' own ids (the relay window's stagger).
+    ``own`` (n,): the agents' own ids (the relay window's stagger); ``rmax``: entries per message at most.
     (The compiled path: :func:`~.kernels_pass.after_select`, from ``Step.after``.)"""
-    A, c, cnt = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid, counts=True, own=own)
+    A, c, cnt = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid, counts=True, own=own, rmax=rmax)
     M = pack_relays(uid, C, ts, fz, sa, sb, su, A, c)
     return M, offsets(cnt)
 
@@ -403,14 +403,15 @@ class Step:
             *far, _, roff, M = kernels_pass.after_select(
                 t, Rn, self._tab(), s.cnt, rows.keep, rows.off, T.shape.hull_vertices, float(T.delta),
                 evidence_limit(T.shape, T.shape.radius, T.comm), float(T.relay_radius),
-                max(t - T.relay_age, 0), RELAY_MAX, True, True, self.order, own)
+                max(t - T.relay_age, 0), int(T.relay_max), True, True, self.order, own)
             ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius,
                                                T.comm, far=far)
         else:
             ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius,
                                                T.comm, self.work)
             # the evidence pass left table_dist(C, Rn) in work.f1: the relay's distances, the same bits
-            M, roff = relay_pass(t, Rn, *self._tab(), T.relay_radius, T.relay_age, self.work, self.work.f1, own)
+            M, roff = relay_pass(t, Rn, *self._tab(), T.relay_radius, T.relay_age, self.work, self.work.f1, own,
+                                 T.relay_max)
         self.evidence = (A, ids, b, ag)                 # for Evidence.step (one array per field)
         o, ro = off.tolist(), roff.tolist()
         for a, m, i, j, ri, rj in zip(agents, out, o, o[1:], ro, ro[1:]):

@@ -197,12 +197,12 @@ def by_id(A, c, uid):
 
 
 def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=None, uid=None, counts=False,
-                 own=None):
+                 own=None, rmax: int = RELAY_MAX):
     """The entries each of n agents relays at step t (the rule of :meth:`Knowledge.relay`): fresh
     (heard, ``s >= 0``, and age <= ``max_age``) and within ``radius`` of its new reference, at most
-    :data:`RELAY_MAX` —
+    ``rmax`` (the scenario's ``communication.relay_max``, default :data:`RELAY_MAX`) —
     when more are eligible, a window of that many that rotates with t over them (by table order),
-    starting at position ``((t + id) · RELAY_MAX) mod m`` (m: the eligible count, id: the relaying
+    starting at position ``((t + id) · rmax) mod m`` (m: the eligible count, id: the relaying
     agent's own id): staggered by the relayer, so that neighbours with the same eligible UAVs relay
     different windows at the same step (docs/method.md §7.8, "relays").
 
@@ -217,6 +217,7 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
 
     counts : bool             also return every agent's number of relayed entries
     own : ndarray (n,) int, optional   each agent's own id (the window's stagger; default 0)
+    rmax : int                the window's length: relayed entries per message at most
 
     Returns
     -------
@@ -231,7 +232,7 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
         _, _, _, _, _, c, roff, _ = kernels_pass.after_select(
             t, np.asarray(R, float), (uid, C, ts, ts, C, ts, ts), kernels_pass.full_counts(ts.shape),
             np.zeros((1, 1), bool), np.zeros(n + 1, np.int64), np.zeros((1, C.shape[2])), 0.0, 0.0, float(radius),
-            lo, RELAY_MAX, False, True, own=own)
+            lo, int(rmax), False, True, own=own)
         cnt = np.diff(roff)
         A = np.repeat(np.arange(n), cnt)
         return (A, c, cnt) if counts else (A, c)
@@ -244,13 +245,13 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
         A, c = by_id(A, c, uid)
     cnt = np.bincount(A, minlength=len(R))
     m = cnt[A]
-    if (m > RELAY_MAX).any():
+    if (m > rmax).any():
         p = np.arange(len(A)) - (np.cumsum(cnt) - cnt)[A]            # position among the agent's eligible
         sh = t if own is None else t + np.asarray(own, np.int64)[A]      # the relayer's stagger
-        off = (sh * RELAY_MAX) % np.maximum(m, 1)
-        sel = (m <= RELAY_MAX) | ((p - off) % np.maximum(m, 1) < RELAY_MAX)
+        off = (sh * rmax) % np.maximum(m, 1)
+        sel = (m <= rmax) | ((p - off) % np.maximum(m, 1) < rmax)
         A, c = A[sel], c[sel]
-        cnt = np.minimum(cnt, RELAY_MAX)         # (the window: RELAY_MAX of an agent's m > RELAY_MAX)
+        cnt = np.minimum(cnt, rmax)              # (the window: rmax of an agent's m > rmax)
     return (A, c, cnt) if counts else (A, c)
 
 
@@ -838,13 +839,13 @@ class Knowledge:
         """Side commitments (axis (k, d), b (k,), valid (k,) bool) of the given table columns at step t."""
         return self.sa[rows], self.sb[rows], self.su[rows] >= t
 
-    def relay(self, t: int, r, radius: float, max_age: int) -> Relay:
+    def relay(self, t: int, r, radius: float, max_age: int, rmax: int = RELAY_MAX) -> Relay:
         """Entries for other UAVs' tables: references heard (s >= 0, age <= max_age) within ``radius``, at most
-        :data:`RELAY_MAX` of them (a window that rotates with t over the eligible ones, by id, staggered
+        ``rmax`` of them (a window that rotates with t over the eligible ones, by id, staggered
         by this agent's id): :func:`relay_select` with this one agent (never an implicit UAV: only
         references heard)."""
         A, c = relay_select(t, np.asarray(r, float)[None], self.C[None], self.ts[None], radius, max_age,
-                            uid=self.cols[None], own=np.array([self.me], np.int64))
+                            uid=self.cols[None], own=np.array([self.me], np.int64), rmax=rmax)
         return Relay(pack_relays(self.cols[None], self.C[None], self.ts[None], self.fz[None], self.sa[None],
                                  self.sb[None], self.su[None], A, c))
 

@@ -38,7 +38,7 @@ class Message:
                           (an :class:`Assumed` is computed on first use, from what the sender fixed at t)
     relay : Relay         the freshest entries the sender knows of other UAVs near it, with their
                           commitments (multi-hop knowledge; never needed for safety, see §7), at
-                          most knowledge.RELAY_MAX; a tuple of (uid, ref, t, frozen, side) is accepted
+                          most the scenario's relay_max; a tuple of (uid, ref, t, frozen, side) is accepted
     frozen : int          the sender promises to hold ``ref`` up to this step (−1: no promise)
     side : tuple | None   (axis (d,), b, until): the sender promises ``axis·r >= b`` for its reference at
                           every step up to ``until`` (platoon members: never back along the corridor)

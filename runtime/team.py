@@ -133,6 +133,7 @@ class Team:
         self.max_delay = com["max_delay"]
         self.relay_radius = com["relay_radius"]
         self.relay_age = com["relay_age"]
+        self.relay_max = com["relay_max"]
         #: a platoon UAV promises never to move back along its corridor's axis for this many steps
         #: (rolling; docs §7.2): the UAVs behind it may then rely on a half-space, not a growing disk
         self.side_horizon = 60
@@ -392,4 +393,4 @@ def communication(sc) -> dict:
     return {"radius": sc.comm_radius, "max_delay": int(sc.max_delay),
             "reference_step": sc.reference_step,
             "relay_radius": float(sc.relay_radius if sc.relay_radius is not None else 2.0 * sc.comm_radius),
-            "relay_age": int(sc.relay_age)}
+            "relay_age": int(sc.relay_age), "relay_max": int(getattr(sc, "relay_max", 16))}

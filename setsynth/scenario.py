@@ -297,6 +297,8 @@ class Scenario:
     relay_age: int = 20
     #: heterogeneous teams: the UAV types (:class:`UavType`), sorted by name; () for none
     types: tuple = ()
+    #: ``communication.relay_max``: references relayed per message at most (docs/method.md §7.8)
+    relay_max: int = 16
     source: str = dataclasses.field(default="", compare=False)
 
     def __post_init__(self):
@@ -391,7 +393,8 @@ class Scenario:
             "perception": {"radius": self.perception_radius},
             "communication": {"radius": self.comm_radius, "max_delay": self.max_delay, "relay_age": self.relay_age,
                               **({} if self.reference_step is None else {"reference_step": self.reference_step}),
-                              **({} if self.relay_radius is None else {"relay_radius": self.relay_radius})},
+                              **({} if self.relay_radius is None else {"relay_radius": self.relay_radius}),
+                              **({} if self.relay_max == 16 else {"relay_max": self.relay_max})},
             "simulation": {"steps": self.steps, "seed": self.seed},
             "grid": {"Q": _weight_data(g.Q), "R": _weight_data(g.R), "position_box": g.position_box.tolist()},
         }
@@ -568,7 +571,8 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
     _keys(ctx, perc, "perception", {"radius"}, set())
     R = _pos(ctx, perc, "radius", "perception.radius", default=6.5)
     comm_node = _section(ctx, doc, "communication")
-    _keys(ctx, comm_node, "communication", {"radius", "max_delay", "reference_step", "relay_radius", "relay_age"},
+    _keys(ctx, comm_node, "communication", {"radius", "max_delay", "reference_step", "relay_radius", "relay_age",
+                                                  "relay_max"},
           set())
     if "radius" in comm_node and "comm_radius" in coord:
         ctx.fail(coord, "comm_radius", "coordination.comm_radius",
@@ -583,6 +587,7 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
     relay_r = (_pos(ctx, comm_node, "relay_radius", "communication.relay_radius")
                if "relay_radius" in comm_node else None)
     relay_age = _int(ctx, comm_node, "relay_age", "communication.relay_age", default=20, minimum=1)
+    relay_max = _int(ctx, comm_node, "relay_max", "communication.relay_max", default=16, minimum=1)
     if team is not None:
         _check_start(ctx, doc["team"], team, obstacles, amin)
     sim = _section(ctx, doc, "simulation")
@@ -593,7 +598,7 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
     if not isinstance(name, str) or not name:
         ctx.fail(doc, "name", "name", "must be a non-empty string")
     return Scenario(name, model, cons, dist, term, corridors, obstacles, team, grid, amin, amax, comm, R, steps,
-                    seed, max_delay, ref_step, relay_r, relay_age, types, source=file)
+                    seed, max_delay, ref_step, relay_r, relay_age, types, relay_max=relay_max, source=file)
 
 
 # ---------------------------------------------------------------- helpers

@@ -181,6 +181,10 @@ def test_scenario_grid_command(tmp_path):
     assert "uavs" in r.stderr
     r = _cli("scenario", "grid", "--uavs", 5, "--width", 2, "-o", tmp_path / "no" / "dir.yaml")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "no/dir.yaml" in r.stderr
+    r = _cli("scenario", "grid", "--uavs", 9, "--width", 3, "--relay-max", 4)
+    assert r.returncode == 0 and "relay_max: 4" in r.stdout and "--relay-max 4" in r.stdout
+    r = _cli("scenario", "grid", "--uavs", 9, "--width", 3, "--relay-max", 0, "-o", bad)
+    assert r.returncode == 2 and not bad.exists() and "--relay-max" in r.stderr
 
 
 def test_team100_file_is_the_generators_output(tmp_path):
@@ -220,3 +224,15 @@ def test_a_wide_generated_team_gets_a_relay_radius_that_spans_it(tmp_path, L, W)
     else:
         assert sc.relay_radius is None
     assert _load(tmp_path, grid_scenario(L, W, corridor=False, relay_radius=7.0), "h.yaml").relay_radius == 7.0
+
+
+@pytest.mark.parametrize("L, W, budget", [(1000, 32, 32), (3000, 55, 56), (100, 10, 16), (51, 25, 16), (10, 3, 16)])
+def test_a_spanning_relay_radius_comes_with_a_relay_budget_growing_with_the_team(tmp_path, L, W, budget):
+    """docs §7.8, "Relay budget": with the spanning relay radius, relay_max = 8 ⌈√L / 8⌉ (never below the
+    default 16, which is then not written); an explicit relay_max wins, and an explicit relay radius
+    keeps the default budget."""
+    sc = _load(tmp_path, grid_scenario(L, W, corridor=False))
+    assert sc.relay_max == budget
+    assert ("relay_max" in grid_scenario(L, W, corridor=False)) == (budget != 16)
+    assert _load(tmp_path, grid_scenario(L, W, corridor=False, relay_max=5), "h.yaml").relay_max == 5
+    assert _load(tmp_path, grid_scenario(L, W, corridor=False, relay_radius=300.0), "k.yaml").relay_max == 16

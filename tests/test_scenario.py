@@ -129,6 +129,8 @@ BAD = [
      "coordination.comm_radius", "once"),
     (mutate("perception: {radius: 6.5}", "perception: {radius: 6.5}\ncommunication: {max_delay: -1}"), 38,
      "communication.max_delay", "integer >= 0"),
+    (mutate("perception: {radius: 6.5}", "perception: {radius: 6.5}\ncommunication: {relay_max: 0}"), 38,
+     "communication.relay_max", "integer >= 1"),
     (mutate("input_box: [0.5, 0.5]", "input_box: [0.5, -0.5]"), 5, "constraints.input_box", "> 0"),
     (mutate("Ts: 0.5}", "Ts: 0}"), 3, "model.Ts", "> 0"),
     (mutate("Ts: 0.5}", "Ts: .nan}"), 3, "model.Ts", "finite number"),
