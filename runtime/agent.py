@@ -159,7 +159,7 @@ class Agent:
                 ob = T.obstacles[k]
                 q, inside = closest_point(ob, r)
                 v = r - q
-                nv = math.sqrt(v @ v)                   # np.sqrt's value (both correctly rounded), as a float
+                nv = math.sqrt(v.dot(v))                # np.sqrt's value (both correctly rounded), as a float
                 if inside or nv < 1e-9:                 # impossible while the hold set is clear (§7.3 e)
                     raise RuntimeError(f"UAV {self.id}: reference {r} inside obstacles[{k}]")
                 if nv > T.R:
@@ -178,14 +178,14 @@ class Agent:
                 d = T.model.dim
                 e = cor.exit[:d]
                 v = r - e
-                nv = math.sqrt(v @ v)
+                nv = math.sqrt(v.dot(v))
                 n = v / nv if nv > 1e-9 else cor.axis
                 rr = cor.R_fin + T.shape.radius + T.alpha_min
-                if n @ v >= rr:
+                if n.dot(v) >= rr:
                     if rows is None:
                         rows, rhs = [Ga], []
                     rows.append(-n[None, :])
-                    rhs.append(-(n @ e + rr))
+                    rhs.append(-(n.dot(e) + rr))
         # the arena alone: its cached (read-only) piece, the same values as stacked
         options = [(Ga, ga) if rows is None or len(rows) == 1 else
                    (np.concatenate(rows), np.concatenate([ga, np.array(rhs, float)]))]
@@ -212,7 +212,7 @@ class Agent:
                 bi = bl[i]
                 if s > bi + SCREEN * (sa + abs(bi)):
                     continue
-                for i, (v, bi) in enumerate(zip((A @ r).tolist(), bl)):     # le_all(A @ r, b)
+                for i, (v, bi) in enumerate(zip(A.dot(r).tolist(), bl)):    # le_all(A @ r, b) (.dot: @'s bits)
                     if not v <= bi:
                         last[j] = i
                         break

@@ -63,11 +63,11 @@ class Tube:
         self._regions: dict = {}
 
     def contains(self, x, r) -> bool:
-        return bool(np.all(self.H0 @ (x - self.S @ r) <= self.h0 + self.tol))
+        return bool(np.all(self.H0.dot(x - self.S.dot(r)) <= self.h0 + self.tol))
 
     def hold(self, x, r):
         """The input that keeps the state in ``r̄ ⊕ Ξ_0`` (K Ξ_0 ⊆ U by construction)."""
-        return self.K @ (x - self.S @ r)
+        return self.K.dot(x - self.S.dot(r))          # ndarray.dot: @'s bits, less overhead (tests/test_ctl_fast.py)
 
     def ext(self, a) -> float:
         """max over Ξ_0 of a·(position part)."""
@@ -142,7 +142,7 @@ class Governor:
         nh = len(tb.h0)
         nb = nh + len(gr)
         best, best_cost = None, np.inf
-        hx = tb.h0 - tb.H0 @ x                          # the same for every piece
+        hx = tb.h0 - tb.H0.dot(x)                       # the same for every piece
         one = len(free_options) == 1                    # then no cost to compare
         target = np.asarray(target, float)
         if d == 2:
@@ -159,7 +159,7 @@ class Governor:
             gg = np.concatenate([hx, gr, g])
             if d == 2:
                 # in z = r − r_prev the problem is centred: exact 2-variable QP
-                gz = gg - GG @ r_prev
+                gz = gg - GG.dot(r_prev)
                 gz -= TIGHTEN
                 if len(gz) <= SMALL:                    # qp2's own path, without its wrapper
                     z = _qp2_walk(self._Q2, q2, GG, gz, FEAS_TOL)
@@ -171,12 +171,12 @@ class Governor:
                     if z is None:
                         continue
                     r = r_prev + z
-                if not le_all(GG @ r, gg):
+                if not le_all(GG.dot(r), gg):
                     continue
                 if one:
                     return r
                 e = r - target
-                cost = float(e @ e)
+                cost = float(e.dot(e))
             else:
                 r = solve_qp(self._Qd, -2 * target, GG, gg)
                 if r is None:
@@ -245,9 +245,9 @@ class PlatoonStep:
         G[: len(g0)] = G0
         G[len(g0):, :nu] = 0.0
         G[len(g0):, nu:] = Gr
-        g = np.concatenate([g0 - Hx @ (m.A @ x), gr])
+        g = np.concatenate([g0 - Hx.dot(m.A.dot(x)), gr])
         qp = qp or DenseQP(nu + m.dim)
-        z = qp.solve(Q, Lx @ x + Lc, G, g)
+        z = qp.solve(Q, Lx.dot(x) + Lc, G, g)
         if z is None:
             return None
         return z[:nu], z[nu:]

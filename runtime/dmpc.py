@@ -102,6 +102,9 @@ class FollowerDMPC:
         self._nm = N * self._nu
         self._2w = 2 * self.w                        # (2 w) s_N, as the cost (17) is written
         self._H0T = cg.H0.T
+        # (X − S p̄) H0ᵀ by ndarray.dot when H0ᵀ is contiguous (then @'s bits; a strided view: not)
+        self._dotT = self._H0T.flags.f_contiguous or self._H0T.flags.c_contiguous
+        self._S = cg.S
         self._lows: dict = {}
         self._works: dict = {}
         self._ubox_l = self._ubox.tolist()
@@ -136,11 +139,12 @@ class FollowerDMPC:
             return None
         return res.x
 
-    def _check(self, x, z, Ge, ge, pbar_prev, h13=None):
+    def _check(self, x, z, Ge, ge, pbar_prev, h13=None, Phx=None):
         """The explicit check of every constraint, without the solver's tolerance: (u_k ∈ U, the
         free-space and separation rows, every prediction in its tightened moving set, (13)
         ``x̄_{t−1} ∈ x̄ ⊕ Ξ_0``) -> predicted states (N, n), or None. ``h13``: (13)'s right-hand side
-        ``h0 − HS p̄_{t−1}`` when the caller has it (the same product)."""
+        ``h0 − HS p̄_{t−1}`` when the caller has it (the same product), ``Phx``: ``Φ x`` likewise.
+        (``ndarray.dot`` for ``@``: the same bits with less overhead, tests/test_ctl_fast.py.)"""
         nm = self._nm
         if z is None or len(z) != self.nz:
             return None
@@ -151,15 +155,19 @@ class FollowerDMPC:
             if not abs(v) <= b:
                 return None
         pbar = z[nm:]
-        if not le_all(Ge @ pbar, ge):
+        if not le_all(Ge.dot(pbar), ge):
             return None
         if h13 is None:
-            h13 = self._h0 - self._HS @ pbar_prev
-        if not le_all(-(self._HS @ pbar), h13):           # (13)
+            h13 = self._h0 - self._HS.dot(pbar_prev)
+        if not le_all(-self._HS.dot(pbar), h13):          # (13)
             return None
-        X = (self._PhiS @ x + self._GamS @ z).reshape(self.N, -1)
+        if Phx is None:
+            Phx = self._PhiS.dot(x)
+        X = (Phx + self._GamS.dot(z)).reshape(self.N, -1)
         # ((X − S p̄) H0ᵀ <= hcheck).all(), entry by entry in row-major order (a NaN fails either way)
-        if not all(map(_le, ((X - self.cg.S @ pbar) @ self._H0T).ravel().tolist(), self._hcheck_l)):
+        Y = X - self._S.dot(pbar)
+        Y = Y.dot(self._H0T) if self._dotT else Y @ self._H0T
+        if not all(map(_le, Y.ravel().tolist(), self._hcheck_l)):
             return None
         return X
 
@@ -180,10 +188,11 @@ class FollowerDMPC:
         """
         nm, nf = self._nm, self.n_fixed
         slots = np.asarray(slots, float)
-        lin = self._Lx @ x - self._Ls @ slots[: self.N].ravel()
+        lin = self._Lx.dot(x) - self._Ls.dot(slots[: self.N].ravel())
         lin[nm:] -= self._2w * slots[-1]            # the last slot given (s_{level−1} when N is capped)
-        hsp = self._HS @ pbar_prev                  # (13): in the solver's rows and in the check
-        uf = np.concatenate([self._ub, self._hfix - self._H0Phi @ x, self._h13 - hsp])
+        hsp = self._HS.dot(pbar_prev)               # (13): in the solver's rows and in the check
+        uf = np.concatenate([self._ub, self._hfix - self._H0Phi.dot(x), self._h13 - hsp])
+        Phx = self._PhiS.dot(x)                     # the check's Φ x, the same for every piece
         h13 = self._h0 - hsp
         lf = self._lf
         Gs, gs = sep
@@ -201,7 +210,7 @@ class FollowerDMPC:
                 return daqp_solve(self.Pq, lin, A, bu, self._lower(k))
 
             def check(z, Ge=Ge, ge=ge):
-                X = self._check(x, z, Ge, ge, pbar_prev, h13)
+                X = self._check(x, z, Ge, ge, pbar_prev, h13, Phx)
                 return None if X is None else (z, X)
 
             out = solve_paths(daqp_once, lambda Ge=Ge, ge=ge: self._osqp(lin, lf, uf, Ge, ge), check)
@@ -209,7 +218,7 @@ class FollowerDMPC:
                 continue
             z, X = out
             if len(free_options) > 1:               # the cost only decides between pieces
-                cost = 0.5 * z @ self.Pq @ z + lin @ z
+                cost = (0.5 * z).dot(self.Pq).dot(z) + lin.dot(z)     # 0.5 * z @ Pq @ z (Pq: C-contiguous)
                 if best is not None and not cost < best[0]:
                     continue
             else:

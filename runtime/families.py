@@ -46,9 +46,9 @@ class CorridorData:
         else:
             Hall, lim, scale, starts = hit[3]
             xm = max(map(abs, x.tolist()))                          # ‖x‖_∞ (NaN: no set is skipped)
-            out = np.logical_or.reduceat(Hall @ x > lim + scale * xm, starts).tolist()
+            out = np.logical_or.reduceat(Hall.dot(x) > lim + scale * xm, starts).tolist()
         for j, (H, _, ht) in enumerate(hit[2]):
-            if not out[j] and le_all(H @ x, ht):
+            if not out[j] and le_all(H.dot(x), ht):     # (ndarray.dot: @'s bits)
                 return j
         return -1
 

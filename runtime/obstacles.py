@@ -163,12 +163,12 @@ def obstacle_row(points, normals, shape, r, v=None):
         # the rows of W @ P.T and (−W) @ V.T)
         r = np.asarray(r, float)
         w = np.asarray(v, float)
-        room = W0 @ r - off0
+        room = W0.dot(r) - off0                    # (ndarray.dot: @'s bits, less overhead)
         best = int(room.argmax())
-        vals = M @ w
+        vals = M.dot(w)
         k = len(P)
         off = _MAX(vals[:k]) + _MAX(vals[k:])        # .max() without its wrapper
-        return (w, float(off)) if w @ r - off > room[best] else (W0[best], float(off0[best]))
+        return (w, float(off)) if w.dot(r) - off > room[best] else (W0[best], float(off0[best]))
     W = []
     if v is not None:
         W.append(np.asarray(v, float))

@@ -161,7 +161,7 @@ def _checked(z, G, g, n):
     """z if it is a finite (n,) vector meeting every row ``G z <= g`` exactly, else None."""
     if z is None or len(z) != n or not all(map(math.isfinite, np.asarray(z, float).ravel().tolist())):
         return None
-    if not le_all(G @ z, g):
+    if not le_all(G.dot(z), g):
         return None
     return np.array(z)
 
