@@ -35,6 +35,59 @@ def _hold_batch(tube) -> HoldBatch:
     return hit[1]
 
 
+def motion_step(delta: float, d: int) -> float:
+    """The motion rows' half-width per axis, ``δ/√d`` (:func:`~.separation.motion_bounds`' ``s``)."""
+    return float(delta / np.sqrt(d))
+
+
+class StackedRows:
+    """Every agent's rows (C) of a step stacked with its motion rows (M), as one array: agent k's
+    block is its rows of the pre-step pass (:class:`~.batch.Rows`), then ``(I; −I)`` with the
+    right-hand side ``(r + s, −(r − s))`` of its r(t−1) (``s = δ/√d``) — what ``Agent._rows``
+    stacks for one agent without side promises (``np.concatenate`` of the same rows, the same
+    elementwise IEEE operations on the same floats: the same bits), computed for all of them at
+    once. The blocks are read-only views (the controllers copy the rows they use).
+
+    Parameters
+    ----------
+    rows : Rows       the step's pre-step pass (entries grouped by agent: ``A``, ``G``, ``g``, ``off``)
+    R : ndarray (L, d)   the agents' references r(t−1) (the ones the pass used)
+    delta : float     δ
+    """
+
+    __slots__ = ("rows", "G", "g", "_ol")
+
+    def __init__(self, rows, R, delta: float):
+        L, d = R.shape
+        m = 2 * d
+        P = len(rows.g)
+        n = P + m * L
+        G = np.empty((n, d))
+        g = np.empty(n)
+        A = np.asarray(rows.A, np.int64)
+        at = np.arange(P) + m * A                      # entry e of agent A[e]: after A[e] motion blocks
+        G[at] = rows.G
+        g[at] = rows.g
+        end = np.asarray(rows.off[1:], np.int64) + m * np.arange(1, L + 1)     # agent k's block ends here
+        mv = (end - m)[:, None] + np.arange(m)          # (L, 2d): its motion rows
+        E = np.vstack([np.eye(d), -np.eye(d)])
+        G[mv] = E
+        s = motion_step(delta, d)
+        g[mv] = np.concatenate([R + s, -(R - s)], axis=1)
+        G.setflags(write=False)
+        g.setflags(write=False)
+        self.rows, self.G, self.g = rows, G, g
+        self._ol = np.concatenate([[0], end]).tolist()
+
+    def of(self, k: int):
+        """Agent k's part of the pass (:meth:`~.batch.Rows.of`) followed by its stacked rows
+        ``(G, g)``: ``(ids, ages, table columns, G_C, g_C, N, Q, (G, g))`` (views), what
+        :meth:`Agent.step` takes as ``batch``."""
+        ol = self._ol
+        a, b = ol[k], ol[k + 1]
+        return self.rows.of(k) + ((self.G[a:b], self.g[a:b]),)
+
+
 class Agent:
     """One UAV's online controller.
 
@@ -93,9 +146,20 @@ class Agent:
 
         ``pre``: this agent's part of the batched pre-step pass (:meth:`~.batch.Rows.of`), computed
         by the same function from the same data (its r(t−1), its table, the step); else computed
-        here (a homogeneous team: :func:`~.batch.rows_pass` with this one agent)."""
+        here (a homogeneous team: :func:`~.batch.rows_pass` with this one agent). With an eighth
+        item (:meth:`StackedRows.of`): its (C) and (M) rows already stacked, used when it has no side
+        promise."""
         T = self.T
         k = self.know
+        if pre is not None and len(pre) > 7:
+            sides, t = self.sides, self.t
+            if sides and any(p[2] < t for p in sides):
+                sides = self.sides = [p for p in sides if p[2] >= t]
+            if not sides:
+                ids, a, rows, _, _, N, Q, stacked = pre
+                self._disk_rows = (rows, None)
+                return stacked, (ids, N, Q, a)
+            pre = pre[:7]
         if pre is None:                # every implicit UAV a filter of this step can select, explicit
             k.materialise(self.r, self._need.before(self.t))
         if pre is None and self._homog:
@@ -333,7 +397,8 @@ class Agent:
         r(t−1) and table by the function this step would call). The agent then leaves its
         evidence (``last``: ids, bound, ages) and its message's relay block to the post-step pass
         (:meth:`~.batch.Step.after`, from its own table and r(t)): the message carries an empty
-        :class:`~.messages.Relay` that the pass fills before the message is sent."""
+        :class:`~.messages.Relay` that the pass fills before the message is sent. ``batch`` may also
+        be :meth:`StackedRows.of`'s: the same part with its rows (C) and (M) stacked for the step."""
         T, md = self.T, self.modes
         d = T.model.dim
         x = np.asarray(x, float)

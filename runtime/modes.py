@@ -100,7 +100,11 @@ def _far(a, b, dist: float) -> bool:
     beyond ``dist`` by a relative 1e-9 (far above the rounding of the dot product and the root) or
     the sum below it with an absolute 1e-150 to spare (any underflow of the squares), else by the
     array formula itself."""
-    al, bl = a.tolist(), b.tolist()
+    return _far_l(a.tolist(), b.tolist(), a, b, dist)
+
+
+def _far_l(al, bl, a, b, dist: float) -> bool:
+    """:func:`_far` with ``al``, ``bl``: ``a.tolist()`` and ``b.tolist()``."""
     if len(al) == 2:                       # the loop below, unrolled (s = 0.0 + v0 = v0: v0 >= 0)
         v0, v1 = abs(al[0] - bl[0]), abs(al[1] - bl[1])
         s = v0 + v1
@@ -186,7 +190,9 @@ class Modes:
         self.depart_to = None
         self.dep_axis = None
         self._queue: dict = {}           # corridor -> (queue slots, all on one lane)
-        self._off = None                 # slot_offset's last (heading bits, Δlateral, Δlevel, spacing, offset)
+        self._off = None                 # slot_offset's last (heading bits, Δlateral, Δlevel, spacing, offset,
+        #                                  the heading if it cannot change (else None), the offset as floats)
+        self._trail_l = None             # (trail[-1], its floats): the last breadcrumb (read-only) as floats
         self._rho = None                 # visible's (shape, half width) of the agent's own shape
 
     def set_topology(self, order):
@@ -292,21 +298,32 @@ class Modes:
         ``spacing · (Δlateral · right_of(h) − Δlevel · h)``, Δlevel = 1 (the predecessor one level up)
         or 0 (in the same level: docs §5, "Formation"). In 2-D in Python floats with right_of(h) =
         (h_1, −h_0), the same IEEE operations as on arrays (read-only); ``1.0 · h`` is h exactly."""
+        return self._slot_offset(heading)[0]
+
+    def _slot_offset(self, heading):
+        """:meth:`slot_offset` and the offset as Python floats (its ``tolist()``)."""
         T = self.T
         c, e = self.lateral - self.pre_lateral, self.pre_rise
-        h = heading if type(heading) is np.ndarray and heading.dtype == np.float64 else np.asarray(heading, float)
-        hb = h.tobytes()                       # the heading's bits: the same offset for the same bits
         sp = T.spacing
         hit = self._off
+        # the same heading object, which cannot have changed (read-only, owning its data): its bits
+        if hit is not None and hit[5] is heading and hit[1] == c and hit[2] == e and hit[3] == sp:
+            return hit[4], hit[6]
+        h = heading if type(heading) is np.ndarray and heading.dtype == np.float64 else np.asarray(heading, float)
+        hb = h.tobytes()                       # the heading's bits: the same offset for the same bits
+        fixed = h if h is heading and not h.flags.writeable and h.base is None else None
         if hit is not None and hit[0] == hb and hit[1] == c and hit[2] == e and hit[3] == sp:
-            return hit[4]
+            self._off = hit[:5] + (fixed, hit[6])
+            return hit[4], hit[6]
         if len(h) == 2:
             h0, h1 = h.tolist()
-            off = _readonly(np.array([sp * (c * h1 - e * h0), sp * (c * -h0 - e * h1)]))
+            ol = [sp * (c * h1 - e * h0), sp * (c * -h0 - e * h1)]
+            off = _readonly(np.array(ol))
         else:
             off = _readonly(sp * (c * right_of(h) - e * h))
-        self._off = (hb, c, e, sp, off)
-        return off
+            ol = off.tolist()
+        self._off = (hb, c, e, sp, off, fixed, ol)
+        return off, ol
 
     def follower_slots(self, t, know, r):
         """(target, slots for DMPC or None): the predecessor's reference plus the slot offset, and
@@ -318,15 +335,24 @@ class Modes:
         if pm is None or pm.mode not in ("grid", "done"):
             return None, None
         ref = know.reference(pre)                # the freshest, relayed if need be (a copy)
+        rl = ref.tolist()
         trail = self.trail
-        if not trail or _far(trail[-1], ref, 0.5):             # ‖trail[-1] − ref‖ >= 0.5
+        if trail:                                               # ‖trail[-1] − ref‖ >= 0.5
+            q = trail[-1]
+            tl = self._trail_l
+            if tl is None or tl[0] is not q:                    # (a breadcrumb is read-only: its floats kept)
+                tl = self._trail_l = (q, q.tolist())
+            far = _far_l(tl[1], rl, q, ref, 0.5)
+        if not trail or far:
+            ref.setflags(write=False)           # (a copy of the table's: the trail's own, never changed)
             trail.append(ref)
             if len(trail) > 200:
                 del trail[:-200]
         h = self.heading = pm.heading
-        off = self.slot_offset(h)
-        target = self.T.clip_slot(ref, off)                     # clip(ref + off)
-        if not self.visible(r, target):
+        off, ol = self._slot_offset(h)
+        T = self.T
+        target = T.clip_slot(ref, off, rl, ol)                  # clip(ref + off)
+        if T.obstacles and not self.visible(r, target):         # (visible without obstacles: True)
             # follow the trail: from the trail point nearest to r, the farthest one in sight
             E = np.array(self.trail) - r
             k0 = int(np.argmin(np.sqrt(np.add.reduce(E * E, axis=1))))

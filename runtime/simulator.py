@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .agent import Agent
+from .agent import Agent, StackedRows
 from .assumptions import check_mission
 from .families import load_runtime_families, load_runtime_types
 from .messages import MODES
@@ -198,13 +198,23 @@ def _simulate(scenario, families, seed, steps, disturbance, drop, delay, progres
             u = U[t]
             times = st[t]
             out = [None] * L
-            pre = passes.before(t, Rt) if passes is not None else None
-            for n, k in enumerate(visit):
-                if progress and n % 100 == 0:
-                    progress(f"step {t}/{steps}, UAV {n + 1}/{L}")
-                t0 = time.perf_counter()
-                u[k], out[k] = agents[k].step(x[k], boxes.get(k, []), None if pre is None else pre.of(k))
-                times[k] = time.perf_counter() - t0
+            clock = time.perf_counter
+            if passes is not None:
+                pre = passes.before(t, Rt)
+                stk = StackedRows(pre, Rt, team.delta)       # every agent's (C) and (M) rows, stacked
+                for n, k in enumerate(visit):
+                    if progress and n % 100 == 0:
+                        progress(f"step {t}/{steps}, UAV {n + 1}/{L}")
+                    t0 = clock()
+                    u[k], out[k] = agents[k].step(x[k], [], stk.of(k))
+                    times[k] = clock() - t0
+            else:
+                for n, k in enumerate(visit):
+                    if progress and n % 100 == 0:
+                        progress(f"step {t}/{steps}, UAV {n + 1}/{L}")
+                    t0 = clock()
+                    u[k], out[k] = agents[k].step(x[k], boxes.get(k, []))
+                    times[k] = clock() - t0
             Rt = np.array([a.r for a in agents], float)
             if passes is not None:
                 passes.after(t, agents, out, Rt)

@@ -259,10 +259,11 @@ class Team:
         h.setflags(write=False)
         return h
 
-    def clip_slot(self, p, off=None):
+    def clip_slot(self, p, off=None, pl=None, ol=None):
         """A slot moved into the arena shrunk by the tube's extent (the references' feasible box):
         ``clip(p)``, or ``clip(p + off)`` (the sum entry by entry in Python floats: the same IEEE
-        additions as ``p + off`` on arrays)."""
+        additions as ``p + off`` on arrays). ``pl``, ``ol``: ``p.tolist()`` and ``off.tolist()``,
+        when the caller has them."""
         box = self._slot_last
         if box is None or box[0] is not self.model or box[1] is not self.shape:
             key = (id(self.model), id(self.shape))
@@ -272,10 +273,11 @@ class Team:
                 hi = self.model.arena_hi - self.shape.support(np.eye(self.model.dim))
                 box = self._slot_box[key] = (self.model, self.shape, lo, hi, lo.tolist(), hi.tolist())
             self._slot_last = box
-        pl = p.tolist()
+        if pl is None:
+            pl = p.tolist()
         lo, hi = box[4], box[5]
         if len(pl) == 2 and off is not None:     # the general form below, unrolled (the same operations)
-            o0, o1 = off.tolist()
+            o0, o1 = off.tolist() if ol is None else ol
             q0, q1 = pl[0] + o0, pl[1] + o1
             # min(max(q, l), h) as the builtins pick (the first argument unless the other is beyond it)
             l0, l1, h0, h1 = lo[0], lo[1], hi[0], hi[1]
@@ -289,7 +291,7 @@ class Team:
                 q1 = h1
             return np.array([q0, q1])
         if off is not None:
-            pl = [a + b for a, b in zip(pl, off.tolist())]
+            pl = [a + b for a, b in zip(pl, off.tolist() if ol is None else ol)]
         # np.clip's values (a min and a max: no rounding), in Python floats
         return np.array([min(max(pk, lk), hk) for pk, lk, hk in zip(pl, lo, hi)])
 
