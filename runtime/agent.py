@@ -55,7 +55,7 @@ class StackedRows:
     delta : float     δ
     """
 
-    __slots__ = ("rows", "G", "g", "_ol")
+    __slots__ = ("rows", "G", "g", "_ol", "_pl")
 
     def __init__(self, rows, R, delta: float):
         L, d = R.shape
@@ -78,14 +78,16 @@ class StackedRows:
         g.setflags(write=False)
         self.rows, self.G, self.g = rows, G, g
         self._ol = np.concatenate([[0], end]).tolist()
+        self._pl = np.asarray(rows.off, np.int64).tolist()
 
     def of(self, k: int):
-        """Agent k's part of the pass (:meth:`~.batch.Rows.of`) followed by its stacked rows
-        ``(G, g)``: ``(ids, ages, table columns, G_C, g_C, N, Q, (G, g))`` (views), what
-        :meth:`Agent.step` takes as ``batch``."""
-        ol = self._ol
-        a, b = ol[k], ol[k + 1]
-        return self.rows.of(k) + ((self.G[a:b], self.g[a:b]),)
+        """Agent k's part of the pass (:meth:`~.batch.Rows.of`) with its stacked rows ``(G, g)`` in
+        place of its rows (C) (they are its first rows): ``(ids, ages, table columns, None, None, N,
+        Q, (G, g))`` (views), what :meth:`Agent.step` takes as ``batch``."""
+        i, j = self._pl[k], self._pl[k + 1]
+        a, b = self._ol[k], self._ol[k + 1]
+        r = self.rows
+        return r.ids[i:j], r.ages[i:j], r.c[i:j], None, None, r.N[i:j], r.Q[i:j], (self.G[a:b], self.g[a:b])
 
 
 class Agent:
@@ -155,11 +157,12 @@ class Agent:
             sides, t = self.sides, self.t
             if sides and any(p[2] < t for p in sides):
                 sides = self.sides = [p for p in sides if p[2] >= t]
+            ids, a, rows, _, _, N, Q, stacked = pre
             if not sides:
-                ids, a, rows, _, _, N, Q, stacked = pre
                 self._disk_rows = (rows, None)
                 return stacked, (ids, N, Q, a)
-            pre = pre[:7]
+            m = 2 * len(self.r)                     # its rows (C): the stacked ones but the last 2d (M)
+            pre = (ids, a, rows, stacked[0][:-m], stacked[1][:-m], N, Q)
         if pre is None:                # every implicit UAV a filter of this step can select, explicit
             k.materialise(self.r, self._need.before(self.t))
         if pre is None and self._homog:
@@ -402,7 +405,8 @@ class Agent:
         T, md = self.T, self.modes
         d = T.model.dim
         x = np.asarray(x, float)
-        self.know.read(inbox)
+        if inbox.__class__ is not list or inbox:       # (the batched path: merged before the step)
+            self.know.read(inbox)
         md.update(self.t, x, self.know, self.log)
         rows, disks = self._rows(batch)
         move, kind, preds, target = None, None, [], None

@@ -243,6 +243,12 @@ class Modes:
 
     def update(self, t, x, know, log):
         """Apply the transitions for this step's measurement; append events to ``log``."""
+        if self.mode == "grid" and self.level != 1 and not self.crossed:
+            # a grid follower before any crossing: of the transitions below only grid → approach (a
+            # detected corridor) can apply; without it, none does
+            nxt = self.next_corridor()
+            if nxt < 0 or nxt not in know.detected:
+                return
         T = self.T
         d = T.model.dim
         nxt = self.next_corridor()
