@@ -98,8 +98,8 @@ def _far(a, b, dist: float) -> bool:
     """``np.sqrt(e @ e) >= dist`` for ``e = a − b`` (float64 (d,) arrays), the same answer: decided
     from ``max|e_k| <= ‖e‖ <= Σ|e_k|`` (Python floats: the same subtractions) when one of them is
     beyond ``dist`` by a relative 1e-9 (far above the rounding of the dot product and the root) or
-    the sum below it with an absolute 1e-150 to spare (any underflow of the squares), else by the
-    array formula itself."""
+    the sum below it with an absolute 1e-150 to spare (any underflow of the squares), else from the
+    sum of squares against dist² with the same margins, else by the array formula itself."""
     return _far_l(a.tolist(), b.tolist(), a, b, dist)
 
 
@@ -122,6 +122,23 @@ def _far_l(al, bl, a, b, dist: float) -> bool:
         return True
     if s * (1.0 + 1e-9) + 1e-150 < dist:
         return False
+    # between the two (max|e_k| < dist < Σ|e_k|): the squares summed in Python floats, against dist²,
+    # with the same relative margin (far above the rounding of either sum of squares, of dist² and of
+    # the root) and an absolute 1e-300 below (far above any underflow of the squares); only while
+    # nothing over- or underflows there
+    if len(al) == 2:
+        ss = v0 * v0 + v1 * v1
+    else:
+        ss = 0.0
+        for ak, bk in zip(al, bl):
+            v = ak - bk
+            ss += v * v
+    dd = dist * dist
+    if 1e-290 < dd < 1e290 and ss < 1e290:
+        if ss >= dd * (1.0 + 1e-9):
+            return True
+        if ss * (1.0 + 1e-9) + 1e-300 < dd:
+            return False
     e = a - b
     return bool(np.sqrt(e @ e) >= dist)
 
@@ -139,13 +156,17 @@ def _samples(n: int) -> np.ndarray:
     return S
 
 
-def _length_bound(a, b) -> float:
+def _length_bound(a, b, al=None, bl=None) -> float:
     """An upper bound of ``sqrt((b − a)·(b − a))`` as computed (rounded): ``Σ|b_k − a_k|`` (at least
     the Euclidean length) with a relative margin of 1e-9 (far above the rounding of the sum, the
     dot product and the root) and an absolute one of 1e-150 (beyond any underflow of the squares).
     A point farther than this plus ρ from every obstacle is farther than the computed length plus
-    ρ: :meth:`Modes.visible` then returns True without the length (monotone rounding of ``+ ρ``)."""
-    al, bl = a.tolist(), b.tolist()
+    ρ: :meth:`Modes.visible` then returns True without the length (monotone rounding of ``+ ρ``).
+    ``al``, ``bl``: ``a.tolist()``, ``b.tolist()`` when the caller has them."""
+    if al is None:
+        al = a.tolist()
+    if bl is None:
+        bl = b.tolist()
     if len(al) == 2:                       # the loop below, unrolled (0.0 + x = x for x >= 0)
         s = abs(bl[0] - al[0]) + abs(bl[1] - al[1])
     else:
@@ -193,6 +214,7 @@ class Modes:
         self._off = None                 # slot_offset's last (heading bits, Δlateral, Δlevel, spacing, offset,
         #                                  the heading if it cannot change (else None), the offset as floats)
         self._trail_l = None             # (trail[-1], its floats): the last breadcrumb (read-only) as floats
+        self._rl = None                  # (r, its floats) of the last read-only reference follower_slots had
         self._rho = None                 # visible's (shape, half width) of the agent's own shape
 
     def set_topology(self, order):
@@ -357,8 +379,18 @@ class Modes:
         h = self.heading = pm.heading
         off, ol = self._slot_offset(h)
         T = self.T
-        target = T.clip_slot(ref, off, rl, ol)                  # clip(ref + off)
-        if T.obstacles and not self.visible(r, target):         # (visible without obstacles: True)
+        tl = T.clip_slot_l(rl, ol)                              # clip(ref + off), as floats
+        target = np.array(tl)
+        if T.obstacles:                                         # (visible without obstacles: True)
+            rr = self._rl                                       # r's floats, kept while r cannot change
+            if rr is None or rr[0] is not r:
+                rr = (r, r.tolist())
+                if type(r) is np.ndarray and not r.flags.writeable and r.base is None:
+                    self._rl = rr
+            vis = self.visible(r, target, rr[1], tl)
+        else:
+            vis = True
+        if not vis:
             # follow the trail: from the trail point nearest to r, the farthest one in sight
             E = np.array(self.trail) - r
             k0 = int(np.argmin(np.sqrt(np.add.reduce(E * E, axis=1))))
@@ -374,9 +406,10 @@ class Modes:
                 return target, A[shift: b] + off
         return target, None
 
-    def visible(self, a, b) -> bool:
+    def visible(self, a, b, al=None, bl=None) -> bool:
         """Does the segment a–b keep clear (by the tube radius) of every obstacle? (sampled: points
-        0.25 m apart or closer, both ends included; in 2-D all samples are tested at once)"""
+        0.25 m apart or closer, both ends included; in 2-D all samples are tested at once).
+        ``al``, ``bl``: ``a.tolist()``, ``b.tolist()`` when the caller has them."""
         T = self.T
         if not T.obstacles:
             return True
@@ -384,7 +417,7 @@ class Modes:
         if hw is None or hw[0] is not T.shape:
             hw = self._rho = (T.shape, _half_width(T.shape))
         rho = hw[1]                                      # the hold set's smallest half-width
-        if T.obstacles_far(a, _length_bound(a, b) + rho):
+        if T.obstacles_far(a, _length_bound(a, b, al, bl) + rho):
             return True                                  # no obstacle near (see _length_bound)
         D = b - a
         L = np.sqrt(D @ D)

@@ -259,11 +259,14 @@ class Team:
         h.setflags(write=False)
         return h
 
-    def clip_slot(self, p, off=None, pl=None, ol=None):
+    def clip_slot(self, p, off=None):
         """A slot moved into the arena shrunk by the tube's extent (the references' feasible box):
         ``clip(p)``, or ``clip(p + off)`` (the sum entry by entry in Python floats: the same IEEE
-        additions as ``p + off`` on arrays). ``pl``, ``ol``: ``p.tolist()`` and ``off.tolist()``,
-        when the caller has them."""
+        additions as ``p + off`` on arrays)."""
+        return np.array(self.clip_slot_l(p.tolist(), None if off is None else off.tolist()))
+
+    def clip_slot_l(self, pl, ol=None) -> list:
+        """:meth:`clip_slot` of ``p`` and ``off`` given as lists of floats (``tolist()``), as a list."""
         box = self._slot_last
         if box is None or box[0] is not self.model or box[1] is not self.shape:
             key = (id(self.model), id(self.shape))
@@ -273,11 +276,9 @@ class Team:
                 hi = self.model.arena_hi - self.shape.support(np.eye(self.model.dim))
                 box = self._slot_box[key] = (self.model, self.shape, lo, hi, lo.tolist(), hi.tolist())
             self._slot_last = box
-        if pl is None:
-            pl = p.tolist()
         lo, hi = box[4], box[5]
-        if len(pl) == 2 and off is not None:     # the general form below, unrolled (the same operations)
-            o0, o1 = off.tolist() if ol is None else ol
+        if len(pl) == 2 and ol is not None:      # the general form below, unrolled (the same operations)
+            o0, o1 = ol
             q0, q1 = pl[0] + o0, pl[1] + o1
             # min(max(q, l), h) as the builtins pick (the first argument unless the other is beyond it)
             l0, l1, h0, h1 = lo[0], lo[1], hi[0], hi[1]
@@ -289,11 +290,11 @@ class Team:
                 q1 = l1
             if h1 < q1:
                 q1 = h1
-            return np.array([q0, q1])
-        if off is not None:
-            pl = [a + b for a, b in zip(pl, off.tolist() if ol is None else ol)]
+            return [q0, q1]
+        if ol is not None:
+            pl = [a + b for a, b in zip(pl, ol)]
         # np.clip's values (a min and a max: no rounding), in Python floats
-        return np.array([min(max(pk, lk), hk) for pk, lk, hk in zip(pl, lo, hi)])
+        return [min(max(pk, lk), hk) for pk, lk, hk in zip(pl, lo, hi)]
 
     def obstacles_far(self, p, radius: float) -> bool:
         """True when no obstacle is near p: :meth:`obstacles_near` ``(p, radius)`` would be empty by its
