@@ -57,6 +57,10 @@ class StackedRows:
 
     __slots__ = ("rows", "G", "g", "_ol", "_pl")
 
+    #: below this many agents, each agent stacks its own rows (fewer calls: measured, the stacking of
+    #: the whole step costs about as much as 8 agents' own)
+    MIN = 16
+
     def __init__(self, rows, R, delta: float):
         L, d = R.shape
         m = 2 * d

@@ -201,7 +201,8 @@ def _simulate(scenario, families, seed, steps, disturbance, drop, delay, progres
             clock = time.perf_counter
             if passes is not None:
                 pre = passes.before(t, Rt)
-                stk = StackedRows(pre, Rt, team.delta)       # every agent's (C) and (M) rows, stacked
+                # every agent's (C) and (M) rows stacked at once (a big team: a small one stacks its own)
+                stk = StackedRows(pre, Rt, team.delta) if L >= StackedRows.MIN else pre
                 for n, k in enumerate(visit):
                     if progress and n % 100 == 0:
                         progress(f"step {t}/{steps}, UAV {n + 1}/{L}")

@@ -70,10 +70,12 @@ def test_motion_step_is_the_motion_rows_half_width():
             assert motion_step(delta, d) == g[0]             # 0.0 + s = s
 
 
-def test_stacked_rows_of_the_reference_mission_same_bits(reference):
-    """The pass's own layout (batch.Rows of a real run, side promises among the agents)."""
+def test_stacked_rows_of_the_reference_mission_same_bits(reference, monkeypatch):
+    """The pass's own layout (batch.Rows of a real run, side promises among the agents), stacked
+    although the team is small."""
     from setsynth.runtime import agent as agent_mod
     from setsynth.runtime import simulator
+    monkeypatch.setattr(agent_mod.StackedRows, "MIN", 1)
     seen = []
     real = agent_mod.StackedRows.__init__
 
