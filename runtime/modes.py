@@ -183,6 +183,10 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 _HALF: dict = {}
 
+#: slot offsets of headings that cannot change, for the whole process: (id(heading), Δlateral,
+#: Δlevel, spacing) -> (heading, the Modes._off entry) (Modes._slot_offset)
+_OFFSETS: dict = {}
+
 
 def _half_width(shape) -> float:
     """Half the smallest width of a shape, ``0.5 min σ_W``, cached per shape object."""
@@ -338,8 +342,16 @@ class Modes:
         if hit is not None and hit[5] is heading and hit[1] == c and hit[2] == e and hit[3] == sp:
             return hit[4], hit[6]
         h = heading if type(heading) is np.ndarray and heading.dtype == np.float64 else np.asarray(heading, float)
-        hb = h.tobytes()                       # the heading's bits: the same offset for the same bits
         fixed = h if h is heading and not h.flags.writeable and h.base is None else None
+        if fixed is not None:
+            # a heading that cannot change is shared down a chain of followers (each takes its
+            # predecessor's): the offsets of the same slot computed once for the team, by the object
+            key = (id(h), c, e, sp)
+            got = _OFFSETS.get(key)
+            if got is not None and got[0] is h:
+                self._off = got[1]
+                return got[1][4], got[1][6]
+        hb = h.tobytes()                       # the heading's bits: the same offset for the same bits
         if hit is not None and hit[0] == hb and hit[1] == c and hit[2] == e and hit[3] == sp:
             self._off = hit[:5] + (fixed, hit[6])
             return hit[4], hit[6]
@@ -351,6 +363,10 @@ class Modes:
             off = _readonly(sp * (c * right_of(h) - e * h))
             ol = off.tolist()
         self._off = (hb, c, e, sp, off, fixed, ol)
+        if fixed is not None:
+            if len(_OFFSETS) > 4096:
+                _OFFSETS.clear()
+            _OFFSETS[key] = (h, self._off)      # (h kept: its id is not reused while remembered)
         return off, ol
 
     def follower_slots(self, t, know, r):

@@ -163,3 +163,25 @@ def test_slot_offset_of_a_heading_changed_in_place_recomputed(team):
     assert md.slot_offset(v).tobytes() == want(v).tobytes()
     md.lateral = 2                                       # another slot: recomputed for the same heading
     assert md.slot_offset(ro).tobytes() == want(ro).tobytes()
+
+
+def test_slot_offsets_of_a_shared_heading_each_its_own_slot(team):
+    """Followers sharing one read-only heading object (the process-wide memo): each gets the offset
+    of its own slot, the same bits as the formula."""
+    from setsynth.formation import right_of
+    rng = np.random.default_rng(70)
+    heads = []
+    for _ in range(5):
+        h = rng.normal(size=2)
+        h /= np.linalg.norm(h)
+        h.setflags(write=False)
+        heads.append(h)
+    mds = [modes.Modes(min(team.starts), team) for _ in range(12)]
+    for _ in range(400):
+        md = mds[int(rng.integers(len(mds)))]
+        md.lateral, md.pre_lateral = int(rng.integers(-3, 4)), int(rng.integers(-3, 4))
+        md.pre_rise = float(rng.integers(0, 2))
+        h = heads[int(rng.integers(len(heads)))]
+        want = team.spacing * ((md.lateral - md.pre_lateral) * right_of(h) - md.pre_rise * h)
+        got = md.slot_offset(h)
+        assert got.tobytes() == want.tobytes() and not got.flags.writeable
