@@ -98,9 +98,13 @@ def _far(a, b, dist: float) -> bool:
     """``np.sqrt(e @ e) >= dist`` for ``e = a − b`` (float64 (d,) arrays), the same answer: decided
     from ``max|e_k| <= ‖e‖ <= Σ|e_k|`` (Python floats: the same subtractions) when one of them is
     beyond ``dist`` by a relative 1e-9 (far above the rounding of the dot product and the root) or
-    the sum below it with an absolute 1e-150 to spare (any underflow of the squares), else by the
-    array formula itself."""
-    al, bl = a.tolist(), b.tolist()
+    the sum below it with an absolute 1e-150 to spare (any underflow of the squares), else from the
+    sum of squares against dist² with the same margins, else by the array formula itself."""
+    return _far_l(a.tolist(), b.tolist(), a, b, dist)
+
+
+def _far_l(al, bl, a, b, dist: float) -> bool:
+    """:func:`_far` with ``al``, ``bl``: ``a.tolist()`` and ``b.tolist()``."""
     if len(al) == 2:                       # the loop below, unrolled (s = 0.0 + v0 = v0: v0 >= 0)
         v0, v1 = abs(al[0] - bl[0]), abs(al[1] - bl[1])
         s = v0 + v1
@@ -118,6 +122,23 @@ def _far(a, b, dist: float) -> bool:
         return True
     if s * (1.0 + 1e-9) + 1e-150 < dist:
         return False
+    # between the two (max|e_k| < dist < Σ|e_k|): the squares summed in Python floats, against dist²,
+    # with the same relative margin (far above the rounding of either sum of squares, of dist² and of
+    # the root) and an absolute 1e-300 below (far above any underflow of the squares); only while
+    # nothing over- or underflows there
+    if len(al) == 2:
+        ss = v0 * v0 + v1 * v1
+    else:
+        ss = 0.0
+        for ak, bk in zip(al, bl):
+            v = ak - bk
+            ss += v * v
+    dd = dist * dist
+    if 1e-290 < dd < 1e290 and ss < 1e290:
+        if ss >= dd * (1.0 + 1e-9):
+            return True
+        if ss * (1.0 + 1e-9) + 1e-300 < dd:
+            return False
     e = a - b
     return bool(np.sqrt(e @ e) >= dist)
 
@@ -135,13 +156,17 @@ def _samples(n: int) -> np.ndarray:
     return S
 
 
-def _length_bound(a, b) -> float:
+def _length_bound(a, b, al=None, bl=None) -> float:
     """An upper bound of ``sqrt((b − a)·(b − a))`` as computed (rounded): ``Σ|b_k − a_k|`` (at least
     the Euclidean length) with a relative margin of 1e-9 (far above the rounding of the sum, the
     dot product and the root) and an absolute one of 1e-150 (beyond any underflow of the squares).
     A point farther than this plus ρ from every obstacle is farther than the computed length plus
-    ρ: :meth:`Modes.visible` then returns True without the length (monotone rounding of ``+ ρ``)."""
-    al, bl = a.tolist(), b.tolist()
+    ρ: :meth:`Modes.visible` then returns True without the length (monotone rounding of ``+ ρ``).
+    ``al``, ``bl``: ``a.tolist()``, ``b.tolist()`` when the caller has them."""
+    if al is None:
+        al = a.tolist()
+    if bl is None:
+        bl = b.tolist()
     if len(al) == 2:                       # the loop below, unrolled (0.0 + x = x for x >= 0)
         s = abs(bl[0] - al[0]) + abs(bl[1] - al[1])
     else:
@@ -157,6 +182,10 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 
 _HALF: dict = {}
+
+#: slot offsets of headings that cannot change, for the whole process: (id(heading), Δlateral,
+#: Δlevel, spacing) -> (heading, the Modes._off entry) (Modes._slot_offset)
+_OFFSETS: dict = {}
 
 
 def _half_width(shape) -> float:
@@ -186,7 +215,10 @@ class Modes:
         self.depart_to = None
         self.dep_axis = None
         self._queue: dict = {}           # corridor -> (queue slots, all on one lane)
-        self._off = None                 # slot_offset's last (heading bits, Δlateral, Δlevel, spacing, offset)
+        self._off = None                 # slot_offset's last (heading bits, Δlateral, Δlevel, spacing, offset,
+        #                                  the heading if it cannot change (else None), the offset as floats)
+        self._trail_l = None             # (trail[-1], its floats): the last breadcrumb (read-only) as floats
+        self._rl = None                  # (r, its floats) of the last read-only reference follower_slots had
         self._rho = None                 # visible's (shape, half width) of the agent's own shape
 
     def set_topology(self, order):
@@ -237,6 +269,12 @@ class Modes:
 
     def update(self, t, x, know, log):
         """Apply the transitions for this step's measurement; append events to ``log``."""
+        if self.mode == "grid" and self.level != 1 and not self.crossed:
+            # a grid follower before any crossing: of the transitions below only grid → approach (a
+            # detected corridor) can apply; without it, none does
+            nxt = self.next_corridor()
+            if nxt < 0 or nxt not in know.detected:
+                return
         T = self.T
         d = T.model.dim
         nxt = self.next_corridor()
@@ -292,21 +330,44 @@ class Modes:
         ``spacing · (Δlateral · right_of(h) − Δlevel · h)``, Δlevel = 1 (the predecessor one level up)
         or 0 (in the same level: docs §5, "Formation"). In 2-D in Python floats with right_of(h) =
         (h_1, −h_0), the same IEEE operations as on arrays (read-only); ``1.0 · h`` is h exactly."""
+        return self._slot_offset(heading)[0]
+
+    def _slot_offset(self, heading):
+        """:meth:`slot_offset` and the offset as Python floats (its ``tolist()``)."""
         T = self.T
         c, e = self.lateral - self.pre_lateral, self.pre_rise
-        h = heading if type(heading) is np.ndarray and heading.dtype == np.float64 else np.asarray(heading, float)
-        hb = h.tobytes()                       # the heading's bits: the same offset for the same bits
         sp = T.spacing
         hit = self._off
+        # the same heading object, which cannot have changed (read-only, owning its data): its bits
+        if hit is not None and hit[5] is heading and hit[1] == c and hit[2] == e and hit[3] == sp:
+            return hit[4], hit[6]
+        h = heading if type(heading) is np.ndarray and heading.dtype == np.float64 else np.asarray(heading, float)
+        fixed = h if h is heading and not h.flags.writeable and h.base is None else None
+        if fixed is not None:
+            # a heading that cannot change is shared down a chain of followers (each takes its
+            # predecessor's): the offsets of the same slot computed once for the team, by the object
+            key = (id(h), c, e, sp)
+            got = _OFFSETS.get(key)
+            if got is not None and got[0] is h:
+                self._off = got[1]
+                return got[1][4], got[1][6]
+        hb = h.tobytes()                       # the heading's bits: the same offset for the same bits
         if hit is not None and hit[0] == hb and hit[1] == c and hit[2] == e and hit[3] == sp:
-            return hit[4]
+            self._off = hit[:5] + (fixed, hit[6])
+            return hit[4], hit[6]
         if len(h) == 2:
             h0, h1 = h.tolist()
-            off = _readonly(np.array([sp * (c * h1 - e * h0), sp * (c * -h0 - e * h1)]))
+            ol = [sp * (c * h1 - e * h0), sp * (c * -h0 - e * h1)]
+            off = _readonly(np.array(ol))
         else:
             off = _readonly(sp * (c * right_of(h) - e * h))
-        self._off = (hb, c, e, sp, off)
-        return off
+            ol = off.tolist()
+        self._off = (hb, c, e, sp, off, fixed, ol)
+        if fixed is not None:
+            if len(_OFFSETS) > 4096:
+                _OFFSETS.clear()
+            _OFFSETS[key] = (h, self._off)      # (h kept: its id is not reused while remembered)
+        return off, ol
 
     def follower_slots(self, t, know, r):
         """(target, slots for DMPC or None): the predecessor's reference plus the slot offset, and
@@ -318,15 +379,34 @@ class Modes:
         if pm is None or pm.mode not in ("grid", "done"):
             return None, None
         ref = know.reference(pre)                # the freshest, relayed if need be (a copy)
+        rl = ref.tolist()
         trail = self.trail
-        if not trail or _far(trail[-1], ref, 0.5):             # ‖trail[-1] − ref‖ >= 0.5
+        if trail:                                               # ‖trail[-1] − ref‖ >= 0.5
+            q = trail[-1]
+            tl = self._trail_l
+            if tl is None or tl[0] is not q:                    # (a breadcrumb is read-only: its floats kept)
+                tl = self._trail_l = (q, q.tolist())
+            far = _far_l(tl[1], rl, q, ref, 0.5)
+        if not trail or far:
+            ref.setflags(write=False)           # (a copy of the table's: the trail's own, never changed)
             trail.append(ref)
             if len(trail) > 200:
                 del trail[:-200]
         h = self.heading = pm.heading
-        off = self.slot_offset(h)
-        target = self.T.clip_slot(ref, off)                     # clip(ref + off)
-        if not self.visible(r, target):
+        off, ol = self._slot_offset(h)
+        T = self.T
+        tl = T.clip_slot_l(rl, ol)                              # clip(ref + off), as floats
+        target = np.array(tl)
+        if T.obstacles:                                         # (visible without obstacles: True)
+            rr = self._rl                                       # r's floats, kept while r cannot change
+            if rr is None or rr[0] is not r:
+                rr = (r, r.tolist())
+                if type(r) is np.ndarray and not r.flags.writeable and r.base is None:
+                    self._rl = rr
+            vis = self.visible(r, target, rr[1], tl)
+        else:
+            vis = True
+        if not vis:
             # follow the trail: from the trail point nearest to r, the farthest one in sight
             E = np.array(self.trail) - r
             k0 = int(np.argmin(np.sqrt(np.add.reduce(E * E, axis=1))))
@@ -342,9 +422,10 @@ class Modes:
                 return target, A[shift: b] + off
         return target, None
 
-    def visible(self, a, b) -> bool:
+    def visible(self, a, b, al=None, bl=None) -> bool:
         """Does the segment a–b keep clear (by the tube radius) of every obstacle? (sampled: points
-        0.25 m apart or closer, both ends included; in 2-D all samples are tested at once)"""
+        0.25 m apart or closer, both ends included; in 2-D all samples are tested at once).
+        ``al``, ``bl``: ``a.tolist()``, ``b.tolist()`` when the caller has them."""
         T = self.T
         if not T.obstacles:
             return True
@@ -352,7 +433,7 @@ class Modes:
         if hw is None or hw[0] is not T.shape:
             hw = self._rho = (T.shape, _half_width(T.shape))
         rho = hw[1]                                      # the hold set's smallest half-width
-        if T.obstacles_far(a, _length_bound(a, b) + rho):
+        if T.obstacles_far(a, _length_bound(a, b, al, bl) + rho):
             return True                                  # no obstacle near (see _length_bound)
         D = b - a
         L = np.sqrt(D @ D)
