@@ -333,11 +333,11 @@ class Store:
     id. A row keeps explicitly only the *explicit* UAVs — heard of (by message or relay) or made
     explicit because a filter could select them — in columns in the order made explicit (appended,
     never moved; the filters put what they select in id order, :func:`by_id`), padded to a common
-    capacity ``K`` (doubled when a row is full). Every other UAV is
-    *implicit*: its entry is its public start with ``ts = fz = su = −1``, zero side promise, no
-    message (what the dense table holds for a UAV never heard of), and it is not stored. Pad
-    columns hold those same values with the centre :data:`PAD`, so every filter rejects them.
-    ``pos`` maps (agent row, team row) to the column (−1: implicit) for the merge's lookups.
+    capacity ``K`` (doubled when a row is full, and L once that is at least L / 2: :meth:`capacity`).
+    Every other UAV is *implicit*: its entry is its public start with ``ts = fz = su = −1``, zero
+    side promise, no message (what the dense table holds for a UAV never heard of), and it is not
+    stored. Pad columns hold those same values with the centre :data:`PAD`, so every filter
+    rejects them. ``pos`` maps (agent row, team row) to the column (−1: implicit) for the merge's lookups.
 
     Invariant (docs §7.3, Proposition "compact tables"): every implicit UAV of row a has its start
     farther than ``mr[a]`` from ``mc[a]`` (the last ball made explicit, :meth:`materialise`), so a
@@ -420,22 +420,38 @@ class Store:
         if K > self.K:
             self._grow(K)
 
+    def capacity(self, top: int) -> int:
+        """The capacity a growth to hold ``top`` columns takes: ``K`` doubled until it holds them,
+        and then L (the widest a row can be) if that is at least half of it: a growth copies and
+        touches every array (most of its cost is the new memory, measured: docs §7.8), so the tables
+        never grow twice between L / 2 and L. Never above L, never more than four times ``top``
+        (``top`` <= L)."""
+        cap = max(self.L, 1)
+        K = max(self.K, 1)
+        while K < top:
+            K *= 2
+        return cap if 2 * K >= cap else K
+
     def _grow(self, K: int) -> None:
         """Capacity K columns (the new ones pads), the explicit columns copied."""
         n, d, k0 = self.n, self.d, self.K
         # (fz, su, lt, sn, cu in int32: steps, counts and rows fit, and the values are the same; ts
         # stays int64, the dtype of the ages computed from it). Every cell written once: the old
-        # columns copied, the new ones filled with the pad values (a table of 10⁶ cells is ~80 MB)
+        # columns copied, the new ones filled with the pad values, or left to calloc's zero pages
+        # where the pad is 0 (a table of 10⁶ cells is ~84 MB)
         pads = {"C": ((n, K, d), np.float64, PAD), "ts": ((n, K), np.int64, -1), "fz": ((n, K), np.int32, -1),
                 "sa": ((n, K, d), np.float64, 0.0), "sb": ((n, K), np.float64, 0.0), "su": ((n, K), np.int32, -1),
                 "lt": ((n, K), np.int32, -1), "lm": ((n, K), object, None), "sn": ((n, K), np.int32, 0),
                 "cu": ((n, K), np.int32, self.L), "col_ids": ((n, K), np.int64, -1)}
         for name, (shape, dtype, v) in pads.items():
-            a = np.empty(shape, dtype)         # (object: every cell None)
+            if v == 0 and dtype is not object:
+                a = np.zeros(shape, dtype)     # (calloc: the pads' pages are zero until written)
+            else:
+                a = np.empty(shape, dtype)     # (object: every cell None)
+                if dtype is not object:
+                    a[:, k0:] = v
             if k0:
                 a[:, :k0] = getattr(self, name)
-            if dtype is not object:
-                a[:, k0:] = v
             setattr(self, name, a)
         self.K = K
         self.scratch = None
@@ -477,10 +493,7 @@ class Store:
         need = self.cnt + add
         top = int(need.max())
         if top > self.K:
-            K = max(self.K, 1)
-            while K < top:
-                K *= 2
-            self._grow(min(K, max(L, 1)))
+            self._grow(self.capacity(top))
         start = np.cumsum(add) - add
         slot = self.cnt[a] + np.arange(len(a)) - start[a]          # after the row's explicit columns
         fc = a * self.K + slot                                     # (flat cells of the (n, K) tables)

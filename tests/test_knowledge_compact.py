@@ -251,11 +251,11 @@ def test_attach_keeps_the_logical_table_and_the_views_follow_a_growth():
     """A table that has heard of some UAVs moves into a team Store row unchanged (logically); when
     the Store grows, the table's arrays are views of the new arrays."""
     rng = np.random.default_rng(3)
-    ids = list(range(1, 30))
+    ids = list(range(1, 80))           # (heard of: 30 of them; the Store below stays narrower than L / 2)
     starts = {u: rng.uniform(-20, 20, 2) for u in ids}
     kn = Knowledge(4, starts)
     for t in range(1, 8):
-        kn.read(_inbox(rng, t, ids, 4))
+        kn.read(_inbox(rng, t, ids[:30], 4))
     before = kn.logical()
     assert 0 < kn._s.cnt[0] < len(ids) - 1
     store = Store(ids, np.array([starts[u] for u in ids]))
