@@ -27,7 +27,9 @@ Compiled passes, and the structural part in numpy between them:
    way: the result is the one sequential merge;
 5. :func:`latest`: the latest message of every sender (``lt``; the indices of the winning deliveries
    are returned and ``lm``, an object array, is written in numpy) and the deliveries whose event
-   logs carry events not applied yet (applied in Python, ``Knowledge.merge_events``).
+   logs carry events not applied yet (applied in Python, ``Knowledge.merge_events``). Sorted by
+   (receiver, sender), a cell's deliveries are one run: its winner is the run's last delivery that
+   raised ``lt``, no (n K) scratch array (in any other order, one is made).
 
 Entries about a UAV without a team row (``row_of_uid`` −1: not in the team) are skipped, as
 ``Knowledge.read`` skips them (the batched runs never send one).
@@ -61,6 +63,7 @@ MIN_DELIVERIES = 1 << 15
 BUDGET = 1 << 19
 
 _merged = 0
+_NONE = np.zeros(0, np.int64)       # (no scratch: :func:`latest` makes one if a step needs it)
 
 
 def use(deliveries: int) -> bool:
@@ -229,13 +232,18 @@ def latest(R, S, TS, inv, nev, pos, lt, sn, win):
     """The latest message of every sender (``lt`` written in place) and the deliveries with event
     logs longer than what the receiver applied from that sender.
 
+    The deliveries of one (receiver, sender) cell are neighbours when sorted by (receiver, sender)
+    (``Network.due``; checked): the cell's latest is then the last delivery of its run that raised
+    ``lt``, found without a scratch array. In any other order each cell's winner is kept in ``win``
+    (allocated here when shorter than n K).
+
     Parameters
     ----------
     R, S, TS : ndarray (k,) int64   the deliveries, in merge order (senders explicit)
     inv : ndarray (k,) int64; nev : ndarray (m,) int64   each distinct message's number of events
     pos : ndarray (n, L + 1) int32
     lt, sn : ndarray (n, K) int32   latest message's step and events applied, per cell
-    win : ndarray (n K,) int64      scratch (any content)
+    win : ndarray (n K,) or (0,) int64   scratch (any content), used only for an unsorted step
 
     Returns
     -------
@@ -248,11 +256,41 @@ def latest(R, S, TS, inv, nev, pos, lt, sn, win):
     K = lt.shape[1]
     ltf = lt.reshape(-1)
     snf = sn.reshape(-1)
+    runs = True                      # (receiver, sender) sorted: every cell's deliveries one run
+    for i in range(1, k):
+        if R[i] < R[i - 1] or (R[i] == R[i - 1] and S[i] < S[i - 1]):
+            runs = False
+            break
+    sel = np.empty(k, np.int64)
+    cell = np.empty(k, np.int64)
+    new = np.empty(k, np.int64)
+    nn = 0
+    m = 0
+    if runs:
+        last = -1                    # the run's latest delivery so far (−1: none raised lt)
+        for i in range(k):
+            c = R[i] * K + pos[R[i], S[i]]
+            if i and (R[i] != R[i - 1] or S[i] != S[i - 1]) and last >= 0:
+                sel[m] = last
+                cell[m] = R[last] * K + pos[R[last], S[last]]
+                m += 1
+                last = -1
+            if TS[i] > ltf[c]:
+                ltf[c] = TS[i]
+                last = i
+            if nev[inv[i]] > snf[c]:
+                new[nn] = i
+                nn += 1
+        if last >= 0:
+            sel[m] = last
+            cell[m] = R[last] * K + pos[R[last], S[last]]
+            m += 1
+        return sel[:m], cell[:m], new[:nn]
+    if len(win) < len(ltf):
+        win = np.empty(len(ltf), np.int64)
     lc = np.empty(k, np.int64)
     wrote = np.empty(k, np.int64)
-    new = np.empty(k, np.int64)
     nw = 0
-    nn = 0
     for i in range(k):
         c = R[i] * K + pos[R[i], S[i]]
         lc[i] = c
@@ -264,9 +302,6 @@ def latest(R, S, TS, inv, nev, pos, lt, sn, win):
         if nev[inv[i]] > snf[c]:
             new[nn] = i
             nn += 1
-    sel = np.empty(nw, np.int64)
-    cell = np.empty(nw, np.int64)
-    m = 0
     for w in range(nw):
         i = wrote[w]
         if win[lc[i]] == i:
@@ -294,11 +329,9 @@ def merge(store, knows, R, S, TS, messages) -> None:
         store.insert(ins[:, 0], ins[:, 1])    # (may grow the Store: the arrays below are read after it)
     if len(D):
         apply(D, B, store.pos, store.C, store.ts, store.fz, store.sa, store.sb, store.su, store.tsm)
-    cur = store.ts.reshape(-1)
-    if store.scratch is None or len(store.scratch[0]) != cur.size:
-        store.scratch = (np.empty(cur.size, np.int64), np.empty(cur.size, np.int64))
     nev = np.fromiter((len(m.events) for m in ms), np.int64, len(ms))
-    sel, cell, new = latest(R, S, TS, inv, nev, store.pos, store.lt, store.sn, store.scratch[1])
+    win = store.scratch[1] if store.scratch is not None and len(store.scratch[1]) == store.lt.size else _NONE
+    sel, cell, new = latest(R, S, TS, inv, nev, store.pos, store.lt, store.sn, win)
     if len(sel):          # (every delivery the latest of its cell, as usual: sel is 0..k−1)
         store.lm.reshape(-1)[cell] = messages if len(sel) == len(messages) else messages[sel]
     for k in new.tolist():

@@ -62,8 +62,9 @@ def _same(a: Store, b: Store) -> list:
     return bad
 
 
-def _fly(d, seed, steps=25, L=30):
-    """Both paths on the same deliveries; yields (t, differing arrays, K before and after the merge)."""
+def _fly(d, seed, steps=25, L=30, shuffled=False):
+    """Both paths on the same deliveries; yields (t, differing arrays, K before and after the merge).
+    ``shuffled``: the deliveries in a random order (not ``Network.due``'s), the merge order then."""
     rng = np.random.default_rng([d, seed])
     ids = sorted(rng.choice(np.arange(1, 300), L, replace=False).tolist())
     starts = {u: rng.uniform(-50, 50, d) for u in ids}
@@ -76,6 +77,8 @@ def _fly(d, seed, steps=25, L=30):
                      if r != s and rng.random() < p)
         if not due:
             continue
+        if shuffled:
+            due = [due[i] for i in rng.permutation(len(due))]
         if t % 3 == 2:            # the step mirror is only a lower bound: lower some of it, in both Stores
             a, u = rng.integers(0, L, 40), rng.integers(0, L, 40)
             ok = (a != u) & (sn.pos[a, u] >= 0)
@@ -112,6 +115,17 @@ def test_compiled_merge_gives_the_numpy_store(d, seed):
     assert kernels.path() == "numba"
     assert all(kn.log for kn in tn)               # every agent learned events
     assert (sc.tsm == np.iinfo(np.int32).max).sum() == sc.L       # the receivers' own cells untouched
+
+
+@needs_numba
+def test_compiled_merge_in_any_order():
+    """Deliveries in a random order (a (receiver, sender) cell's deliveries no longer neighbours:
+    ``latest``'s other branch, with its own scratch): still the numpy Store, step by step."""
+    for step in _fly(2, 3, steps=12, shuffled=True):
+        t, bad = step[:2]
+        assert bad == [], (t, bad)
+    sn, sc, _ = step[3]
+    assert (sc.lt >= 0).sum() > sc.L and sc.scratch is None        # (latest messages kept; no Store scratch)
 
 
 @needs_numba
