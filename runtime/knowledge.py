@@ -443,16 +443,25 @@ class Store:
                 "sa": ((n, K, d), np.float64, 0.0), "sb": ((n, K), np.float64, 0.0), "su": ((n, K), np.int32, -1),
                 "lt": ((n, K), np.int32, -1), "lm": ((n, K), object, None), "sn": ((n, K), np.int32, 0),
                 "cu": ((n, K), np.int32, self.L), "col_ids": ((n, K), np.int64, -1)}
-        for name, (shape, dtype, v) in pads.items():
-            if v == 0 and dtype is not object:
-                a = np.zeros(shape, dtype)     # (calloc: the pads' pages are zero until written)
-            else:
-                a = np.empty(shape, dtype)     # (object: every cell None)
-                if dtype is not object:
-                    a[:, k0:] = v
-            if k0:
-                a[:, :k0] = getattr(self, name)
-            setattr(self, name, a)
+        # Without numpy's advice of transparent huge pages (its default for arrays of 4 MiB and
+        # more): where the kernel defragments for advised memory at fault time (THP "defrag" =
+        # madvise, a common default), touching new advised memory stalls in compaction: measured
+        # 1–6 ms per MB touched against 0.4–0.5 ms on plain pages (docs §7.8; L = 3000, the growth
+        # 424 -> 848 columns: 1.0–1.5 s CPU against 0.1 s). A growth touches every array
+        hp = _hugepages(False)
+        try:
+            for name, (shape, dtype, v) in pads.items():
+                if v == 0 and dtype is not object:
+                    a = np.zeros(shape, dtype)     # (calloc: the pads' pages are zero until written)
+                else:
+                    a = np.empty(shape, dtype)     # (object: every cell None)
+                    if dtype is not object:
+                        a[:, k0:] = v
+                if k0:
+                    a[:, :k0] = getattr(self, name)
+                setattr(self, name, a)
+        finally:
+            _hugepages(hp)
         self.K = K
         self.scratch = None
         for k in self.bound:             # their views of the old arrays: made again
@@ -554,6 +563,15 @@ class Store:
         table (−1 where implicit)."""
         c = self.pos[agent_row, uid_row].astype(np.int64)
         return np.where(c >= 0, np.asarray(agent_row) * self.K + c, -1)
+
+
+def _hugepages(on: bool) -> bool:
+    """Switch numpy's ``madvise(MADV_HUGEPAGE)`` of its new large arrays on or off (numpy's
+    ``_set_madvise_hugepage``, Linux); returns the previous setting (True, and nothing switched,
+    where numpy has no such switch)."""
+    core = getattr(np, "_core", None) or getattr(np, "core", None)
+    f = getattr(getattr(core, "multiarray", None), "_set_madvise_hugepage", None)
+    return bool(f(on)) if f is not None else True
 
 
 def _finite(p, need) -> bool:
