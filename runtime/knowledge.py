@@ -402,7 +402,7 @@ class Store:
         self.cnt = np.zeros(n, np.int64)
         self.mc, self.mr = np.zeros((n, d)), np.full(n, -np.inf)
         self.K = 0
-        self.scratch = None              # freshest's work arrays (n K,), made by the first merge
+        self.scratch = None              # freshest's work arrays (n K,), made by the first numpy merge
         self.requeries = 0               # k-d tree queries made (one per agent and re-query)
         self._full = False               # True: every row's ball is the whole plane (mr = inf, mc finite)
         self.bound: list = []            # the Knowledge objects whose arrays are views of a row
