@@ -3,18 +3,29 @@
 The numpy passes (:func:`~.batch.rows_pass`, :func:`~.batch.evidence_pass`,
 :func:`~.batch.relay_pass`) sweep whole (n, K) tables several times: the ages, the distance (d
 sweeps), the filter, ``np.nonzero`` of it, then a sort of the selection by id
-(:func:`~.knowledge.by_id`). The kernels here do it in one loop per agent row over its ``cnt[a]``
-explicit columns (a pad is never selected: its centre is :data:`~.knowledge.PAD`), visited in the
-order of their ids (:class:`Order`, a per-row permutation kept up to date from step to step: the
-columns of a row only ever get appended), so the selected cells come out in the logical table's
-order — by agent, then by id — without a sort. The far evidence's bounds and the relay's packed
-rows are computed in the same sweep.
+(:func:`~.knowledge.by_id`). The kernels here sweep each agent row's ``cnt[a]`` explicit columns
+(a pad is never selected: its centre is :data:`~.knowledge.PAD`) in column (memory) order. The rows'
+few selected cells (~3 per agent) are then sorted by id; the evidence's and relay's cells are
+taken in the order of their ids by a second, light sweep of the row (:class:`Order`, a per-row
+permutation kept up to date from step to step: the columns of a row only ever get appended) over
+one byte of flags per column, the relay-eligible as a bit set over the places in id order, so
+that the relay window (``RELAY_MAX`` of m eligible) is found by counting bits, and the cells come
+out in the logical table's order — by agent, then by id. The far evidence's bounds and the
+relay's packed rows are computed in the same call.
+
+Squared-distance screens: a test ``‖c − r‖ <= ρ`` (or ``‖c − r‖ − δ a <= ρ``) is decided without
+the square root when the squared distance is beyond ``ρ² (1 + SCREEN)`` (fails) or, for the relay,
+within ``ρ² (1 − SCREEN)`` (passes), ``SCREEN = 1e-12``: far above the few units of 2⁻⁵³ by which the
+computed ``ρ²`` and the rounded root can be off, so such a cell provably gets the exact test's
+answer; every other cell takes the exact test (``tests/test_passes_fast.py``: cells within ulps of
+every radius). The screens are used for radii from 1e-100 to 1e100 (squares normal and finite).
 
 Every floating-point value is computed by the same IEEE operations as the numpy code, in the same
 order: the age ``max(t − max(ts, fz), 0)`` in integers, its product with δ as a double, the
 squared distance summed coordinate by coordinate in index order (``table_dist`` /
 ``separation.rownorm``) then its square root, the same comparisons (``<=``, ``>=``), and for a far
-cell the unit direction ``D / max(‖D‖, 1e-12)``, ``q = E·c + δ a`` and the bound
+cell the unit direction ``D / max(‖D‖, 1e-12)`` (``‖D‖``: the root computed for its test, the same
+bits: ``c − r`` and ``r − c`` have the same squares), ``q = E·c + δ a`` and the bound
 ``E·r − q − (max_v E·v − min_v E·v)`` (``separation.bounds``/``Shape.width``: dot products summed in
 index order; a max and a min are exact in any order). numba's defaults (no ``fastmath``: no
 reassociation, no contraction into an FMA) keep those operations, so the selections and the
@@ -62,10 +73,10 @@ class Order:
     """The columns of every row of a Store in id order: ``perm[a, :pc[a]]`` (int32) are row a's first
     ``pc[a]`` columns sorted by their ids. Rows only ever get columns appended (never moved), so
     the kernels bring it up to date by merging each row's new columns in (:func:`_order_update`).
-    An Order belongs to one Store (``batch.Step`` keeps one). Its rows out of id order would still
-    give the right selection (the kernels check that the ids they emit increase, and sort a row's
-    selection when they do not); a row whose order is not a permutation of its columns (a sum
-    check in the rows' sweep) raises."""
+    An Order belongs to one Store (``batch.Step`` keeps one). The rows' sweep does not depend on it;
+    the evidence and relay sweep checks every row it reads: out of id order (a row reordered
+    other than by appending), the row is sorted by id again (the same selection); not a
+    permutation of the row's columns (a sum check), it raises."""
 
     def __init__(self):
         self.perm = np.zeros((0, 0), np.int32)
@@ -143,18 +154,35 @@ def _order_update_py(uid, cnt, perm, pc):
         pc[a] = p1
 
 
+#: the relative margin of the squared-distance screens (``SCREEN1 = 1 + 1e-12``, ``SCREEN0 = 1 − 1e-12``):
+#: far above the rounding of a squared distance and its square root (a few units of 2⁻⁵³)
+SCREEN1 = 1.0 + 1e-12
+SCREEN0 = 1.0 - 1e-12
+
+def _pop32_py(x):
+    """The number of set bits of ``x`` (an int below 2³²)."""
+    x = x - ((x >> 1) & 0x55555555)
+    x = (x & 0x33333333) + ((x >> 2) & 0x33333333)
+    x = (x + (x >> 4)) & 0x0F0F0F0F
+    x = x + (x >> 8)
+    x = x + (x >> 16)
+    return x & 0x3F
+
+
 _sort_by_uid = _sort_by_uid_py
 _order_update = _order_update_py
+_pop32 = _pop32_py
 
 
 def _link() -> None:
     """Before the first compiled call: the helpers the kernels call, compiled too (numba resolves
     a kernel's globals when it compiles it; a :class:`~.kernels.Kernel` object is not callable there)."""
-    global _sort_by_uid, _order_update
+    global _sort_by_uid, _order_update, _pop32
     if _sort_by_uid is _sort_by_uid_py and kernels.enabled():
         import numba
         _sort_by_uid = numba.njit(cache=True, nogil=True)(_sort_by_uid_py)
         _order_update = numba.njit(cache=True, nogil=True)(_order_update_py)
+        _pop32 = numba.njit(cache=True, nogil=True)(_pop32_py)
 
 
 # ------------------------------------------------------------------ the kernels
@@ -169,15 +197,16 @@ def _rows_select(t, R, C, ts, fz, uid, cnt, perm, pc, delta, rhs, keep):
     c = np.empty(cap, np.int64)
     ag = np.empty(cap, np.int64)
     off = np.zeros(n + 1, np.int64)
+    # the screen (SCREEN below): a cell whose squared distance exceeds (rhs + δ a)² (1 + SCREEN)
+    # fails the exact test, whatever the rounding; the others take the exact test
+    scr = rhs >= 1e-100 and rhs < 1e100 and delta >= 0.0
     m = 0
     for a in range(n):
         lo = m
-        for j in range(cnt[a], K):
+        k = cnt[a]
+        for j in range(k, K):
             keep[a, j] = False
-        chk = 0
-        for e in range(cnt[a]):
-            j = perm[a, e]
-            chk += j
+        for j in range(k):                # in column (memory) order; the few selected sorted by id below
             s = ts[a, j]
             f = fz[a, j]
             age = t - (s if s >= f else f)
@@ -188,17 +217,33 @@ def _rows_select(t, R, C, ts, fz, uid, cnt, perm, pc, delta, rhs, keep):
             for i in range(1, d):
                 x = C[a, j, i] - R[a, i]
                 acc = acc + x * x
-            k = np.sqrt(acc) - delta * age <= rhs
-            keep[a, j] = k
-            if k:
+            u = delta * age
+            if scr:
+                w = rhs + u
+                if acc > w * w * SCREEN1:
+                    keep[a, j] = False
+                    continue
+            ok = np.sqrt(acc) - u <= rhs
+            keep[a, j] = ok
+            if ok:
                 A[m] = a
                 c[m] = j
                 ag[m] = age
                 m += 1
-        if chk != cnt[a] * (cnt[a] - 1) // 2:
-            raise RuntimeError("kernels_pass.Order is not a permutation of a row's columns (a Store "
-                               "row changed other than by appending columns)")
-        _sort_by_uid(c, ag, lo, m, uid[a])          # (a no-op check unless the order was stale)
+        if m - lo > 24:
+            _sort_by_uid(c, ag, lo, m, uid[a])
+        else:                             # insertion sort by id (ids are unique within a row)
+            for e in range(lo + 1, m):
+                cj = c[e]
+                aj = ag[e]
+                key = uid[a, cj]
+                q = e - 1
+                while q >= lo and uid[a, c[q]] > key:
+                    c[q + 1] = c[q]
+                    ag[q + 1] = ag[q]
+                    q -= 1
+                c[q + 1] = cj
+                ag[q + 1] = aj
         off[a + 1] = m
     return A[:m].copy(), c[:m].copy(), ag[:m].copy(), off
 
@@ -213,7 +258,8 @@ def rows_select(t, R, C, ts, fz, uid, cnt, delta, rhs, keep, order=None):
     cnt : ndarray (n,) int     explicit columns of every row (the rest: pads, never selected)
     delta : float; rhs : float  ``reach + δ``
     keep : ndarray (n, K) bool  written: the filter (False on the pads)
-    order : Order, optional     the rows' id order, kept from call to call (default: made afresh)
+    order : Order, optional     the rows' id order, kept from call to call (brought up to date here
+                                for :func:`after_select`; the rows' selection does not use it)
 
     Returns
     -------
@@ -235,54 +281,99 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
         cap += cnt[a]
     P = rows_off[n]
     capf = P + cap if do_far else 0
-    capr = cap if do_relay else 0
     ids = np.empty(capf, np.int64)          # the evidence, by agent: its P rows' slots (left), then far
     bnd = np.empty(capf)
     ag = np.empty(capf, np.int64)
     AA = np.empty(capf, np.int64)
-    cf = np.empty(cap if do_far else 0, np.int64)
-    af = np.empty(cap if do_far else 0, np.int64)
-    cr = np.empty(capr, np.int64)
-    zr = np.empty(capr, np.int64)
+    cf = np.empty(K if do_far else 0, np.int64)      # one row's far cells (columns, in id order)
+    dcol = np.empty(K if do_far else 0)              # one row's far distances and ages, by column
+    acol = np.empty(K if do_far else 0, np.int64)
+    flag = np.zeros(K, np.uint8)                     # one row's cells: 1 far, 2 relay-eligible, by column
+    cr = np.empty(min(cap, n * rmax) if do_relay else 0, np.int64)
+    br = np.zeros((K + 31) // 32, np.int64)          # one row's relay-eligible places (in id order), as bits
     foff = np.zeros(n + 1, np.int64)
     roff = np.zeros(n + 1, np.int64)
     D = np.empty(d)
+    # the screens on the squared distance (SCREEN): far, a cell beyond (lim + δ a)² (1 + SCREEN) fails;
+    # relay, a cell within radius² (1 − SCREEN) passes, one beyond radius² (1 + SCREEN) fails; the
+    # exact test decides every other cell
+    scr = lim >= 1e-100 and lim < 1e100 and delta >= 0.0
+    r2lo, r2hi = -1.0, np.inf
+    if radius >= 1e-100 and radius < 1e100:
+        r2lo = radius * radius * SCREEN0
+        r2hi = radius * radius * SCREEN1
     mf = 0
     mr = 0
     for a in range(n):
-        lf = mf
-        lr = mr
-        for e in range(cnt[a]):
-            j = perm[a, e]
+        k = cnt[a]
+        w1 = (k + 31) // 32
+        for j in range(k):                # the tests, in column (memory) order
             x = C[a, j, 0] - Rn[a, 0]
             acc = x * x
             for i in range(1, d):
                 x = C[a, j, i] - Rn[a, i]
                 acc = acc + x * x
-            dist = np.sqrt(acc)
+            fl = 0
             if do_far and not keep[a, j]:
                 s = ts[a, j]
                 f = fz[a, j]
                 age = t - (s if s >= f else f)
                 if age < 0:
                     age = 0
-                if dist <= lim + delta * age:
-                    cf[mf] = j
-                    af[mf] = age
-                    mf += 1
-            if do_relay and dist <= radius and ts[a, j] >= lo_ts:
-                cr[mr] = j
-                mr += 1
+                w = lim + delta * age
+                if not (scr and acc > w * w * SCREEN1):
+                    dist = np.sqrt(acc)
+                    if dist <= w:
+                        fl = 1
+                        dcol[j] = dist
+                        acol[j] = age
+            if do_relay and ts[a, j] >= lo_ts and acc <= r2hi:
+                if acc <= r2lo or np.sqrt(acc) <= radius:
+                    fl |= 2
+            flag[j] = fl
+        fixed = False
+        while True:                       # the selections in id order (the Order); twice if it was stale
+            nf = 0
+            m = 0
+            chk = 0
+            prev = -1 << 62
+            srt = True
+            for wd in range(w1):          # 32 places a word of relay bits
+                bits = 0
+                for e in range(wd * 32, min(k, wd * 32 + 32)):
+                    j = perm[a, e]
+                    chk += j
+                    u = uid[a, j]
+                    if u <= prev:
+                        srt = False
+                    prev = u
+                    fl = flag[j]
+                    if fl & 1:
+                        cf[nf] = j
+                        nf += 1
+                    el = fl >> 1
+                    bits |= el << (e & 31)
+                    m += el
+                br[wd] = bits
+            if chk != k * (k - 1) // 2:
+                raise RuntimeError("kernels_pass.Order is not a permutation of a row's columns (a Store "
+                                   "row changed other than by appending columns)")
+            if srt or fixed:
+                break
+            keys = np.empty(k, np.int64)  # a stale order: the row's sorted by id again
+            for e in range(k):
+                keys[e] = uid[a, perm[a, e]]
+            o = np.argsort(keys, kind="mergesort")
+            old = perm[a, :k].copy()
+            for e in range(k):
+                perm[a, e] = old[o[e]]
+            fixed = True
         if do_far:
-            _sort_by_uid(cf, af, lf, mf, uid[a])         # (a no-op check unless the order was stale)
-            for e in range(lf, mf):                       # the bound along the Euclidean direction
+            for e in range(nf):                           # the bound along the Euclidean direction
                 j = cf[e]
                 for i in range(d):
                     D[i] = Rn[a, i] - C[a, j, i]
-                nn = D[0] * D[0]
-                for i in range(1, d):
-                    nn = nn + D[i] * D[i]
-                nn = np.sqrt(nn)
+                nn = dcol[j]                              # (‖D‖: the distance above, the same bits)
                 den = nn if nn >= 1e-12 else 1e-12
                 for i in range(d):
                     D[i] = D[i] / den
@@ -291,7 +382,7 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
                 for i in range(1, d):
                     q = q + D[i] * C[a, j, i]
                     er = er + D[i] * Rn[a, i]
-                q = q + delta * af[e]
+                q = q + delta * acol[j]
                 hi = D[0] * V[0, 0]
                 for i in range(1, d):
                     hi = hi + D[i] * V[0, i]
@@ -304,25 +395,39 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
                         hi = p
                     if p < lo:
                         lo = p
-                w = rows_off[a + 1] + e                   # after agent a's rows and its earlier far cells
+                w = rows_off[a + 1] + mf                  # after agent a's rows and its earlier far cells
                 ids[w] = uid[a, j]
                 bnd[w] = er - q - (hi - lo)
-                ag[w] = af[e]
+                ag[w] = acol[j]
                 AA[w] = a
+                mf += 1
         if do_relay:
-            _sort_by_uid(cr, zr, lr, mr, uid[a])
-            m = mr - lr
-            if m > rmax:                        # the rotating window over the eligible (by id),
-                o = ((t + own[a]) * rmax) % m   # staggered by the relayer's own id
-                w = lr
-                for p in range(m):
-                    q = p - o
-                    if q < 0:
-                        q += m
-                    if q < rmax:
-                        cr[w] = cr[lr + p]
-                        w += 1
-                mr = w
+            # the m eligible, by id; when more than rmax, the rotating window over them staggered by
+            # the relayer's own id: places o, ..., o + rmax − 1 (mod m) among them, in increasing order
+            a0, a1, b0, b1 = 0, m, 0, 0
+            if m > rmax:
+                o = ((t + own[a]) * rmax) % m
+                ex = o + rmax - m
+                if ex > 0:
+                    a0, a1, b0, b1 = 0, ex, o, m
+                else:
+                    a0, a1 = o, o + rmax
+            c0 = 0                                        # eligible places before this word
+            for wd in range(w1):
+                bits = br[wd]
+                if bits == 0:
+                    continue
+                c1 = c0 + _pop32(bits)
+                if (c0 < a1 and c1 > a0) or (c0 < b1 and c1 > b0):
+                    p = c0
+                    while bits:
+                        low = bits & -bits
+                        bits ^= low
+                        if (a0 <= p and p < a1) or (b0 <= p and p < b1):
+                            cr[mr] = perm[a, wd * 32 + _pop32(low - 1)]
+                            mr += 1
+                        p += 1
+                c0 = c1
         foff[a + 1] = mf
         roff[a + 1] = mr
     # the relayed cells packed (messages.Relay's columns: uid, ts, fz, su, ref, sa, sb)

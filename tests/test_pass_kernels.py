@@ -184,31 +184,52 @@ def test_far_bounds_bits_on_many_generic_cells(d, monkeypatch):
         assert np.array_equal(x, y)
 
 
+def _after(t, Rn, tab, cnt, rows, sh, own, order):
+    """The compiled evidence and relay (``batch.Step.after``'s call) with ``order``."""
+    lim = evidence_limit(sh, sh.radius, COMM)
+    *far, cr, roff, M = kernels_pass.after_select(t, Rn, tab, cnt, rows.keep, rows.off, sh.hull_vertices, DELTA,
+                                                  lim, RELAY_R, max(t - RELAY_AGE, 0), RELAY_MAX, True, True,
+                                                  order, own)
+    return evidence_pass(t, Rn, *tab, rows, sh, DELTA, sh.radius, COMM, far=far), M, roff
+
+
 def test_a_stale_order_is_caught(monkeypatch):
     """An :class:`~.kernels_pass.Order` whose rows are out of id order (a row reordered other than by
-    appending) still gives the numpy selection: the kernels check the ids they emit."""
+    appending) still gives the numpy selection: the rows' sweep does not use it, the evidence and
+    relay sweep checks it and sorts such a row again."""
     rng = np.random.default_rng(7)
-    tab, cnt, R, Rn, sh = _tables(rng, 6, 40, 2, 9)
+    t = 9
+    tab, cnt, R, Rn, sh = _tables(rng, 6, 40, 2, t)
+    own = rng.integers(0, 100, 6)
     _force(monkeypatch, False)
-    ref = rows_pass(9, R, *tab, sh, DELTA, REACH, 0.5)
+    ref = rows_pass(t, R, *tab, sh, DELTA, REACH, 0.5)
+    ev = evidence_pass(t, Rn, *tab, ref, sh, DELTA, sh.radius, COMM)
+    M, roff = relay_pass(t, Rn, *tab, RELAY_R, RELAY_AGE, own=own)
     order = kernels_pass.Order()
-    rows_pass(9, R, *tab, sh, DELTA, REACH, 0.5, cnt=cnt, compiled=True, order=order)
+    _after(t, Rn, tab, cnt, ref, sh, own, order)
     perm, pc = order.arrays(6, 40)
     for a in range(6):                                       # every row's order wrong, its columns kept
         perm[a, :cnt[a]] = perm[a, :cnt[a]][::-1].copy()
     assert any(np.any(np.diff(tab[0][a, perm[a, :cnt[a]]]) < 0) for a in range(6))
-    _rows_equal(ref, rows_pass(9, R, *tab, sh, DELTA, REACH, 0.5, cnt=cnt, compiled=True, order=order))
+    _rows_equal(ref, rows_pass(t, R, *tab, sh, DELTA, REACH, 0.5, cnt=cnt, compiled=True, order=order))
+    got, Mk, roff_k = _after(t, Rn, tab, cnt, ref, sh, own, order)
+    assert all(np.array_equal(x, y) for x, y in zip(ev, got))
+    assert np.array_equal(M, Mk) and np.array_equal(roff, roff_k) and np.diff(roff).max() == RELAY_MAX
+    for a in range(6):                                       # (and the order is in id order again)
+        assert np.all(np.diff(tab[0][a, perm[a, :cnt[a]]]) > 0)
 
 
 def test_an_order_that_lost_a_column_raises(monkeypatch):
     rng = np.random.default_rng(9)
     tab, cnt, R, Rn, sh = _tables(rng, 6, 40, 2, 9)
+    _force(monkeypatch, False)
+    rows = rows_pass(9, R, *tab, sh, DELTA, REACH, 0.5)
     order = kernels_pass.Order()
-    rows_pass(9, R, *tab, sh, DELTA, REACH, 0.5, cnt=cnt, compiled=True, order=order)
+    _after(9, Rn, tab, cnt, rows, sh, None, order)
     perm, _ = order.arrays(6, 40)
     perm[0, 1] = perm[0, 0]                                  # a column twice, another missing
     with pytest.raises(RuntimeError, match="not a permutation"):
-        rows_pass(9, R, *tab, sh, DELTA, REACH, 0.5, cnt=cnt, compiled=True, order=order)
+        _after(9, Rn, tab, cnt, rows, sh, None, order)
 
 
 def test_the_order_follows_appended_columns(monkeypatch):
