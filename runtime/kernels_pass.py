@@ -344,9 +344,10 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
                     j = perm[a, e]
                     chk += j
                     u = uid[a, j]
-                    if u <= prev:
-                        srt = False
-                    prev = u
+                    if u >= 0:            # (pads, id −1, swept when cnt is not known: never selected)
+                        if u <= prev:
+                            srt = False
+                        prev = u
                     fl = flag[j]
                     if fl & 1:
                         cf[nf] = j
