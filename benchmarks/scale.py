@@ -2,11 +2,12 @@
 
     python benchmarks/scale.py [--sizes 10,100,1000] [--steps 40] [--png scale.png] [--profile]
                                [--big 3000 --big-steps 5] [--no-reference] [--json out.json]
-                               [--relay-radius M]
+                               [--relay-radius M] [--relay-max N]
 
 For every L, a generated mission (``setsynth.generate.grid_scenario(L, round(√L), corridor=False)``:
 a leader, levels about √L wide, the corridor 1000 m ahead; its relay radius spans the team unless
-``--relay-radius`` is given) flies ``--steps`` steps, once on the
+``--relay-radius`` is given, and its relay budget is the generator's, 8 ⌈√L / 8⌉ when above 16, unless
+``--relay-max`` is given) flies ``--steps`` steps, once on the
 **batched** path (``simulate(batched=True)``: every inbox merged in one vectorised pass, and every
 agent's rows (C) before its step and its evidence and relay block after it in one pass each) and once
 **agent by agent** (``batched=False``), each in its own process (so that the peak resident memory,
@@ -137,7 +138,8 @@ def run_hash(run) -> str:
     return h.hexdigest()[:16]
 
 
-def one(L: int, steps: int, path: str, profile: bool, brute_samples: int, relay: float | None = None) -> dict:
+def one(L: int, steps: int, path: str, profile: bool, brute_samples: int, relay: float | None = None,
+        relay_max: int | None = None) -> dict:
     from scipy.spatial import cKDTree
 
     import setsynth
@@ -147,7 +149,8 @@ def one(L: int, steps: int, path: str, profile: bool, brute_samples: int, relay:
     width = max(1, round(math.sqrt(L)))
     with tempfile.TemporaryDirectory() as d:
         yml = Path(d) / f"grid{L}.yaml"
-        yml.write_text(grid_scenario(L, width, corridor=False, steps=steps, relay_radius=relay))
+        yml.write_text(grid_scenario(L, width, corridor=False, steps=steps, relay_radius=relay,
+                                       relay_max=relay_max))
         t0 = time.perf_counter()
         sc = load_scenario(yml)
         t_load = time.perf_counter() - t0
@@ -331,6 +334,8 @@ def main():
     ap.add_argument("--json", default=None, help="also write the raw measurements here")
     ap.add_argument("--relay-radius", type=float, default=None,
                     help="the grid missions' relay radius (m; default: the generator's, spanning the team)")
+    ap.add_argument("--relay-max", type=int, default=None,
+                    help="the grid missions' relay budget (entries per message; default: the generator's)")
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one is not None:
@@ -343,7 +348,7 @@ def main():
     for L, n in sizes:
         for pth in PATHS:
             print(f"L = {L}, {pth}, {n} steps ...", file=sys.stderr, flush=True)
-            rows.append(child(L, n, pth, False, 3 if L <= 1000 else 1, a.relay_radius))
+            rows.append(child(L, n, pth, False, 3 if L <= 1000 else 1, a.relay_radius, a.relay_max))
     print(table(rows))
     for L, _ in sizes:
         b, g = (next(r for r in rows if r["L"] == L and r["path"] == p) for p in PATHS)
@@ -359,7 +364,7 @@ def main():
             print(f"per-UAV CPU cost, batched, L={r['L']} / L={base['L']}: "
                   f"{(r['cpu'] / r['steps'] / r['L']) / (base['cpu'] / base['steps'] / base['L']):.2f}x")
     if a.profile:
-        p = child(1000, 5, "batched", True, 0, a.relay_radius)
+        p = child(1000, 5, "batched", True, 0, a.relay_radius, a.relay_max)
         print("\ncProfile, L = 1000, 5 steps, batched (sorted by own time):\n" + p["profile"])
     refs = []
     if not a.no_reference:
