@@ -9,7 +9,7 @@ few selected cells (~3 per agent) are then sorted by id; the evidence's and rela
 taken in the order of their ids by a second, light sweep of the row (:class:`Order`, a per-row
 permutation kept up to date from step to step: the columns of a row only ever get appended) over
 one byte of flags per column, the relay-eligible as a bit set over the places in id order, so
-that the relay window (``RELAY_MAX`` of m eligible) is found by counting bits, and the cells come
+that the relay window (``rmax`` of m eligible) is found by counting bits, and the cells come
 out in the logical table's order — by agent, then by id. The far evidence's bounds and the
 relay's packed rows are computed in the same call.
 
@@ -352,7 +352,7 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
                     if fl & 1:
                         cf[nf] = j
                         nf += 1
-                    el = fl >> 1
+                    el = np.int64(fl >> 1)    # (int64: a uint8 shifted by up to 31 would wrap, NEP 50)
                     bits |= el << (e & 31)
                     m += el
                 br[wd] = bits
@@ -485,6 +485,9 @@ def after_select(t, Rn, tables, cnt, keep, rows_off, V, delta, lim, radius, lo_t
     uid, C, ts, fz, sa, sb, su = tables
     perm, pc = (order or Order()).arrays(*ts.shape)
     own = np.zeros(len(ts), np.int64) if own is None else np.ascontiguousarray(own, np.int64)
+    # a window longer than a row is no window (m <= K eligible): the same selection, and the kernel's
+    # n · rmax sizes stay far from int64's wrap-around
+    rmax = max(1, min(int(rmax), ts.shape[1]))
     return _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_off, V, delta, lim, radius,
                          lo_ts, rmax, do_far, do_relay, own)
 

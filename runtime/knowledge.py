@@ -448,7 +448,7 @@ class Store:
         # more): where the kernel defragments for advised memory at fault time (THP "defrag" =
         # madvise, a common default), touching new advised memory stalls in compaction: measured
         # 1–6 ms per MB touched against 0.4–0.5 ms on plain pages (docs §7.8; L = 3000, the growth
-        # 424 -> 848 columns: 1.0–1.5 s CPU against 0.1 s). A growth touches every array
+        # 424 -> 848 columns: 1.0–1.5 s CPU against 0.1 s). A growth touches every array it allocates.
         hp = _hugepages(False)
         try:
             for name, (shape, dtype, v) in pads.items():

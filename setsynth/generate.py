@@ -175,6 +175,8 @@ def grid_scenario(n_uav: int, level_width: int, corridor: bool = True, spacing: 
             com["relay_radius"] = span
     if relay_max is not None:
         com["relay_max"] = _check_int("relay_max", relay_max, 1)
+        if com["relay_max"] > 1_000_000:
+            raise ValueError(f"relay_max must be at most 1000000 (entries per message), got {relay_max}")
     elif "relay_radius" in com and relay_radius is None:    # the spanning radius: a budget that grows with √L
         budget = RELAY_BUDGET * int(np.ceil(np.sqrt(n_uav) / RELAY_BUDGET))
         if budget > RELAY_DEFAULT:

@@ -166,6 +166,8 @@ class Grid:
 
 #: Family constructions a corridor may ask for (``corridors[].synthesis``).
 SYNTHESIS = ("auto", "frame", "exact")
+#: the largest ``communication.relay_max`` accepted (entries per message; the schema's maximum)
+RELAY_MAX_LIMIT = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -588,6 +590,9 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
                if "relay_radius" in comm_node else None)
     relay_age = _int(ctx, comm_node, "relay_age", "communication.relay_age", default=20, minimum=1)
     relay_max = _int(ctx, comm_node, "relay_max", "communication.relay_max", default=16, minimum=1)
+    if relay_max > RELAY_MAX_LIMIT:
+        ctx.fail(comm_node, "relay_max", "communication.relay_max",
+                 f"must be at most {RELAY_MAX_LIMIT} (entries per message), got {relay_max}")
     if team is not None:
         _check_start(ctx, doc["team"], team, obstacles, amin)
     sim = _section(ctx, doc, "simulation")

@@ -189,7 +189,7 @@ _SCHEMA = {
                                                         "(default 2 radius)"},
                 "relay_age": {"type": "integer", "minimum": 1, "default": 20,
                               "description": "steps: oldest reference relayed"},
-                "relay_max": {"type": "integer", "minimum": 1, "default": 16,
+                "relay_max": {"type": "integer", "minimum": 1, "maximum": 1_000_000, "default": 16,
                               "description": "references relayed per message at most (a window rotating "
                                              "over the eligible ones)"},
             },

@@ -83,6 +83,39 @@ def test_the_compiled_sweep_takes_the_same_window(rmax, monkeypatch):
     assert np.bincount(A0, minlength=n).max() == min(rmax, 90)
 
 
+@pytest.mark.skipif(not kernels.enabled(), reason="numba not installed (extra 'fast')")
+def test_a_budget_beyond_any_table_is_no_window_on_either_path(monkeypatch):
+    """A budget above the row's columns selects every eligible entry, on the compiled sweep too
+    (its output sizes n · rmax would wrap around int64 for a budget near 2⁶²: clamped to K)."""
+    rng = np.random.default_rng(8)
+    uid, C, ts = _table(rng, 4, 40, 30)
+    R = rng.uniform(-1, 1, (4, 2))
+    want = [relay_select(30, R, C, ts, RADIUS, AGE, uid=uid, own=np.arange(4), rmax=r) for r in (40, 2 ** 62)]
+    monkeypatch.setattr(kernels_pass, "use", lambda cells: True)
+    for r in (40, 2 ** 62):
+        A, c = relay_select(30, R, C, ts, RADIUS, AGE, uid=uid, own=np.arange(4), rmax=r)
+        assert all(np.array_equal(A, w[0]) and np.array_equal(c, w[1]) for w in want)
+
+
+def test_the_plain_python_relay_sweep_counts_every_eligible_entry():
+    """The kernel's plain-Python form (``Kernel.py``, the reference for tiny data) gives the numpy
+    selection: its bit set of the eligible must not lose places 8–31 of a word (a uint8 flag
+    shifted under NumPy 2's promotion rules did)."""
+    rng = np.random.default_rng(12)
+    uid, C, ts = _table(rng, 3, 70, 30)
+    C[:] = rng.uniform(-1, 1, C.shape)
+    ts[:] = 29
+    R = np.zeros((3, 2))
+    own = np.array([0, 5, 11])
+    n, K = ts.shape
+    perm, pc = kernels_pass.Order().arrays(n, K)
+    *_, c, roff, _ = kernels_pass._after_select.py(
+        30, R, C, ts, ts, C, ts, ts, uid, np.full(n, K), perm, pc, np.zeros((n, K), bool), np.zeros(n + 1, np.int64),
+        np.zeros((1, 2)), 0.0, 0.0, RADIUS, 30 - AGE, 16, False, True, own)
+    A, c0 = relay_select(30, R, C, ts, RADIUS, AGE, uid=uid, own=own, rmax=16)
+    assert np.array_equal(np.diff(roff), np.bincount(A, minlength=n)) and np.array_equal(c, c0)
+
+
 @pytest.fixture(scope="module")
 def wide(tmp_path_factory):
     """30 UAVs in levels of 10 flying in the open: wider than the communication radius."""

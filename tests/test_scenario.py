@@ -131,6 +131,8 @@ BAD = [
      "communication.max_delay", "integer >= 0"),
     (mutate("perception: {radius: 6.5}", "perception: {radius: 6.5}\ncommunication: {relay_max: 0}"), 38,
      "communication.relay_max", "integer >= 1"),
+    (mutate("perception: {radius: 6.5}", "perception: {radius: 6.5}\ncommunication: {relay_max: 4611686018427387904}"),
+     38, "communication.relay_max", "at most 1000000"),
     (mutate("input_box: [0.5, 0.5]", "input_box: [0.5, -0.5]"), 5, "constraints.input_box", "> 0"),
     (mutate("Ts: 0.5}", "Ts: 0}"), 3, "model.Ts", "> 0"),
     (mutate("Ts: 0.5}", "Ts: .nan}"), 3, "model.Ts", "finite number"),
