@@ -217,7 +217,7 @@ def test_hold_and_platoon_same_bits_as_the_matmul_formula(ctl, monkeypatch):
     ps = team.platoon[0]
     cor = team.corridors[0]
     solved = 0
-    for s in range(200):
+    for _ in range(200):
         x = rng.normal(size=m.A.shape[0]) * 3
         r = x[:d] + rng.normal(size=d) * 0.1
         assert tb.hold(x, r).tobytes() == (tb.K @ (x - tb.S @ r)).tobytes()
@@ -306,7 +306,9 @@ def test_index_of_same_answer_as_the_matmul_formula(team):
     for cor in team.corridors:
         found = 0
         C = np.asarray(cor.centers)
-        for x in C[rng.integers(0, len(C), 400)] + rng.normal(size=(400, C.shape[1])) * rng.choice([0.01, 0.3, 3.0], (400, 1)):
+        base = C[rng.integers(0, len(C), 400)]
+        X = base + rng.normal(size=(400, C.shape[1])) * rng.choice([0.01, 0.3, 3.0], (400, 1))
+        for x in X:
             want = next((j for j, (H, h) in enumerate(cor.sets) if (H @ x <= h + 1e-9).all()), -1)
             assert cor.index_of(x) == want
             found += want >= 0

@@ -235,3 +235,19 @@ def test_law_inscribed_ellipsoid_inside_and_touching(P):
     gap = P.b - E.support(P.A)
     assert np.all(gap >= -1e-9)                          # inside
     assert np.min(gap) < 1e-4 * max(1.0, np.abs(P.b).max())   # touches
+
+
+@pytest.mark.parametrize("pts", [
+    [[-6.487, 7.264], [0.829, -4.006], [-1.546, -9.434], [-7.514, 3.412], [2.944, 2.308], [-2.326, 9.944],
+     [-5.987, 7.264], [-6.487, 7.764]],
+    [[0.478, 9.127], [4.332, 8.242], [8.847, 6.045], [-7.553, -7.511], [2.325, -4.576], [0.978, 9.127],
+     [0.478, 9.627]],
+])
+def test_sums_with_edges_below_the_merge_tolerance_stay_outer(pts):
+    """The case Hypothesis found (a dilation by exactly ``merge``): Q = P ⊕ box(1e-7) has corner edges
+    2e-7 long, whose vertices the enumeration merged, so Q ⊕ {0} lost a sliver of Q (1.8e-7 beyond
+    LAW); such vertices are now enumerated again, merged to rounding only (operations.minkowski_sum)."""
+    P = g.hull(np.array(pts))[0]
+    Q = g.minkowski_sum(P, Zonotope.box([1e-7, 1e-7]))
+    R = g.minkowski_sum(Q, Zonotope.box([0.0, 0.0]))
+    assert g.contains_polytope(Q, P, LAW) and g.contains_polytope(R, Q, LAW) and g.contains_polytope(R, P, LAW)
