@@ -97,11 +97,27 @@ def _contiguous(a):
     return a.flags.c_contiguous or a.flags.f_contiguous
 
 
-def test_controller_arrays_contiguous(team):
+@pytest.fixture(scope="module")
+def team3d(tmp_path_factory):
+    """The 3-D window mission's team (data/window3d.yaml)."""
+    from conftest import DATA
+
+    from setsynth.pipeline import build
+    from setsynth.runtime.families import load_runtime_families
+    from setsynth.runtime.team import Team
+    f = build(DATA / "window3d.yaml", tmp_path_factory.mktemp("w3") / "w3.h5", progress=None)
+    cors, grid, _ = load_runtime_families(f.path, f.scenario)
+    return Team(f.scenario, cors, grid)
+
+
+@pytest.mark.parametrize("which", ["team", "team3d"])
+def test_controller_arrays_contiguous(which, request):
     """Every matrix the controllers multiply by ``.dot`` is C- or Fortran-contiguous (then
     test_dot_same_bits_as_matmul applies): the tube's, the model's, the DMPC's constants, the
-    platoon step's parts, the corridors' sets and regions, the obstacle candidates."""
+    platoon step's parts, the corridors' sets and regions, the obstacle candidates — of the 2-D
+    reference team and of a 3-D one (strided inner dimensions would give other bits)."""
     from setsynth.runtime.obstacles import _fixed_candidates
+    team = request.getfixturevalue(which)
     tb, m = team.tube, team.model
     arrays = [tb.H0, tb.K, tb.S, m.A, tb.arena_piece()[0]]
     for N in (1, 2, 3):
