@@ -101,7 +101,6 @@ def _contiguous(a):
 def team3d(tmp_path_factory):
     """The 3-D window mission's team (data/window3d.yaml)."""
     from conftest import DATA
-
     from setsynth.pipeline import build
     from setsynth.runtime.families import load_runtime_families
     from setsynth.runtime.team import Team
