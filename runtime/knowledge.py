@@ -19,6 +19,8 @@ import itertools
 
 import numpy as np
 
+from setsynth.scenario import RELAY_MAX_DEFAULT
+
 from . import kernels_pass
 from .messages import Message, Relay
 from .separation import rownorm
@@ -26,7 +28,7 @@ from .separation import rownorm
 #: at most this many relayed entries per message (a rotating window over the eligible ones, so
 #: that every eligible entry goes out within ``ceil(n / RELAY_MAX)`` steps): a message's size, and
 #: the work of merging an inbox, do not grow with the team (relays are for liveness only, §7)
-RELAY_MAX = 16
+RELAY_MAX = RELAY_MAX_DEFAULT          # (the scenario's ``communication.relay_max`` default)
 
 _START_CACHE: dict = {}
 

@@ -396,4 +396,4 @@ def communication(sc) -> dict:
     return {"radius": sc.comm_radius, "max_delay": int(sc.max_delay),
             "reference_step": sc.reference_step,
             "relay_radius": float(sc.relay_radius if sc.relay_radius is not None else 2.0 * sc.comm_radius),
-            "relay_age": int(sc.relay_age), "relay_max": int(getattr(sc, "relay_max", 16))}
+            "relay_age": int(sc.relay_age), "relay_max": int(sc.relay_max)}

@@ -30,6 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from .formation import laterals
+from .scenario import RELAY_MAX_DEFAULT, RELAY_MAX_LIMIT
 
 #: the reference scenario's model and everything that is not geometry (data/paper_fig3.yaml)
 _HEADER = """\
@@ -45,7 +46,6 @@ terminal: {{kind: max_rpi, Q: [1, 1, 1, 1], R: [10, 10]}}
 #: corridor region width (m) and wall length (m), as the reference C1
 CORRIDOR_WIDTH = 2.0
 PERCEPTION_RADIUS = 6.5          # R (m): the scenario's default communication radius is 2 R
-RELAY_DEFAULT = 16               # communication.relay_max's default (runtime.knowledge.RELAY_MAX)
 RELAY_BUDGET = 8                 # a spanning relay radius: relay_max = 8 ⌈√L / 8⌉ (docs §7.8 "Relay budget")
 CORRIDOR_LENGTH = 21.5
 
@@ -175,11 +175,11 @@ def grid_scenario(n_uav: int, level_width: int, corridor: bool = True, spacing: 
             com["relay_radius"] = span
     if relay_max is not None:
         com["relay_max"] = _check_int("relay_max", relay_max, 1)
-        if com["relay_max"] > 1_000_000:
-            raise ValueError(f"relay_max must be at most 1000000 (entries per message), got {relay_max}")
+        if com["relay_max"] > RELAY_MAX_LIMIT:
+            raise ValueError(f"relay_max must be at most {RELAY_MAX_LIMIT} (entries per message), got {relay_max}")
     elif "relay_radius" in com and relay_radius is None:    # the spanning radius: a budget that grows with √L
         budget = RELAY_BUDGET * int(np.ceil(np.sqrt(n_uav) / RELAY_BUDGET))
-        if budget > RELAY_DEFAULT:
+        if budget > RELAY_MAX_DEFAULT:
             com["relay_max"] = budget
     f = _num
     opts = "".join(f" --{k.replace('_', '-')} {f(v)}" for k, v in (("comm_radius", comm_radius),

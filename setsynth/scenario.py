@@ -166,7 +166,9 @@ class Grid:
 
 #: Family constructions a corridor may ask for (``corridors[].synthesis``).
 SYNTHESIS = ("auto", "frame", "exact")
-#: the largest ``communication.relay_max`` accepted (entries per message; the schema's maximum)
+#: ``communication.relay_max``: its default (relayed entries per message, docs/method.md §7.8) and the
+#: largest value accepted (the schema's maximum)
+RELAY_MAX_DEFAULT = 16
 RELAY_MAX_LIMIT = 1_000_000
 
 
@@ -300,7 +302,7 @@ class Scenario:
     #: heterogeneous teams: the UAV types (:class:`UavType`), sorted by name; () for none
     types: tuple = ()
     #: ``communication.relay_max``: references relayed per message at most (docs/method.md §7.8)
-    relay_max: int = 16
+    relay_max: int = RELAY_MAX_DEFAULT
     source: str = dataclasses.field(default="", compare=False)
 
     def __post_init__(self):
@@ -396,7 +398,7 @@ class Scenario:
             "communication": {"radius": self.comm_radius, "max_delay": self.max_delay, "relay_age": self.relay_age,
                               **({} if self.reference_step is None else {"reference_step": self.reference_step}),
                               **({} if self.relay_radius is None else {"relay_radius": self.relay_radius}),
-                              **({} if self.relay_max == 16 else {"relay_max": self.relay_max})},
+                              **({} if self.relay_max == RELAY_MAX_DEFAULT else {"relay_max": self.relay_max})},
             "simulation": {"steps": self.steps, "seed": self.seed},
             "grid": {"Q": _weight_data(g.Q), "R": _weight_data(g.R), "position_box": g.position_box.tolist()},
         }
@@ -589,7 +591,8 @@ def validate(doc: Any, file: str = "<scenario>") -> Scenario:
     relay_r = (_pos(ctx, comm_node, "relay_radius", "communication.relay_radius")
                if "relay_radius" in comm_node else None)
     relay_age = _int(ctx, comm_node, "relay_age", "communication.relay_age", default=20, minimum=1)
-    relay_max = _int(ctx, comm_node, "relay_max", "communication.relay_max", default=16, minimum=1)
+    relay_max = _int(ctx, comm_node, "relay_max", "communication.relay_max", default=RELAY_MAX_DEFAULT,
+                     minimum=1)
     if relay_max > RELAY_MAX_LIMIT:
         ctx.fail(comm_node, "relay_max", "communication.relay_max",
                  f"must be at most {RELAY_MAX_LIMIT} (entries per message), got {relay_max}")

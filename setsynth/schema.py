@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import copy
 
+from .scenario import RELAY_MAX_DEFAULT, RELAY_MAX_LIMIT
+
 _NUM = {"type": "number"}
 _POS = {"type": "number", "exclusiveMinimum": 0}
 _NONNEG = {"type": "number", "minimum": 0}
@@ -189,7 +191,7 @@ _SCHEMA = {
                                                         "(default 2 radius)"},
                 "relay_age": {"type": "integer", "minimum": 1, "default": 20,
                               "description": "steps: oldest reference relayed"},
-                "relay_max": {"type": "integer", "minimum": 1, "maximum": 1_000_000, "default": 16,
+                "relay_max": {"type": "integer", "minimum": 1, "maximum": RELAY_MAX_LIMIT, "default": RELAY_MAX_DEFAULT,
                               "description": "references relayed per message at most (a window rotating "
                                              "over the eligible ones)"},
             },
