@@ -109,14 +109,40 @@ def team3d(tmp_path_factory):
     return Team(f.scenario, cors, grid)
 
 
-@pytest.mark.parametrize("which", ["team", "team3d"])
+@pytest.fixture(scope="module")
+def mixed_views(reference, tmp_path_factory):
+    """The mixed team's (data/mixed.yaml, two types) view of each type: per-type model, tube,
+    governor, platoon steps and families (``Team.view``)."""
+    from conftest import DATA
+    from setsynth.family_types import Families
+    from setsynth.pipeline import build_type
+    from setsynth.runtime.families import load_runtime_families, load_runtime_types
+    from setsynth.runtime.team import Team
+    from setsynth.scenario import load_scenario
+    from setsynth.store import write_families
+    sc = load_scenario(DATA / "mixed.yaml")
+    out = tmp_path_factory.mktemp("mixed") / "mixed.h5"
+    write_families(out, Families(sc, reference.corridors, reference.grid, out, False, {},
+                                 {"heavy": build_type(sc, "heavy")}))
+    cors, grid, _ = load_runtime_families(out, sc)
+    team = Team(sc, cors, grid, load_runtime_types(out, sc))
+    views = {team.type_of(u): team.view(u) for u in team.initial_order}
+    assert team.heterogeneous and len(views) == 2
+    return list(views.values())
+
+
+@pytest.mark.parametrize("which", ["team", "team3d", "mixed0", "mixed1"])
 def test_controller_arrays_contiguous(which, request):
     """Every matrix the controllers multiply by ``.dot`` is C- or Fortran-contiguous (then
     test_dot_same_bits_as_matmul applies): the tube's, the model's, the DMPC's constants, the
     platoon step's parts, the corridors' sets and regions, the obstacle candidates — of the 2-D
-    reference team and of a 3-D one (strided inner dimensions would give other bits)."""
+    reference team, of a 3-D one and of each type of a heterogeneous one (data/mixed.yaml; strided
+    inner dimensions would give other bits)."""
     from setsynth.runtime.obstacles import _fixed_candidates
-    team = request.getfixturevalue(which)
+    if which.startswith("mixed"):
+        team = request.getfixturevalue("mixed_views")[int(which[-1])]
+    else:
+        team = request.getfixturevalue(which)
     tb, m = team.tube, team.model
     arrays = [tb.H0, tb.K, tb.S, m.A, tb.arena_piece()[0]]
     for N in (1, 2, 3):
