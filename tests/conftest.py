@@ -27,6 +27,36 @@ if os.environ.get("CI"):
     _hs.load_profile("ci")
 
 
+def _import_package():
+    """Import every module of the package (the optional ones that fail to import skipped).
+
+    Hypothesis (6.13x and later) also draws examples from the constants of the local modules
+    already imported when a property test runs; with only the modules earlier tests happened to
+    import, the derandomised examples depended on the order of the tests (a boundary case found in
+    one CI run and not in the next, session 8). Importing them all before any test makes that pool,
+    and so every property test's examples, the same whatever the order or the subset of tests run
+    before it. Returns the names imported."""
+    import importlib
+    import pkgutil
+    done = []
+    for pkg in ("setsynth", "setsynth.runtime", "setsynth.cli", "setsynth.campaign"):
+        try:
+            p = importlib.import_module(pkg)
+        except ImportError:
+            continue
+        done.append(pkg)
+        for m in pkgutil.walk_packages(p.__path__, pkg + "."):
+            try:
+                importlib.import_module(m.name)
+            except ImportError:         # an optional extra not installed
+                continue
+            done.append(m.name)
+    return done
+
+
+PACKAGE_MODULES = _import_package()
+
+
 def deliveries(due, sent):
     """The arrays ``merge_inboxes`` takes for deliveries ``due`` ((receiver row, sender row, step),
     sorted) of the messages ``sent[step][sender row]``: R, S, TS (k,) int64 and the messages (k,) object."""
