@@ -15,6 +15,8 @@ from operator import le as _le
 
 import numpy as np
 
+from . import kernels
+
 FEAS_TOL = 1e-9
 
 #: Zero and parallel thresholds, relative to the rows' norms (scale-free: multiplying a row and its
@@ -102,7 +104,48 @@ def _floats2(q):
     return float(q[0]), float(q[1])
 
 
+#: the walk's calls on Python floats after which it takes its compiled form (:func:`_use_kernel`): at
+#: ~20 µs saved a call (L = 1000), about the price of numba's start (~0.5 s)
+WALK_BUDGET = 25000
+_walked = 0
+_PATHS = ("u0", "one", "walk")
+
+
+def _use_kernel() -> bool:
+    """Take the compiled walk for this call? numba importable and not disabled, and a kernel already
+    ran in this process or the walk's calls so far reached :data:`WALK_BUDGET` (the rent-or-buy
+    rule of :func:`~.kernels.rent_or_buy`; a call is never large enough alone). The reference
+    mission (~2 000 calls) never loads numba for it."""
+    global _walked
+    ok, _walked = kernels.rent_or_buy(1, 2, _walked, WALK_BUDGET)
+    return ok
+
+
 def _qp2_walk(Q, q, G, g, tol):
+    """:func:`_qp2_walk_py`'s answer: by its compiled form :func:`_walk_kernel` for float64 arrays
+    G (k, 2), g (k,) when :func:`_use_kernel` says so (the same bits: tests/test_ctl_fast4.py), by
+    :func:`_qp2_walk_py` otherwise and for the cases the kernel leaves to it (the full enumeration,
+    a vertex on more than two lines). Returns ``(x, y)`` (Python floats) or None (infeasible)."""
+    global _walked
+    if not kernels._USED:                # no kernel ran yet: count the call (:func:`_use_kernel`'s rule, inlined)
+        if _walked < WALK_BUDGET - 1:
+            _walked += 1
+            return _qp2_walk_py(Q, q, G, g, tol)
+    if (type(G) is np.ndarray and type(g) is np.ndarray and G.dtype == _F8 and g.dtype == _F8
+            and G.ndim == 2 and G.shape[1] == 2 and g.shape == (G.shape[0],) and _use_kernel()):
+        a, b, c, ia, ib, ic = _qconst(Q)
+        q0, q1 = _floats2(q)
+        code, x, y = _WALK(G, g, a, b, c, ia, ib, ic, q0, q1, float(tol))
+        if code < 3:
+            COUNTS[_PATHS[code]] += 1
+            return (x, y)
+    return _qp2_walk_py(Q, q, G, g, tol)
+
+
+_F8 = np.dtype(np.float64)
+
+
+def _qp2_walk_py(Q, q, G, g, tol):
     """:func:`_qp2_small`'s answer, found without enumerating every pair of rows.
 
     The candidates and the feasibility test are :func:`_qp2_small`'s, formula for formula. The
@@ -381,3 +424,147 @@ def lp2(c, G, g, tol: float = FEAS_TOL, box=None):
         return None
     C = C[ok]
     return C[np.argmin(C @ c)]
+
+
+# ------------------------------------------------------------------ the walk, compiled (issue 9, round 5)
+def _walk_kernel(G, g, a, b, c, ia, ib, ic, q0, q1, tol):
+    """:func:`_qp2_walk_py`'s walk on arrays, operation for operation (compiled by numba, no
+    fastmath: the same IEEE operations in the same order, so the same bits). G (k, 2), g (k,)
+    float64. Returns ``(code, x, y)``: code 0 the unconstrained minimiser, 1 one active row, 2 the
+    walk's vertex, 3 a case the kernel leaves to the Python walk (the full enumeration, a vertex
+    with more than two lines through it); x, y the answer for codes 0–2."""
+    inf = np.inf
+    m = g.shape[0]
+    u0, u1 = -(ia * q0 + ib * q1), -(ib * q0 + ic * q1)
+    if tol >= 0:
+        met0 = True
+        for i in range(m):
+            r0, r1, gi = G[i, 0], G[i, 1], g[i]
+            v = r0 * u0 + r1 * u1
+            ag = abs(gi)
+            if v > gi and v > gi + tol * (ag if ag > 1.0 else 1.0):
+                met0 = False
+                break
+        if met0:
+            return 0, u0, u1
+    zero = DEN_REL * (ia + ic)
+    li = np.empty(m)
+    ci = np.empty(m, np.int64)            # the candidates' rows, in row order, then sorted by cost
+    cc = np.empty(m)
+    cx = np.empty(m)
+    cy = np.empty(m)
+    nc = 0
+    met = True
+    for i in range(m):
+        r0, r1, gi = G[i, 0], G[i, 1], g[i]
+        ag = abs(gi)
+        li[i] = gi + tol * (ag if ag > 1.0 else 1.0)
+        s = r0 * u0 + r1 * u1
+        if s > li[i]:
+            met = False
+        e = s - gi
+        if not e > 0:
+            continue
+        w0, w1 = ia * r0 + ib * r1, ib * r0 + ic * r1
+        den = r0 * w0 + r1 * w1
+        lam = e / den if den > zero * (r0 * r0 + r1 * r1) else 0.0
+        if lam > 0:
+            x, y = u0 - lam * w0, u1 - lam * w1
+            ct = 0.5 * (a * x * x + 2 * b * x * y + c * y * y) + q0 * x + q1 * y
+            if ct < inf:
+                # insertion by (cost, row): the order of Python's sort of (cost, row, x, y) tuples
+                j = nc
+                while j > 0 and ct < cc[j - 1]:
+                    cc[j], ci[j], cx[j], cy[j] = cc[j - 1], ci[j - 1], cx[j - 1], cy[j - 1]
+                    j -= 1
+                cc[j], ci[j], cx[j], cy[j] = ct, i, x, y
+                nc += 1
+    if met:
+        return 0, u0, u1
+    for t in range(nc):
+        x, y = cx[t], cy[t]
+        ok = True
+        for k in range(m):
+            if G[k, 0] * x + G[k, 1] * y > li[k]:
+                ok = False
+                break
+        if ok:
+            return 1, x, y
+    nn = np.empty(m)
+    for k in range(m):
+        nn[k] = G[k, 0] * G[k, 0] + G[k, 1] * G[k, 1]
+    mx = nn[0]
+    for k in range(1, m):                 # max(nn) as the builtin picks (the first of equals; NaN kept first)
+        if nn[k] > mx:
+            mx = nn[k]
+    big = math.sqrt(mx) * PAR_REL
+    found = False
+    bx, by, bc = 0.0, 0.0, inf
+    for t in range(nc):
+        if cc[t] >= bc:
+            break
+        i, x, y = ci[t], cx[t], cy[t]
+        r0, r1 = G[i, 0], G[i, 1]
+        ni = math.sqrt(nn[i])
+        thm = big * ni
+        nthm = -thm
+        d0, d1 = -r1, r0
+        lo, hi, klo, khi = -inf, inf, -1, -1
+        for k in range(m):
+            if k == i:
+                continue
+            s0, s1, lk = G[k, 0], G[k, 1], li[k]
+            al = s0 * d0 + s1 * d1
+            be = lk - (s0 * x + s1 * y)
+            if al > thm or (al > 0.0 and al > math.sqrt(nn[k]) * PAR_REL * ni):
+                tt = be / al
+                if tt < hi:
+                    hi, khi = tt, k
+                    if lo > hi:
+                        break
+            elif al < nthm or (al < 0.0 and -al > math.sqrt(nn[k]) * PAR_REL * ni):
+                tt = be / al
+                if tt > lo:
+                    lo, klo = tt, k
+                    if lo > hi:
+                        break
+            elif be < 0:
+                lo, hi = 1.0, 0.0
+                break
+        if lo > hi:
+            continue
+        if lo > 0:
+            k = klo
+        elif hi < 0:
+            k = khi
+        else:
+            return 3, 0.0, 0.0
+        if k < 0:
+            continue
+        ii, kk = (i, k) if i < k else (k, i)
+        a0, a1, gA = G[ii, 0], G[ii, 1], g[ii]
+        b0, b1, gB = G[kk, 0], G[kk, 1], g[kk]
+        dd = a0 * b1 - a1 * b0
+        if abs(dd) <= DET_REL * (math.sqrt(nn[ii]) * math.sqrt(nn[kk])):
+            return 3, 0.0, 0.0
+        vx, vy = (gA * b1 - a1 * gB) / dd, (a0 * gB - gA * b0) / dd
+        for k2 in range(m):
+            if G[k2, 0] * vx + G[k2, 1] * vy > li[k2]:
+                return 3, 0.0, 0.0
+        vc = 0.5 * (a * vx * vx + 2 * b * vx * vy + c * vy * vy) + q0 * vx + q1 * vy
+        if vc < bc:
+            found = True
+            bx, by, bc = vx, vy, vc
+    if not found:
+        return 3, 0.0, 0.0
+    na = 0
+    for k in range(m):
+        e = abs(G[k, 0] * bx + G[k, 1] * by - g[k])
+        if e <= ACT_REL * abs(g[k]) or e * e <= _ACT2 * nn[k]:
+            na += 1
+    if na > 2:
+        return 3, 0.0, 0.0
+    return 2, bx, by
+
+
+_WALK = kernels.Kernel(_walk_kernel)
