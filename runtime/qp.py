@@ -135,7 +135,7 @@ def _qp2_walk(Q, q, G, g, tol):
             and G.ndim == 2 and G.shape[1] == 2 and g.shape == (G.shape[0],) and _use_kernel()):
         a, b, c, ia, ib, ic = _qconst(Q)
         q0, q1 = _floats2(q)
-        code, x, y = _WALK(G, g, a, b, c, ia, ib, ic, q0, q1, float(tol))
+        code, x, y = (_WALK._c or _WALK)(G, g, a, b, c, ia, ib, ic, q0, q1, float(tol))   # (compiled: called directly)
         if code < 3:
             COUNTS[_PATHS[code]] += 1
             return (x, y)

@@ -159,7 +159,9 @@ def test_dispatch_rule(monkeypatch):
     without a kernel run, then the kernel (when numba is enabled); at once after a kernel ran."""
     def compiled(*a):
         raise LookupError("kernel called")
-    monkeypatch.setattr(qp, "_WALK", compiled)
+    k = kernels.Kernel(compiled)
+    k._c = compiled                       # as if compiled: the dispatcher calls it directly
+    monkeypatch.setattr(qp, "_WALK", k)
     monkeypatch.setattr(kernels, "_USED", False)
     monkeypatch.setattr(qp, "_walked", 0)
     G, g = np.vstack([np.eye(2), -np.eye(2)]), np.full(4, 1.0)
