@@ -11,7 +11,8 @@ Which path a process took is :func:`path` (``"numba"`` once a kernel has run, el
 simulator records it in the run file (``/`` attribute ``kernels``).
 
 numba is imported only when a caller's size rule asks for a kernel (``kernels_merge.use``,
-``kernels_pass.use``: rent or buy); ``safety.Evidence.step`` takes its compiled loops only once a
+``kernels_pass.use``, ``qp._use_kernel`` — the governor's two-variable walk, per call: rent or
+buy); ``safety.Evidence.step`` takes its compiled loops only once a
 kernel has run (``path() == "numba"``) and never imports numba itself. Measured here (CPU): the
 import ~0.14–0.22 s, numba's start at the first compiled call ~0.25–0.3 s, then ~5–20 ms per
 further kernel module; compiled functions are

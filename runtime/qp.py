@@ -6,6 +6,12 @@ QP ``min ½uᵀQu + qᵀu s.t. G u <= g`` in two variables the optimum is the un
 the minimiser on one constraint line, or the intersection of two constraint lines; all candidates
 are formed at once (vectorised) and the cheapest feasible one is returned. Exact up to rounding,
 with no iteration count, no warm start to manage and no failure mode but "infeasible".
+
+The governor's line walk (:func:`_qp2_walk`) has a compiled form (:func:`_walk_kernel`, numba through
+:mod:`.kernels`: the Python walk's IEEE operations in its order, no fastmath, so the same bits),
+taken once a compiled kernel has run in the process (numba's start is paid: the large teams, whose
+merge and passes load it in their set-up) or after :data:`WALK_BUDGET` calls; the reference
+mission (~2 000 calls) keeps the Python walk :func:`_qp2_walk_py`, which is unchanged.
 """
 from __future__ import annotations
 
@@ -104,9 +110,10 @@ def _floats2(q):
     return float(q[0]), float(q[1])
 
 
-#: the walk's calls on Python floats after which it takes its compiled form (:func:`_use_kernel`): at
-#: ~20 µs saved a call (L = 1000), about the price of numba's start (~0.5 s)
-WALK_BUDGET = 25000
+#: the walk's calls on Python floats after which it takes its compiled form (:func:`_use_kernel`): ~0.5 s
+#: of Python walks (measured 11–14 µs a call, the compiled walk 4 µs, on the calls of L = 1000 and of
+#: the reference), about the price of numba's start — a rent-or-buy rule, like the passes' budget
+WALK_BUDGET = 40000
 _walked = 0
 _PATHS = ("u0", "one", "walk")
 
