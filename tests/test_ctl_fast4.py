@@ -178,3 +178,43 @@ def test_dispatch_rule(monkeypatch):
         else:
             assert _qp2_walk(2 * np.eye(2), q, G, g, FEAS_TOL) == (1.0, 1.0)
     assert _qp2_walk(2 * np.eye(2), q, G.tolist(), g.tolist(), FEAS_TOL) == (1.0, 1.0)   # lists: Python
+
+
+@numba_on
+def test_kernel_non_finite_and_zero_rows():
+    """NaN and infinite bounds, NaN entries, zero rows, a NaN cost: the kernel gives the Python
+    walk's bits (or the same exception), or hands the problem over (code 3)."""
+    rng = np.random.default_rng(3)
+    Q = 2 * np.eye(2)
+
+    def run(f, *a):
+        try:
+            r = f(*a)
+        except (ArithmeticError, ValueError) as e:
+            return ("raised", type(e).__name__)
+        return ("ok", r if r is None or r == "handed over" else np.array(r).tobytes())
+
+    def kernel(*a):
+        code, x, y = _kernel(*a)
+        return "handed over" if code == 3 else (x, y)
+    answered = 0
+    for s in range(1800):
+        m = int(rng.integers(2, 10))
+        G, g, q = rng.normal(size=(m, 2)), rng.uniform(-0.5, 1, size=m), rng.normal(size=2) * 4
+        k = s % 6
+        if k == 0:
+            g[rng.integers(m)] = np.nan
+        elif k == 1:
+            G[rng.integers(m), rng.integers(2)] = np.nan
+        elif k in (2, 3):
+            g[rng.integers(m)] = np.inf if k == 2 else -np.inf
+        elif k == 4:
+            G[rng.integers(m)] = 0.0
+        else:
+            q[0] = np.nan
+        got = run(kernel, Q, q, G, g, FEAS_TOL)
+        if got == ("ok", "handed over"):
+            continue
+        assert got == run(_qp2_walk_py, Q, q, G, g, FEAS_TOL)
+        answered += 1
+    assert answered > 1000
