@@ -21,12 +21,14 @@ same bits (``tests/test_batch.py``). Large calls take compiled loops for the pas
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import kernels, kernels_merge, kernels_pass
 from .knowledge import RELAY_MAX, Need, Work, ages_of, by_id, freshest, near_mask, pack_relays, relay_select, table_dist
 from .messages import pack_blocks
-from .separation import bounds, certify_rows, isclose, rowdot, rownorm
+from .separation import DOTS, _dot, _lists, _width, bounds, certify_list, certify_rows, isclose, rowdot, rownorm
 
 
 def merge_inboxes(store, knows, R, S, TS, messages, compiled=None) -> None:
@@ -171,13 +173,14 @@ class Rows:
     off : ndarray (n + 1,) int
     """
 
-    __slots__ = ("A", "c", "ids", "ages", "G", "g", "N", "Q", "keep", "off", "_ol")
+    __slots__ = ("A", "c", "ids", "ages", "G", "g", "N", "Q", "keep", "off", "_ol", "small")
 
     def __init__(self, A, c, ids, ages, G, g, N, Q, keep, off=None):
         self.A, self.c, self.ids, self.ages, self.G, self.g, self.N, self.Q, self.keep = \
             A, c, ids, ages, G, g, N, Q, keep
         self.off = offsets(np.bincount(A, minlength=len(keep))) if off is None else off
         self._ol: list | None = None
+        self.small = False              # True: computed by the small path (the work arrays' ages not written)
 
     def of(self, k: int):
         """Agent k's part: ``(ids, ages, table columns, G, g, N, Q)``, views."""
@@ -218,11 +221,14 @@ def rows_pass(t: int, R, uid, C, ts, fz, sa, sb, su, shape, delta: float, reach:
     Rows
     """
     R = np.asarray(R, float)
-    if kernels_pass.use(C.shape[0] * C.shape[1]) if compiled is None else compiled:    # one sweep, the same bits
+    cells = C.shape[0] * C.shape[1]
+    if kernels_pass.use(cells) if compiled is None else compiled:        # one sweep, the same bits
         keep = np.empty(ts.shape, bool) if work is None else work.keep
         A, c, ages, off = kernels_pass.rows_select(
             t, R, C, ts, fz, uid, kernels_pass.full_counts(ts.shape) if cnt is None else cnt,
             float(delta), float(reach + delta), keep, order)
+    elif cells <= SMALL_CELLS and np.ndim(delta) == 0 and np.ndim(reach) == 0:    # entry by entry, Python floats
+        return _rows_small(t, R, uid, C, ts, fz, sa, sb, su, shape, delta, reach, alpha_min, work)
     else:
         keep, a = near_mask(t, R, C, ts, fz, delta, reach, work)
         A, c = np.nonzero(keep)
@@ -231,6 +237,82 @@ def rows_pass(t: int, R, uid, C, ts, fz, sa, sb, su, shape, delta: float, reach:
     G, g, N, Q = certify_rows(shape, R[A], C[A, c], ages, alpha_min, delta,
                               (sa[A, c], sb[A, c], su[A, c] >= t))
     return Rows(A, c, uid[A, c], ages, G, g, N, Q, keep, off)
+
+
+#: a pass over at most this many table cells (n·K) that does not take the compiled path computes
+#: entry by entry on Python floats (:func:`_rows_small`, :func:`_after_small`): the numpy code's IEEE
+#: operations in its order (docs §7.8, "small passes"), without numpy's per-call overhead. Measured
+#: (the reference mission, 25 cells a step, and one agent's 5): see docs §7.8
+SMALL_CELLS = 64
+
+
+def _ages_dtype(ts, fz, work):
+    """The dtype of the ages the numpy passes compute (``work.a``'s, else ``ages_of``'s)."""
+    return np.dtype(np.int64) if work is not None else np.result_type(ts.dtype, fz.dtype)
+
+
+def _dists(row, r) -> list:
+    """``table_dist`` of one table row: ``‖c − r‖`` of every centre ``c`` of ``row`` (K,) of d
+    floats, squares summed coordinate by coordinate in index order, then the root."""
+    sqrt = math.sqrt
+    if len(r) == 2:
+        r0, r1 = r
+        return [sqrt(x * x + y * y) for x, y in [(c0 - r0, c1 - r1) for c0, c1 in row]]
+    if len(r) == 3:
+        r0, r1, r2 = r
+        return [sqrt(x * x + y * y + z * z) for x, y, z in [(c0 - r0, c1 - r1, c2 - r2) for c0, c1, c2 in row]]
+    out = []
+    for c in row:
+        D = [c[i] - r[i] for i in range(len(r))]
+        out.append(sqrt(_dot(D, D)))
+    return out
+
+
+def _ages(t, tk, fk) -> list:
+    """``ages_of`` of one table row (lists of ints): ``max(t − max(ts, fz), 0)``."""
+    return [0 if a < 0 else a for a in [t - (x if x > y else y) for x, y in zip(tk, fk)]]
+
+
+def _rows_small(t, R, uid, C, ts, fz, sa, sb, su, shape, delta, reach, alpha_min, work) -> Rows:
+    """:func:`rows_pass`'s numpy path entry by entry on Python floats (the same bits): the ages, the
+    near filter ``‖c − r‖ − δ a <= reach + δ``, the selection by id, :func:`~.separation.certify_list`."""
+    n, K = ts.shape
+    d = C.shape[2]
+    Rl, Cl, tsl, fzl, uidl = R.tolist(), C.tolist(), ts.tolist(), fz.tolist(), uid.tolist()
+    rhs = reach + delta
+    delta = float(delta)
+    keep, A, cs, ids, ages, off = [], [], [], [], [], [0]
+    for k in range(n):
+        ak = _ages(t, tsl[k], fzl[k])
+        kk = [x - delta * a <= rhs for x, a in zip(_dists(Cl[k], Rl[k]), ak)]
+        keep.append(kk)
+        if True in kk:
+            uk = uidl[k]
+            sel = [(uk[j], j) for j in range(K) if kk[j]]
+            if len(sel) > 1:
+                sel.sort()                      # by id (a row's ids are distinct): the logical table's order
+            for u, j in sel:
+                A.append(k)
+                cs.append(j)
+                ids.append(u)
+                ages.append(ak[j])
+        off.append(len(A))
+    if A:
+        sal, sbl, sul = sa.tolist(), sb.tolist(), su.tolist()
+        kj = list(zip(A, cs))
+        sides = ([sal[k][j] for k, j in kj], [sbl[k][j] for k, j in kj], [sul[k][j] >= t for k, j in kj])
+        Nl, Ql, gl = certify_list(shape, [Rl[k] for k in A], [Cl[k][j] for k, j in kj], ages, alpha_min,
+                                  delta, sides)
+        N = np.array(Nl, float)
+        G, g, Q = -N, -np.array(gl, float), np.array(Ql, float)
+    else:
+        G, g, N, Q = np.zeros((0, d)), np.zeros(0), np.zeros((0, d)), np.zeros(0)
+    rows = Rows(np.array(A, np.int64), np.array(cs, np.int64), np.array(ids, uid.dtype),
+                np.array(ages, _ages_dtype(ts, fz, work)), G, g, N, Q, np.array(keep, bool).reshape(n, K),
+                np.array(off, np.int64))
+    rows._ol = off
+    rows.small = True
+    return rows
 
 
 # ------------------------------------------------------------------ the post-step passes
@@ -261,6 +343,19 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     agent : ndarray (E,) int          the agent of every entry
     """
     Rn = np.asarray(Rn, float)
+    n, K = ts.shape
+    compiled = far is None and kernels_pass.use(n * K)
+    if far is None and not compiled and n * K <= SMALL_CELLS and np.ndim(delta) == 0:   # entry by entry
+        tl = (uid.tolist(), C.tolist(), ts.tolist(), fz.tolist(), sa.tolist(), sb.tolist(), su.tolist())
+        return _evidence_small(t, Rn.tolist(), tl, rows, shape, delta, evidence_limit(shape, radius, comm),
+                               (uid.dtype, np.result_type(rows.ages.dtype, _ages_dtype(ts, fz, work))))[0]
+    return _evidence_numpy(t, Rn, uid, C, ts, fz, sa, sb, su, rows, shape, delta, radius, comm, work, cnt, far,
+                           compiled)
+
+
+def _evidence_numpy(t, Rn, uid, C, ts, fz, sa, sb, su, rows, shape, delta, radius, comm, work, cnt, far, compiled):
+    """:func:`evidence_pass`'s numpy code (the reference; ``far``: the compiled far part, or None;
+    ``compiled``: compute it compiled)."""
     A, c, N = rows.A, rows.c, rows.N
     fc = A * ts.shape[1] + c                                    # the rows' flat cells
     Q = rowdot(N, np.take(C.reshape(-1, C.shape[2]), fc, axis=0)) + delta * rows.ages
@@ -270,7 +365,7 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
         Q = np.where(use, np.minimum(Q, -np.take(sb, fc)), Q)
     lim = evidence_limit(shape, radius, comm)
     n, K = ts.shape
-    if far is None and kernels_pass.use(n * K):
+    if compiled:
         far = kernels_pass.after_select(t, Rn, (uid, C, ts, fz, sa, sb, su), kernels_pass.full_counts(ts.shape)
                                         if cnt is None else cnt, rows.keep, rows.off, shape.hull_vertices,
                                         float(delta), lim, 0.0, 0, 0, True, False)[:5]
@@ -285,7 +380,8 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
         far = table_dist(C, Rn) <= lim + delta * aa
         far &= ~rows.keep
     else:
-        aa = work.a
+        # (the numpy rows pass left the ages in work.a; the small one did not: computed here)
+        aa = ages_of(t, ts, fz, out=work.a) if rows.small else work.a
         dist = table_dist(C, Rn, work)
         rhs = np.multiply(aa, delta, out=work.f2)
         np.add(lim, rhs, out=rhs)
@@ -309,6 +405,113 @@ def evidence_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, rows: Rows, shape, del
     return ids[o], bb[o], ag[o], offsets(np.bincount(AA, minlength=n)), AA[o]
 
 
+def _evidence_small(t, Rl, tl, rows: Rows, shape, delta, lim, dtypes):
+    """:func:`evidence_pass`'s numpy path entry by entry on Python floats (the same bits), on the
+    tables as lists ``tl`` (uid, C, ts, fz, sa, sb, su) and the new references ``Rl`` (n,) of d floats;
+    ``dtypes``: the ids' and ages' dtypes of the numpy path.
+
+    Returns
+    -------
+    (ids, bound, ages, off, agent) : evidence_pass's result
+    dist : list (n,) of lists (K,)   ``table_dist(C, Rn)`` (the relay's distances)
+    """
+    uidl, Cl, tsl, fzl, sal, sbl, sul = tl
+    V = _lists(shape)[0]
+    delta = float(delta)
+    cs, Nl = rows.c.tolist(), rows.N.tolist()
+    rid, rag = rows.ids.tolist(), rows.ages.tolist()
+    keep = rows.keep.tolist()
+    ol = rows._ol if rows._ol is not None else rows.off.tolist()
+    ids, bb, ag, AA, off, dist = [], [], [], [], [0], []
+    d = len(Rl[0]) if Rl else 0
+    dot = DOTS.get(d, _dot)
+    for k in range(len(keep)):
+        r, row = Rl[k], Cl[k]
+        for e in range(ol[k], ol[k + 1]):           # its rows' UAVs: the row's direction
+            j, nn = cs[e], Nl[e]
+            q = dot(nn, row[j]) + delta * rag[e]
+            if sul[k][j] >= t:
+                s = sal[k][j]
+                if all(abs(nn[i] - -s[i]) <= 1e-8 + 1e-5 * abs(-s[i]) for i in range(d)):     # isclose(n, −s)
+                    m = -sbl[k][j]
+                    q = q if q < m else m            # np.minimum(q, m) (on a tie numpy returns m)
+            ids.append(rid[e])
+            bb.append(dot(nn, r) - q - _width(V, nn))
+            ag.append(rag[e])
+            AA.append(k)
+        dk = _dists(row, r)
+        dist.append(dk)
+        ak = _ages(t, tsl[k], fzl[k])
+        kk, uk = keep[k], uidl[k]
+        sel = [(uk[j], j) for j in range(len(dk)) if not kk[j] and dk[j] <= lim + delta * ak[j]]
+        if len(sel) > 1:
+            sel.sort()                               # by id (distinct in a row): the logical table's order
+        if sel:                                      # the far ones: the Euclidean direction
+            bb += _far_bounds(sel, row, r, dk, ak, V, delta)
+            ids += [u for u, _ in sel]
+            ag += [ak[j] for _, j in sel]
+            AA += [k] * len(sel)
+        off.append(len(AA))
+    return (np.array(ids, dtypes[0]), np.array(bb, float), np.array(ag, dtypes[1]), np.array(off, np.int64),
+            np.array(AA, np.int64)), dist
+
+
+def _far_bounds(sel, row, r, dk, ak, V, delta) -> list:
+    """The far evidence's bounds of the cells ``j`` of ``sel`` ((id, j) pairs) of one table row:
+    ``E·r − (E·c + δ a) − σ(E)``, ``E = (r − c) / max(‖r − c‖, 1e-12)`` (``dk[j]``: ‖c − r‖, the same
+    bits), on Python floats (written out for d = 2 and 3: the same operations in the same order)."""
+    out = []
+    if len(r) == 2:
+        r0, r1 = r
+        for _, j in sel:
+            c0, c1 = row[j]
+            x = dk[j]
+            if not x > 1e-12:
+                x = 1e-12                            # (max(‖D‖, 1e-12))
+            e0, e1 = (r0 - c0) / x, (r1 - c1) / x
+            P = [e0 * v0 + e1 * v1 for v0, v1 in V]
+            w = max(P) - min(P)
+            if not w > 0.0:
+                w = _width(V, (e0, e1))
+            out.append(e0 * r0 + e1 * r1 - (e0 * c0 + e1 * c1 + delta * ak[j]) - w)
+        return out
+    d = len(r)
+    dot = DOTS.get(d, _dot)
+    for _, j in sel:
+        c = row[j]
+        x = dk[j]
+        if not x > 1e-12:
+            x = 1e-12
+        E = [(r[i] - c[i]) / x for i in range(d)]
+        out.append(dot(E, r) - (dot(E, c) + delta * ak[j]) - _width(V, E))
+    return out
+
+
+def _relay_small(t, tl, dist, radius, max_age, own, rmax, d):
+    """:func:`relay_pass` (:func:`~.knowledge.relay_select` and :func:`~.knowledge.pack_relays`) entry
+    by entry on Python values (the same bits), on the tables as lists ``tl`` and the distances
+    ``dist`` (n,) of lists (K,) (``table_dist(C, Rn)``); ``own`` (n,) ints or None; d: the dimension.
+    Returns ``(M (k, 5 + 2d), off (n + 1,))``."""
+    uidl, Cl, tsl, fzl, sal, sbl, sul = tl
+    lo = max(t - max_age, 0)
+    out, off = [], [0]
+    for k in range(len(dist)):
+        dk, tk, uk = dist[k], tsl[k], uidl[k]
+        sel = [(uk[j], j) for j in range(len(dk)) if dk[j] <= radius and tk[j] >= lo]
+        if len(sel) > 1:
+            sel.sort()                               # by id
+        m = len(sel)
+        if m > rmax:                                 # the window: rmax from ((t + own) rmax) mod m, cyclically
+            o = ((t if own is None else t + own[k]) * rmax) % m
+            sel = [sel[p] for p in range(m) if (p - o) % m < rmax]
+        Ck, sak, fk, suk, sbk = Cl[k], sal[k], fzl[k], sul[k], sbl[k]
+        for u, j in sel:
+            out.append([float(u), float(tk[j]), float(fk[j]), float(suk[j])] + Ck[j] + sak[j] + [sbk[j]])
+        off.append(len(out))
+    M = np.array(out, float) if out else np.empty((0, 5 + 2 * d))
+    return M, np.array(off, np.int64)
+
+
 def offsets(counts) -> np.ndarray:
     """``[0, cumsum(counts)...]`` (n + 1,) int64 of per-group counts (n,): group k is
     ``off[k]:off[k+1]``."""
@@ -329,7 +532,15 @@ def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: i
     entries grouped by agent, and offsets (n + 1,). ``dist``: ``table_dist(C, Rn)`` if known;
     ``own`` (n,): the agents' own ids (the relay window's stagger); ``rmax``: entries per message at most.
     (The compiled path: :func:`~.kernels_pass.after_select`, from ``Step.after``.)"""
-    A, c, cnt = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid, counts=True, own=own, rmax=rmax)
+    compiled = kernels_pass.use(ts.size)
+    if not compiled and ts.size <= SMALL_CELLS:                 # entry by entry, Python values
+        Rl = np.asarray(Rn, float).tolist()
+        tl = (uid.tolist(), C.tolist(), ts.tolist(), fz.tolist(), sa.tolist(), sb.tolist(), su.tolist())
+        dl = [_dists(row, r) for row, r in zip(tl[1], Rl)] if dist is None else dist.tolist()
+        return _relay_small(t, tl, dl, radius, max_age, None if own is None else np.asarray(own, np.int64).tolist(),
+                            rmax, C.shape[2])
+    A, c, cnt = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid, counts=True, own=own, rmax=rmax,
+                             compiled=compiled)
     M = pack_relays(uid, C, ts, fz, sa, sb, su, A, c)
     return M, offsets(cnt)
 
@@ -355,6 +566,8 @@ class Step:
         self.need = Need.of(team)           # how far from r(t−1) the step's filters reach (homogeneous)
         self._all = np.arange(store.n)
         self._compiled = False
+        self._small = False
+        self._ownl: tuple | None = None     # (the own ids, as a list)
         self.order = kernels_pass.Order()   # the compiled passes' id order of every row's columns
         self._own: np.ndarray | None = None  # the agents' own ids, by row (Step.after)
         if kernels_pass.use(store.n * store.K):         # load the kernels in the set-up, not in step 0
@@ -381,6 +594,7 @@ class Step:
         # the compiled path or numpy for this step's three passes (decided once: numpy's evidence
         # reuses the ages the numpy rows pass left in the scratch arrays)
         self._compiled = kernels_pass.use(s.n * s.K)
+        self._small = not self._compiled and s.n * s.K <= SMALL_CELLS    # (rows_pass's own rule too)
         self.rows = rows_pass(t, R, *self._tab(), T.shape, T.delta, T.reach, T.alpha_min, self.work, s.cnt,
                               compiled=self._compiled, order=self.order)
         return self.rows
@@ -406,6 +620,17 @@ class Step:
                 max(t - T.relay_age, 0), int(T.relay_max), True, True, self.order, own)
             ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius,
                                                T.comm, far=far)
+        elif self._small:                        # entry by entry on Python floats, the tables listed once
+            kernels_pass.use(s.n * s.K)          # (the size rule's count of the numpy path's two calls)
+            kernels_pass.use(s.n * s.K)
+            tab = self._tab()
+            tl = tuple(x.tolist() for x in tab)
+            (ids, b, ag, off, A), dist = _evidence_small(
+                t, np.asarray(Rn, float).tolist(), tl, rows, T.shape, T.delta,
+                evidence_limit(T.shape, T.shape.radius, T.comm), (tab[0].dtype, rows.ages.dtype))
+            if self._ownl is None or self._ownl[0] is not own:
+                self._ownl = (own, own.tolist())
+            M, roff = _relay_small(t, tl, dist, T.relay_radius, T.relay_age, self._ownl[1], T.relay_max, s.d)
         else:
             ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius,
                                                T.comm, self.work)

@@ -199,7 +199,7 @@ def by_id(A, c, uid):
 
 
 def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=None, uid=None, counts=False,
-                 own=None, rmax: int = RELAY_MAX):
+                 own=None, rmax: int = RELAY_MAX, compiled=None):
     """The entries each of n agents relays at step t (the rule of :meth:`Knowledge.relay`): fresh
     (heard, ``s >= 0``, and age <= ``max_age``) and within ``radius`` of its new reference, at most
     ``rmax`` (the scenario's ``communication.relay_max``, default :data:`RELAY_MAX`) —
@@ -220,6 +220,8 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
     counts : bool             also return every agent's number of relayed entries
     own : ndarray (n,) int, optional   each agent's own id (the window's stagger; default 0)
     rmax : int                the window's length: relayed entries per message at most
+    compiled : bool, optional  (with ``uid``) take the compiled sweep; default: its size rule
+                              :func:`~.kernels_pass.use` (the same selection either way)
 
     Returns
     -------
@@ -229,7 +231,9 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
     """
     # a reference heard (s >= 0), not older than max_age: an entry with s = −1 never wins a merge
     lo = max(t - max_age, 0)
-    if uid is not None and kernels_pass.use(ts.size):         # the compiled sweep (the same selection;
+    if compiled is None:
+        compiled = uid is not None and kernels_pass.use(ts.size)
+    if uid is not None and compiled:                          # the compiled sweep (the same selection;
         n = len(ts)                                           # its packed rows, of placeholders, unused)
         _, _, _, _, _, c, roff, _ = kernels_pass.after_select(
             t, np.asarray(R, float), (uid, C, ts, ts, C, ts, ts), kernels_pass.full_counts(ts.shape),

@@ -27,6 +27,11 @@ SHORT = 256
 #: (the numpy code's values, bit for bit: ``tests/test_sim_fast.py``)
 COMPILED = 1 << 12
 
+#: a team of at most this many UAVs takes :meth:`Evidence.step`'s path on Python values
+#: (:meth:`Evidence._step_small`: dicts over the few pairs instead of sorts and searches; the same
+#: rows and pair memory, bit for bit: ``tests/test_small_passes.py``)
+SMALL_TEAM = 16
+
 DTYPE = [("t", "i4"), ("uav_i", "i4"), ("uav_j", "i4"), ("bound", "f8"), ("by", "i4"), ("age", "i4")]
 _DTYPE = np.dtype(DTYPE)           # (made once: a dtype from a list is parsed at every use)
 
@@ -305,6 +310,12 @@ class Evidence:
         o = np.argsort(key)
         self.key, self.bound = key[o].astype(np.int64), gap[o]
         self.by, self.age = np.zeros(len(o), np.int64), np.zeros(len(o), np.int64)
+        # the small path writes its rows from Python ints: only for ids the rows' int32 fields hold as
+        # the numpy path's cast does (the same values)
+        self._py = self.L <= SMALL_TEAM and (not self.L or (int(self.ids.min()) >= -2 ** 31
+                                                           and int(self.ids.max()) < 2 ** 31))
+        self._row_of = {u: k for k, u in enumerate(self.ids.tolist())}
+        self._idl = self.ids.tolist()
 
     @property
     def last(self) -> dict:
@@ -323,6 +334,9 @@ class Evidence:
         the same radius), if known."""
         if not self.enabled:
             return
+        if self._py and self.L <= SMALL_TEAM and -2 ** 31 <= t < 2 ** 31:
+            if self._step_small(t, P, records, flat, pairs):
+                return
         L, rowof = self.L, self._rowof
         moved = np.fromiter((rec.get("action") != "hold" for rec in records), bool, len(records))
         if flat is not None:
@@ -364,6 +378,68 @@ class Evidence:
             blk["t"], blk["uav_i"], blk["uav_j"] = t, self.ids[i], self.ids[j]
             blk["bound"], blk["by"], blk["age"] = bound, by, age
             self.rows.append(blk)
+
+    def _step_small(self, t: int, P, records, flat, pairs) -> bool:
+        """:meth:`step` on Python values for a few UAVs (the numpy path's rows and pair memory, bit
+        for bit): the largest bound of each pair (ties: the first; a NaN beats every number, the
+        first NaN) in a dict, the pairs in range looked up in it and in the memory. False (nothing
+        done): as many certificates as :meth:`step` takes to its compiled loops (numba loaded)."""
+        L, rowof = self.L, self._row_of
+        moved = [rec.get("action") != "hold" for rec in records]
+        if flat is not None:
+            A, fid, fb, fa = flat
+            ent = [e for e in zip(np.asarray(A, np.int64).tolist(), np.asarray(fid, np.int64).tolist(),
+                                  np.asarray(fb, float).tolist(), np.asarray(fa, np.int64).tolist()) if moved[e[0]]]
+        else:
+            ent = []
+            for k in range(len(records)):
+                if moved[k]:
+                    rec = records[k]
+                    ent += zip([k] * len(rec["ids"]), np.asarray(rec["ids"], np.int64).tolist(),
+                               np.asarray(rec["bound"], float).tolist(), np.asarray(rec["ages"], np.int64).tolist())
+        if len(ent) >= COMPILED and kernels.path() == "numba":
+            return False
+        best: dict = {}                            # pair key -> its certificate (bound, by, age)
+        for me, u, b, a in ent:
+            o = rowof.get(u, -1)
+            key = (me if me < o else o) * L + (o if me < o else me)
+            cur = best.get(key)
+            if cur is None or (cur[0] == cur[0] and (b != b or b > cur[0])):
+                best[key] = (b, self._idl[me], a)
+        if pairs is None:
+            pairs = cKDTree(P).query_pairs(self.radius, output_type="ndarray") if L > 1 else np.zeros((0, 2), int)
+        pr = np.asarray(pairs, np.int64).reshape(-1, 2).tolist()
+        pk = sorted((i if i < j else j) * L + (j if i < j else i) for i, j in pr)
+        mem = dict(zip(self.key.tolist(), zip(self.bound.tolist(), self.by.tolist(), self.age.tolist())))
+        rows, nocert = [], []
+        ninf = -np.inf
+        ids = self._idl
+        for q in pk:
+            i, j = divmod(q, L)
+            c = best.get(q)
+            if c is not None:
+                b, by, a = c
+            elif moved[i] or moved[j]:                 # a move without a certificate for this pair: no bound
+                b, by, a = ninf, -1, -1
+                nocert.append(q)
+            else:                                      # both held: the recorded bound, inherited (by 0)
+                m = mem.get(q)
+                b, by, a = (m[0], 0, m[2]) if m is not None else (ninf, 0, -1)
+            rows.append((t, ids[i], ids[j], b, by, a))
+        # the pair memory: old, then the certificates, then the uncertified moves (later wins)
+        if best or nocert:
+            mem.update(best)
+            for q in nocert:
+                mem[q] = (ninf, -1, -1)
+            k = sorted(mem)
+            v = [mem[q] for q in k]
+            self.key = np.array(k, np.int64)
+            self.bound = np.array([x[0] for x in v], float)
+            self.by = np.array([x[1] for x in v], np.int64)
+            self.age = np.array([x[2] for x in v], np.int64)
+        if rows:
+            self.rows.append(np.array(rows, dtype=_DTYPE))
+        return True
 
     def _numpy_pairs(self, pk, i, j, moved, ck, b, me, ag):
         """:meth:`step`'s certificates and pair memory in numpy (what :func:`_first_max_sorted` and

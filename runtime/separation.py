@@ -20,6 +20,7 @@ differently with the number of rows). ``r0``/``r`` may be one point (d,) or one 
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 
@@ -111,6 +112,106 @@ class Shape:
         return rowdot(np.atleast_2d(N)[:, None, :], V[None, :, :])
 
 
+#: up to this many rows, :func:`certify_rows` and :func:`bounds` compute row by row on Python floats
+#: (:func:`certify_list`, :func:`bounds_list`): the same IEEE operations in the same order as the
+#: numpy code (products summed coordinate by coordinate in index order, ``math.sqrt`` and
+#: ``np.sqrt`` both correctly rounded, exact maxima and minima), so the same bits, without numpy's
+#: per-call overhead (tens of calls of 1–3 µs each for a handful of rows)
+SMALL = 24
+
+
+def _lists(shape: Shape):
+    """``shape``'s hull vertices, candidate directions and their widths as Python floats (tuples),
+    made once per shape (again if its arrays were replaced)."""
+    c = shape.__dict__.get("_py")
+    if c is None or c[0] is not shape.hull_vertices or c[1] is not shape.W:
+        V, W = shape.hull_vertices, shape.W
+        c = (V, W, [tuple(v) for v in V.tolist()], [tuple(w) for w in W.tolist()], shape.sigW.tolist())
+        shape._py = c
+    return c[2], c[3], c[4]
+
+
+def _dot(x, y) -> float:
+    """``rowdot`` of two sequences of Python floats: products summed in index order."""
+    s = x[0] * y[0]
+    for i in range(1, len(x)):
+        s += x[i] * y[i]
+    return s
+
+
+#: :func:`_dot` for d = 2 and 3, written out (the same operations: ``(x0 y0 + x1 y1) + x2 y2``)
+DOTS = {2: lambda x, y: x[0] * y[0] + x[1] * y[1], 3: lambda x, y: x[0] * y[0] + x[1] * y[1] + x[2] * y[2]}
+
+
+def _width(V, n) -> float:
+    """:meth:`Shape.width` of one direction ``n`` (a sequence of floats) over the vertices ``V``
+    (tuples of floats): the largest projection minus the smallest (the same bits when the width is
+    not 0: a max and a min are exact; only their zero's sign could differ, for a flat shape)."""
+    if len(n) == 2:
+        n0, n1 = n
+        P = [n0 * v0 + n1 * v1 for v0, v1 in V]
+    elif len(n) == 3:
+        n0, n1, n2 = n
+        P = [n0 * v0 + n1 * v1 + n2 * v2 for v0, v1, v2 in V]
+    else:
+        P = [_dot(n, v) for v in V]
+    hi, lo = max(P), min(P)
+    if hi - lo > 0.0:
+        return hi - lo
+    p = np.array(P)                 # (0, or a NaN: numpy's own max and min, their zero's sign and NaN)
+    return float(p.max() - p.min())
+
+
+def certify_list(shape: Shape, r0s, Cs, ages, alpha_min: float, delta: float, sides=None):
+    """:func:`certify_rows` row by row on Python floats (the same bits): ``r0s``, ``Cs`` (k,) of
+    sequences of d floats (one reference per row), ``ages`` (k,) ints or floats, ``sides`` None or
+    ``(S, b, valid)`` (k,) lists. Returns ``(N, Q, rhs)``: lists (k,) of d-tuples and floats; row k
+    is ``−N[k]·r <= −rhs[k]``."""
+    V, W, sigW = _lists(shape)
+    W0 = W[0]
+    d = len(W0)
+    dot = DOTS.get(d, _dot)
+    WS = list(zip(W, sigW))
+    alpha_min, delta = float(alpha_min), float(delta)
+    sqrt = math.sqrt
+    Ns, Qs, rhs = [], [], []
+    for k in range(len(Cs)):
+        r, c = r0s[k], Cs[k]
+        D = [r[i] - c[i] for i in range(d)]
+        nrm = sqrt(dot(D, D))
+        E = tuple([x / nrm for x in D]) if nrm > 1e-12 else W0      # (D / max(nrm, 1e-12))
+        gW = [dot(D, w) - sw for w, sw in WS]
+        gb = max(gW)                                # the first of the largest: argmax's
+        sg = sum(gW)
+        if sg == sg:                                # (no NaN)
+            j = gW.index(gb)
+        else:                                       # a NaN (or ±inf): argmax's first NaN, else its first max
+            j = next((i for i, x in enumerate(gW) if x != x), None)
+            j = int(np.argmax(gW)) if j is None else j
+            gb = gW[j]
+        n = E if dot(D, E) - _width(V, E) >= gb else W[j]
+        q = dot(n, c) + delta * float(ages[k])
+        wn = _width(V, n)
+        if sides is not None and sides[2][k]:
+            sn = tuple([-x for x in sides[0][k]])
+            qs = -float(sides[1][k])
+            ws = _width(V, sn)
+            if dot(sn, r) - qs - ws > dot(n, r) - q - wn:
+                n, q, wn = sn, qs, ws
+        Ns.append(n)
+        Qs.append(q)
+        rhs.append(q + wn + alpha_min + MARGIN)
+    return Ns, Qs, rhs
+
+
+def bounds_list(shape: Shape, rs, Ns, Qs) -> list:
+    """:func:`bounds` row by row on Python floats (the same bits): ``rs``, ``Ns`` (k,) sequences of
+    d floats, ``Qs`` (k,) floats -> list (k,)."""
+    V = _lists(shape)[0]
+    dot = DOTS.get(len(Ns[0]), _dot) if len(Ns) else _dot
+    return [dot(n, r) - q - _width(V, n) for r, n, q in zip(rs, Ns, Qs)]
+
+
 def choose_directions(shape: Shape, r0, C) -> np.ndarray:
     """For each centre c_k (rows of C), the unit n with the largest gap ``n·(r0 − c_k) − σ(n)``
     among the candidate directions and the Euclidean one. Returns (k, d)."""
@@ -146,6 +247,20 @@ def certify_rows(shape: Shape, r0, C, ages, alpha_min: float, delta: float, side
     d = np.shape(r0)[-1]
     if not len(C):
         return np.zeros((0, d)), np.zeros(0), np.zeros((0, d)), np.zeros(0)
+    if len(C) <= SMALL and np.ndim(delta) == 0 and np.ndim(alpha_min) == 0:      # row by row, Python floats
+        k = len(C)
+        r0 = np.asarray(r0, float)
+        rl = r0.tolist()
+        rs = rl if r0.ndim == 2 else [rl] * k
+        sl = None
+        if sides is not None:
+            S, b, valid = sides
+            sl = (np.asarray(S, float).reshape(k, d).tolist(), np.asarray(b, float).reshape(k).tolist(),
+                  np.asarray(valid, bool).reshape(k).tolist())
+        N, Q, rhs = certify_list(shape, rs, np.asarray(C, float).tolist(), np.asarray(ages, float).reshape(k).tolist(),
+                                 alpha_min, delta, sl)
+        Na = np.array(N, float).reshape(k, d)
+        return -Na, -np.array(rhs, float), Na, np.array(Q, float)
     N = choose_directions(shape, r0, C)
     Q = rowdot(N, C) + delta * np.asarray(ages, float)
     if sides is not None:
@@ -164,6 +279,11 @@ def certify_rows(shape: Shape, r0, C, ages, alpha_min: float, delta: float, side
 def bounds(shape: Shape, r, N, Q) -> np.ndarray:
     """The certified lower bound on the next-step distance to each row's UAV: (k,)
     ``n·r − q − σ(n)`` (valid whether or not it reaches α_min)."""
+    if 0 < len(N) <= SMALL and np.ndim(N) == 2:                # row by row, Python floats
+        N, r = np.asarray(N, float), np.asarray(r, float)
+        rl = r.tolist()
+        return np.array(bounds_list(shape, rl if r.ndim == 2 else [rl] * len(N), N.tolist(),
+                                    np.broadcast_to(np.asarray(Q, float), (len(N),)).tolist()), float)
     return rowdot(N, r) - Q - shape.width(N)
 
 
