@@ -21,12 +21,23 @@ same bits (``tests/test_batch.py``). Large calls take compiled loops for the pas
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from . import kernels, kernels_merge, kernels_pass
-from .knowledge import RELAY_MAX, Need, Work, ages_of, by_id, freshest, near_mask, pack_relays, relay_select, table_dist
+from .knowledge import (
+    RELAY_MAX,
+    Need,
+    Work,
+    _dists,
+    _relay_cols,
+    ages_of,
+    by_id,
+    freshest,
+    near_mask,
+    pack_relays,
+    relay_select,
+    table_dist,
+)
 from .messages import pack_blocks
 from .separation import DOTS, _dot, _lists, _width, bounds, certify_list, certify_rows, isclose, rowdot, rownorm
 
@@ -249,23 +260,6 @@ SMALL_CELLS = 64
 def _ages_dtype(ts, fz, work):
     """The dtype of the ages the numpy passes compute (``work.a``'s, else ``ages_of``'s)."""
     return np.dtype(np.int64) if work is not None else np.result_type(ts.dtype, fz.dtype)
-
-
-def _dists(row, r) -> list:
-    """``table_dist`` of one table row: ``‖c − r‖`` of every centre ``c`` of ``row`` (K,) of d
-    floats, squares summed coordinate by coordinate in index order, then the root."""
-    sqrt = math.sqrt
-    if len(r) == 2:
-        r0, r1 = r
-        return [sqrt(x * x + y * y) for x, y in [(c0 - r0, c1 - r1) for c0, c1 in row]]
-    if len(r) == 3:
-        r0, r1, r2 = r
-        return [sqrt(x * x + y * y + z * z) for x, y, z in [(c0 - r0, c1 - r1, c2 - r2) for c0, c1, c2 in row]]
-    out = []
-    for c in row:
-        D = [c[i] - r[i] for i in range(len(r))]
-        out.append(sqrt(_dot(D, D)))
-    return out
 
 
 def _ages(t, tk, fk) -> list:
@@ -493,20 +487,11 @@ def _relay_small(t, tl, dist, radius, max_age, own, rmax, d):
     ``dist`` (n,) of lists (K,) (``table_dist(C, Rn)``); ``own`` (n,) ints or None; d: the dimension.
     Returns ``(M (k, 5 + 2d), off (n + 1,))``."""
     uidl, Cl, tsl, fzl, sal, sbl, sul = tl
-    lo = max(t - max_age, 0)
     out, off = [], [0]
-    for k in range(len(dist)):
-        dk, tk, uk = dist[k], tsl[k], uidl[k]
-        sel = [(uk[j], j) for j in range(len(dk)) if dk[j] <= radius and tk[j] >= lo]
-        if len(sel) > 1:
-            sel.sort()                               # by id
-        m = len(sel)
-        if m > rmax:                                 # the window: rmax from ((t + own) rmax) mod m, cyclically
-            o = ((t if own is None else t + own[k]) * rmax) % m
-            sel = [sel[p] for p in range(m) if (p - o) % m < rmax]
-        Ck, sak, fk, suk, sbk = Cl[k], sal[k], fzl[k], sul[k], sbl[k]
-        for u, j in sel:
-            out.append([float(u), float(tk[j]), float(fk[j]), float(suk[j])] + Ck[j] + sak[j] + [sbk[j]])
+    for k, cols in enumerate(_relay_cols(t, dist, tsl, uidl, radius, max(t - max_age, 0), own, rmax)):
+        Ck, sak, tk, fk, suk, sbk, uk = Cl[k], sal[k], tsl[k], fzl[k], sul[k], sbl[k], uidl[k]
+        for j in cols:                               # (pack_relays' row: uid, ts, fz, su, c, side axis, side b)
+            out.append([float(uk[j]), float(tk[j]), float(fk[j]), float(suk[j])] + Ck[j] + sak[j] + [sbk[j]])
         off.append(len(out))
     M = np.array(out, float) if out else np.empty((0, 5 + 2 * d))
     return M, np.array(off, np.int64)

@@ -16,6 +16,7 @@ table is then a row of it and the batched merge writes all of them at once.
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 
@@ -137,6 +138,27 @@ def table_dist(C, R, work=None) -> np.ndarray:
     return np.sqrt(s, out=s)
 
 
+def _dists(row, r) -> list:
+    """:func:`table_dist` of one table row on Python floats (the same bits): ``‖c − r‖`` of every
+    centre ``c`` of ``row`` (K,) of d floats, the squares summed coordinate by coordinate in index
+    order, then the root (``math.sqrt``, correctly rounded as ``np.sqrt``)."""
+    sqrt = math.sqrt
+    if len(r) == 2:
+        r0, r1 = r
+        return [sqrt(x * x + y * y) for x, y in [(c0 - r0, c1 - r1) for c0, c1 in row]]
+    if len(r) == 3:
+        r0, r1, r2 = r
+        return [sqrt(x * x + y * y + z * z) for x, y, z in [(c0 - r0, c1 - r1, c2 - r2) for c0, c1, c2 in row]]
+    out = []
+    for c in row:
+        s = (c[0] - r[0]) * (c[0] - r[0])
+        for i in range(1, len(r)):
+            x = c[i] - r[i]
+            s += x * x
+        out.append(sqrt(s))
+    return out
+
+
 def near_mask(t: int, R, C, ts, fz, delta, reach, work=None):
     """Which table entries can constrain a move of n agents this step (the filter of
     :meth:`Knowledge.near`), computed entry by entry (the same bits for one agent or a team).
@@ -242,6 +264,15 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
         cnt = np.diff(roff)
         A = np.repeat(np.arange(n), cnt)
         return (A, c, cnt) if counts else (A, c)
+    if uid is not None and ts.size <= SMALL:              # Python values: the same selection
+        Rl = np.asarray(R, float).tolist()
+        dl = [_dists(row, r) for row, r in zip(C.tolist(), Rl)] if dist is None else np.asarray(dist).tolist()
+        cols = _relay_cols(t, dl, ts.tolist(), uid.tolist(), radius, lo,
+                           None if own is None else np.asarray(own, np.int64).tolist(), rmax)
+        cnt = np.array([len(x) for x in cols], np.int64)
+        A = np.repeat(np.arange(len(cols)), cnt)
+        c = np.array([j for x in cols for j in x], np.int64)
+        return (A, c, cnt) if counts else (A, c)
     if dist is None:
         dist = table_dist(C, R, work)
     near = dist <= radius if work is None else np.less_equal(dist, radius, out=work.far)
@@ -261,10 +292,42 @@ def relay_select(t: int, R, C, ts, radius: float, max_age: int, work=None, dist=
     return (A, c, cnt) if counts else (A, c)
 
 
+def _relay_cols(t: int, dist, tsl, uidl, radius: float, lo: int, own, rmax: int) -> list:
+    """:func:`relay_select`'s rule on Python values (lists (n,) of lists (K,): distances, steps, ids;
+    ``own`` (n,) ints or None): every agent's relayed columns, by id — fresh (``ts >= lo``), within
+    ``radius``, and when more than ``rmax`` are, the window of ``rmax`` from position
+    ``((t + own) rmax) mod m``, cyclically. The same selection as the numpy code."""
+    out = []
+    for k in range(len(dist)):
+        dk, tk, uk = dist[k], tsl[k], uidl[k]
+        sel = [(uk[j], j) for j in range(len(dk)) if dk[j] <= radius and tk[j] >= lo]
+        if len(sel) > 1:
+            sel.sort()                               # by id (distinct in a row): the logical table's order
+        m = len(sel)
+        if m > rmax:
+            o = ((t if own is None else t + own[k]) * rmax) % m
+            sel = [sel[p] for p in range(m) if (p - o) % m < rmax]
+        out.append([j for _, j in sel])
+    return out
+
+
+#: :func:`relay_select` (with ``uid``, off the compiled path) and :func:`pack_relays` on tables of at
+#: most this many cells (n·K) compute on Python values (one agent's table in ``Knowledge.relay``): the
+#: same selection and values without numpy's per-call overhead
+SMALL = 64
+
+
 def pack_relays(uid, C, ts, fz, sa, sb, su, A, c) -> np.ndarray:
     """The packed entries (see :class:`~.messages.Relay`) of table cells ``(A, c)``: (k, 5 + 2d).
     ``uid`` (n, K) is the id of every table column, the other arrays the tables (n, K[, d])."""
     d = C.shape[-1]
+    if uid.size <= SMALL:                                  # Python values (float(): numpy's int -> float cast)
+        if not len(A):
+            return np.empty((0, 5 + 2 * d))
+        uidl, Cl, tsl, fzl, sal, sbl, sul = (x.tolist() for x in (uid, C, ts, fz, sa, sb, su))
+        return np.array([[float(uidl[k][j]), float(tsl[k][j]), float(fzl[k][j]), float(sul[k][j])] + Cl[k][j]
+                         + sal[k][j] + [sbl[k][j]] for k, j in zip(np.asarray(A).tolist(), np.asarray(c).tolist())],
+                        float)
     fi = np.asarray(A) * uid.shape[1] + c                  # flat cells (1-D gathers, the same values)
     M = np.empty((len(fi), 5 + 2 * d))
     M[:, 0], M[:, 1], M[:, 2], M[:, 3] = (x.reshape(-1)[fi] for x in (uid, ts, fz, su))
