@@ -431,9 +431,9 @@ class Evidence:
             mem.update(best)
             for q in nocert:
                 mem[q] = (ninf, -1, -1)
-            k = sorted(mem)
-            v = [mem[q] for q in k]
-            self.key = np.array(k, np.int64)
+            keys = sorted(mem)
+            v = [mem[q] for q in keys]
+            self.key = np.array(keys, np.int64)
             self.bound = np.array([x[0] for x in v], float)
             self.by = np.array([x[1] for x in v], np.int64)
             self.age = np.array([x[2] for x in v], np.int64)

@@ -127,7 +127,7 @@ def _lists(shape: Shape):
     if c is None or c[0] is not shape.hull_vertices or c[1] is not shape.W:
         V, W = shape.hull_vertices, shape.W
         c = (V, W, [tuple(v) for v in V.tolist()], [tuple(w) for w in W.tolist()], shape.sigW.tolist())
-        shape._py = c
+        shape.__dict__["_py"] = c
     return c[2], c[3], c[4]
 
 
@@ -186,8 +186,8 @@ def certify_list(shape: Shape, r0s, Cs, ages, alpha_min: float, delta: float, si
         if sg == sg:                                # (no NaN)
             j = gW.index(gb)
         else:                                       # a NaN (or ±inf): argmax's first NaN, else its first max
-            j = next((i for i, x in enumerate(gW) if x != x), None)
-            j = int(np.argmax(gW)) if j is None else j
+            nan = [i for i, x in enumerate(gW) if x != x]
+            j = nan[0] if nan else int(np.argmax(gW))
             gb = gW[j]
         n = E if dot(D, E) - _width(V, E) >= gb else W[j]
         q = dot(n, c) + delta * float(ages[k])

@@ -283,3 +283,26 @@ def test_reference_mission_small_paths_equal_numpy(reference, numpy_ref, monkeyp
         for u, v in zip(x, y):
             _same(u, v, "Step.after")
     assert sum(len(x[0]) for x in got[::2]) > 0          # relayed entries were compared
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_certify_rows_small_equals_numpy_where_sums_overflow(d, numpy_ref):
+    """Finite inputs near the largest double: the differences overflow to ±inf, the gaps to NaN
+    (inf · 0) and the Euclidean direction to NaN: argmax's choice (its first NaN) is numpy's."""
+    rng = np.random.default_rng(60 + d)
+    sh = _shape(rng, d, "box")
+    nan = 0
+    for _ in range(20):
+        k = int(rng.integers(1, 8))
+        r0 = rng.choice([-1.0, 1.0], d) * 1.5e308
+        C = -np.sign(r0) * rng.uniform(0.5, 1.7, (k, d)) * 1e308
+        C[rng.random((k, d)) < 0.3] = 1.0
+        ages = rng.integers(0, 4, k)
+        with np.errstate(all="ignore"):
+            got = certify_rows(sh, r0, C, ages, AMIN, DELTA)
+            want = numpy_ref(certify_rows, sh, r0, C, ages, AMIN, DELTA)
+        for x, y in zip(got, want):
+            _same(x, y, "certify_rows, overflow")
+        with np.errstate(all="ignore"):
+            nan += int(np.isinf(r0 - C).any())          # D = ±inf: NaN gaps (inf · 0) before argmax
+    assert nan > 0
