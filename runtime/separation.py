@@ -171,7 +171,7 @@ def certify_list(shape: Shape, r0s, Cs, ages, alpha_min: float, delta: float, si
     W0 = W[0]
     d = len(W0)
     dot = DOTS.get(d, _dot)
-    WS = list(zip(W, sigW))
+    WS = [w + (sw,) for w, sw in zip(W, sigW)]      # (w_0, ..., w_{d-1}, σ(w))
     alpha_min, delta = float(alpha_min), float(delta)
     sqrt = math.sqrt
     Ns, Qs, rhs = [], [], []
@@ -180,7 +180,14 @@ def certify_list(shape: Shape, r0s, Cs, ages, alpha_min: float, delta: float, si
         D = [r[i] - c[i] for i in range(d)]
         nrm = sqrt(dot(D, D))
         E = tuple([x / nrm for x in D]) if nrm > 1e-12 else W0      # (D / max(nrm, 1e-12))
-        gW = [dot(D, w) - sw for w, sw in WS]
+        if d == 2:                                  # the candidates' gaps D·w − σ(w), written out
+            D0, D1 = D
+            gW = [D0 * w0 + D1 * w1 - sw for w0, w1, sw in WS]
+        elif d == 3:
+            D0, D1, D2 = D
+            gW = [D0 * w0 + D1 * w1 + D2 * w2 - sw for w0, w1, w2, sw in WS]
+        else:
+            gW = [dot(D, w[:d]) - w[d] for w in WS]
         gb = max(gW)                                # the first of the largest: argmax's
         sg = sum(gW)
         if sg == sg:                                # (no NaN)

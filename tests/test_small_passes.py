@@ -177,7 +177,7 @@ def test_certify_rows_and_bounds_small_equal_numpy(d, numpy_ref):
     a centre on the reference and 1e-13 from it, side promises both used and not, extreme scales."""
     rng = np.random.default_rng(40 + d)
     W = separation.candidate_directions(d)
-    for it in range(60):
+    for it in range(200):
         sh = _shape(rng, d, "box" if it % 2 else "poly")
         scale = [1.0, 1e-150, 1e150, 1e-3][it % 4]
         k = int(rng.integers(1, separation.SMALL + 1))
@@ -185,6 +185,9 @@ def test_certify_rows_and_bounds_small_equal_numpy(d, numpy_ref):
         C = r0 + rng.uniform(-4, 4, (k, d)) * scale
         m = rng.random(k) < 0.3
         C[m] = r0 - W[rng.integers(0, len(W), int(m.sum()))] * 2.0 * scale      # on a candidate direction
+        m = rng.random(k) < 0.4                     # ulps off one: the Euclidean gap within ulps of its
+        C[m] = r0 - (W[rng.integers(0, len(W), int(m.sum()))] * rng.uniform(0.5, 3) + rng.normal(size=(int(m.sum()), d))
+                     * 1e-15) * scale               # (the choice's tie: every rounding step counts)
         C[0] = r0
         if k > 1:
             C[1] = r0 + 1e-13
