@@ -251,10 +251,12 @@ def rows_pass(t: int, R, uid, C, ts, fz, sa, sb, su, shape, delta: float, reach:
 
 
 #: a pass over at most this many table cells (n·K) that does not take the compiled path computes
-#: entry by entry on Python floats (:func:`_rows_small`, :func:`_after_small`): the numpy code's IEEE
-#: operations in its order (docs §7.8, "small passes"), without numpy's per-call overhead. Measured
-#: (the reference mission, 25 cells a step, and one agent's 5): see docs §7.8
-SMALL_CELLS = 64
+#: entry by entry on Python floats (:func:`_rows_small`, :func:`_evidence_small`, :func:`_relay_small`):
+#: the numpy code's IEEE operations in its order, without numpy's per-call overhead. Measured (CPU
+#: µs for rows + evidence + relay on random tables of tests/test_small_passes.py, small / numpy, on
+#: a loaded machine): n·K = 5 146 / 339, 25 353 / 532, 64 706 / 651, 100 960 / 580; the reference
+#: mission (25 cells a step) and one agent's table (5) are below it, the grid at L = 10 (80) above
+SMALL_CELLS = 32
 
 
 def _ages_dtype(ts, fz, work):

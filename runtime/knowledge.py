@@ -313,8 +313,8 @@ def _relay_cols(t: int, dist, tsl, uidl, radius: float, lo: int, own, rmax: int)
 
 #: :func:`relay_select` (with ``uid``, off the compiled path) and :func:`pack_relays` on tables of at
 #: most this many cells (n·K) compute on Python values (one agent's table in ``Knowledge.relay``): the
-#: same selection and values without numpy's per-call overhead
-SMALL = 64
+#: same selection and values without numpy's per-call overhead (the size rule of ``batch.SMALL_CELLS``)
+SMALL = 32
 
 
 def pack_relays(uid, C, ts, fz, sa, sb, su, A, c) -> np.ndarray:

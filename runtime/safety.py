@@ -29,8 +29,10 @@ COMPILED = 1 << 12
 
 #: a team of at most this many UAVs takes :meth:`Evidence.step`'s path on Python values
 #: (:meth:`Evidence._step_small`: dicts over the few pairs instead of sorts and searches; the same
-#: rows and pair memory, bit for bit: ``tests/test_small_passes.py``)
-SMALL_TEAM = 16
+#: rows and pair memory, bit for bit: ``tests/test_small_passes.py``). Measured (CPU µs per step,
+#: Python / numpy, random certificates ~2L a step and half of all pairs in range, loaded machine):
+#: L = 5 68 / 105, 8 84 / 113, 10 100 / 118, 12 136 / 129, 16 154 / 143
+SMALL_TEAM = 10
 
 DTYPE = [("t", "i4"), ("uav_i", "i4"), ("uav_j", "i4"), ("bound", "f8"), ("by", "i4"), ("age", "i4")]
 _DTYPE = np.dtype(DTYPE)           # (made once: a dtype from a list is parsed at every use)

@@ -116,8 +116,9 @@ class Shape:
 #: (:func:`certify_list`, :func:`bounds_list`): the same IEEE operations in the same order as the
 #: numpy code (products summed coordinate by coordinate in index order, ``math.sqrt`` and
 #: ``np.sqrt`` both correctly rounded, exact maxima and minima), so the same bits, without numpy's
-#: per-call overhead (tens of calls of 1–3 µs each for a handful of rows)
-SMALL = 24
+#: per-call overhead (tens of calls of 1–3 µs each). Measured (2-D, a box, CPU µs per call, Python /
+#: numpy, loaded machine): 2 rows 14 / 100, 6 rows 51 / 103, 12 rows 101 / 125, 24 rows 175 / 137
+SMALL = 16
 
 
 def _lists(shape: Shape):

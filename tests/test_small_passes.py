@@ -110,10 +110,11 @@ CASES = [(d, n, K, scale, kind) for d in (2, 3) for n, K in ((1, 5), (5, 5), (3,
 
 
 @pytest.mark.parametrize("d,n,K,scale,kind", CASES)
-def test_rows_evidence_relay_small_equal_numpy(d, n, K, scale, kind, numpy_ref):
+def test_rows_evidence_relay_small_equal_numpy(d, n, K, scale, kind, numpy_ref, monkeypatch):
     rng = np.random.default_rng([d, n, K, int(np.log10(scale)) + 200, len(kind)])
     sh = _shape(rng, d, kind)
-    assert n * K <= batch.SMALL_CELLS
+    for mod, name in ((batch, "SMALL_CELLS"), (knowledge, "SMALL")):     # (the small paths past their size rule too)
+        monkeypatch.setattr(mod, name, max(getattr(mod, name), n * K))
     ties = {"rows": 0, "far": 0, "relay": 0}
     for _it in range(10):
         t = int(rng.integers(2, 12))
@@ -180,7 +181,7 @@ def test_certify_rows_and_bounds_small_equal_numpy(d, numpy_ref):
     for it in range(200):
         sh = _shape(rng, d, "box" if it % 2 else "poly")
         scale = [1.0, 1e-150, 1e150, 1e-3][it % 4]
-        k = int(rng.integers(1, separation.SMALL + 1))
+        k = int(rng.integers(1, separation.SMALL + 1))          # (at most SMALL rows: the small path)
         r0 = np.round(rng.uniform(-3, 3, d) * 4) / 4 * scale
         C = r0 + rng.uniform(-4, 4, (k, d)) * scale
         m = rng.random(k) < 0.3
@@ -236,6 +237,7 @@ def _evidence_feed(rng, L, steps, flat, ev):
 
 @pytest.mark.parametrize("L,flat", [(2, True), (5, True), (5, False), (16, True), (16, False)])
 def test_evidence_step_small_equals_numpy(L, flat, numpy_ref, monkeypatch):
+    monkeypatch.setattr(safety, "SMALL_TEAM", max(safety.SMALL_TEAM, L))
     sh = Shape(np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]))
     calls = []
     small = safety.Evidence._step_small
