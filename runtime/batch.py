@@ -17,7 +17,10 @@ row a: agent a's table). The passes (docs/method.md §7.8):
 heterogeneous team's agents compute them per type themselves). Every value is computed entry by
 entry (:mod:`~.separation`'s row-wise arithmetic), so one agent alone and the whole team give the
 same bits (``tests/test_batch.py``). Large calls take compiled loops for the passes' selections
-(:mod:`~.kernels_pass`, numba, when installed; the same bits: ``tests/test_pass_kernels.py``).
+(:mod:`~.kernels_pass`, numba, when installed; the same bits: ``tests/test_pass_kernels.py``); small
+ones (at most :data:`SMALL_CELLS` table cells: a handful of UAVs, or one agent's table) compute entry
+by entry on Python floats, with the numpy code's IEEE operations in its order (the same bits:
+``tests/test_small_passes.py``), without numpy's per-call overhead.
 """
 from __future__ import annotations
 
