@@ -218,7 +218,6 @@ class Modes:
         self._off = None                 # slot_offset's last (heading bits, Δlateral, Δlevel, spacing, offset,
         #                                  the heading if it cannot change (else None), the offset as floats)
         self._trail_l = None             # (trail[-1], its floats): the last breadcrumb (read-only) as floats
-        self._rl = None                  # (r, its floats) of the last read-only reference follower_slots had
         self._rho = None                 # visible's (shape, half width) of the agent's own shape
 
     def set_topology(self, order):
@@ -398,12 +397,7 @@ class Modes:
         tl = T.clip_slot_l(rl, ol)                              # clip(ref + off), as floats
         target = np.array(tl)
         if T.obstacles:                                         # (visible without obstacles: True)
-            rr = self._rl                                       # r's floats, kept while r cannot change
-            if rr is None or rr[0] is not r:
-                rr = (r, r.tolist())
-                if type(r) is np.ndarray and not r.flags.writeable and r.base is None:
-                    self._rl = rr
-            vis = self.visible(r, target, rr[1], tl)
+            vis = self.visible(r, target, r.tolist(), tl)
         else:
             vis = True
         if not vis:

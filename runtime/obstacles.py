@@ -163,12 +163,30 @@ def obstacle_row(points, normals, shape, r, v=None):
         # the rows of W @ P.T and (−W) @ V.T)
         r = np.asarray(r, float)
         w = np.asarray(v, float)
-        room = W0.dot(r) - off0                    # (ndarray.dot: @'s bits, less overhead)
-        best = int(room.argmax())
-        vals = M.dot(w)
+        # the products on arrays (ndarray.dot: @'s bits, less overhead), the rest in Python floats:
+        # the first largest room (argmax's pick: ``max`` keeps the first of equal values, ``index``
+        # finds the first value equal to it), the two largest support values (max is exact) and one
+        # IEEE subtraction each, as on numpy scalars
+        room = (W0.dot(r) - off0).tolist()
+        rb = max(room)
+        vals = M.dot(w).tolist()
         k = len(P)
-        off = _MAX(vals[:k]) + _MAX(vals[k:])        # .max() without its wrapper
-        return (w, float(off)) if w.dot(r) - off > room[best] else (W0[best], float(off0[best]))
+        hO, hS = max(vals[:k]), max(vals[k:])
+        # (NaN among the values: argmax and maximum pick it, max may not; a largest value ±0: maximum
+        # keeps 0.0 of (−0.0, 0.0), max the first — with BLAS sums started at +0.0 the products give
+        # no −0.0, so this only guards other kernels; tests/test_agent_fast4.py)
+        nan = rb + hO + hS + sum(room) + sum(vals)            # NaN when any of them is (or inf − inf)
+        if hO == 0.0 or hS == 0.0 or rb == 0.0 or nan != nan:  # a signed zero or NaN: numpy's picks
+            room_a = W0.dot(r) - off0
+            best = int(room_a.argmax())
+            va = M.dot(w)
+            off = _MAX(va[:k]) + _MAX(va[k:])
+            return (w, float(off)) if w.dot(r) - off > room_a[best] else (W0[best], float(off0[best]))
+        off = hO + hS
+        if float(w.dot(r)) - off > rb:
+            return w, off
+        best = room.index(rb)
+        return W0[best], float(off0[best])
     W = []
     if v is not None:
         W.append(np.asarray(v, float))

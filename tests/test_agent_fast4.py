@@ -1,0 +1,257 @@
+"""Issue 9, the agents' own step (fifth round): each shortcut checked bit for bit against the formula
+it replaces (kept here), on the calls of a recorded mission and on random cases, with the cases that
+must invalidate a cache (the runs themselves: the run hashes, tests/test_batch.py)."""
+import numpy as np
+import pytest
+
+from setsynth.runtime import obstacles as obs
+from setsynth.runtime import separation
+from setsynth.runtime.agent import Agent
+
+
+@pytest.fixture(scope="module")
+def team(reference):
+    from setsynth.runtime.families import load_runtime_families
+    from setsynth.runtime.team import Team
+    cors, grid, _ = load_runtime_families(reference.path, reference.scenario)
+    return Team(reference.scenario, cors, grid)
+
+
+def _agent(team):
+    uid = min(team.starts)
+    return Agent(uid, team, np.r_[team.starts[uid], np.zeros(team.model.A.shape[0] - team.model.dim)])
+
+
+def _bits(v):
+    return np.asarray(v, float).tobytes()
+
+
+# ------------------------------------------------------------------ the 2-D obstacle row
+def _row_numpy(points, normals, shape, r, v):
+    """obstacle_row's 2-D candidate choice on numpy arrays and scalars (the formula replaced)."""
+    P = np.asarray(points, float)
+    W0, off0, M = obs._fixed_candidates(P, normals, shape)
+    r = np.asarray(r, float)
+    w = np.asarray(v, float)
+    room = W0.dot(r) - off0
+    best = int(room.argmax())
+    vals = M.dot(w)
+    k = len(P)
+    off = np.maximum.reduce(vals[:k]) + np.maximum.reduce(vals[k:])
+    return (w, float(off)) if w.dot(r) - off > room[best] else (W0[best], float(off0[best]))
+
+
+def _same_row(got, want):
+    assert _bits(got[0]) == _bits(want[0])
+    assert type(got[1]) is float and np.float64(got[1]).tobytes() == np.float64(want[1]).tobytes()
+
+
+@pytest.fixture(scope="module")
+def row_calls(reference):
+    """The obstacle rows of the reference mission (every call the agents make)."""
+    from setsynth.runtime import agent as agent_mod
+    from setsynth.runtime import simulate
+    calls = []
+    real = agent_mod.obstacle_row
+
+    def rec(*a):
+        calls.append(a)
+        return real(*a)
+    agent_mod.obstacle_row = rec
+    try:
+        simulate(reference.scenario, reference, seed=0, steps=300, batched=True)
+    finally:
+        agent_mod.obstacle_row = real
+    assert len(calls) > 100
+    return calls
+
+
+def test_obstacle_row_of_the_reference_mission_same_bits(row_calls):
+    picked = set()
+    for c in row_calls:
+        got, want = obs.obstacle_row(*c), _row_numpy(*c)
+        _same_row(got, want)
+        picked.add(got[0] is c[4])
+    assert picked == {True, False}            # both kinds of candidate won somewhere
+
+
+def test_obstacle_row_random_same_bits(team):
+    """Random references and unit directions round the team's obstacles, near ties between the
+    candidates (the closest-point normal equal to a facet normal, rooms equal), signed zeros and
+    NaN (numpy's own picks)."""
+    rng = np.random.default_rng(44)
+    n = 0
+    for k, ob in enumerate(team.obstacles):
+        nr = team.ob_normals[k]
+        c = ob.mean(axis=0)
+        for _ in range(400):
+            r = c + rng.normal(size=2) * 10.0 ** rng.uniform(-1, 1.5)
+            u = rng.random()
+            if u < 0.2:                               # a facet normal itself: equal rooms
+                w = np.array(nr[rng.integers(len(nr))], float)
+            elif u < 0.3:                              # a tube direction (shape.W)
+                w = np.array(team.shape.W[rng.integers(len(team.shape.W))], float)
+            else:
+                w = rng.normal(size=2)
+                w /= np.linalg.norm(w)
+            if rng.random() < 0.05:
+                w[rng.integers(2)] = -0.0 if rng.random() < 0.5 else 0.0
+            _same_row(obs.obstacle_row(ob, nr, team.shape, r, w), _row_numpy(ob, nr, team.shape, r, w))
+            n += 1
+    # the largest support value or the largest room exactly zero (either sign), and NaN
+    sq = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    from setsynth.runtime.team import _edge_normals
+    nsq = _edge_normals(sq)
+    for r in ([0.0, 5.0], [-0.0, 5.0], [5.0, 0.0], [0.0, -0.0], [np.nan, 1.0]):
+        for w in ([0.0, 1.0], [-0.0, 1.0], [1.0, 0.0], [1.0, -0.0], [np.nan, 0.0]):
+            r_, w_ = np.array(r), np.array(w)
+            got, want = obs.obstacle_row(sq, nsq, team.shape, r_, w_), _row_numpy(sq, nsq, team.shape, r_, w_)
+            _same_row(got, want)
+            n += 1
+    # ties of signed zeros (numpy's maximum keeps 0.0 of (−0.0, 0.0), max the first): a point tube at
+    # the origin (h_S = ±0) and vertices whose support along w is −0.0 and 0.0
+    from setsynth.runtime.separation import Shape
+    pt = Shape(np.array([[0.0, 0.0], [-0.0, -0.0], [0.0, -0.0]]))
+    tri = np.array([[-0.0, -1.0], [0.0, 1.0], [-2.0, 0.0]])
+    zz = np.array([[-0.0, -0.0], [0.0, 0.0], [-2.0, -1.0], [-1.0, -2.0]])    # supports −0.0 and 0.0 along w
+    zero_off = 0
+    with np.errstate(invalid="ignore", over="ignore"):
+        for r in ([3.0, 0.5], [3.0, 4.0], [-0.0, 4.0], [np.inf, 1.0], [-np.inf, 1.0], [1.0, np.inf], [1e308, -1e308]):
+            for w in ([1.0, 0.0], [1.0, -0.0], [0.0, 1.0], [0.6, 0.8], [np.inf, 0.0]):
+                for ob, sh in ((tri, pt), (zz, pt), (sq, pt), (sq, team.shape), (tri, team.shape)):
+                    r_, w_ = np.array(r), np.array(w)
+                    nr = _edge_normals(ob)
+                    got, want = obs.obstacle_row(ob, nr, sh, r_, w_), _row_numpy(ob, nr, sh, r_, w_)
+                    _same_row(got, want)
+                    zero_off += got[1] == 0.0 and got[0] is w_
+                    n += 1
+    assert zero_off > 0                           # the closest-point candidate won with offset ±0
+    assert n > 1000
+
+
+# ------------------------------------------------------------------ side promises
+def _promise_formula(sides, t, horizon, axis, b):
+    """_promise_side as it was: the dominated promises dropped (np.allclose), a copy appended."""
+    until = t + horizon
+    out = [p for p in sides if not (p[1] <= b and p[2] <= until and np.allclose(p[0], axis))]
+    return out + [(axis.copy(), b, until)]
+
+
+def test_promise_side_same_as_formula_with_its_axis_cache(team):
+    """Random promise sequences on a few axis objects, one of them changed in place between calls
+    (the same object with other bits: the cache must not serve it), a NaN axis, promises made by
+    hand (writable axes): the kept promises are the formula's, the new one has the axis' bits and
+    is read-only, and a promise on the same axis object shares its copy."""
+    rng = np.random.default_rng(45)
+    a = _agent(team)
+    axes = [np.array([1.0, 0.0]), np.array([0.6, 0.8]), np.array([np.nan, 1.0])]
+    made: dict = {}                                    # axis object -> (its bits, the copy promised)
+    shared = 0
+    for it in range(1500):
+        a.t = int(rng.integers(0, 200))
+        j = int(rng.integers(len(axes))) if rng.random() < 0.3 else it // 50 % len(axes)
+        axis = axes[j]
+        if rng.random() < 0.1 and j != 2:              # in place: the same object, other bits
+            axis += rng.choice([1e-9, 1e-6, 1e-3]) * rng.normal(size=2)
+        if rng.random() < 0.1:                         # a promise by hand, of a writable copy
+            a.sides.append((axis + rng.choice([0.0, 1e-7, 1e-4]), float(rng.normal()), int(rng.integers(0, 300))))
+        if len(a.sides) > 12:
+            a.sides = a.sides[-6:]
+        before = list(a.sides)
+        b = float(rng.normal() * 3)
+        want = _promise_formula(before, a.t, team.side_horizon, axis, b)
+        prev = a._side_axis
+        a._promise_side(axis, b)
+        assert len(a.sides) == len(want)
+        assert all(g is w for g, w in zip(a.sides[:-1], want[:-1]))
+        new = a.sides[-1]
+        assert _bits(new[0]) == _bits(axis) and new[0] is not axis and not new[0].flags.writeable
+        assert new[1] == b and new[2] == want[-1][2]
+        last = made.get(id(axis))
+        if last is not None and last[0] == axis.tobytes() and prev is not None and prev[0] is axis:
+            assert new[0] is last[1]                    # the same object, the same bits: its copy shared
+            shared += 1
+        elif last is not None and last[0] != axis.tobytes():
+            assert new[0] is not last[1]                # changed in place: a new copy
+        made[id(axis)] = (axis.tobytes(), new[0])
+    assert shared > 100
+
+
+# ------------------------------------------------------------------ rows with side promises
+def _rows_formula(Gs, gs, r, delta, sides):
+    """_rows' stacking with side promises as it was."""
+    Gm, gm = separation.motion_bounds(r, delta)
+    Gp = np.array([p[0] for p in sides], float).reshape(len(sides), -1)
+    g = np.array(gs.tolist() + gm + [-p[1] for p in sides], float)
+    return np.concatenate([Gs, Gm, -Gp]), g
+
+
+def test_rows_with_side_promises_same_bits(team, monkeypatch):
+    """The agent's (C), (M), (P) rows against the formula, with the (M)+(P) block kept between calls:
+    promises added, expired, replaced by other read-only axes of the same values, or by writable
+    axes (never kept), axes of other lengths."""
+    rng = np.random.default_rng(46)
+    a = _agent(team)
+    d = team.model.dim
+    shared = [np.array([1.0, 0.0]), np.array([0.0, -1.0]), np.array([0.6, 0.8])]
+    for v in shared:
+        v.setflags(write=False)
+    n_kept = 0
+    for it in range(600):
+        a.t = int(rng.integers(0, 100))
+        a.r = rng.normal(size=d) * 10.0 ** rng.integers(-2, 3)
+        a.r.setflags(write=False)
+        k = int(rng.integers(0, 5))
+        Gs, gs = rng.normal(size=(k, d)), rng.normal(size=k)
+        sides = []
+        for _ in range(int(rng.integers(1, 4))):
+            u = rng.random()
+            if u < 0.7:
+                ax = shared[int(rng.integers(len(shared)))]
+            elif u < 0.85:                             # the same values, another read-only object
+                ax = shared[int(rng.integers(len(shared)))].copy()
+                ax.setflags(write=False)
+            else:                                      # writable: may change, never kept
+                ax = rng.normal(size=d)
+            sides.append((ax, float(rng.normal()), a.t + int(rng.integers(0, 60))))
+        a.sides = sides
+        pre = (np.arange(k), np.zeros(k, int), np.arange(k), Gs, gs, np.zeros((k, d)), np.zeros(k))
+        hit = a._tail
+        (G, g), _ = a._rows(pre)
+        n_kept += hit is not None and a._tail is hit
+        Gw, gw = _rows_formula(Gs, gs, a.r, team.delta, sides)
+        assert G.shape == Gw.shape and _bits(G) == _bits(Gw) and _bits(g) == _bits(gw)
+        # a writable axis changed in place after the call: the next call must see it
+        if any(p[0].flags.writeable for p in sides):
+            for p in sides:
+                if p[0].flags.writeable:
+                    p[0][0] += 1.0
+            (G2, _), _ = a._rows(pre)
+            assert _bits(G2) == _bits(_rows_formula(Gs, gs, a.r, team.delta, sides)[0])
+    assert n_kept > 50                                  # the kept block was used
+
+
+# ------------------------------------------------------------------ the platoon's fallback piece
+def test_platoon_fallback_piece_same_as_free_rows(team):
+    """The fallback's piece and target against ``free_rows`` and ``exit + 2 axis`` computed afresh;
+    a new region object, a new corridor object or another tube gives a new entry."""
+    import copy
+    a = _agent(team)
+    d = team.model.dim
+    for cor in team.corridors:
+        for _ in range(2):
+            (A, g), target = a._fallback(cor)
+            A0, b0 = team.tube.free_rows(*cor.region)
+            assert _bits(A) == _bits(A0) and _bits(g) == _bits(b0 - 1e-6)
+            assert _bits(target) == _bits(cor.exit[:d] + 2.0 * cor.axis)
+            assert not g.flags.writeable and not target.flags.writeable
+        first = a._fallback(cor)
+        assert a._fallback(cor)[0] is first[0]          # kept
+        c2 = copy.copy(cor)                             # another corridor object, another region
+        c2.region = (np.array(cor.region[0], float), np.array(cor.region[1], float) + 0.5)
+        (A2, g2), t2 = a._fallback(c2)
+        A0, b0 = team.tube.free_rows(*c2.region)
+        assert _bits(g2) == _bits(b0 - 1e-6) and g2.tobytes() != first[0][1].tobytes()
+        c2.region = (c2.region[0], c2.region[1] + 0.25)  # the same corridor object, a new region
+        (_, g3), _ = a._fallback(c2)
+        assert _bits(g3) == _bits(team.tube.free_rows(*c2.region)[1] - 1e-6)
