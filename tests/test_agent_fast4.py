@@ -197,7 +197,7 @@ def test_rows_with_side_promises_same_bits(team, monkeypatch):
     for v in shared:
         v.setflags(write=False)
     n_kept = 0
-    for it in range(600):
+    for _ in range(600):
         a.t = int(rng.integers(0, 100))
         a.r = rng.normal(size=d) * 10.0 ** rng.integers(-2, 3)
         a.r.setflags(write=False)
