@@ -250,6 +250,15 @@ def own_rows(msgs) -> np.ndarray:
     reference known from the sending step, the hold promise, the side promise (none: zero axis,
     bound 0, until −1)."""
     n, d = len(msgs), len(msgs[0].ref)
+    if n == 1:                  # one message (a sender's own entry, Message._own): one row from a list
+        m = msgs[0]
+        ref = np.asarray(m.ref, float).reshape(d).tolist()
+        sd = m.side
+        if sd is None:
+            return np.array([[m.sender, m.t, m.frozen, -1] + ref + [0.0] * (d + 1)], float)
+        sa = np.asarray(sd[0], float).reshape(-1).tolist()
+        if len(sa) == d:
+            return np.array([[m.sender, m.t, m.frozen, sd[2]] + ref + sa + [sd[1]]], float)
     M = np.empty((n, 5 + 2 * d))
     M[:, 0] = [m.sender for m in msgs]
     M[:, 1] = [m.t for m in msgs]

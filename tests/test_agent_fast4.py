@@ -255,3 +255,68 @@ def test_platoon_fallback_piece_same_as_free_rows(team):
         c2.region = (c2.region[0], c2.region[1] + 0.25)  # the same corridor object, a new region
         (_, g3), _ = a._fallback(c2)
         assert _bits(g3) == _bits(team.tube.free_rows(*c2.region)[1] - 1e-6)
+
+
+# ------------------------------------------------------------------ a sender's own packed entry
+def _own_formula(msgs):
+    """messages.own_rows as it was (every message count)."""
+    n, d = len(msgs), len(msgs[0].ref)
+    M = np.empty((n, 5 + 2 * d))
+    M[:, 0] = [m.sender for m in msgs]
+    M[:, 1] = [m.t for m in msgs]
+    M[:, 2] = [m.frozen for m in msgs]
+    M[:, 4:4 + d] = np.array([m.ref for m in msgs], float).reshape(n, d)
+    sides = [m.side for m in msgs]
+    if all(sd is None for sd in sides):
+        M[:, 3], M[:, 4 + d:4 + 2 * d], M[:, -1] = -1, 0.0, 0.0
+        return M
+    none = np.zeros(d)
+    M[:, 3] = [-1 if sd is None else sd[2] for sd in sides]
+    M[:, 4 + d:4 + 2 * d] = np.array([none if sd is None else sd[0] for sd in sides], float).reshape(n, d)
+    M[:, -1] = [0.0 if sd is None else sd[1] for sd in sides]
+    return M
+
+
+def test_own_row_of_one_message_same_bits(reference):
+    """One message's own entry (Message._own, the agent-by-agent merge) against the formula: the
+    messages of the reference mission, then random ones (signed zeros, NaN, huge ids and steps,
+    numpy integers and floats, 3-D, sides of the wrong length: the formula's error)."""
+    from setsynth.runtime import messages, simulate
+    from setsynth.runtime.messages import Message, own_rows
+    sent = []
+    real = messages.Message.__init__
+
+    def rec(self, *a, **k):
+        real(self, *a, **k)
+        sent.append(self)
+    messages.Message.__init__ = rec
+    try:
+        simulate(reference.scenario, reference, seed=0, steps=200, batched=False)
+    finally:
+        messages.Message.__init__ = real
+    assert len(sent) > 500 and any(m.side is not None for m in sent)
+    for m in sent:
+        assert _bits(own_rows([m])) == _bits(_own_formula([m]))
+    rng = np.random.default_rng(47)
+    for _ in range(2000):
+        d = int(rng.choice([2, 3]))
+        ref = rng.normal(size=d) * 10.0 ** rng.integers(-300, 300)
+        if rng.random() < 0.1:
+            ref[rng.integers(d)] = rng.choice([-0.0, np.nan, np.inf])
+        uid = int(rng.choice([0, 7, 2 ** 53 + 1, 2 ** 62]))
+        t = rng.choice([int(rng.integers(0, 10 ** 6)), np.int64(rng.integers(0, 99))])
+        fz = int(rng.choice([-1, 5]))
+        side = None
+        if rng.random() < 0.5:
+            ax = rng.normal(size=d)
+            ax[rng.random(d) < 0.2] = -0.0
+            side = (ax, rng.choice([float(rng.normal()), np.float64(-0.0)]), int(rng.integers(-1, 10 ** 9)))
+        m = Message(uid, t, np.zeros(2 * d), ref if rng.random() < 0.8 else ref.tolist(), "grid", -1, 0, -1, 1,
+                    np.eye(d)[0], (), None, (), fz, side)
+        assert _bits(own_rows([m])) == _bits(_own_formula([m]))
+    bad = Message(1, 2, np.zeros(4), np.ones(2), "grid", -1, 0, -1, 1, np.eye(2)[0], (), None, (), -1,
+                  (np.ones(3), 0.5, 9))
+    with pytest.raises(ValueError):
+        _own_formula([bad])
+    with pytest.raises(ValueError):
+        own_rows([bad])
