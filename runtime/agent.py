@@ -411,9 +411,10 @@ class Agent:
             al = axis.tolist()
             c = axis.copy()
             c.setflags(write=False)
-            # (a promise holding this very copy has these bits: allclose is True, unless a NaN)
+            # (a promise holding this very copy has these bits: the same axis, unless one is not
+            # finite — |inf − inf| is NaN, never within the tolerance)
             hit = self._side_axis = (axis, ab, c, al, [1e-8 + 1e-5 * abs(v) for v in al],
-                                     all(v == v for v in al))
+                                     all(math.isfinite(v) for v in al))
         _, _, c, al, tol, same_ok = hit
 
         def same_axis(a):                               # np.allclose(a, axis), in Python floats

@@ -131,9 +131,15 @@ def test_obstacle_row_random_same_bits(team):
 
 # ------------------------------------------------------------------ side promises
 def _promise_formula(sides, t, horizon, axis, b):
-    """_promise_side as it was: the dominated promises dropped (np.allclose), a copy appended."""
+    """_promise_side as it was: the dominated promises dropped (np.allclose's test in Python floats,
+    tests/test_agent_fast.py; an infinite axis is never the same as itself there), a copy appended."""
     until = t + horizon
-    out = [p for p in sides if not (p[1] <= b and p[2] <= until and np.allclose(p[0], axis))]
+    al = axis.tolist()
+    tol = [1e-8 + 1e-5 * abs(v) for v in al]
+
+    def same_axis(a):
+        return all(abs(u - v) <= tk for u, v, tk in zip(a.tolist(), al, tol))
+    out = [p for p in sides if not (p[1] <= b and p[2] <= until and same_axis(p[0]))]
     return out + [(axis.copy(), b, until)]
 
 
@@ -144,14 +150,14 @@ def test_promise_side_same_as_formula_with_its_axis_cache(team):
     is read-only, and a promise on the same axis object shares its copy."""
     rng = np.random.default_rng(45)
     a = _agent(team)
-    axes = [np.array([1.0, 0.0]), np.array([0.6, 0.8]), np.array([np.nan, 1.0])]
+    axes = [np.array([1.0, 0.0]), np.array([0.6, 0.8]), np.array([np.nan, 1.0]), np.array([np.inf, 0.0])]
     made: dict = {}                                    # axis object -> (its bits, the copy promised)
     shared = 0
     for it in range(1500):
         a.t = int(rng.integers(0, 200))
         j = int(rng.integers(len(axes))) if rng.random() < 0.3 else it // 50 % len(axes)
         axis = axes[j]
-        if rng.random() < 0.1 and j != 2:              # in place: the same object, other bits
+        if rng.random() < 0.1 and j < 2:               # in place: the same object, other bits
             axis += rng.choice([1e-9, 1e-6, 1e-3]) * rng.normal(size=2)
         if rng.random() < 0.1:                         # a promise by hand, of a writable copy
             a.sides.append((axis + rng.choice([0.0, 1e-7, 1e-4]), float(rng.normal()), int(rng.integers(0, 300))))
