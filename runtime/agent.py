@@ -145,8 +145,6 @@ class Agent:
         self._disk_rows = (np.zeros(0, int), np.zeros(0, int))     # table columns, logical rows (ids)
         self._regions = None             # per corridor: its region's rows on r and free-space piece
         self._hold: tuple | None = None  # (tube, its HoldBatch): its messages' assumed trajectories
-        self._side_axis: tuple | None = None     # _promise_side's last axis (see there)
-        self._tail: tuple | None = None          # _side_tail's last (Gm, axes, [Gm; −axes])
         self._fb: dict = {}                      # _fallback's pieces, by corridor
 
     # ------------------------------------------------------------------ rows
@@ -195,26 +193,9 @@ class Agent:
         if not sides:
             return (np.concatenate([Gs, Gm]), np.array(gs.tolist() + gm, float)), (ids, N, Q, a)
         # keep my own side promises (P): rows −axis·r <= −b (negations: exact)
+        Gp = np.array([p[0] for p in sides], float).reshape(len(sides), -1)
         g = np.array(gs.tolist() + gm + [-p[1] for p in sides], float)
-        return (np.concatenate([Gs, self._side_tail(Gm, sides)]), g), (ids, N, Q, a)
-
-    def _side_tail(self, Gm, sides):
-        """The rows (M) and (P) stacked, ``[Gm; −axes]`` (2d + p, d), read-only; kept while the
-        promises' axes are the same read-only objects owning their data (the shared copies of
-        :meth:`_promise_side`: they cannot change) and ``Gm`` is the same object (the motion rows'
-        constant array)."""
-        axes = [p[0] for p in sides]
-        hit = self._tail
-        if hit is not None and hit[0] is Gm and len(hit[1]) == len(axes) \
-                and all(u is v for u, v in zip(hit[1], axes)):
-            return hit[2]
-        Gp = np.array(axes, float).reshape(len(sides), -1)
-        tail = np.concatenate([Gm, -Gp])
-        tail.setflags(write=False)
-        if all(type(v) is np.ndarray and not v.flags.writeable and v.base is None for v in axes) \
-                and not Gm.flags.writeable:
-            self._tail = (Gm, axes, tail)
-        return tail
+        return (np.concatenate([Gs, Gm, -Gp]), g), (ids, N, Q, a)
 
     def _certify(self, C, a, rows, sides):
         """(C) against the UAVs of the given knowledge-table rows, one call per type of the others:
@@ -404,24 +385,13 @@ class Agent:
         """Promise ``axis·r >= b`` for the next ``side_horizon`` steps; a promise it dominates
         (same axis, looser and shorter) is dropped, the others stay binding until they expire."""
         until = self.t + self.T.side_horizon
-        # per axis (the same object with the same bits as last time: a corridor's axis, the final
-        # one): its read-only copy, shared by the promises on it, its floats and allclose's tolerances
-        hit, ab = self._side_axis, axis.tobytes()
-        if hit is None or hit[0] is not axis or hit[1] != ab:
-            al = axis.tolist()
-            c = axis.copy()
-            c.setflags(write=False)
-            # (a promise holding this very copy has these bits: the same axis, unless one is not
-            # finite — |inf − inf| is NaN, never within the tolerance)
-            hit = self._side_axis = (axis, ab, c, al, [1e-8 + 1e-5 * abs(v) for v in al],
-                                     all(math.isfinite(v) for v in al))
-        _, _, c, al, tol, same_ok = hit
+        al = axis.tolist()
+        tol = [1e-8 + 1e-5 * abs(v) for v in al]       # np.allclose(p[0], axis), in Python floats
 
-        def same_axis(a):                               # np.allclose(a, axis), in Python floats
-            return (a is c and same_ok) or all(abs(u - v) <= tk for u, v, tk in zip(a.tolist(), al, tol))
-        sides = [p for p in self.sides if not (p[1] <= b and p[2] <= until and same_axis(p[0]))]
-        sides.append((c, b, until))
-        self.sides = sides
+        def same_axis(a):
+            return all(abs(u - v) <= tk for u, v, tk in zip(a.tolist(), al, tol))
+        self.sides = [p for p in self.sides if not (p[1] <= b and p[2] <= until and same_axis(p[0]))]
+        self.sides.append((axis.copy(), b, until))
 
     def _maybe_yield(self, disks, target):
         """Held because a row could not be met: if a UAV whose row fails at the current reference

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 from setsynth.runtime import obstacles as obs
-from setsynth.runtime import separation
 from setsynth.runtime.agent import Agent
 
 
@@ -127,114 +126,6 @@ def test_obstacle_row_random_same_bits(team):
                     n += 1
     assert zero_off > 0                           # the closest-point candidate won with offset ±0
     assert n > 1000
-
-
-# ------------------------------------------------------------------ side promises
-def _promise_formula(sides, t, horizon, axis, b):
-    """_promise_side as it was: the dominated promises dropped (np.allclose's test in Python floats,
-    tests/test_agent_fast.py; an infinite axis is never the same as itself there), a copy appended."""
-    until = t + horizon
-    al = axis.tolist()
-    tol = [1e-8 + 1e-5 * abs(v) for v in al]
-
-    def same_axis(a):
-        return all(abs(u - v) <= tk for u, v, tk in zip(a.tolist(), al, tol))
-    out = [p for p in sides if not (p[1] <= b and p[2] <= until and same_axis(p[0]))]
-    return out + [(axis.copy(), b, until)]
-
-
-def test_promise_side_same_as_formula_with_its_axis_cache(team):
-    """Random promise sequences on a few axis objects, one of them changed in place between calls
-    (the same object with other bits: the cache must not serve it), a NaN axis, promises made by
-    hand (writable axes): the kept promises are the formula's, the new one has the axis' bits and
-    is read-only, and a promise on the same axis object shares its copy."""
-    rng = np.random.default_rng(45)
-    a = _agent(team)
-    axes = [np.array([1.0, 0.0]), np.array([0.6, 0.8]), np.array([np.nan, 1.0]), np.array([np.inf, 0.0])]
-    made: dict = {}                                    # axis object -> (its bits, the copy promised)
-    shared = 0
-    for it in range(1500):
-        a.t = int(rng.integers(0, 200))
-        j = int(rng.integers(len(axes))) if rng.random() < 0.3 else it // 50 % len(axes)
-        axis = axes[j]
-        if rng.random() < 0.1 and j < 2:               # in place: the same object, other bits
-            axis += rng.choice([1e-9, 1e-6, 1e-3]) * rng.normal(size=2)
-        if rng.random() < 0.1:                         # a promise by hand, of a writable copy
-            a.sides.append((axis + rng.choice([0.0, 1e-7, 1e-4]), float(rng.normal()), int(rng.integers(0, 300))))
-        if len(a.sides) > 12:
-            a.sides = a.sides[-6:]
-        before = list(a.sides)
-        b = float(rng.normal() * 3)
-        want = _promise_formula(before, a.t, team.side_horizon, axis, b)
-        prev = a._side_axis
-        a._promise_side(axis, b)
-        assert len(a.sides) == len(want)
-        assert all(g is w for g, w in zip(a.sides[:-1], want[:-1]))
-        new = a.sides[-1]
-        assert _bits(new[0]) == _bits(axis) and new[0] is not axis and not new[0].flags.writeable
-        assert new[1] == b and new[2] == want[-1][2]
-        last = made.get(id(axis))
-        if last is not None and last[0] == axis.tobytes() and prev is not None and prev[0] is axis:
-            assert new[0] is last[1]                    # the same object, the same bits: its copy shared
-            shared += 1
-        elif last is not None and last[0] != axis.tobytes():
-            assert new[0] is not last[1]                # changed in place: a new copy
-        made[id(axis)] = (axis.tobytes(), new[0])
-    assert shared > 100
-
-
-# ------------------------------------------------------------------ rows with side promises
-def _rows_formula(Gs, gs, r, delta, sides):
-    """_rows' stacking with side promises as it was."""
-    Gm, gm = separation.motion_bounds(r, delta)
-    Gp = np.array([p[0] for p in sides], float).reshape(len(sides), -1)
-    g = np.array(gs.tolist() + gm + [-p[1] for p in sides], float)
-    return np.concatenate([Gs, Gm, -Gp]), g
-
-
-def test_rows_with_side_promises_same_bits(team, monkeypatch):
-    """The agent's (C), (M), (P) rows against the formula, with the (M)+(P) block kept between calls:
-    promises added, expired, replaced by other read-only axes of the same values, or by writable
-    axes (never kept), axes of other lengths."""
-    rng = np.random.default_rng(46)
-    a = _agent(team)
-    d = team.model.dim
-    shared = [np.array([1.0, 0.0]), np.array([0.0, -1.0]), np.array([0.6, 0.8])]
-    for v in shared:
-        v.setflags(write=False)
-    n_kept = 0
-    for _ in range(600):
-        a.t = int(rng.integers(0, 100))
-        a.r = rng.normal(size=d) * 10.0 ** rng.integers(-2, 3)
-        a.r.setflags(write=False)
-        k = int(rng.integers(0, 5))
-        Gs, gs = rng.normal(size=(k, d)), rng.normal(size=k)
-        sides = []
-        for _ in range(int(rng.integers(1, 4))):
-            u = rng.random()
-            if u < 0.7:
-                ax = shared[int(rng.integers(len(shared)))]
-            elif u < 0.85:                             # the same values, another read-only object
-                ax = shared[int(rng.integers(len(shared)))].copy()
-                ax.setflags(write=False)
-            else:                                      # writable: may change, never kept
-                ax = rng.normal(size=d)
-            sides.append((ax, float(rng.normal()), a.t + int(rng.integers(0, 60))))
-        a.sides = sides
-        pre = (np.arange(k), np.zeros(k, int), np.arange(k), Gs, gs, np.zeros((k, d)), np.zeros(k))
-        hit = a._tail
-        (G, g), _ = a._rows(pre)
-        n_kept += hit is not None and a._tail is hit
-        Gw, gw = _rows_formula(Gs, gs, a.r, team.delta, sides)
-        assert G.shape == Gw.shape and _bits(G) == _bits(Gw) and _bits(g) == _bits(gw)
-        # a writable axis changed in place after the call: the next call must see it
-        if any(p[0].flags.writeable for p in sides):
-            for p in sides:
-                if p[0].flags.writeable:
-                    p[0][0] += 1.0
-            (G2, _), _ = a._rows(pre)
-            assert _bits(G2) == _bits(_rows_formula(Gs, gs, a.r, team.delta, sides)[0])
-    assert n_kept > 50                                  # the kept block was used
 
 
 # ------------------------------------------------------------------ the platoon's fallback piece
