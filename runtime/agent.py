@@ -145,6 +145,7 @@ class Agent:
         self._disk_rows = (np.zeros(0, int), np.zeros(0, int))     # table columns, logical rows (ids)
         self._regions = None             # per corridor: its region's rows on r and free-space piece
         self._hold: tuple | None = None  # (tube, its HoldBatch): its messages' assumed trajectories
+        self._fb: dict = {}                      # _fallback's pieces, by corridor
 
     # ------------------------------------------------------------------ rows
     def _rows(self, pre=None):
@@ -216,6 +217,24 @@ class Agent:
             if m.any():
                 b[m] = bounds(sh, r, N[m], Q[m])
         return b
+
+    def _fallback(self, cor):
+        """The platoon's fallback to the governor in corridor ``cor``: its free-space piece ``(A, b −
+        1e-6)`` with ``(A, b)`` the tube's :meth:`~.controllers.Tube.region_rows` of its region (the
+        cached :meth:`~.controllers.Tube.free_rows`), and the target ``exit + 2 axis``; computed once
+        per (tube, corridor, region) and kept read-only (the same values at every step: they depend
+        on public, constant data only)."""
+        tb = self.T.tube
+        hit = self._fb.get(id(cor))
+        if hit is None or hit[0] is not cor or hit[1] is not tb or hit[2] is not cor.region:
+            d = self.T.model.dim
+            A, b = tb.region_rows(cor.region)
+            g = b - 1e-6
+            target = cor.exit[:d] + 2.0 * cor.axis
+            g.setflags(write=False)
+            target.setflags(write=False)
+            hit = self._fb[id(cor)] = (cor, tb, cor.region, (A, g), target)
+        return hit[3], hit[4]
 
     def _free_options(self):
         """Convex pieces of the free space, as rows on r (already tightened by P Ξ_0)."""
@@ -428,9 +447,8 @@ class Agent:
                     move, kind = res, "drhc"
             if move is None:
                 self.log.append((self.t, "fallback_governor", md.corridor))
-                A, b = T.tube.free_rows(*cor.region)
-                target = cor.exit[:d] + 2.0 * cor.axis
-                r = T.governor.move(x, self.r, target, [(A, b - 1e-6)], rows)
+                piece, target = self._fallback(cor)
+                r = T.governor.move(x, self.r, target, [piece], rows)
                 if r is not None:
                     move, kind = (T.tube.hold(x, r), r), "governor"
         else:
