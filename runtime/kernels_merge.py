@@ -198,6 +198,211 @@ def scan(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su):
 
 
 @kernels.kernel
+def scan_fill(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su, cu, col_ids, cnt, ids, P):
+    """:func:`scan`, :meth:`~.knowledge.Store.insert` and :func:`apply` in one pass, for deliveries
+    sorted by receiver (every receiver's deliveries one run): the same Store, bit for bit.
+
+    Within a receiver's run the entries are merged as :func:`scan` does (an entry about an implicit
+    cell deferred, the cell listed: marked −2 in ``pos``, so listed once). At the end of the run
+    its listed cells are made explicit as ``Store.insert`` makes them (appended after the row's
+    explicit columns, by team row = by id, with the implicit values: the start, the pads' other
+    values), if they fit in the row's capacity K, and its deferred entries merged in merge order as
+    :func:`apply` does. A row whose cells do not fit returns them, and its deferred entries, to the
+    caller (``Store.insert`` grows the Store, then :func:`apply`): an insertion's slots depend on
+    its row only, and the growth on the widest row, which is one of those returned. Each cell is
+    explicit or implicit for the whole of its receiver's run, so it sees its entries in merge order
+    either way (the proof of :func:`scan`).
+
+    Parameters
+    ----------
+    R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su : as :func:`scan` (R sorted)
+    cu : ndarray (n, K) int32; col_ids : ndarray (n, K) int64; cnt : ndarray (n,) int64
+                                  the Store's columns' team rows, ids and counts (written)
+    ids : ndarray (L,) int64; P : ndarray (L, d) float   the team's ids and starts
+
+    Returns
+    -------
+    D, ins : as :func:`scan`, for the rows that did not fit only (``ins`` without repeats; their
+             cells left implicit, ``pos`` −1)
+    """
+    k = len(R)
+    E = len(B)
+    d = C.shape[2]
+    K = C.shape[1]
+    nu = len(row_of_uid)
+    U = np.empty(E, np.int64)
+    T = np.empty(E, np.int64)
+    for j in range(E):
+        uid = np.int64(B[j, 0])
+        U[j] = row_of_uid[uid] if 0 <= uid < nu else -1
+        T[j] = np.int64(B[j, 1])
+    D = np.empty((16, 3), np.int64)            # (the rows that do not fit: grown by doubling)
+    ins = np.empty((16, 2), np.int64)
+    nd = 0
+    ni = 0
+    lu = np.empty(pos.shape[1], np.int64)      # the run's listed cells (team rows; at most L + 1)
+    ld = np.empty((64, 2), np.int64)           # the run's deferred entries (row of B, team row)
+    i = 0
+    while i < k:
+        r = R[i]
+        nl = 0
+        nl_d = 0
+        while i < k and R[i] == r:
+            s = S[i]
+            if pos[r, s] == -1:
+                pos[r, s] = -2
+                lu[nl] = s
+                nl += 1
+            for j in range(boff[inv[i]], boff[inv[i] + 1]):
+                u = U[j]
+                if u < 0:
+                    continue
+                t = T[j]
+                if t > tsm[r, u]:
+                    c = pos[r, u]
+                    if c < 0:
+                        if c == -1:
+                            pos[r, u] = -2
+                            lu[nl] = u
+                            nl += 1
+                        if nl_d == len(ld):
+                            h = np.empty((2 * nl_d, 2), np.int64)
+                            h[:nl_d] = ld
+                            ld = h
+                        ld[nl_d, 0] = j
+                        ld[nl_d, 1] = u
+                        nl_d += 1
+                    elif t > ts[r, c]:
+                        for q in range(d):
+                            C[r, c, q] = B[j, 4 + q]
+                            sa[r, c, q] = B[j, 4 + d + q]
+                        ts[r, c] = t
+                        fz[r, c] = np.int64(B[j, 2])
+                        sb[r, c] = B[j, 4 + 2 * d]
+                        su[r, c] = np.int64(B[j, 3])
+                        tsm[r, u] = t
+            i += 1
+        if nl == 0:
+            continue
+        c0 = cnt[r]
+        if c0 + nl <= K:                        # Store.insert of the run's cells, then apply
+            new = np.sort(lu[:nl])
+            for q in range(nl):
+                u = new[q]
+                c = c0 + q
+                pos[r, u] = c
+                cu[r, c] = u
+                col_ids[r, c] = ids[u]
+                for z in range(d):
+                    C[r, c, z] = P[u, z]
+            cnt[r] = c0 + nl
+            for e in range(nl_d):
+                j, u = ld[e, 0], ld[e, 1]
+                c = pos[r, u]
+                t = T[j]
+                if t > ts[r, c]:
+                    for q in range(d):
+                        C[r, c, q] = B[j, 4 + q]
+                        sa[r, c, q] = B[j, 4 + d + q]
+                    ts[r, c] = t
+                    fz[r, c] = np.int64(B[j, 2])
+                    sb[r, c] = B[j, 4 + 2 * d]
+                    su[r, c] = np.int64(B[j, 3])
+                    tsm[r, u] = t
+            continue
+        while ni + nl > len(ins):               # the row does not fit: to the caller (unmarked)
+            g = np.empty((2 * len(ins), 2), np.int64)
+            g[:ni] = ins[:ni]
+            ins = g
+        for q in range(nl):
+            pos[r, lu[q]] = -1
+            ins[ni, 0] = r
+            ins[ni, 1] = lu[q]
+            ni += 1
+        while nd + nl_d > len(D):
+            h = np.empty((2 * len(D), 3), np.int64)
+            h[:nd] = D[:nd]
+            D = h
+        for e in range(nl_d):
+            D[nd, 0] = r
+            D[nd, 1] = ld[e, 0]
+            D[nd, 2] = ld[e, 1]
+            nd += 1
+    return D[:nd], ins[:ni]
+
+
+@kernels.kernel
+def insert_mark(a, u, pos, n):
+    """The first pass of :meth:`~.knowledge.Store.insert`, compiled: the cells ``(a[k], u[k])`` to
+    make explicit (implicit, ``pos < 0``; each once: marked −2 in ``pos``) and their count per row.
+
+    Parameters
+    ----------
+    a, u : ndarray (m,) int64   agent rows (< n) and team rows (>= 0)
+    pos : ndarray (n, L + 1) int32   the column map (the cells kept are marked −2)
+    n : int
+
+    Returns
+    -------
+    keep : ndarray (k,) int64   indices into a, u of the cells kept, in input order
+    add : ndarray (n,) int64    cells kept per row
+    """
+    m = len(a)
+    keep = np.empty(m, np.int64)
+    add = np.zeros(n, np.int64)
+    nk = 0
+    for q in range(m):
+        r, v = a[q], u[q]
+        if pos[r, v] < 0 and pos[r, v] != -2:
+            pos[r, v] = -2
+            keep[nk] = q
+            nk += 1
+            add[r] += 1
+    return keep[:nk], add
+
+
+@kernels.kernel
+def insert_write(a, u, keep, add, pos, cnt, cu, col_ids, C, ids, P):
+    """The second pass of :meth:`~.knowledge.Store.insert`, compiled (capacity enough): every row's
+    kept cells appended after its explicit columns, by team row (= by id), with the implicit
+    values (the start; the other fields are the pads' already); ``pos``, ``cu``, ``col_ids``, ``C``
+    and ``cnt`` written.
+
+    Parameters
+    ----------
+    a, u : ndarray (m,) int64; keep : ndarray (k,) int64; add : ndarray (n,) int64   from :func:`insert_mark`
+    pos : ndarray (n, L + 1) int32; cnt : ndarray (n,) int64; cu : ndarray (n, K) int32
+    col_ids : ndarray (n, K) int64; C : ndarray (n, K, d) float; ids : ndarray (L,) int64; P : ndarray (L, d)
+    """
+    n = len(add)
+    d = C.shape[2]
+    start = np.empty(n + 1, np.int64)          # the kept cells grouped by row (a counting sort)
+    start[0] = 0
+    for r in range(n):
+        start[r + 1] = start[r] + add[r]
+    fill = start[:n].copy()
+    byrow = np.empty(len(keep), np.int64)
+    for q in range(len(keep)):
+        r = a[keep[q]]
+        byrow[fill[r]] = u[keep[q]]
+        fill[r] += 1
+    for r in range(n):
+        if add[r] == 0:
+            continue
+        new = np.sort(byrow[start[r]:start[r + 1]])
+        c0 = cnt[r]
+        for q in range(len(new)):
+            v = new[q]
+            c = c0 + q
+            pos[r, v] = c
+            cu[r, c] = v
+            col_ids[r, c] = ids[v]
+            for z in range(d):
+                C[r, c, z] = P[v, z]
+        cnt[r] = c0 + len(new)
+
+
+@kernels.kernel
 def apply(D, B, pos, C, ts, fz, sa, sb, su, tsm):
     """The sequential freshest-wins merge of deferred entries (all their cells explicit now): entry
     ``B[D[e, 1]]`` about team row ``D[e, 2]`` replaces receiver ``D[e, 0]``'s cell if its step is
@@ -323,8 +528,12 @@ def merge(store, knows, R, S, TS, messages) -> None:
     boff = np.zeros(len(blocks) + 1, np.int64)
     np.cumsum(np.fromiter((len(b) for b in blocks), np.int64, len(blocks)), out=boff[1:])
     B = np.ascontiguousarray(np.concatenate(blocks), float)
-    D, ins = scan(R, S, inv, boff, B, store.row_of_uid, store.pos, store.tsm, store.C, store.ts, store.fz, store.sa,
-                  store.sb, store.su)
+    args = (R, S, inv, boff, B, store.row_of_uid, store.pos, store.tsm, store.C, store.ts, store.fz, store.sa,
+            store.sb, store.su)
+    if len(R) < 2 or bool((R[1:] >= R[:-1]).all()):      # every receiver's deliveries one run
+        D, ins = scan_fill(*args, store.cu, store.col_ids, store.cnt, store.ids, store.P)
+    else:
+        D, ins = scan(*args)
     if len(ins):
         store.insert(ins[:, 0], ins[:, 1])    # (may grow the Store: the arrays below are read after it)
     if len(D):
@@ -338,4 +547,4 @@ def merge(store, knows, R, S, TS, messages) -> None:
         knows[int(R[k])].merge_events(messages[k])
 
 
-__all__ = ["MIN_DELIVERIES", "BUDGET", "use", "merge", "message_index", "scan", "apply", "latest"]
+__all__ = ["MIN_DELIVERIES", "BUDGET", "use", "merge", "message_index", "scan", "scan_fill", "insert_mark", "insert_write", "apply", "latest"]

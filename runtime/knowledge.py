@@ -21,7 +21,7 @@ import numpy as np
 
 from setsynth.scenario import RELAY_MAX_DEFAULT
 
-from . import kernels_pass
+from . import kernels, kernels_pass
 from .messages import Message, Relay
 from .separation import rownorm
 
@@ -329,6 +329,11 @@ def _widen(need):
     return need * (1.0 + 1e-9) + 1e-6
 
 
+#: :meth:`Store.insert` of at least this many cells takes the compiled passes once a kernel has run
+#: in the process (numba's start paid; below it the numpy passes' fixed cost is small too)
+INSERT_COMPILED = 16
+
+
 class Store:
     """Compact knowledge tables of n agents over a team of L UAVs (row a: agent a's table).
 
@@ -470,7 +475,7 @@ class Store:
         for k in self.bound:             # their views of the old arrays: made again
             k._bind()
 
-    def insert(self, a, u) -> None:
+    def insert(self, a, u, compiled: bool | None = None) -> None:
         """Make cells explicit with their implicit values (start, ts = fz = su = −1, no message),
         appended after each row's explicit columns, by id.
 
@@ -478,10 +483,28 @@ class Store:
         ----------
         a, u : ndarray (m,) int   agent rows and team rows (repeats and cells already explicit are
                                   skipped; never a row's owner)
+        compiled : bool, optional   True: the compiled passes (:func:`~.kernels_merge.insert_mark`,
+                                  :func:`~.kernels_merge.insert_write`; numba required, rows and
+                                  team rows in range); False: the numpy code below (the reference);
+                                  None (default): compiled when a kernel already ran in the process
+                                  (numba's start paid), at least :data:`INSERT_COMPILED` cells, and
+                                  the rows in range. The same Store either way.
         """
         L = self.L
         a, u = np.asarray(a, np.int64).reshape(-1), np.asarray(u, np.int64).reshape(-1)
         if not len(a):
+            return
+        if compiled is None:
+            compiled = len(a) >= INSERT_COMPILED and kernels.path() == "numba"
+        if compiled and self._in_range(a, u):
+            from . import kernels_merge
+            keep, add = kernels_merge.insert_mark(a, u, self.pos, self.n)
+            if len(keep):
+                top = int((self.cnt + add).max())
+                if top > self.K:
+                    self._grow(self.capacity(top))
+                kernels_merge.insert_write(a, u, keep, add, self.pos, self.cnt, self.cu, self.col_ids, self.C,
+                                           self.ids, self.P)
             return
         pf = self.pos.reshape(-1)      # (a view: flat cells a (L + 1) + u, the 2-D cells' values)
         f = a * (L + 1) + u
@@ -513,6 +536,11 @@ class Store:
         self.C.reshape(-1, self.d)[fc] = self.P[u]
         pf[f] = slot
         self.cnt += add
+
+    def _in_range(self, a, u) -> bool:
+        """Agent rows in [0, n) and team rows in [0, L) (the compiled insert indexes unchecked)."""
+        return bool(int(a.min()) >= 0 and int(a.max()) < self.n and int(u.min()) >= 0 and int(u.max()) < self.L
+                    and self.ids.dtype == np.int64 and self.P.dtype == np.float64)
 
     def covers(self, rows, p, need) -> np.ndarray:
         """(m,) bool: whether row ``rows[k]``'s explicit ball contains ``B(p[k], need)`` (every start

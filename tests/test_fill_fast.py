@@ -1,0 +1,230 @@
+"""Filling the knowledge tables cheaper (issue 9): the compiled insertion and the one-pass merge
+against the code paths they replace, bit for bit.
+
+* ``Store.insert(compiled=True)`` (:func:`~.kernels_merge.insert_mark`, :func:`~.kernels_merge.insert_write`)
+  against its numpy passes (``compiled=False``, the reference): random cells with repeats, cells
+  already explicit, growths (from 8 columns to L), a one-row Store (``Knowledge``'s own);
+* :func:`~.kernels_merge.scan_fill` (the scan, the insertion and the deferred merge in one pass)
+  against :func:`~.kernels_merge.scan`, the numpy ``Store.insert`` and :func:`~.kernels_merge.apply`
+  on random packed messages (relayed entries about implicit UAVs, about the receiver, about no
+  team member, with step −1, tied steps; implicit senders; a step mirror lowered below the steps),
+  with rows that fit their capacity and rows that do not in the same merge; and what the other
+  passes rely on: an explicit cell changes only when its step strictly rises (or it is appended).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import store_arrays
+from setsynth.runtime import kernels, kernels_merge
+from setsynth.runtime.knowledge import Store
+
+needs_numba = pytest.mark.skipif(not kernels.enabled(), reason="numba not installed (extra 'fast') or SETSYNTH_JIT=0")
+
+ARRAYS = store_arrays()
+
+
+def _differ(a: Store, b: Store) -> list:
+    """The names of the arrays (and K) in which two Stores differ (lm by identity)."""
+    bad = [] if a.K == b.K else ["K"]
+    for f in ARRAYS:
+        x, y = getattr(a, f), getattr(b, f)
+        ok = x.shape == y.shape and (all(p is q for p, q in zip(x.ravel(), y.ravel())) if f == "lm"
+                                     else x.dtype == y.dtype and np.array_equal(x, y))
+        if not ok:
+            bad.append(f)
+    return bad
+
+
+def _pair(L, d, rng, owners=None):
+    ids = np.sort(rng.choice(np.arange(1, 5 * L + 2), L, replace=False))
+    P = rng.uniform(-50, 50, (L, d))
+    return Store(ids, P, owners=owners), Store(ids, P, owners=owners)
+
+
+@needs_numba
+@pytest.mark.parametrize("L, d, seed", [(40, 2, 0), (40, 3, 1), (7, 2, 2), (200, 2, 3)])
+def test_compiled_insert_gives_the_numpy_store(L, d, seed):
+    """Every array of the two Stores equal after every insertion (K too), no mark left in ``pos``;
+    the insertions grow the Store several times, up to L columns."""
+    rng = np.random.default_rng(seed)
+    sn, sc = _pair(L, d, rng)
+    grew = 0
+    for step in range(30):
+        m = int(rng.integers(0, 4 * L))
+        a = rng.integers(0, L, m)
+        u = rng.integers(0, L, m)
+        if m and rng.random() < 0.3:                   # repeats within one insertion
+            a, u = np.concatenate([a, a[:m // 2]]), np.concatenate([u, u[:m // 2]])
+        keep = a != u                                  # (never a row's owner)
+        a, u = a[keep], u[keep]
+        if len(a):                                     # cells with content, as a merge leaves them
+            for s in (sn, sc):
+                s.insert(a[:1], u[:1], compiled=False)
+                c = s.pos[a[0], u[0]]
+                s.ts[a[0], c], s.C[a[0], c, 0], s.su[a[0], c] = step, 1.5 * step, step + 2
+        k0 = sc.K
+        sn.insert(a, u, compiled=False)
+        sc.insert(a, u, compiled=True)
+        grew += sc.K > k0
+        assert _differ(sn, sc) == [], step
+        assert (sc.pos >= -1).all()
+    assert sc.K == L and (grew >= 2 or L <= 8)
+
+
+@needs_numba
+def test_compiled_insert_of_a_one_row_store_and_the_size_rule():
+    """A ``Knowledge``-like one-row Store (its owner a team row, no owner column): the same as numpy;
+    the default takes the compiled passes only once a kernel ran and for INSERT_COMPILED cells or
+    more, and never for rows out of range (numpy's own error then)."""
+    rng = np.random.default_rng(7)
+    sn, sc = _pair(50, 2, rng, owners=[3])
+    for k in range(7):
+        u = rng.integers(0, 50, 30) if k < 6 else np.arange(50)
+        u = u[u != 3]
+        sn.insert(np.zeros(len(u), int), u, compiled=False)
+        sc.insert(np.zeros(len(u), int), u, compiled=True)
+        assert _differ(sn, sc) == []
+    assert sorted(sc.cu[0, :sc.cnt[0]].tolist()) == sorted(set(range(50)) - {3}) and sc.K == 50
+    kernels_merge.insert_mark(np.zeros(1, np.int64), np.zeros(1, np.int64), np.full((1, 2), 0, np.int32), 1)
+    calls = []
+    real = kernels_merge.insert_mark
+    try:
+        kernels_merge.insert_mark = lambda *a: (calls.append(len(a[0])), real(*a))[1]
+        s, _ = _pair(50, 2, rng)
+        s.insert(np.arange(3), np.arange(3) + 1)                             # few: numpy
+        s.insert(np.arange(40), (np.arange(40) + 5) % 50)                  # many: compiled
+        with pytest.raises(IndexError):
+            s.insert(np.full(20, 1), np.full(20, 50))                      # out of range: numpy's error
+    finally:
+        kernels_merge.insert_mark = real
+    assert calls == [40]
+
+
+def _step(rng, t, L, d, ids, late=3, foreign=True):
+    """Random packed messages sent at steps t−late..t−1 and their deliveries at t, sorted by
+    (receiver, sender, step): R, S, TS, and the scan's inv, boff, B."""
+    sent, blocks = {}, []
+    for ts in range(max(0, t - late), t):
+        for s in range(L):
+            if rng.random() < 0.5:
+                continue
+            k = int(rng.integers(0, 9))
+            rows = np.zeros((k + 1, 5 + 2 * d))
+            who = rng.choice(len(ids) + 3 * foreign, k)      # (past the team: uids without a row)
+            rows[0, 0], rows[0, 1] = ids[s], ts           # own entry first
+            rows[1:, 0] = np.where(who < len(ids), ids[np.minimum(who, len(ids) - 1)], 10 ** 6 + who)
+            rows[1:, 1] = rng.integers(max(-1, ts - 3), ts + 1, k)     # (narrow: tied steps; −1 never wins)
+            rows[:, 2] = rng.integers(-1, ts + 3, k + 1)
+            rows[:, 3] = rng.integers(-1, ts + 3, k + 1)
+            rows[:, 4:] = rng.normal(size=(k + 1, 1 + 2 * d))
+            sent[s, ts] = len(blocks)
+            blocks.append(rows)
+    p = 0.05 + 0.3 * rng.random()
+    due = sorted((r, s, ts) for (s, ts) in sent for r in range(L) if r != s and rng.random() < p)
+    if not due:
+        return None
+    R, S, TS = (np.array([x[i] for x in due], np.int64) for i in range(3))
+    inv = np.array([sent[s, ts] for _, s, ts in due], np.int64)
+    boff = np.concatenate([[0], np.cumsum([len(b) for b in blocks])]).astype(np.int64)
+    return R, S, TS, inv, boff, np.concatenate(blocks)
+
+
+def _old(s, R, S, inv, boff, B):
+    """The merge's former passes: scan, the numpy insertion, apply."""
+    D, ins = kernels_merge.scan(R, S, inv, boff, B, s.row_of_uid, s.pos, s.tsm, s.C, s.ts, s.fz, s.sa, s.sb, s.su)
+    if len(ins):
+        s.insert(ins[:, 0], ins[:, 1], compiled=False)
+    if len(D):
+        kernels_merge.apply(D, B, s.pos, s.C, s.ts, s.fz, s.sa, s.sb, s.su, s.tsm)
+
+
+def _new(s, R, S, inv, boff, B, compiled_insert):
+    D, ins = kernels_merge.scan_fill(R, S, inv, boff, B, s.row_of_uid, s.pos, s.tsm, s.C, s.ts, s.fz, s.sa, s.sb,
+                                     s.su, s.cu, s.col_ids, s.cnt, s.ids, s.P)
+    assert (s.pos >= -1).all()                                   # no mark left
+    if len(ins):
+        assert len(np.unique(ins[:, 0] * (s.L + 1) + ins[:, 1])) == len(ins)
+        s.insert(ins[:, 0], ins[:, 1], compiled=compiled_insert)
+    if len(D):
+        kernels_merge.apply(D, B, s.pos, s.C, s.ts, s.fz, s.sa, s.sb, s.su, s.tsm)
+    return len(set(ins[:, 0].tolist())) if len(ins) else 0
+
+
+@needs_numba
+@pytest.mark.parametrize("d, seed, compiled_insert", [(2, 0, False), (3, 1, False), (2, 2, True), (2, 3, True)])
+def test_scan_fill_gives_the_former_passes(d, seed, compiled_insert):
+    """Every array of the two Stores equal after every merge; merges where some rows fit their
+    capacity and others do not; explicit cells change only where their step strictly rose."""
+    rng = np.random.default_rng([d, seed])
+    L = 30
+    so, sn = _pair(L, d, rng)
+    ids = so.ids
+    mixed = fitted = 0
+    for t in range(1, 30):
+        x = _step(rng, t, L, d, ids)
+        if x is None:
+            continue
+        R, S, TS, inv, boff, B = x
+        if t % 4 == 3:                       # the step mirror only a lower bound: lowered in places
+            a, u = rng.integers(0, L, 40), rng.integers(0, L, 40)
+            ok = (a != u) & (so.pos[a, u] >= 0)
+            for st in (so, sn):
+                st.tsm[a[ok], u[ok]] = -1
+        before = {f: getattr(sn, f).copy() for f in ("C", "ts", "fz", "sa", "sb", "su")}
+        n0, cnt0, k0 = sn.cnt.copy(), sn.cnt.copy(), sn.K
+        _old(so, R, S, inv, boff, B)
+        over = _new(sn, R, S, inv, boff, B, compiled_insert)
+        assert _differ(so, sn) == [], t
+        added = np.flatnonzero(sn.cnt > n0)
+        fitted += len(added) > over
+        mixed += 0 < over < len(added)
+        for a in range(L):                   # the cells explicit before: changed only with a newer step
+            c = np.arange(cnt0[a])
+            rose = sn.ts[a, c] > before["ts"][a, c]
+            for f in ("C", "fz", "sa", "sb", "su"):
+                same = getattr(sn, f)[a, c] == before[f][a, :k0][c]
+                assert (same.reshape(len(c), -1).all(axis=1) | rose).all() if len(c) else True, (t, a, f)
+            assert (sn.ts[a, c] >= before["ts"][a, c]).all()
+    assert fitted >= 5 and mixed >= 1 and sn.K == L
+
+
+@needs_numba
+def test_scan_fill_takes_the_merge_only_in_receiver_order():
+    """``kernels_merge.merge`` takes scan_fill for deliveries sorted by receiver only: in another
+    order a receiver's deliveries are several runs, and an insertion per run would put its cells in
+    another column order than numpy's one insertion (checked: the former passes then)."""
+    calls = []
+    real = kernels_merge.scan_fill
+    rng = np.random.default_rng(11)
+    so, sn = _pair(20, 2, rng)
+    x = _step(rng, 3, 20, 2, so.ids, foreign=False)     # (numpy's merge: every uid in the team)
+    R, S, TS, inv, boff, B = x
+    o = rng.permutation(len(R))
+    try:
+        kernels_merge.scan_fill = lambda *a: (calls.append(1), real(*a))[1]
+        from conftest import store_team
+        starts = {int(u): p for u, p in zip(so.ids, so.P)}
+        for order in (np.arange(len(R)), o):
+            st, team = store_team(list(starts), starts)
+            ref, rteam = store_team(list(starts), starts)
+            msgs = np.empty(len(R), object)
+            from setsynth.runtime.messages import Message
+            blocks = {}
+            for k in range(len(R)):
+                key = int(inv[k])
+                if key not in blocks:
+                    m = Message(int(so.ids[S[k]]), int(TS[k]), np.zeros(4), B[boff[key], 4:6], "grid", -1, 0, -1, 1,
+                                np.eye(2)[1])
+                    m.__dict__["_block"] = B[boff[key]:boff[key + 1]]
+                    blocks[key] = m
+                msgs[k] = blocks[key]
+            args = (R[order], S[order], TS[order], msgs[order])
+            from setsynth.runtime.batch import merge_inboxes
+            merge_inboxes(ref, rteam, *args, compiled=False)
+            merge_inboxes(st, team, *args, compiled=True)
+            assert _differ(ref, st) == []
+    finally:
+        kernels_merge.scan_fill = real
+    assert calls == [1]
