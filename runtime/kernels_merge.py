@@ -547,4 +547,5 @@ def merge(store, knows, R, S, TS, messages) -> None:
         knows[int(R[k])].merge_events(messages[k])
 
 
-__all__ = ["MIN_DELIVERIES", "BUDGET", "use", "merge", "message_index", "scan", "scan_fill", "insert_mark", "insert_write", "apply", "latest"]
+__all__ = ["MIN_DELIVERIES", "BUDGET", "use", "merge", "message_index", "scan", "scan_fill", "insert_mark",
+           "insert_write", "apply", "latest"]
