@@ -573,6 +573,14 @@ class Store:
         todo = np.flatnonzero(~self.covers(rows, p, need))
         if not len(todo):
             return 0
+        full = self.cnt[rows[todo]] >= self.L - (self.owner[rows[todo]] >= 0)     # every other UAV explicit
+        if full.any():                  # (the tree's answer would make nothing explicit: its ball, the plane)
+            r = rows[todo[full]]
+            self.mc[r], self.mr[r] = p[todo[full]], np.inf
+            todo = todo[~full]
+            self._full = bool(np.all(self.mr == np.inf)) and bool(np.isfinite(self.mc).all())
+            if not len(todo):
+                return 0
         r, q = rows[todo], p[todo]
         rad = _widen(need[todo]) + SLACK
         hits = self._sh.tree().query_ball_point(q, rad, return_sorted=True)     # by team row: by id

@@ -228,3 +228,60 @@ def test_scan_fill_takes_the_merge_only_in_receiver_order():
     finally:
         kernels_merge.scan_fill = real
     assert calls == [1]
+
+
+def _materialise_former(s, rows, p, need):
+    """The former ``Store.materialise`` (every row whose ball does not cover asks the k-d tree, a
+    row with every other UAV explicit too): the reference of the one that skips those."""
+    from setsynth.runtime.knowledge import SLACK, _finite, _widen
+    rows = np.asarray(rows, np.int64)
+    p = np.asarray(p, float).reshape(len(rows), s.d)
+    if s._full and _finite(p, need):
+        return
+    need = np.broadcast_to(np.asarray(need, float), rows.shape)
+    todo = np.flatnonzero(~s.covers(rows, p, need))
+    if not len(todo):
+        return
+    r, q = rows[todo], p[todo]
+    rad = _widen(need[todo]) + SLACK
+    hits = s._sh.tree().query_ball_point(q, rad, return_sorted=True)
+    lens = np.array([len(h) for h in hits], np.int64)
+    u = np.array([x for h in hits for x in h], np.int64)
+    a = np.repeat(r, lens)
+    keep = u != s.owner[a]
+    s.insert(a[keep], u[keep], compiled=False)
+    s.mc[r], s.mr[r] = q, rad
+    full = s.cnt[r] >= s.L - (s.owner[r] >= 0)
+    s.mr[r[full]] = np.inf
+    s._full = bool(np.all(s.mr == np.inf)) and bool(np.isfinite(s.mc).all())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_materialise_of_full_rows_gives_the_former_store(seed):
+    """Rows with every other UAV explicit (filled by merges, not by the tree) take their ball, the
+    plane, without asking the tree: every array, ``_full`` and the answers of ``covers`` as the
+    former code's, with full and partial rows, balls that cover and that do not, in every call."""
+    rng = np.random.default_rng(seed)
+    L = 40
+    sn, so = _pair(L, 2, rng)
+    asked = 0
+    for step in range(25):
+        a = rng.integers(0, L, 3 * L)
+        u = rng.integers(0, L, 3 * L)
+        if step % 5 == 2:                              # some rows filled whole (as merges fill them)
+            a = np.repeat(rng.choice(L, 4, replace=False), L)
+            u = np.tile(np.arange(L), 4)
+        keep = a != u
+        for s in (sn, so):
+            s.insert(a[keep], u[keep], compiled=False)
+        rows = rng.choice(L, int(rng.integers(1, L + 1)), replace=False)
+        p = rng.uniform(-60, 60, (len(rows), 2))
+        need = rng.uniform(0, 40, len(rows)) if rng.random() < 0.7 else float(rng.uniform(0, 200))
+        q0 = sn.requeries
+        sn.materialise(rows, p, need)
+        _materialise_former(so, rows, p, need)
+        asked += sn.requeries - q0
+        assert _differ(sn, so) == [] and sn._full == so._full, step
+        pr = rng.uniform(-60, 60, (L, 2))
+        assert (sn.covers(np.arange(L), pr, 5.0) == so.covers(np.arange(L), pr, 5.0)).all()
+    assert asked > 0 and sn._full and (sn.mr == np.inf).all()
