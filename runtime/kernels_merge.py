@@ -31,6 +31,12 @@ Compiled passes, and the structural part in numpy between them:
    (receiver, sender), a cell's deliveries are one run: its winner is the run's last delivery that
    raised ``lt``, no (n K) scratch array (in any other order, one is made).
 
+*Sorts*: :func:`scan_fill` and :func:`insert_write` sort a row's new cells with their own
+heapsort loop, not ``np.sort``: with ``np.sort`` in these kernels, tests/test_knowledge_compact.py
+(its compiled rows pass, kernels_pass.py, which uses ``np.argsort``) failed from step 110 on in a
+process that had run ``insert_write`` first, and passed with the own loop (numba 0.68.1, the disk
+caches of both modules loaded in one process; the cause was not pinned down further).
+
 Entries about a UAV without a team row (``row_of_uid`` −1: not in the team) are skipped, as
 ``Knowledge.read`` skips them (the batched runs never send one).
 
@@ -286,7 +292,27 @@ def scan_fill(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su, c
             continue
         c0 = cnt[r]
         if c0 + nl <= K:                        # Store.insert of the run's cells, then apply
-            new = np.sort(lu[:nl])
+            new = lu[:nl]
+            # heapsort of new[0:nl] (own loop, not np.sort: see the module docstring, "sorts")
+            for ph in range(2):
+                top = nl if ph == 0 else 0
+                q0 = nl // 2 - 1 if ph == 0 else nl - 1
+                for q in range(q0, -1 if ph == 0 else 0, -1):
+                    if ph == 1:
+                        new[0], new[q] = new[q], new[0]
+                        top = q
+                    root = q if ph == 0 else 0
+                    while True:
+                        ch = 2 * root + 1
+                        if ch >= top:
+                            break
+                        if ch + 1 < top and new[ch] < new[ch + 1]:
+                            ch += 1
+                        if new[root] < new[ch]:
+                            new[root], new[ch] = new[ch], new[root]
+                            root = ch
+                        else:
+                            break
             for q in range(nl):
                 u = new[q]
                 c = c0 + q
@@ -389,7 +415,27 @@ def insert_write(a, u, keep, add, pos, cnt, cu, col_ids, C, ids, P):
     for r in range(n):
         if add[r] == 0:
             continue
-        new = np.sort(byrow[start[r]:start[r + 1]])
+        new = byrow[start[r]:start[r + 1]]
+        # heapsort of new[0:len(new)] (own loop, not np.sort: see the module docstring, "sorts")
+        for ph in range(2):
+            top = len(new) if ph == 0 else 0
+            q0 = len(new) // 2 - 1 if ph == 0 else len(new) - 1
+            for q in range(q0, -1 if ph == 0 else 0, -1):
+                if ph == 1:
+                    new[0], new[q] = new[q], new[0]
+                    top = q
+                root = q if ph == 0 else 0
+                while True:
+                    ch = 2 * root + 1
+                    if ch >= top:
+                        break
+                    if ch + 1 < top and new[ch] < new[ch + 1]:
+                        ch += 1
+                    if new[root] < new[ch]:
+                        new[root], new[ch] = new[ch], new[root]
+                        root = ch
+                    else:
+                        break
         c0 = cnt[r]
         for q in range(len(new)):
             v = new[q]

@@ -667,17 +667,37 @@ class Knowledge:
         self.ids = all_ids[~mine]
         own = np.flatnonzero(mine)
         self._own = int(own[0]) if len(own) else -1             # my team row
-        self._s, self._r = Store(all_ids, sh.P, owners=[self._own], _shared=sh), 0
-        self._s.bound.append(self)
-        self._bind()
+        # its own one-row Store is made on the first use of the table (:meth:`__getattr__`): a table
+        # attached to a team-wide Store first (the batched set-up) never makes one
+        self._sh = sh
         self.detected: set = set()
         self.aggregated: dict = {}          # corridor -> {uid: chain position}
         self.exited: dict = {}              # corridor -> {uid: exit order}
         self.log: list = []                 # every event known, in the order learned (append-only)
         self._log_t: tuple = ()
 
+    #: the table's attributes that exist once it has a Store (its own, or a row of a team's)
+    _TABLE = frozenset(("_s", "_r", "C", "ts", "fz", "sa", "sb", "su", "lt", "lm", "sn", "cols", "_cc"))
+
+    def __getattr__(self, name):
+        """The table's arrays before it has a Store: its own one-row Store is made now (empty: every
+        UAV implicit), as the constructor used to make it."""
+        d = self.__dict__
+        if name in Knowledge._TABLE and "_s" not in d and "_sh" in d:
+            sh = d["_sh"]
+            self._s, self._r = Store(sh.ids, sh.P, owners=[self._own], _shared=sh), 0
+            self._s.bound.append(self)
+            self._bind()
+            return getattr(self, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
     def attach(self, store: Store, row: int) -> None:
         """Move this table into row ``row`` of a team-wide :class:`Store` (its arrays become views)."""
+        if "_s" not in self.__dict__:        # no Store yet: an empty table, nothing to move
+            self._s, self._r = store, int(row)
+            store.bound.append(self)
+            self._bind()
+            return
         s, r = self._s, self._r
         k = int(s.cnt[r])
         cu = s.cu[r, :k]

@@ -285,3 +285,38 @@ def test_materialise_of_full_rows_gives_the_former_store(seed):
         pr = rng.uniform(-60, 60, (L, 2))
         assert (sn.covers(np.arange(L), pr, 5.0) == so.covers(np.arange(L), pr, 5.0)).all()
     assert asked > 0 and sn._full and (sn.mr == np.inf).all()
+
+
+def test_a_table_makes_its_own_store_only_when_used():
+    """``Knowledge`` makes its one-row Store on the first use of its table: attached first (the
+    batched set-up) it never makes one, and the team Store is the one that attaching a made (empty)
+    Store gives; used first, its own Store is the constructor's former one (every UAV implicit)."""
+    import copy
+
+    from setsynth.runtime.knowledge import Knowledge
+    rng = np.random.default_rng(3)
+    ids = [2, 5, 9, 11, 17]
+    starts = {u: rng.uniform(-9, 9, 2) for u in ids}
+    P = np.array([starts[u] for u in ids])
+    lazy, eager = Store(ids, P), Store(ids, P)
+    kl = [Knowledge(u, starts) for u in ids]
+    ke = [Knowledge(u, starts) for u in ids]
+    assert all("_s" not in k.__dict__ for k in kl)
+    for k in ke:
+        assert k.C.shape == (5, 2) and k._s.n == 1       # (made on use: the former constructor's)
+    for r, (a, b) in enumerate(zip(kl, ke)):
+        a.attach(lazy, r)
+        b.attach(eager, r)
+    assert _differ(lazy, eager) == [] and len(lazy.bound) == len(eager.bound) == 5
+    for r, k in enumerate(kl):
+        assert k._s is lazy and k._r == r and k.C.base is lazy.C and k.ts.base is lazy.ts
+        assert np.array_equal(k.reference(ids[(r + 1) % 5]), starts[ids[(r + 1) % 5]])
+    lone = Knowledge(9, starts)
+    own = Store(ids, P, owners=[2])
+    got = lone.logical()
+    assert lone._s.shape == own.shape and np.array_equal(lone._s.pos, own.pos) and np.array_equal(lone._s.tsm, own.tsm)
+    assert np.array_equal(got["C"], P[[0, 1, 3, 4]]) and (got["ts"] == -1).all()
+    with pytest.raises(AttributeError):
+        getattr(lone, "no_such_thing")
+    c = copy.deepcopy(Knowledge(2, starts))
+    assert "_s" not in c.__dict__ and c.ts.shape == (5,)
