@@ -316,7 +316,6 @@ def test_a_table_makes_its_own_store_only_when_used():
     got = lone.logical()
     assert lone._s.shape == own.shape and np.array_equal(lone._s.pos, own.pos) and np.array_equal(lone._s.tsm, own.tsm)
     assert np.array_equal(got["C"], P[[0, 1, 3, 4]]) and (got["ts"] == -1).all()
-    with pytest.raises(AttributeError):
-        getattr(lone, "no_such_thing")
+    assert not hasattr(lone, "no_such_thing")
     c = copy.deepcopy(Knowledge(2, starts))
     assert "_s" not in c.__dict__ and c.ts.shape == (5,)
