@@ -25,6 +25,13 @@ Compiled passes, and the structural part in numpy between them:
 4. :func:`apply`: the sequential merge of the deferred entries. A cell is either explicit for the
    whole of 2 or implicit for the whole of 2, so each cell sees its entries in merge order either
    way: the result is the one sequential merge;
+   For deliveries sorted by receiver (``Network.due``: always on the simulator's path) 2–4 are one
+   pass, :func:`scan_fill`: at the end of each receiver's run its listed cells are made explicit
+   as ``Store.insert`` makes them and its deferred entries merged, while its row is in cache; only
+   the rows that do not fit the capacity K go to ``Store.insert`` (it grows the Store) and
+   :func:`apply`. The same Store, bit for bit (an insertion's columns depend on its row only; the
+   growth on the widest row, one of those passed on). ``Store.insert`` itself is compiled
+   (:func:`insert_mark`, :func:`insert_write`) once a kernel has run in the process;
 5. :func:`latest`: the latest message of every sender (``lt``; the indices of the winning deliveries
    are returned and ``lm``, an object array, is written in numpy) and the deliveries whose event
    logs carry events not applied yet (applied in Python, ``Knowledge.merge_events``). Sorted by
@@ -32,10 +39,13 @@ Compiled passes, and the structural part in numpy between them:
    raised ``lt``, no (n K) scratch array (in any other order, one is made).
 
 *Sorts*: :func:`scan_fill` and :func:`insert_write` sort a row's new cells with their own
-heapsort loop, not ``np.sort``: with ``np.sort`` in these kernels, tests/test_knowledge_compact.py
-(its compiled rows pass, kernels_pass.py, which uses ``np.argsort``) failed from step 110 on in a
-process that had run ``insert_write`` first, and passed with the own loop (numba 0.68.1, the disk
-caches of both modules loaded in one process; the cause was not pinned down further).
+heapsort loop, not ``np.sort``. (While these kernels were edited and recompiled many times,
+tests/test_knowledge_compact.py failed from step 110 on — its compiled rows pass differing from
+the dense reference — in every process that had run the compiled insertion first, with ``np.sort``
+in it, and passed with the own loop; later the ``np.sort`` version passed too, after fresh
+compilations: the cause, perhaps stale numba disk caches, is not known. With the own loop
+``insert_write`` took 0.43 ms a step over the first 20 grid steps at L = 1000, 0.45–0.58 ms with
+``np.sort``: no measurable cost.)
 
 Entries about a UAV without a team row (``row_of_uid`` −1: not in the team) are skipped, as
 ``Knowledge.read`` skips them (the batched runs never send one).
