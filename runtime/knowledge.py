@@ -22,7 +22,7 @@ import numpy as np
 
 from setsynth.scenario import RELAY_MAX_DEFAULT
 
-from . import kernels_pass
+from . import kernels, kernels_pass
 from .messages import Message, Relay
 from .separation import rownorm
 
@@ -396,6 +396,11 @@ def _widen(need):
     return need * (1.0 + 1e-9) + 1e-6
 
 
+#: :meth:`Store.insert` of at least this many cells takes the compiled passes once a kernel has run
+#: in the process (numba's start paid; below it the numpy passes' fixed cost is small too)
+INSERT_COMPILED = 16
+
+
 class Store:
     """Compact knowledge tables of n agents over a team of L UAVs (row a: agent a's table).
 
@@ -537,7 +542,7 @@ class Store:
         for k in self.bound:             # their views of the old arrays: made again
             k._bind()
 
-    def insert(self, a, u) -> None:
+    def insert(self, a, u, compiled: bool | None = None) -> None:
         """Make cells explicit with their implicit values (start, ts = fz = su = −1, no message),
         appended after each row's explicit columns, by id.
 
@@ -545,10 +550,28 @@ class Store:
         ----------
         a, u : ndarray (m,) int   agent rows and team rows (repeats and cells already explicit are
                                   skipped; never a row's owner)
+        compiled : bool, optional   True: the compiled passes (:func:`~.kernels_merge.insert_mark`,
+                                  :func:`~.kernels_merge.insert_write`; numba required, rows and
+                                  team rows in range); False: the numpy code below (the reference);
+                                  None (default): compiled when a kernel already ran in the process
+                                  (numba's start paid), at least :data:`INSERT_COMPILED` cells, and
+                                  the rows in range. The same Store either way.
         """
         L = self.L
         a, u = np.asarray(a, np.int64).reshape(-1), np.asarray(u, np.int64).reshape(-1)
         if not len(a):
+            return
+        if compiled is None:
+            compiled = len(a) >= INSERT_COMPILED and kernels.path() == "numba"
+        if compiled and self._in_range(a, u):
+            from . import kernels_merge
+            keep, add = kernels_merge.insert_mark(a, u, self.pos, self.n)
+            if len(keep):
+                top = int((self.cnt + add).max())
+                if top > self.K:
+                    self._grow(self.capacity(top))
+                kernels_merge.insert_write(a, u, keep, add, self.pos, self.cnt, self.cu, self.col_ids, self.C,
+                                           self.ids, self.P)
             return
         pf = self.pos.reshape(-1)      # (a view: flat cells a (L + 1) + u, the 2-D cells' values)
         f = a * (L + 1) + u
@@ -581,6 +604,11 @@ class Store:
         pf[f] = slot
         self.cnt += add
 
+    def _in_range(self, a, u) -> bool:
+        """Agent rows in [0, n) and team rows in [0, L) (the compiled insert indexes unchecked)."""
+        return bool(int(a.min()) >= 0 and int(a.max()) < self.n and int(u.min()) >= 0 and int(u.max()) < self.L
+                    and self.ids.dtype == np.int64 and self.P.dtype == np.float64)
+
     def covers(self, rows, p, need) -> np.ndarray:
         """(m,) bool: whether row ``rows[k]``'s explicit ball contains ``B(p[k], need)`` (every start
         within ``need`` of p[k] is explicit). ``rows`` (m,) int, ``p`` (m, d), ``need`` float or (m,)."""
@@ -612,6 +640,14 @@ class Store:
         todo = np.flatnonzero(~self.covers(rows, p, need))
         if not len(todo):
             return 0
+        full = self.cnt[rows[todo]] >= self.L - (self.owner[rows[todo]] >= 0)     # every other UAV explicit
+        if full.any():                  # (the tree's answer would make nothing explicit: its ball, the plane)
+            r = rows[todo[full]]
+            self.mc[r], self.mr[r] = p[todo[full]], np.inf
+            todo = todo[~full]
+            self._full = bool(np.all(self.mr == np.inf)) and bool(np.isfinite(self.mc).all())
+            if not len(todo):
+                return 0
         r, q = rows[todo], p[todo]
         rad = _widen(need[todo]) + SLACK
         hits = self._sh.tree().query_ball_point(q, rad, return_sorted=True)     # by team row: by id
@@ -698,17 +734,37 @@ class Knowledge:
         self.ids = all_ids[~mine]
         own = np.flatnonzero(mine)
         self._own = int(own[0]) if len(own) else -1             # my team row
-        self._s, self._r = Store(all_ids, sh.P, owners=[self._own], _shared=sh), 0
-        self._s.bound.append(self)
-        self._bind()
+        # its own one-row Store is made on the first use of the table (:meth:`__getattr__`): a table
+        # attached to a team-wide Store first (the batched set-up) never makes one
+        self._sh = sh
         self.detected: set = set()
         self.aggregated: dict = {}          # corridor -> {uid: chain position}
         self.exited: dict = {}              # corridor -> {uid: exit order}
         self.log: list = []                 # every event known, in the order learned (append-only)
         self._log_t: tuple = ()
 
+    #: the table's attributes that exist once it has a Store (its own, or a row of a team's)
+    _TABLE = frozenset(("_s", "_r", "C", "ts", "fz", "sa", "sb", "su", "lt", "lm", "sn", "cols", "_cc"))
+
+    def __getattr__(self, name):
+        """The table's arrays before it has a Store: its own one-row Store is made now (empty: every
+        UAV implicit), as the constructor used to make it."""
+        d = self.__dict__
+        if name in Knowledge._TABLE and "_s" not in d and "_sh" in d:
+            sh = d["_sh"]
+            self._s, self._r = Store(sh.ids, sh.P, owners=[self._own], _shared=sh), 0
+            self._s.bound.append(self)
+            self._bind()
+            return getattr(self, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
     def attach(self, store: Store, row: int) -> None:
         """Move this table into row ``row`` of a team-wide :class:`Store` (its arrays become views)."""
+        if "_s" not in self.__dict__:        # no Store yet: an empty table, nothing to move
+            self._s, self._r = store, int(row)
+            store.bound.append(self)
+            self._bind()
+            return
         s, r = self._s, self._r
         k = int(s.cnt[r])
         cu = s.cu[r, :k]
