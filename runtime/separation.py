@@ -157,9 +157,10 @@ def _width(V, n) -> float:
     else:
         P = [_dot(n, v) for v in V]
     hi, lo = max(P), min(P)
-    if hi - lo > 0.0:
+    t = sum(P)
+    if hi - lo > 0.0 and t - t == 0.0:              # (t finite: no NaN, which max and min may skip, no ∞)
         return hi - lo
-    p = np.array(P)                 # (0, or a NaN: numpy's own max and min, their zero's sign and NaN)
+    p = np.array(P)                 # (0, ∞ or a NaN: numpy's own max and min, their zero's sign and NaN)
     return float(p.max() - p.min())
 
 
@@ -255,8 +256,9 @@ def certify_rows(shape: Shape, r0, C, ages, alpha_min: float, delta: float, side
     d = np.shape(r0)[-1]
     if not len(C):
         return np.zeros((0, d)), np.zeros(0), np.zeros((0, d)), np.zeros(0)
-    if len(C) <= SMALL and np.ndim(delta) == 0 and np.ndim(alpha_min) == 0:      # row by row, Python floats
-        k = len(C)
+    if len(C) <= SMALL and np.ndim(delta) == 0 and np.ndim(alpha_min) == 0 and _rowwise(r0, C, ages) and \
+            (sides is None or [np.shape(x) for x in sides] == [np.shape(C), (len(C),), (len(C),)]):
+        k = len(C)                                   # row by row, Python floats
         r0 = np.asarray(r0, float)
         rl = r0.tolist()
         rs = rl if r0.ndim == 2 else [rl] * k
@@ -284,10 +286,17 @@ def certify_rows(shape: Shape, r0, C, ages, alpha_min: float, delta: float, side
     return -N, -rhs, N, Q
 
 
+def _rowwise(r, C, v, scalar=False) -> bool:
+    """The shapes the small paths take (others go to the numpy code, which broadcasts): ``r`` (d,) or
+    (k, d) with C (k, d), and ``v`` (k,) (or a scalar when ``scalar``)."""
+    k, rs, vs = len(C), np.shape(r), np.shape(v)
+    return (len(rs) == 1 or rs[0] == k) and (vs == (k,) or (scalar and vs == ()))
+
+
 def bounds(shape: Shape, r, N, Q) -> np.ndarray:
     """The certified lower bound on the next-step distance to each row's UAV: (k,)
     ``n·r − q − σ(n)`` (valid whether or not it reaches α_min)."""
-    if 0 < len(N) <= SMALL and np.ndim(N) == 2:                # row by row, Python floats
+    if 0 < len(N) <= SMALL and np.ndim(N) == 2 and _rowwise(r, N, Q, scalar=True):   # row by row, Python floats
         N, r = np.asarray(N, float), np.asarray(r, float)
         rl = r.tolist()
         return np.array(bounds_list(shape, rl if r.ndim == 2 else [rl] * len(N), N.tolist(),

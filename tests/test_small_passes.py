@@ -311,3 +311,61 @@ def test_certify_rows_small_equals_numpy_where_sums_overflow(d, numpy_ref):
         with np.errstate(all="ignore"):
             nan += int(np.isinf(r0 - C).any())          # D = ±inf: NaN gaps (inf · 0) before argmax
     assert nan > 0
+
+
+def test_small_paths_count_the_compiled_passes_rule_as_the_numpy_path(reference, monkeypatch):
+    """The rent-or-buy rule of the compiled passes (``kernels_pass.use``, docs §7.8) sees the same
+    calls and cells whether the passes then run small or on numpy: numba is loaded at the same step
+    of a run either way (session 9's review: nothing checked that ``Step``'s small branch counts)."""
+    from setsynth.runtime import kernels, simulate
+    monkeypatch.setattr(kernels, "path", lambda: "numpy")      # count every call (no kernel ran yet)
+    monkeypatch.setattr(kernels_pass, "BUDGET", 1 << 62)       # and never switch
+
+    def swept(small: bool):
+        monkeypatch.setattr(kernels_pass, "_swept", 0)
+        with pytest.MonkeyPatch.context() as m:
+            if not small:
+                m.setattr(batch, "SMALL_CELLS", 0)
+                m.setattr(knowledge, "SMALL", 0)
+            simulate(reference.scenario, reference, steps=80, batched=True)
+            simulate(reference.scenario, reference, steps=30, batched=False)
+        return kernels_pass._swept
+    a, b = swept(True), swept(False)
+    assert a == b > 0
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_bounds_small_equals_numpy_on_flat_shapes_and_infinite_directions(d, numpy_ref):
+    """A flat tube (its width 0 along some directions: the zero's sign) and directions with ±inf or
+    NaN entries (a NaN projection, which Python's max and min may skip): numpy's bits either way
+    (a NaN where numpy has one; a NaN's sign bit is not compared)."""
+    rng = np.random.default_rng(70 + d)
+    flat = Shape(np.array([[-0.5] + [0.0] * (d - 1), [0.5] + [0.0] * (d - 1), [0.0] * d]))
+    for sh in (flat, _shape(rng, d, "box")):
+        for _ in range(200):
+            k = int(rng.integers(1, 6))
+            N = rng.choice([0.0, -0.0, 1.0, -1.0, 0.6, -0.8, np.inf, -np.inf, np.nan], (k, d))
+            r = rng.choice([0.0, -0.0, 1.5, -2.0], d)
+            Q = rng.choice([0.0, -0.0, 0.25], k)
+            with np.errstate(all="ignore"):
+                x, y = bounds(sh, r, N, Q), numpy_ref(bounds, sh, r, N, Q)
+            m = np.isnan(y)                 # a NaN where numpy has one (its sign bit is the FPU's)
+            assert np.array_equal(np.isnan(x), m), "bounds: NaN"
+            _same(x[~m], y[~m], "bounds")
+
+
+def test_certify_rows_and_bounds_other_shapes_go_to_numpy(numpy_ref):
+    """Arguments the small paths do not take — one reference row for many rows, scalar ages, scalar
+    side arrays — give numpy's broadcast answer, not a shorter or failing one (session 9's review)."""
+    rng = np.random.default_rng(80)
+    sh = _shape(rng, 2, "box")
+    N = np.array([[1.0, 0.0], [0.0, 1.0], [0.6, 0.8]])
+    r1 = np.array([[2.0, 3.0]])
+    _same(bounds(sh, r1, N, np.zeros(3)), numpy_ref(bounds, sh, r1, N, np.zeros(3)), "bounds (1, d)")
+    C = np.array([[3.0, 0.0], [0.0, 3.0], [2.0, 2.0]])
+    for r0, ages, sides in ((r1, np.arange(3), None), (np.zeros(2), 1, None),
+                            (np.zeros(2), np.arange(3), (np.array([1.0, 0.0]), 0.5, True))):
+        got = certify_rows(sh, r0, C, ages, AMIN, DELTA, sides)
+        want = numpy_ref(certify_rows, sh, r0, C, ages, AMIN, DELTA, sides)
+        for x, y in zip(got, want):
+            _same(x, y, "certify_rows")
