@@ -102,3 +102,17 @@ def store_arrays():
     """The names of every array of a Store that two merges of the same deliveries leave equal."""
     from setsynth.runtime.knowledge import Store
     return Store.FIELDS + ("cu", "col_ids", "pos", "tsm", "cnt", "mc", "mr")
+
+
+def store_differ(a, b) -> list:
+    """The names of the arrays of two Stores (:func:`store_arrays`, and ``K``) in which they differ:
+    values, shape and dtype (``lm``, the latest messages: by identity)."""
+    import numpy as np
+    bad = [] if a.K == b.K else ["K"]
+    for f in store_arrays():
+        x, y = getattr(a, f), getattr(b, f)
+        ok = x.shape == y.shape and (all(p is q for p, q in zip(x.ravel(), y.ravel())) if f == "lm"
+                                     else x.dtype == y.dtype and np.array_equal(x, y))
+        if not ok:
+            bad.append(f)
+    return bad

@@ -16,25 +16,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import store_arrays
+from conftest import store_differ
 from setsynth.runtime import kernels, kernels_merge
 from setsynth.runtime.knowledge import Store
 
 needs_numba = pytest.mark.skipif(not kernels.enabled(), reason="numba not installed (extra 'fast') or SETSYNTH_JIT=0")
 
-ARRAYS = store_arrays()
 
 
-def _differ(a: Store, b: Store) -> list:
-    """The names of the arrays (and K) in which two Stores differ (lm by identity)."""
-    bad = [] if a.K == b.K else ["K"]
-    for f in ARRAYS:
-        x, y = getattr(a, f), getattr(b, f)
-        ok = x.shape == y.shape and (all(p is q for p, q in zip(x.ravel(), y.ravel())) if f == "lm"
-                                     else x.dtype == y.dtype and np.array_equal(x, y))
-        if not ok:
-            bad.append(f)
-    return bad
 
 
 def _pair(L, d, rng, owners=None):
@@ -68,7 +57,7 @@ def test_compiled_insert_gives_the_numpy_store(L, d, seed):
         sn.insert(a, u, compiled=False)
         sc.insert(a, u, compiled=True)
         grew += sc.K > k0
-        assert _differ(sn, sc) == [], step
+        assert store_differ(sn, sc) == [], step
         assert (sc.pos >= -1).all()
     assert sc.K == L and (grew >= 2 or L <= 8)
 
@@ -85,7 +74,7 @@ def test_compiled_insert_of_a_one_row_store_and_the_size_rule():
         u = u[u != 3]
         sn.insert(np.zeros(len(u), int), u, compiled=False)
         sc.insert(np.zeros(len(u), int), u, compiled=True)
-        assert _differ(sn, sc) == []
+        assert store_differ(sn, sc) == []
     assert sorted(sc.cu[0, :sc.cnt[0]].tolist()) == sorted(set(range(50)) - {3}) and sc.K == 50
     kernels_merge.insert_mark(np.zeros(1, np.int64), np.zeros(1, np.int64), np.full((1, 2), 0, np.int32), 1)
     calls = []
@@ -176,7 +165,7 @@ def test_scan_fill_gives_the_former_passes(d, seed, compiled_insert):
         n0, cnt0, k0 = sn.cnt.copy(), sn.cnt.copy(), sn.K
         _old(so, R, S, inv, boff, B)
         over = _new(sn, R, S, inv, boff, B, compiled_insert)
-        assert _differ(so, sn) == [], t
+        assert store_differ(so, sn) == [], t
         added = np.flatnonzero(sn.cnt > n0)
         fitted += len(added) > over
         mixed += 0 < over < len(added)
@@ -224,7 +213,7 @@ def test_scan_fill_takes_the_merge_only_in_receiver_order():
             from setsynth.runtime.batch import merge_inboxes
             merge_inboxes(ref, rteam, *args, compiled=False)
             merge_inboxes(st, team, *args, compiled=True)
-            assert _differ(ref, st) == []
+            assert store_differ(ref, st) == []
     finally:
         kernels_merge.scan_fill = real
     assert calls == [1]
@@ -281,7 +270,7 @@ def test_materialise_of_full_rows_gives_the_former_store(seed):
         sn.materialise(rows, p, need)
         _materialise_former(so, rows, p, need)
         asked += sn.requeries - q0
-        assert _differ(sn, so) == [] and sn._full == so._full, step
+        assert store_differ(sn, so) == [] and sn._full == so._full, step
         pr = rng.uniform(-60, 60, (L, 2))
         assert (sn.covers(np.arange(L), pr, 5.0) == so.covers(np.arange(L), pr, 5.0)).all()
     assert asked > 0 and sn._full and (sn.mr == np.inf).all()
@@ -307,7 +296,7 @@ def test_a_table_makes_its_own_store_only_when_used():
     for r, (a, b) in enumerate(zip(kl, ke)):
         a.attach(lazy, r)
         b.attach(eager, r)
-    assert _differ(lazy, eager) == [] and len(lazy.bound) == len(eager.bound) == 5
+    assert store_differ(lazy, eager) == [] and len(lazy.bound) == len(eager.bound) == 5
     for r, k in enumerate(kl):
         assert k._s is lazy and k._r == r and k.C.base is lazy.C and k.ts.base is lazy.ts
         assert np.array_equal(k.reference(ids[(r + 1) % 5]), starts[ids[(r + 1) % 5]])

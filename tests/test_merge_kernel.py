@@ -17,15 +17,14 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import deliveries, store_arrays, store_team
+from conftest import deliveries, store_differ, store_team
 from setsynth.runtime import kernels, kernels_merge
 from setsynth.runtime.batch import merge_inboxes
-from setsynth.runtime.knowledge import Knowledge, Store
+from setsynth.runtime.knowledge import Knowledge
 from setsynth.runtime.messages import Message, Relay, pack_blocks
 
 needs_numba = pytest.mark.skipif(not kernels.enabled(), reason="numba not installed (extra 'fast') or SETSYNTH_JIT=0")
 
-ARRAYS = store_arrays()
 EVENTS = (("detect", 0), ("aggregate", 0, 1, 7), ("detect", 1), ("disaggregate", 0, 1, 7), ("aggregate", 1, 2, 9))
 
 
@@ -50,16 +49,6 @@ def _messages(rng, t, ids, d, packed):
     return out
 
 
-def _same(a: Store, b: Store) -> list:
-    """The names of the Store arrays that differ (lm: by identity)."""
-    bad = [] if a.K == b.K else ["K"]
-    for f in ARRAYS:
-        x, y = getattr(a, f), getattr(b, f)
-        ok = x.shape == y.shape and (all(p is q for p, q in zip(x.ravel(), y.ravel())) if f == "lm"
-                                     else x.dtype == y.dtype and np.array_equal(x, y))
-        if not ok:
-            bad.append(f)
-    return bad
 
 
 def _fly(d, seed, steps=25, L=30, shuffled=False):
@@ -87,7 +76,7 @@ def _fly(d, seed, steps=25, L=30, shuffled=False):
         k0, n0 = sc.K, int(sc.cnt.sum())
         merge_inboxes(sn, tn, *deliveries(due, sent), compiled=False)
         merge_inboxes(sc, tc, *deliveries(due, sent), compiled=True)
-        bad = _same(sn, sc)
+        bad = store_differ(sn, sc)
         for a, b in zip(tn, tc):
             if (a.detected, a.aggregated, a.exited, a.log) != (b.detected, b.aggregated, b.exited, b.log):
                 bad.append("events")
@@ -140,10 +129,10 @@ def test_compiled_merge_of_a_lone_table_and_of_nothing():
     R, S, TS, M = deliveries(due, sent)
     merge_inboxes(a._s, [a], np.zeros_like(R), S, TS, M, compiled=False)
     merge_inboxes(b._s, [b], np.zeros_like(R), S, TS, M, compiled=True)
-    assert _same(a._s, b._s) == []
+    assert store_differ(a._s, b._s) == []
     e = np.zeros(0, np.int64)
     merge_inboxes(b._s, [b], e, e, e, np.empty(0, object), compiled=True)
-    assert _same(a._s, b._s) == []
+    assert store_differ(a._s, b._s) == []
 
 
 def test_the_size_rule():
