@@ -19,6 +19,16 @@ def reference(tmp_path_factory):
     out = tmp_path_factory.mktemp("ref") / "paper_fig3.h5"
     return build(DATA / "paper_fig3.yaml", out, progress=None)
 
+
+@pytest.fixture(scope="module")
+def team(reference):
+    """The reference scenario's runtime Team (its families loaded from the built file)."""
+    from setsynth.runtime.families import load_runtime_families
+    from setsynth.runtime.team import Team
+    cors, grid, _ = load_runtime_families(reference.path, reference.scenario)
+    return Team(reference.scenario, cors, grid)
+
+
 # property tests: reproducible in CI (same examples every run), random locally
 from hypothesis import settings as _hs  # noqa: E402
 

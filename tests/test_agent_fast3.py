@@ -7,14 +7,6 @@ from setsynth.runtime import modes, separation
 from setsynth.runtime.agent import StackedRows, motion_step
 
 
-@pytest.fixture(scope="module")
-def team(reference):
-    from setsynth.runtime.families import load_runtime_families
-    from setsynth.runtime.team import Team
-    cors, grid, _ = load_runtime_families(reference.path, reference.scenario)
-    return Team(reference.scenario, cors, grid)
-
-
 class _Rows:
     """The attributes of :class:`~setsynth.runtime.batch.Rows` that StackedRows reads."""
 

@@ -8,14 +8,6 @@ from setsynth.runtime import obstacles as obs
 from setsynth.runtime.agent import Agent
 
 
-@pytest.fixture(scope="module")
-def team(reference):
-    from setsynth.runtime.families import load_runtime_families
-    from setsynth.runtime.team import Team
-    cors, grid, _ = load_runtime_families(reference.path, reference.scenario)
-    return Team(reference.scenario, cors, grid)
-
-
 def _agent(team):
     uid = min(team.starts)
     return Agent(uid, team, np.r_[team.starts[uid], np.zeros(team.model.A.shape[0] - team.model.dim)])

@@ -19,14 +19,6 @@ from setsynth.runtime.smallqp import TIGHTEN
 
 
 @pytest.fixture(scope="module")
-def team(reference):
-    from setsynth.runtime.families import load_runtime_families
-    from setsynth.runtime.team import Team
-    cors, grid, _ = load_runtime_families(reference.path, reference.scenario)
-    return Team(reference.scenario, cors, grid)
-
-
-@pytest.fixture(scope="module")
 def perturbed(team):
     """The team's controllers on a model, gain, tube rows and corridor shapes with every entry
     perturbed by ~1e-3 (the reference's have power-of-two entries and decoupled axes: products

@@ -59,14 +59,6 @@ def test_walk_finds_the_vertex_without_the_enumeration(monkeypatch):
 
 
 # ------------------------------------------------------------------ per-agent overhead
-@pytest.fixture(scope="module")
-def team(reference):
-    from setsynth.runtime.families import load_runtime_families
-    from setsynth.runtime.team import Team
-    cors, grid, _ = load_runtime_families(reference.path, reference.scenario)
-    return Team(reference.scenario, cors, grid)
-
-
 @pytest.mark.parametrize("floats", [True, False])
 def test_obstacles_near_early_out_same_as_every_box(team, monkeypatch, floats):
     """The reference's obstacles, points near and far: the same indices as the formula on every box

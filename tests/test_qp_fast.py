@@ -229,14 +229,6 @@ def test_walk_same_bits_and_paths_as_before(seed):
 
 
 # ------------------------------------------------------------------ the set index of a corridor
-@pytest.fixture(scope="module")
-def team(reference):
-    from setsynth.runtime.families import load_runtime_families
-    from setsynth.runtime.team import Team
-    cors, grid, _ = load_runtime_families(reference.path, reference.scenario)
-    return Team(reference.scenario, cors, grid)
-
-
 def test_index_of_screen_same_as_every_set(team, monkeypatch):
     """Points on the sets' facets (within ±1e-9 of ``h + tol``, where rounding decides), far away
     and at large scale: the index of the plain formula, and the screen skips most sets."""

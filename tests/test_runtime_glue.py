@@ -13,14 +13,6 @@ from setsynth.runtime.agent import Agent
 from setsynth.runtime.messages import Assumed
 
 
-@pytest.fixture(scope="module")
-def team(reference):
-    from setsynth.runtime.families import load_runtime_families
-    from setsynth.runtime.team import Team
-    cors, grid, _ = load_runtime_families(reference.path, reference.scenario)
-    return Team(reference.scenario, cors, grid)
-
-
 def test_assumed_on_first_use_same_bits_and_read_only(team):
     rng = np.random.default_rng(0)
     uid = min(team.starts)

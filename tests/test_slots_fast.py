@@ -18,14 +18,6 @@ from setsynth.runtime.knowledge import Knowledge, Store
 from setsynth.runtime.messages import Assumed, HoldBatch, Message
 
 
-@pytest.fixture(scope="module")
-def team(reference):
-    from setsynth.runtime.families import load_runtime_families
-    from setsynth.runtime.team import Team
-    cors, grid, _ = load_runtime_families(reference.path, reference.scenario)
-    return Team(reference.scenario, cors, grid)
-
-
 def _signed_zeros(rng, a, frac=0.15):
     """``a`` with some entries replaced by +0.0 or −0.0."""
     a = np.array(a, float)
