@@ -88,6 +88,66 @@ def segment_clear_2d(poly: np.ndarray, P: np.ndarray, rho: float) -> bool:
     return not np.any(np.all(ex * wy - ey * wx >= 0, axis=1))  # a sample inside (or on) the polygon
 
 
+_PROBE: dict = {}
+
+
+def _probe_data(poly: np.ndarray):
+    """A polygon's :func:`edges` rows, its vertex mean (c0, c1) and whether :func:`blocked_sample`
+    may be used on it (every edge of positive squared length, every coordinate below 1e100 in
+    magnitude: no division by zero, no overflow, no NaN in the sample test); cached per polygon
+    object (kept in the entry, so that its id is not reused while remembered). Only for read-only
+    arrays that own their data (the team's obstacles); others: None."""
+    hit = _PROBE.get(id(poly))
+    if hit is not None and hit[0] is poly:
+        return hit[1]
+    if type(poly) is not np.ndarray or poly.flags.writeable or poly.base is not None:
+        return None
+    rows = edges(poly)[3]
+    P = poly.tolist()
+    ok = all(r[4] > 0.0 for r in rows) and all(abs(v) < 1e100 for q in P for v in q)
+    c0 = sum(q[0] for q in P) / len(P)
+    c1 = sum(q[1] for q in P) / len(P)
+    if len(_PROBE) > 1024:
+        _PROBE.clear()
+    data = (rows, c0, c1, ok)
+    _PROBE[id(poly)] = (poly, data)
+    return data
+
+
+def blocked_sample(rows, al, Dl, s: float, rho: float) -> bool:
+    """Is the sample ``p = a + s D`` (``a + S[:, None] * D``'s row of ``s``) of a segment inside the
+    polygon of :func:`edges` rows ``rows`` or nearer than ``rho`` to it, as :func:`segment_clear_2d`
+    computes it for that row? The same IEEE operations in the same order, in Python floats (``rows``
+    and ``al``, ``Dl`` (a, D as lists) finite, below 1e100, every edge of positive length: see
+    :func:`_probe_data`). True means ``segment_clear_2d`` on samples that include this one is False:
+    the smallest distance is at most this sample's (``np.min``; ``sqrt`` is monotone) and an inside
+    sample makes its ``np.any`` true."""
+    p0, p1 = al[0] + s * Dl[0], al[1] + s * Dl[1]
+    inside = True
+    for a0, a1, e0, e1, ee in rows:
+        w0, w1 = p0 - a0, p1 - a1
+        t = (w0 * e0 + w1 * e1) / ee
+        t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)         # np.clip (no NaN here)
+        r0, r1 = a0 + t * e0 - p0, a1 + t * e1 - p1
+        if math.sqrt(r0 * r0 + r1 * r1) < rho:
+            return True
+        if not e0 * w1 - e1 * w0 >= 0:
+            inside = False
+    return inside
+
+
+def _probe_index(c0: float, c1: float, al, Dl, n: int) -> int:
+    """The sample (of n, evenly spaced from a to a + D) nearest the projection of (c0, c1) on the
+    segment: where a segment through an obstacle is most likely blocked (a guess: any index is a
+    valid probe)."""
+    dd = Dl[0] * Dl[0] + Dl[1] * Dl[1]
+    if not dd > 0.0:
+        return 0
+    u = ((c0 - al[0]) * Dl[0] + (c1 - al[1]) * Dl[1]) / dd
+    u = 0.0 if not u > 0.0 else (1.0 if u > 1.0 else u)
+    return int(round(u * (n - 1)))
+
+
 def _norm(v: np.ndarray) -> float:
     """``np.linalg.norm(v)`` of a float64 vector without its overhead: ``sqrt(v.dot(v))``, what
     it computes for a 1-D real array (the same bits)."""
@@ -450,6 +510,22 @@ class Modes:
         if not len(near):
             return True
         S = _samples(max(2, int(L / 0.25) + 1))
+        # first one sample per 2-D obstacle, in Python floats (the one nearest the obstacle's middle):
+        # a sample blocked there is blocked in segment_clear_2d too (blocked_sample), and the answer
+        # (False when any obstacle blocks) does not depend on the order the obstacles are tested in
+        if d2 := [k for k in near if T.obstacles[k].shape[1] == 2]:
+            al, Dl = a.tolist(), D.tolist()
+            if all(abs(v) < 1e100 for v in al + Dl):
+                n = len(S)
+                for k in d2:
+                    pd = _probe_data(T.obstacles[k])
+                    if pd is not None and pd[3]:
+                        rows, c0, c1, _ = pd
+                        if blocked_sample(rows, al, Dl, float(S[_probe_index(c0, c1, al, Dl, n)]), rho):
+                            return False
+                        for r in rows:                  # then the samples nearest its vertices
+                            if blocked_sample(rows, al, Dl, float(S[_probe_index(r[0], r[1], al, Dl, n)]), rho):
+                                return False
         for k in near:
             ob = T.obstacles[k]
             if ob.shape[1] == 2:                        # every sample at once

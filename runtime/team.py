@@ -114,7 +114,9 @@ class Team:
         self.initial_order = [u for lv in sc.team.levels for u in lv]
         self.n_uav = len(self.initial_order)
         self.starts = {int(k): np.asarray(v, float)[: m.dim] for k, v in sc.team.start.items()}
-        self.obstacles = [np.asarray(o, float) for o in sc.obstacles]
+        # own read-only copies (the same values): caches keyed by the object (modes._probe_data) may
+        # then rely on them never changing
+        self.obstacles = [_frozen(np.array(o, float)) for o in sc.obstacles]
         self.ob_normals = [_edge_normals(o) for o in self.obstacles]
         last = corridors[-1].exit[: m.dim] if corridors else np.asarray(sc.team.start[min(sc.team.start)])[: m.dim]
         v = sc.team.goal[: m.dim] - last
@@ -368,6 +370,11 @@ def _box_gap(pl, lo, hi) -> float:
         gk = max(max(lk - pk, pk - hk), 0.0)
         s += gk * gk
     return math.sqrt(s)
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 _NO_OBSTACLES = np.zeros(0, np.intp)
