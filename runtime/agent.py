@@ -289,16 +289,24 @@ class Agent:
         if regions:
             last = self._region_last
             rl = r.tolist()
+            d2 = len(rl) == 2
+            if d2:
+                r0, r1 = rl
             # a corridor's free region, while the hold set lies in it
             for j, (A, b, G, g, Al, bl) in enumerate(regions):
                 # first the row that failed last time, in Python floats: when it is above its bound by
                 # far more than any rounding of A r (SCREEN of its scale), the exact test fails too
                 i = last[j]
-                s = sa = 0.0
-                for ak, rk in zip(Al[i], rl):
-                    v = ak * rk
-                    s += v
-                    sa += abs(v)
+                if d2:                  # the loop below, unrolled (0.0 + v = v but for the sign of a zero,
+                    a0, a1 = Al[i]      # which no comparison below sees)
+                    v, w = a0 * r0, a1 * r1
+                    s, sa = v + w, abs(v) + abs(w)
+                else:
+                    s = sa = 0.0
+                    for ak, rk in zip(Al[i], rl):
+                        v = ak * rk
+                        s += v
+                        sa += abs(v)
                 bi = bl[i]
                 if s > bi + SCREEN * (sa + abs(bi)):
                     continue

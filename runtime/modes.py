@@ -59,7 +59,9 @@ def closest_point(poly: np.ndarray, p: np.ndarray):
     best0 = best1 = 0.0
     bd = float("inf")
     inside = True
-    for a0, a1, e0, e1, ee in edges(poly)[3]:
+    pd = _probe_data(poly)                      # a team obstacle's edge rows, by the object
+    rows = pd[0] if pd is not None else edges(poly)[3]
+    for a0, a1, e0, e1, ee in rows:
         w0, w1 = p0 - a0, p1 - a1
         t = (w0 * e0 + w1 * e1) / ee
         t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
@@ -105,8 +107,9 @@ def _probe_data(poly: np.ndarray):
     rows = edges(poly)[3]
     P = poly.tolist()
     ok = all(r[4] > 0.0 for r in rows) and all(abs(v) < 1e100 for q in P for v in q)
-    c0 = sum(q[0] for q in P) / len(P)
-    c1 = sum(q[1] for q in P) / len(P)
+    n = max(len(P), 1)
+    c0 = sum(q[0] for q in P) / n
+    c1 = sum(q[1] for q in P) / n
     if len(_PROBE) > 1024:
         _PROBE.clear()
     data = (rows, c0, c1, ok)
@@ -330,9 +333,9 @@ class Modes:
         """Apply the transitions for this step's measurement; append events to ``log``."""
         if self.mode == "grid" and self.level != 1 and not self.crossed:
             # a grid follower before any crossing: of the transitions below only grid → approach (a
-            # detected corridor) can apply; without it, none does
-            nxt = self.next_corridor()
-            if nxt < 0 or nxt not in know.detected:
+            # detected corridor) can apply; without it, none does (nothing crossed: the next corridor
+            # is the first, if any — next_corridor's answer)
+            if not self.T.corridors or 0 not in know.detected:
                 return
         T = self.T
         d = T.model.dim

@@ -335,7 +335,19 @@ class Team:
                 pl = p.tolist()
                 gaps = []
                 sqrt = math.sqrt
-                for lo, hi in self._ob_boxes:
+                if len(pl) == 2:             # the loop below, unrolled (as _box_gap; 0.0 + x = x, x >= 0)
+                    p0, p1 = pl
+                    for (l0, l1), (h0, h1) in self._ob_boxes:
+                        a, b = l0 - p0, p0 - h0
+                        g0 = b if b > a else a
+                        if 0.0 > g0:
+                            g0 = 0.0
+                        a, b = l1 - p1, p1 - h1
+                        g1 = b if b > a else a
+                        if 0.0 > g1:
+                            g1 = 0.0
+                        gaps.append(sqrt(g0 * g0 + g1 * g1))
+                for lo, hi in (self._ob_boxes if len(pl) != 2 else ()):
                     s = 0.0
                     for pk, lk, hk in zip(pl, lo, hi):
                         a, b = lk - pk, pk - hk
