@@ -242,10 +242,10 @@ class Agent:
         Ga, ga = tb.arena_piece()                      # the arena's rows, tightened by 1e-6 (cached)
         r = self.r
         rows = rhs = None
-        near = T.obstacles_near(r, T.R)
-        if len(near):
+        near = T.obstacles_near_list(r, T.R)
+        if near:
             rows, rhs = [Ga], []
-            for k in near.tolist():
+            for k in near:
                 ob = T.obstacles[k]
                 q, inside = closest_point(ob, r)
                 v = r - q

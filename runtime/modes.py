@@ -301,7 +301,7 @@ class Modes:
 
     def _walls_near(self, c, p):
         cor = self.T.corridors[c]
-        near = set(self.T.obstacles_near(p, self.T.R).tolist())
+        near = set(self.T.obstacles_near_list(p, self.T.R))
         return any(np.linalg.norm(closest_point(self.T.obstacles[k], p)[0] - p) <= self.T.R
                    for k in cor.walls if k in near)
 
@@ -494,8 +494,8 @@ class Modes:
             return True                                  # no obstacle near (see _length_bound)
         D = b - a
         L = np.sqrt(D @ D)
-        near = T.obstacles_near(a, L + rho)
-        if not len(near):
+        near = T.obstacles_near_list(a, L + rho)
+        if not near:
             return True
         # obstacles whose box (grown by rho) meets the segment's box
         boxes = T._ob_boxes
@@ -503,11 +503,12 @@ class Modes:
             al, bl = a.tolist(), b.tolist()
             lo_s = [min(u, v) for u, v in zip(al, bl)]      # np.minimum / np.maximum: exact
             hi_s = [max(u, v) for u, v in zip(al, bl)]
-            near = [k for k in near.tolist()
+            near = [k for k in near
                     if not (any(h < lo - rho for h, lo in zip(hi_s, boxes[k][0]))
                             or any(lo2 > hi + rho for lo2, hi in zip(lo_s, boxes[k][1])))]
         else:
             seg_lo, seg_hi = np.minimum(a, b), np.maximum(a, b)
+            near = np.asarray(near, np.intp)
             near = near[~(np.any(seg_hi < T.ob_lo[near] - rho, axis=1)
                           | np.any(seg_lo > T.ob_hi[near] + rho, axis=1))].tolist()
         if not len(near):

@@ -327,6 +327,19 @@ class Team:
             return _NO_OBSTACLES
         if self._gap_all(p) > radius:
             return _NO_OBSTACLES
+        near = self._near(p, radius)
+        return near if type(near) is not list else np.array(near, np.intp)
+
+    def obstacles_near_list(self, p, radius: float) -> list:
+        """:meth:`obstacles_near` as a list of ints (its ``tolist()``), without the array."""
+        if self._ob_box is None or self._gap_all(p) > radius:
+            return []
+        near = self._near(p, radius)
+        return near if type(near) is list else near.tolist()
+
+    def _near(self, p, radius: float):
+        """:meth:`obstacles_near` past the test of the box of all obstacles: a list (up to 16
+        obstacles) or an index array."""
         if self._ob_boxes is not None:       # a few obstacles: _box_gap's formula in Python floats, inline
             hit = self._near_last
             if hit is not None and hit[0] is p:       # (kept for a point that cannot change, as _gap_all)
@@ -358,7 +371,7 @@ class Team:
                     gaps.append(sqrt(s))
                 if type(p) is np.ndarray and not p.flags.writeable and p.base is None:
                     self._near_last = (p, gaps)
-            return np.array([k for k, g in enumerate(gaps) if g <= radius], np.intp)
+            return [k for k, g in enumerate(gaps) if g <= radius]
         gap = np.maximum(np.maximum(self.ob_lo - p, p - self.ob_hi), 0.0)
         # the Euclidean norm of each row, as np.linalg.norm(gap, axis=1) computes it
         return np.flatnonzero(np.sqrt(np.add.reduce(gap * gap, axis=1)) <= radius)
