@@ -171,10 +171,17 @@ def test_closest_point_of_a_team_obstacle_same_bits_as_of_a_copy(team):
     assert modes_mod._probe_data(cp) is None                 # a writable array: never by its id
 
 
-def test_team_obstacles_are_read_only_copies_of_the_scenarios(team, reference):
-    assert len(team.obstacles) == len(reference.scenario.obstacles) > 0
-    for o, s in zip(team.obstacles, reference.scenario.obstacles):
-        assert _bits(o) == _bits(np.asarray(s, float)) and not o.flags.writeable
+def test_team_obstacles_are_read_only_copies_of_the_scenarios(reference):
+    """Even of a scenario whose obstacles are writable (a caller's arrays): the team's own copies."""
+    from setsynth.runtime.families import load_runtime_families
+    cors, grid, _ = load_runtime_families(reference.path, reference.scenario)
+    sc = copy.copy(reference.scenario)
+    object.__setattr__(sc, "obstacles", tuple(np.array(o) for o in reference.scenario.obstacles))
+    T = Team(sc, cors, grid)
+    assert len(T.obstacles) == len(sc.obstacles) > 0
+    for o, s in zip(T.obstacles, sc.obstacles):
+        assert _bits(o) == _bits(s) and not o.flags.writeable and o.base is None and s.flags.writeable
+        assert modes_mod._probe_data(o) is not None
 
 
 # ------------------------------------------------------------------ obstacles near a point
@@ -281,11 +288,16 @@ def test_free_options_same_as_before(team):
     ag._free_options()                                         # builds _regions
     ins = obst = 0
     for _ in range(3000):
-        A, b, *_ = ag._regions[int(rng.integers(len(ag._regions)))]
+        j = int(rng.integers(len(ag._regions)))
+        A, b, *_ = ag._regions[j]
         lo, hi = team.model.arena_lo[:2], team.model.arena_hi[:2]
         r = rng.uniform(lo, hi) if rng.random() < 0.5 else (b[0] - 0.0) * A[0] + rng.normal(size=2) * 3
-        if rng.random() < 0.3:                                 # onto a region facet
-            i = int(rng.integers(len(b)))
+        if rng.random() < 0.4:                   # inside the region, then onto the facet the screen tests
+            for _ in range(200):
+                r = rng.uniform(lo, hi)
+                if np.all(A @ r <= b):
+                    break
+            i = ag._region_last[j] if rng.random() < 0.7 else int(rng.integers(len(b)))
             r = r + (b[i] - A[i] @ r) * A[i] / (A[i] @ A[i])
         ag.r = _ro(r)
         try:
