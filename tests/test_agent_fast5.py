@@ -10,8 +10,8 @@ import pytest
 from setsynth.runtime import modes as modes_mod
 from setsynth.runtime.agent import Agent
 from setsynth.runtime.families import SCREEN
+from setsynth.runtime.modes import Modes, _samples, blocked_sample, closest_point, edges, segment_clear_2d
 from setsynth.runtime.obstacles import obstacle_row
-from setsynth.runtime.modes import (Modes, _samples, blocked_sample, closest_point, edges, segment_clear_2d)
 from setsynth.runtime.team import Team
 
 
@@ -215,7 +215,7 @@ def test_obstacles_near_same_indices_as_the_array_formula(d, n_ob):
     obs = [c + rng.uniform(0.2, 2.0, size=(5, d)) for c in rng.uniform(-10, 10, size=(n_ob, d))]
     T = _fake_team(obs, d)
     hits = 0
-    for i in range(600):
+    for _ in range(600):
         u = rng.random()
         if n_ob and u < 0.3:                                    # on a face or a corner of a box
             k = int(rng.integers(n_ob))
@@ -272,7 +272,7 @@ def _free_options_old(agent):
             rhs.append(-off)
     out = [(Ga, ga) if rows is None or len(rows) == 1 else
            (np.concatenate(rows), np.concatenate([ga, np.array(rhs, float)]))]
-    for A, b, G, g, Al, bl in agent._regions:
+    for A, _b, G, g, _Al, bl in agent._regions:
         if all(v <= bi for v, bi in zip(A.dot(r).tolist(), bl)):
             out.append((G, g))
     return out
