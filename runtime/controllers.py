@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .qp import FEAS_TOL, SMALL, _qp2_walk, le_all, qp2
+from .qp import FEAS_TOL, SMALL, _qconst, _walk2, le_all, qp2
 from .separation import Shape
 from .smallqp import TIGHTEN, DenseQP, solve_qp
 
@@ -129,6 +129,7 @@ class Governor:
         self._Qd = 2 * np.eye(tube.m.dim)
         self._mHS = -tube.HS                            # the tube's rows on r (read-only)
         self._mHS.setflags(write=False)
+        self._qc = _qconst(self._Q2)                    # (the walk's constants of Q)
 
     def move(self, x, r_prev, target, free_options, rows):
         """Return the new reference (d,) or None.
@@ -161,8 +162,8 @@ class Governor:
                 # in z = r − r_prev the problem is centred: exact 2-variable QP
                 gz = gg - GG.dot(r_prev)
                 gz -= TIGHTEN
-                if len(gz) <= SMALL:                    # qp2's own path, without its wrapper
-                    z = _qp2_walk(self._Q2, q2, GG, gz, FEAS_TOL)
+                if len(gz) <= SMALL:                    # qp2's own path, without its wrapper (G, g: float64)
+                    z = _walk2(self._qc, self._Q2, q2[0], q2[1], GG, gz, FEAS_TOL)
                     if z is None:
                         continue
                     r = np.array([p0 + z[0], p1 + z[1]])     # r_prev + z, entry by entry
@@ -201,6 +202,7 @@ class PlatoonStep:
         A, b = tube.free_rows(*corridor.region)
         self.region = (A, b - 1e-6)
         self._cache: dict = {}
+        self._tpl: dict = {}          # (k, extra rows) -> [G0; 0] (:meth:`_template`)
 
     def _parts(self, k):
         """The parts of the QP that depend only on the set index ``k = max(j − 1, 0)`` (cached):
@@ -231,6 +233,17 @@ class PlatoonStep:
             self._cache[k] = (Q + 1e-9 * np.eye(nu + d), G, g0, Hx, Lx, Lc)
         return self._cache[k]
 
+    def _template(self, k, n, G0, nu):
+        """``[G0; 0]`` with n zero rows below the rows ``G0`` of :meth:`_parts` ``(k)`` (read-only, cached per
+        (k, n))."""
+        t = self._tpl.get((k, n))
+        if t is None:
+            t = np.zeros((len(G0) + n, G0.shape[1]))
+            t[: len(G0)] = G0
+            t.setflags(write=False)
+            t = self._tpl[(k, n)] = t
+        return t
+
     def move(self, x, j, rows, qp=None):
         """Return (u, r) or None. ``j`` is the current set index (0: stay in T_0).
 
@@ -239,11 +252,11 @@ class PlatoonStep:
         """
         m = self.tube.m
         nu = m.B.shape[1]
-        Q, G0, g0, Hx, Lx, Lc = self._parts(max(j - 1, 0))
+        k = max(j - 1, 0)
+        Q, G0, g0, Hx, Lx, Lc = self._parts(k)
         Gr, gr = rows
-        G = np.empty((len(g0) + len(gr), G0.shape[1]))
-        G[: len(g0)] = G0
-        G[len(g0):, :nu] = 0.0
+        # [G0; 0 Gr]: a copy of the cached template [G0; 0 0] with Gr written (the same values)
+        G = self._template(k, len(gr), G0, nu).copy()
         G[len(g0):, nu:] = Gr
         g = np.concatenate([g0 - Hx.dot(m.A.dot(x)), gr])
         qp = qp or DenseQP(nu + m.dim)

@@ -109,6 +109,8 @@ class FollowerDMPC:
         self._works: dict = {}
         self._ubox_l = self._ubox.tolist()
         self._h13 = self._h0 - 1e-7                  # (13) tightened for the solvers, like the other rows
+        self._mHS = -self._HS                        # (13)'s rows in the check (the same layout as HS)
+        self._mHS.setflags(write=False)
         self._hcheck_l = self._hcheck.ravel().tolist()   # the moving sets' bounds, row-major, as floats
 
     def _setup_osqp(self):
@@ -151,15 +153,14 @@ class FollowerDMPC:
         zl = np.asarray(z, float).tolist()  # finite, and |u| <= u_box entry by entry (exact tests)
         if not all(map(math.isfinite, zl)):
             return None
-        for v, b in zip(zl, self._ubox_l):
-            if not abs(v) <= b:
-                return None
+        if not all(map(_le, map(abs, zl), self._ubox_l)):       # abs(u_i) <= u_box_i, in order (zip's length)
+            return None
         pbar = z[nm:]
         if not le_all(Ge.dot(pbar), ge):
             return None
         if h13 is None:
             h13 = self._h0 - self._HS.dot(pbar_prev)
-        if not le_all(-self._HS.dot(pbar), h13):          # (13)
+        if not le_all(self._mHS.dot(pbar), h13):          # (13): (−HS) p̄ = −(HS p̄) bit for bit (up to a zero's sign)
             return None
         if Phx is None:
             Phx = self._PhiS.dot(x)

@@ -1,7 +1,10 @@
 """Read a families file into plain arrays for the runtime (h5py and numpy only)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from itertools import compress
+from operator import not_
 
 import numpy as np
 
@@ -41,17 +44,32 @@ class CorridorData:
         if hit is None or hit[0] != tol or hit[1] is not sets or len(hit[2]) != len(sets):
             hit = self._htol = (tol, sets, [(H, h, h + tol) for H, h in sets], _screen(sets, tol))
         x = np.asarray(x, float)
+        tests = hit[2]
         if hit[3] is None:
-            out = [False] * len(sets)
+            keep = range(len(tests))
         else:
-            Hall, lim, scale, starts = hit[3]
+            Hall, lim, scale, starts, bounds = hit[3]
             xm = max(map(abs, x.tolist()))                          # ‖x‖_∞ (NaN: no set is skipped)
-            out = np.logical_or.reduceat(Hall.dot(x) > lim + scale * xm, starts).tolist()
-        for j, (H, _, ht) in enumerate(hit[2]):
-            if not out[j] and le_all(H.dot(x), ht):     # (ndarray.dot: @'s bits)
+            if 0.0 < xm < _INF:
+                # the bound for ‖x‖_∞ rounded up to a power of two 2^e (cached per e): at least the
+                # bound for ‖x‖_∞ itself, so a set it skips fails the exact test too (docstring)
+                e = math.frexp(xm)[1]
+                lim_x = bounds.get(e)
+                if lim_x is None:
+                    if len(bounds) > 64:
+                        bounds.clear()
+                    lim_x = bounds[e] = lim + scale * math.ldexp(1.0, e)
+            else:
+                lim_x = lim + scale * xm
+            keep = compress(range(len(tests)), map(not_, np.logical_or.reduceat(Hall.dot(x) > lim_x, starts).tolist()))
+        for j in keep:                                  # the sets not skipped, in order
+            H, _, ht = tests[j]
+            if le_all(H.dot(x), ht):                    # (ndarray.dot: @'s bits)
                 return j
         return -1
 
+
+_INF = float("inf")
 
 #: the screen of :meth:`CorridorData.index_of`, relative to a row's scale: any floating-point
 #: evaluation of an n-term dot product ``H_i x`` is within n·2⁻⁵³/(1 − n·2⁻⁵³) ``Σ|H_ik x_k|`` of the
@@ -62,7 +80,8 @@ SCREEN = 1e-12
 
 def _screen(sets, tol):
     """All the sets' rows stacked (read-only): H (K, n), the screen's bound ``h + tol + SCREEN |h + tol|``
-    and scale ``SCREEN ‖H_i‖₁`` (K,), each set's first row; None when a set has no rows (or no set)."""
+    and scale ``SCREEN ‖H_i‖₁`` (K,), each set's first row, and an empty dict for the bounds
+    ``bound + scale 2^e`` by exponent e (:meth:`CorridorData.index_of`); None when a set has no rows (or no set)."""
     if not sets or any(len(h) == 0 for _, h in sets):
         return None
     H = np.vstack([H for H, _ in sets])
@@ -71,7 +90,7 @@ def _screen(sets, tol):
     out = (H, ht + SCREEN * np.abs(ht), SCREEN * np.abs(H).sum(axis=1), starts)
     for a in out:
         a.setflags(write=False)
-    return out
+    return out + ({},)
 
 
 @dataclass

@@ -149,6 +149,28 @@ def _qp2_walk(Q, q, G, g, tol):
     return _qp2_walk_py(Q, q, G, g, tol)
 
 
+def _walk2(qc, Q, q0, q1, G, g, tol):
+    """:func:`_qp2_walk` for a caller that has already formed its inputs: ``qc = _qconst(Q)``, q as
+    two Python floats ``q0, q1``, G a float64 C-contiguous (k, 2) array and g a float64 (k,) array
+    (the governor's), so that none of :func:`_qp2_walk`'s conversions and type tests is needed. The
+    same rule, the same calls, the same answer (tests/test_ctl_fast5.py)."""
+    global _walked
+    if not kernels._USED:
+        if _walked < WALK_BUDGET - 1:
+            _walked += 1
+            return _walk_py(qc, Q, q0, q1, G, g, tol)
+        ok = _use_kernel()
+    else:
+        ok = kernels.enabled()          # (:func:`_use_kernel` once a kernel ran: the same answer, no count)
+    if ok:
+        a, b, c, ia, ib, ic = qc
+        code, x, y = (_WALK._c or _WALK)(G, g, a, b, c, ia, ib, ic, q0, q1, float(tol))
+        if code < 3:
+            COUNTS[_PATHS[code]] += 1
+            return (x, y)
+    return _walk_py(qc, Q, q0, q1, G, g, tol)
+
+
 _F8 = np.dtype(np.float64)
 
 
@@ -174,8 +196,14 @@ def _qp2_walk_py(Q, q, G, g, tol):
     (:data:`DEN_REL`, …): a row and its bound scaled by a power of two give the same bits
     (``tests/test_qp_scaling.py``).
     """
-    a, b, c, ia, ib, ic = _qconst(Q)
     q0, q1 = _floats2(q)
+    return _walk_py(_qconst(Q), Q, q0, q1, G, g, tol)
+
+
+def _walk_py(qc, Q, q0, q1, G, g, tol):
+    """:func:`_qp2_walk_py` on Q's constants ``qc`` (:func:`_qconst`) and q's two entries as Python
+    floats (Q itself for the full enumeration)."""
+    a, b, c, ia, ib, ic = qc
     u0, u1 = -(ia * q0 + ib * q1), -(ib * q0 + ic * q1)
     if isinstance(G, np.ndarray):
         Gl, gl = G.ravel().tolist(), np.asarray(g, float).tolist()   # (row-major: r0, r1 of each row)
@@ -235,7 +263,7 @@ def _qp2_walk_py(Q, q, G, g, tol):
 
     def enumeration():
         COUNTS["enumeration"] += 1
-        return _qp2_small(Q, q, [(r[0], r[1]) for r in rows], [r[2] for r in rows], tol)
+        return _qp2_small(Q, (q0, q1), [(r[0], r[1]) for r in rows], [r[2] for r in rows], tol)
 
     cand.sort()
     for cc, i, x, y in cand:

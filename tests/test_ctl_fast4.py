@@ -142,10 +142,10 @@ def test_kernel_on_the_reference_missions_calls(reference, monkeypatch):
     from setsynth.runtime import controllers, simulate
     calls = []
 
-    def record(Q, q, G, g, tol):
-        calls.append((Q, q, np.array(G), np.array(g), tol))
-        return _qp2_walk_py(Q, q, G, g, tol)
-    monkeypatch.setattr(controllers, "_qp2_walk", record)
+    def record(qc, Q, q0, q1, G, g, tol):             # (the governor's entry to the walk, qp._walk2)
+        calls.append((Q, np.array([q0, q1]), np.array(G), np.array(g), tol))
+        return _qp2_walk_py(Q, (q0, q1), G, g, tol)
+    monkeypatch.setattr(controllers, "_walk2", record)
     simulate(reference.scenario, reference, seed=0, steps=120)
     assert len(calls) > 300
     seen: Counter = Counter()
