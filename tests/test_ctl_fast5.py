@@ -13,10 +13,10 @@ from operator import le as _le
 import numpy as np
 import pytest
 
-from setsynth.runtime.qp import FEAS_TOL, SMALL, _qp2_walk, le_all, qp2
 from setsynth.runtime import dmpc as _dmpc
 from setsynth.runtime.families import SCREEN
-from setsynth.runtime.smallqp import TIGHTEN, DenseQP, daqp_solve, solve_paths, solve_qp
+from setsynth.runtime.qp import FEAS_TOL, SMALL, _qp2_walk, le_all, qp2
+from setsynth.runtime.smallqp import TIGHTEN, DenseQP, solve_paths, solve_qp
 
 
 # ------------------------------------------------------------------ the code replaced (main 81465ed)
@@ -364,7 +364,7 @@ def test_dmpc_check_same_answer_as_before(ctl):
         nm, d = st._nm, ctl.model.dim
         ub = st._ubox
         results = set()
-        for x, r, _, options, rows, slots in _problems(ctl, 60 + N, n=60):
+        for x, r, _, options, rows, _slots in _problems(ctl, 60 + N, n=60):
             Gf, gf = options[0]
             Ge, ge = np.concatenate([Gf, rows[0]]), np.concatenate([gf, rows[1]])
             hsp = st._HS.dot(r)
