@@ -84,6 +84,7 @@ class FollowerDMPC:
     w: float                      # (the shared constants of _SHARED, set from the cache below)
     _h0: np.ndarray
     _hcheck: np.ndarray
+    _HS: np.ndarray
 
     def __init__(self, model, cg, N: int, r_u: float = 0.1, w_term: float = 1.0, cache: dict | None = None):
         self.m, self.cg, self.N = model, cg, N
