@@ -233,15 +233,15 @@ class PlatoonStep:
             self._cache[k] = (Q + 1e-9 * np.eye(nu + d), G, g0, Hx, Lx, Lc)
         return self._cache[k]
 
-    def _template(self, k, n, G0, nu):
-        """``[G0; 0]`` with n zero rows below the rows ``G0`` of :meth:`_parts` ``(k)`` (read-only, cached per
-        (k, n))."""
+    def _template(self, k, n, G0):
+        """``[G0; 0]``: n zero rows below the rows ``G0`` of :meth:`_parts` ``(k)`` (read-only, cached per
+        (k, n); a move copies it and writes its separation and motion rows into the zero block)."""
         t = self._tpl.get((k, n))
         if t is None:
             t = np.zeros((len(G0) + n, G0.shape[1]))
             t[: len(G0)] = G0
             t.setflags(write=False)
-            t = self._tpl[(k, n)] = t
+            self._tpl[(k, n)] = t
         return t
 
     def move(self, x, j, rows, qp=None):
@@ -256,7 +256,7 @@ class PlatoonStep:
         Q, G0, g0, Hx, Lx, Lc = self._parts(k)
         Gr, gr = rows
         # [G0; 0 Gr]: a copy of the cached template [G0; 0 0] with Gr written (the same values)
-        G = self._template(k, len(gr), G0, nu).copy()
+        G = self._template(k, len(gr), G0).copy()
         G[len(g0):, nu:] = Gr
         g = np.concatenate([g0 - Hx.dot(m.A.dot(x)), gr])
         qp = qp or DenseQP(nu + m.dim)

@@ -50,7 +50,7 @@ class CorridorData:
         else:
             Hall, lim, scale, starts, bounds = hit[3]
             xm = max(map(abs, x.tolist()))                          # ‖x‖_∞ (NaN: no set is skipped)
-            if 0.0 < xm < _INF:
+            if 0.0 < xm < _BIG:
                 # the bound for ‖x‖_∞ rounded up to a power of two 2^e (cached per e): at least the
                 # bound for ‖x‖_∞ itself, so a set it skips fails the exact test too (docstring)
                 e = math.frexp(xm)[1]
@@ -69,7 +69,7 @@ class CorridorData:
         return -1
 
 
-_INF = float("inf")
+_BIG = math.ldexp(1.0, 1023)      # (2^e for ‖x‖_∞ below it: e <= 1023, a finite power of two)
 
 #: the screen of :meth:`CorridorData.index_of`, relative to a row's scale: any floating-point
 #: evaluation of an n-term dot product ``H_i x`` is within n·2⁻⁵³/(1 − n·2⁻⁵³) ``Σ|H_ik x_k|`` of the

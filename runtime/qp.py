@@ -196,8 +196,9 @@ def _qp2_walk_py(Q, q, G, g, tol):
     (:data:`DEN_REL`, …): a row and its bound scaled by a power of two give the same bits
     (``tests/test_qp_scaling.py``).
     """
+    qc = _qconst(Q)
     q0, q1 = _floats2(q)
-    return _walk_py(_qconst(Q), Q, q0, q1, G, g, tol)
+    return _walk_py(qc, Q, q0, q1, G, g, tol)
 
 
 def _walk_py(qc, Q, q0, q1, G, g, tol):

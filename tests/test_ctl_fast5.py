@@ -399,7 +399,7 @@ def test_dmpc_check_same_answer_as_before(ctl):
 def test_index_of_same_answer_as_before(team):
     from copy import copy
     rng = np.random.default_rng(13)
-    special = [0.0, -0.0, np.nan, np.inf, -np.inf, 5e-324, 1e-300, 1e300]
+    special = [0.0, -0.0, np.nan, np.inf, -np.inf, 5e-324, 1e-300, 1e300, 8.98846567431158e307, 1.7976931348623157e308]
     for cor in team.corridors:
         C = np.asarray(cor.centers)
         n = C.shape[1]
@@ -418,7 +418,7 @@ def test_index_of_same_answer_as_before(team):
             assert cor.index_of(x) == want
             found += want >= 0
             xm = float(np.max(np.abs(x)))
-            if 0 < xm < np.inf:                              # the bound used: at least the bound for ‖x‖_∞
+            if 0 < xm < 2.0 ** 1023:                         # the bound used: at least the bound for ‖x‖_∞
                 Hall, lim, scale, _, bounds = cor._htol[3]
                 assert (bounds[math.frexp(xm)[1]] >= lim + scale * xm).all()
         assert found > 100
