@@ -395,7 +395,7 @@ def test_dmpc_check_same_answer_as_before(ctl):
 
 
 # ------------------------------------------------------------------ index_of
-@pytest.mark.filterwarnings("ignore:invalid value encountered")
+@pytest.mark.filterwarnings("ignore:invalid value encountered", "ignore:overflow encountered")
 def test_index_of_same_answer_as_before(team):
     from copy import copy
     rng = np.random.default_rng(13)
