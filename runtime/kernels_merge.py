@@ -257,7 +257,20 @@ def scan_fill(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su, c
     nd = 0
     ni = 0
     lu = np.empty(pos.shape[1], np.int64)      # the run's listed cells (team rows; at most L + 1)
-    ld = np.empty((64, 2), np.int64)           # the run's deferred entries (row of B, team row)
+    # the run's deferred entries (row of B, team row), at most the run's entries: sized for the longest
+    # run before the merge, so that the entry loop allocates nothing: a growth inside the loop, however
+    # rare, costs the loop ~20 % (numba's code for it is slower; L = 1000, the grid's scan_fill alone,
+    # CPU, best of 5: 15.2 -> 12.6 ms at step 10, 11.6 -> 9.0 ms at step 18, 25.1 -> 20.2 at step 3)
+    top = 0
+    i = 0
+    while i < k:
+        r = R[i]
+        e = 0
+        while i < k and R[i] == r:
+            e += boff[inv[i] + 1] - boff[inv[i]]
+            i += 1
+        top = max(top, e)
+    ld = np.empty((top, 2), np.int64)
     i = 0
     while i < k:
         r = R[i]
@@ -281,10 +294,6 @@ def scan_fill(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su, c
                             pos[r, u] = -2
                             lu[nl] = u
                             nl += 1
-                        if nl_d == len(ld):
-                            h = np.empty((2 * nl_d, 2), np.int64)
-                            h[:nl_d] = ld
-                            ld = h
                         ld[nl_d, 0] = j
                         ld[nl_d, 1] = u
                         nl_d += 1
