@@ -63,11 +63,14 @@ def merge_inboxes(store, knows, R, S, TS, messages, compiled=None) -> None:
     """
     if not len(R):
         return
+    small = compiled is None and len(R) <= SMALL_MERGE
     if compiled is None:        # (the size test first: below it, numba is not even imported)
         compiled = kernels_merge.use(len(R))
     if compiled:
         kernels_merge.merge(store, knows, R, S, TS, messages)
         return
+    if small and kernels_merge.merge_small(store, knows, R, S, TS, messages):
+        return                  # (a small step merged on Python ints: the same Store as below)
     L = store.L
     d = store.C.shape[2]
     Rl = R * (L + 1)

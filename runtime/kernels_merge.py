@@ -612,5 +612,109 @@ def merge(store, knows, R, S, TS, messages) -> None:
         knows[int(R[k])].merge_events(messages[k])
 
 
-__all__ = ["MIN_DELIVERIES", "BUDGET", "use", "merge", "message_index", "scan", "scan_fill", "insert_mark",
+
+#: :func:`merge_small` takes a step of at most this many packed entries (every delivery's, repeats
+#: counted) ...
+SMALL_ENTRIES = 192
+
+#: ... in a Store of at most this many cells of its (n, L + 1) map (its tables read as Python lists)
+SMALL_CELLS = 1024
+
+
+def merge_small(store, knows, R, S, TS, messages) -> bool:
+    """:func:`~.batch.merge_inboxes` of a small step as the sequential merge itself, on Python ints
+    (the Store's step tables read as lists, the winners written at the end): the same Store, bit for
+    bit, without numpy's per-call cost (the reference mission: 5 UAVs, ~18 deliveries and ~90
+    entries a step). Declines — returns False, nothing written — a step with more than
+    :data:`SMALL_ENTRIES` entries, a Store of more than :data:`SMALL_CELLS` map cells, an entry
+    about a UAV without a team row, or a cell to make explicit (an implicit sender, or a live entry
+    about an implicit UAV): the caller's numpy path merges those.
+
+    Parameters
+    ----------
+    store, knows, R, S, TS, messages : as :func:`~.batch.merge_inboxes` (R, S, TS (k,) int, k >= 1)
+
+    Returns
+    -------
+    bool   True: merged
+    """
+    n, L1 = store.pos.shape
+    if n * L1 > SMALL_CELLS:
+        return False
+    msgs = messages.tolist()
+    blocks = [m._block for m in msgs]
+    Bd = np.concatenate(blocks)
+    if len(Bd) > SMALL_ENTRIES:
+        return False
+    uid = Bd[:, 0].astype(np.int64)         # (ids and steps: integers, exact in float64)
+    rou = store.row_of_uid
+    if int(uid.min()) < 0 or int(uid.max()) >= len(rou):
+        return False
+    U = rou[uid]
+    if int(U.min()) < 0:
+        return False                        # (an entry about a UAV without a team row)
+    Ul, Tl = U.tolist(), Bd[:, 1].astype(np.int64).tolist()
+    Rl, Sl, TSl = R.tolist(), S.tolist(), TS.tolist()
+    pos, tsm, ts = store.pos.tolist(), store.tsm.tolist(), store.ts.tolist()
+    win: dict = {}                          # (receiver row, column) -> (row of Bd, team row): the last win
+    j = 0
+    for i, blk in enumerate(blocks):        # the deliveries in merge order, each message's entries in order
+        r = Rl[i]
+        pr, mr, tr = pos[r], tsm[r], ts[r]
+        if pr[Sl[i]] < 0:
+            return False                    # (an implicit sender: made explicit on the numpy path)
+        j1 = j + len(blk)
+        for q in range(j, j1):
+            t = Tl[q]
+            if t > mr[Ul[q]]:
+                u = Ul[q]
+                c = pr[u]
+                if c < 0:
+                    return False            # (a live entry about an implicit UAV)
+                if t > tr[c]:
+                    tr[c] = t
+                    mr[u] = t
+                    win[r, c] = (q, u)
+        j = j1
+    if win:
+        K, d = store.K, store.d
+        fc, e, fm, tv = [], [], [], []      # flat cells of the (n, K) tables, rows of Bd, map cells, steps
+        for (r, c), (k, u) in win.items():
+            fc.append(r * K + c)
+            e.append(k)
+            fm.append(r * L1 + u)
+            tv.append(ts[r][c])
+        b = Bd[e]
+        fc = np.array(fc, np.int64)
+        store.C.reshape(-1, d)[fc] = b[:, 4:4 + d]
+        store.ts.reshape(-1)[fc] = tv
+        store.fz.reshape(-1)[fc] = b[:, 2]
+        store.sa.reshape(-1, d)[fc] = b[:, 4 + d:4 + 2 * d]
+        store.sb.reshape(-1)[fc] = b[:, -1]
+        store.su.reshape(-1)[fc] = b[:, 3]
+        store.tsm.reshape(-1)[fm] = tv
+    # the latest message of every sender (the first of its latest step) and the events not applied yet
+    lt, sn = store.lt.tolist(), store.sn.tolist()
+    late: dict = {}                         # (receiver row, column) -> the delivery: the latest
+    new = []
+    for i, m in enumerate(msgs):
+        r = Rl[i]
+        c = pos[r][Sl[i]]
+        t = TSl[i]
+        if t > lt[r][c]:
+            lt[r][c] = t
+            late[r, c] = i
+        if len(m.events) > sn[r][c]:
+            new.append(i)
+    if late:
+        K = store.K
+        fc = np.array([r * K + c for r, c in late], np.int64)
+        store.lt.reshape(-1)[fc] = [TSl[i] for i in late.values()]
+        store.lm.reshape(-1)[fc] = messages if len(late) == len(msgs) else messages[list(late.values())]
+    for i in new:
+        knows[Rl[i]].merge_events(msgs[i])
+    return True
+
+
+__all__ = ["MIN_DELIVERIES", "BUDGET", "SMALL_ENTRIES", "SMALL_CELLS", "use", "merge", "merge_small", "message_index", "scan", "scan_fill", "insert_mark",
            "insert_write", "apply", "latest"]

@@ -481,12 +481,20 @@ class Store:
         self.requeries = 0               # k-d tree queries made (one per agent and re-query)
         self._full = False               # True: every row's ball is the whole plane (mr = inf, mc finite)
         self.bound: list = []            # the Knowledge objects whose arrays are views of a row
+        self._rows: dict | None = None   # uid -> team row (:meth:`row_dict`)
         self._grow(min(8, max(L, 1)))
 
     @property
     def shape(self) -> tuple:
         """(n, K): the tables' shape."""
         return (self.n, self.K)
+
+    def row_dict(self) -> dict:
+        """``{uid: team row}`` of the team's UAVs (Python ints; made on the first call): the lookup of
+        :func:`~.kernels_merge.merge_small`."""
+        if self._rows is None:
+            self._rows = {u: k for k, u in enumerate(self.ids.tolist())}
+        return self._rows
 
     def reserve(self, K: int) -> None:
         """Capacity at least K columns (at most L) now, so that the tables need not grow while
