@@ -716,5 +716,5 @@ def merge_small(store, knows, R, S, TS, messages) -> bool:
     return True
 
 
-__all__ = ["MIN_DELIVERIES", "BUDGET", "SMALL_ENTRIES", "SMALL_CELLS", "use", "merge", "merge_small", "message_index", "scan", "scan_fill", "insert_mark",
-           "insert_write", "apply", "latest"]
+__all__ = ["MIN_DELIVERIES", "BUDGET", "SMALL_ENTRIES", "SMALL_CELLS", "use", "merge", "merge_small", "message_index",
+           "scan", "scan_fill", "insert_mark", "insert_write", "apply", "latest"]

@@ -17,13 +17,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_fill_fast import _old, _step
+from test_merge_kernel import _messages
 
 from conftest import deliveries, store_arrays, store_differ, store_team
 from setsynth.runtime import batch, kernels, kernels_merge
 from setsynth.runtime.batch import merge_inboxes
 from setsynth.runtime.knowledge import Store
-from test_fill_fast import _old, _step
-from test_merge_kernel import _messages
 
 needs_numba = pytest.mark.skipif(not kernels.enabled(), reason="numba not installed (extra 'fast') or SETSYNTH_JIT=0")
 
