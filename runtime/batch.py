@@ -60,6 +60,9 @@ def merge_inboxes(store, knows, R, S, TS, messages, compiled=None) -> None:
                              compiled when ``kernels_merge.use`` says so (numba available, and a
                              big step, or enough merged on numpy so far, or a compiled kernel already
                              ran in this process: docs §7.8, "compiled merge"). The same Store either way.
+                             On numpy, None merges a small step (at most ``SMALL_MERGE`` deliveries,
+                             ``kernels_merge.SMALL_ENTRIES`` entries) on Python ints
+                             (:func:`~.kernels_merge.merge_small`) unless that declines it.
     """
     if not len(R):
         return

@@ -50,6 +50,14 @@ compilations: the cause, perhaps stale numba disk caches, is not known. With the
 Entries about a UAV without a team row (``row_of_uid`` −1: not in the team) are skipped, as
 ``Knowledge.read`` skips them (the batched runs never send one).
 
+*Small steps* (:func:`merge_small`, plain Python, no numba): a step of at most
+:data:`SMALL_ENTRIES` packed entries on ``merge_inboxes``' default numpy path is merged as the same
+sequential loop on Python ints — the Store's step tables read as lists, every cell's last winning
+entry written at the end in one numpy assignment per field — instead of the numpy small path's ~80
+calls of ~1 µs (the reference mission: ~18 deliveries and ~90 entries a step, 0.086 -> 0.072 ms a
+step). It declines (returns False before writing anything) a step that must make a cell explicit,
+which the numpy path then merges: after the first steps the reference mission never makes one.
+
 When (:func:`use`; the numbers in docs/method.md §7.8, "compiled merge",
 ``benchmarks/merge_kernel.py``): the compiled merge runs when numba is available
 (``kernels.enabled()``) and the step has at least :data:`MIN_DELIVERIES` deliveries, or the
@@ -614,7 +622,8 @@ def merge(store, knows, R, S, TS, messages) -> None:
 
 
 #: :func:`merge_small` takes a step of at most this many packed entries (every delivery's, repeats
-#: counted) ...
+#: counted) ... Measured (grid runs, 20 steps, CPU µs a step of the merge, best of 3, merge_small /
+#: the numpy path): 100 entries (L = 5) 65 / 80, 900 entries (L = 10) 175 / 113: even at ~220
 SMALL_ENTRIES = 192
 
 #: ... in a Store of at most this many cells of its (n, L + 1) map (its tables read as Python lists)
@@ -639,21 +648,16 @@ def merge_small(store, knows, R, S, TS, messages) -> bool:
     bool   True: merged
     """
     n, L1 = store.pos.shape
-    if n * L1 > SMALL_CELLS:
+    if n * L1 > SMALL_CELLS or len(store.row_of_uid) > 64 * SMALL_CELLS:    # (the uid lookup: a list)
         return False
     msgs = messages.tolist()
     blocks = [m._block for m in msgs]
     Bd = np.concatenate(blocks)
     if len(Bd) > SMALL_ENTRIES:
         return False
-    uid = Bd[:, 0].astype(np.int64)         # (ids and steps: integers, exact in float64)
-    rou = store.row_of_uid
-    if int(uid.min()) < 0 or int(uid.max()) >= len(rou):
-        return False
-    U = rou[uid]
-    if int(U.min()) < 0:
-        return False                        # (an entry about a UAV without a team row)
-    Ul, Tl = U.tolist(), Bd[:, 1].astype(np.int64).tolist()
+    rou = store.row_list()
+    nu = len(rou)
+    ut = Bd[:, :2].astype(np.int64).tolist()    # every entry's uid and step (integers, exact in float64)
     Rl, Sl, TSl = R.tolist(), S.tolist(), TS.tolist()
     pos, tsm, ts = store.pos.tolist(), store.tsm.tolist(), store.ts.tolist()
     win: dict = {}                          # (receiver row, column) -> (row of Bd, team row): the last win
@@ -664,10 +668,11 @@ def merge_small(store, knows, R, S, TS, messages) -> bool:
         if pr[Sl[i]] < 0:
             return False                    # (an implicit sender: made explicit on the numpy path)
         j1 = j + len(blk)
-        for q in range(j, j1):
-            t = Tl[q]
-            if t > mr[Ul[q]]:
-                u = Ul[q]
+        for q, (uid, t) in enumerate(ut[j:j1], j):
+            u = rou[uid] if 0 <= uid < nu else -1
+            if u < 0:
+                return False                # (an entry about a UAV without a team row)
+            if t > mr[u]:
                 c = pr[u]
                 if c < 0:
                     return False            # (a live entry about an implicit UAV)

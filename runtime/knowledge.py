@@ -481,7 +481,7 @@ class Store:
         self.requeries = 0               # k-d tree queries made (one per agent and re-query)
         self._full = False               # True: every row's ball is the whole plane (mr = inf, mc finite)
         self.bound: list = []            # the Knowledge objects whose arrays are views of a row
-        self._rows: dict | None = None   # uid -> team row (:meth:`row_dict`)
+        self._rows: list | None = None   # uid -> team row (:meth:`row_list`)
         self._grow(min(8, max(L, 1)))
 
     @property
@@ -489,11 +489,11 @@ class Store:
         """(n, K): the tables' shape."""
         return (self.n, self.K)
 
-    def row_dict(self) -> dict:
-        """``{uid: team row}`` of the team's UAVs (Python ints; made on the first call): the lookup of
-        :func:`~.kernels_merge.merge_small`."""
+    def row_list(self) -> list:
+        """``row_of_uid`` as a list of Python ints (made on the first call; the lookup of
+        :func:`~.kernels_merge.merge_small`)."""
         if self._rows is None:
-            self._rows = {u: k for k, u in enumerate(self.ids.tolist())}
+            self._rows = self.row_of_uid.tolist()
         return self._rows
 
     def reserve(self, K: int) -> None:
