@@ -683,14 +683,14 @@ def merge_small(store, knows, R, S, TS, messages) -> bool:
         j = j1
     if win:
         K, d = store.K, store.d
-        fc, e, fm, tv = [], [], [], []      # flat cells of the (n, K) tables, rows of Bd, map cells, steps
+        fl, e, fm, tv = [], [], [], []      # flat cells of the (n, K) tables, rows of Bd, map cells, steps
         for (r, c), (k, u) in win.items():
-            fc.append(r * K + c)
+            fl.append(r * K + c)
             e.append(k)
             fm.append(r * L1 + u)
             tv.append(ts[r][c])
         b = Bd[e]
-        fc = np.array(fc, np.int64)
+        fc = np.array(fl, np.int64)
         store.C.reshape(-1, d)[fc] = b[:, 4:4 + d]
         store.ts.reshape(-1)[fc] = tv
         store.fz.reshape(-1)[fc] = b[:, 2]
@@ -713,9 +713,9 @@ def merge_small(store, knows, R, S, TS, messages) -> bool:
             new.append(i)
     if late:
         K = store.K
-        fc = np.array([r * K + c for r, c in late], np.int64)
-        store.lt.reshape(-1)[fc] = [TSl[i] for i in late.values()]
-        store.lm.reshape(-1)[fc] = messages if len(late) == len(msgs) else messages[list(late.values())]
+        lc = np.array([r * K + c for r, c in late], np.int64)
+        store.lt.reshape(-1)[lc] = [TSl[i] for i in late.values()]
+        store.lm.reshape(-1)[lc] = messages if len(late) == len(msgs) else messages[list(late.values())]
     for i in new:
         knows[Rl[i]].merge_events(msgs[i])
     return True
