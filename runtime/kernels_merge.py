@@ -54,7 +54,7 @@ Entries about a UAV without a team row (``row_of_uid`` −1: not in the team) ar
 :data:`SMALL_ENTRIES` packed entries on ``merge_inboxes``' default numpy path is merged as the same
 sequential loop on Python ints — the Store's step tables read as lists, every cell's last winning
 entry written at the end in one numpy assignment per field — instead of the numpy small path's ~80
-calls of ~1 µs (the reference mission: ~18 deliveries and ~90 entries a step, 0.086 -> 0.072 ms a
+calls of ~1 µs (the reference mission: ~18 deliveries and ~90 entries a step, 0.087 -> 0.071 ms a
 step). It declines (returns False before writing anything) a step that must make a cell explicit,
 which the numpy path then merges: after the first steps the reference mission never makes one.
 
