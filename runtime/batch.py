@@ -60,14 +60,20 @@ def merge_inboxes(store, knows, R, S, TS, messages, compiled=None) -> None:
                              compiled when ``kernels_merge.use`` says so (numba available, and a
                              big step, or enough merged on numpy so far, or a compiled kernel already
                              ran in this process: docs §7.8, "compiled merge"). The same Store either way.
+                             On numpy, None merges a small step (at most ``SMALL_MERGE`` deliveries,
+                             ``kernels_merge.SMALL_ENTRIES`` entries) on Python ints
+                             (:func:`~.kernels_merge.merge_small`) unless that declines it.
     """
     if not len(R):
         return
+    small = compiled is None and len(R) <= SMALL_MERGE
     if compiled is None:        # (the size test first: below it, numba is not even imported)
         compiled = kernels_merge.use(len(R))
     if compiled:
         kernels_merge.merge(store, knows, R, S, TS, messages)
         return
+    if small and kernels_merge.merge_small(store, knows, R, S, TS, messages):
+        return                  # (a small step merged on Python ints: the same Store as below)
     L = store.L
     d = store.C.shape[2]
     Rl = R * (L + 1)

@@ -50,6 +50,14 @@ compilations: the cause, perhaps stale numba disk caches, is not known. With the
 Entries about a UAV without a team row (``row_of_uid`` −1: not in the team) are skipped, as
 ``Knowledge.read`` skips them (the batched runs never send one).
 
+*Small steps* (:func:`merge_small`, plain Python, no numba): a step of at most
+:data:`SMALL_ENTRIES` packed entries on ``merge_inboxes``' default numpy path is merged as the same
+sequential loop on Python ints — the Store's step tables read as lists, every cell's last winning
+entry written at the end in one numpy assignment per field — instead of the numpy small path's ~80
+calls of ~1 µs (the reference mission: ~18 deliveries and ~90 entries a step, 0.087 -> 0.071 ms a
+step). It declines (returns False before writing anything) a step that must make a cell explicit,
+which the numpy path then merges: after the first steps the reference mission never makes one.
+
 When (:func:`use`; the numbers in docs/method.md §7.8, "compiled merge",
 ``benchmarks/merge_kernel.py``): the compiled merge runs when numba is available
 (``kernels.enabled()``) and the step has at least :data:`MIN_DELIVERIES` deliveries, or the
@@ -257,7 +265,20 @@ def scan_fill(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su, c
     nd = 0
     ni = 0
     lu = np.empty(pos.shape[1], np.int64)      # the run's listed cells (team rows; at most L + 1)
-    ld = np.empty((64, 2), np.int64)           # the run's deferred entries (row of B, team row)
+    # the run's deferred entries (row of B, team row), at most the run's entries: sized for the longest
+    # run before the merge, so that the entry loop allocates nothing: a growth inside the loop, however
+    # rare, costs the loop ~20 % (numba's code for it is slower; L = 1000, the grid's scan_fill alone,
+    # CPU, best of 5: 15.2 -> 12.6 ms at step 10, 11.6 -> 9.0 ms at step 18, 25.1 -> 20.2 at step 3)
+    top = 0
+    i = 0
+    while i < k:
+        r = R[i]
+        e = 0
+        while i < k and R[i] == r:
+            e += boff[inv[i] + 1] - boff[inv[i]]
+            i += 1
+        top = max(top, e)
+    ld = np.empty((top, 2), np.int64)
     i = 0
     while i < k:
         r = R[i]
@@ -281,10 +302,6 @@ def scan_fill(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su, c
                             pos[r, u] = -2
                             lu[nl] = u
                             nl += 1
-                        if nl_d == len(ld):
-                            h = np.empty((2 * nl_d, 2), np.int64)
-                            h[:nl_d] = ld
-                            ld = h
                         ld[nl_d, 0] = j
                         ld[nl_d, 1] = u
                         nl_d += 1
@@ -603,5 +620,106 @@ def merge(store, knows, R, S, TS, messages) -> None:
         knows[int(R[k])].merge_events(messages[k])
 
 
-__all__ = ["MIN_DELIVERIES", "BUDGET", "use", "merge", "message_index", "scan", "scan_fill", "insert_mark",
-           "insert_write", "apply", "latest"]
+
+#: :func:`merge_small` takes a step of at most this many packed entries (every delivery's, repeats
+#: counted) ... Measured (grid runs, 20 steps, CPU µs a step of the merge, best of 3, merge_small /
+#: the numpy path): 100 entries (L = 5) 65 / 80, 900 entries (L = 10) 175 / 113: even at ~220
+SMALL_ENTRIES = 192
+
+#: ... in a Store of at most this many cells of its (n, L + 1) map (its tables read as Python lists)
+SMALL_CELLS = 1024
+
+
+def merge_small(store, knows, R, S, TS, messages) -> bool:
+    """:func:`~.batch.merge_inboxes` of a small step as the sequential merge itself, on Python ints
+    (the Store's step tables read as lists, the winners written at the end): the same Store, bit for
+    bit, without numpy's per-call cost (the reference mission: 5 UAVs, ~18 deliveries and ~90
+    entries a step). Declines — returns False, nothing written — a step with more than
+    :data:`SMALL_ENTRIES` entries, a Store of more than :data:`SMALL_CELLS` map cells, an entry
+    about a UAV without a team row, or a cell to make explicit (an implicit sender, or a live entry
+    about an implicit UAV): the caller's numpy path merges those.
+
+    Parameters
+    ----------
+    store, knows, R, S, TS, messages : as :func:`~.batch.merge_inboxes` (R, S, TS (k,) int, k >= 1)
+
+    Returns
+    -------
+    bool   True: merged
+    """
+    n, L1 = store.pos.shape
+    if n * L1 > SMALL_CELLS or len(store.row_of_uid) > 64 * SMALL_CELLS:    # (the uid lookup: a list)
+        return False
+    msgs = messages.tolist()
+    blocks = [m._block for m in msgs]
+    Bd = np.concatenate(blocks)
+    if len(Bd) > SMALL_ENTRIES:
+        return False
+    rou = store.row_list()
+    nu = len(rou)
+    ut = Bd[:, :2].astype(np.int64).tolist()    # every entry's uid and step (integers, exact in float64)
+    Rl, Sl, TSl = R.tolist(), S.tolist(), TS.tolist()
+    pos, tsm, ts = store.pos.tolist(), store.tsm.tolist(), store.ts.tolist()
+    win: dict = {}                          # (receiver row, column) -> (row of Bd, team row): the last win
+    j = 0
+    for i, blk in enumerate(blocks):        # the deliveries in merge order, each message's entries in order
+        r = Rl[i]
+        pr, mr, tr = pos[r], tsm[r], ts[r]
+        if pr[Sl[i]] < 0:
+            return False                    # (an implicit sender: made explicit on the numpy path)
+        j1 = j + len(blk)
+        for q, (uid, t) in enumerate(ut[j:j1], j):
+            u = rou[uid] if 0 <= uid < nu else -1
+            if u < 0:
+                return False                # (an entry about a UAV without a team row)
+            if t > mr[u]:
+                c = pr[u]
+                if c < 0:
+                    return False            # (a live entry about an implicit UAV)
+                if t > tr[c]:
+                    tr[c] = t
+                    mr[u] = t
+                    win[r, c] = (q, u)
+        j = j1
+    if win:
+        K, d = store.K, store.d
+        fl, e, fm, tv = [], [], [], []      # flat cells of the (n, K) tables, rows of Bd, map cells, steps
+        for (r, c), (k, u) in win.items():
+            fl.append(r * K + c)
+            e.append(k)
+            fm.append(r * L1 + u)
+            tv.append(ts[r][c])
+        b = Bd[e]
+        fc = np.array(fl, np.int64)
+        store.C.reshape(-1, d)[fc] = b[:, 4:4 + d]
+        store.ts.reshape(-1)[fc] = tv
+        store.fz.reshape(-1)[fc] = b[:, 2]
+        store.sa.reshape(-1, d)[fc] = b[:, 4 + d:4 + 2 * d]
+        store.sb.reshape(-1)[fc] = b[:, -1]
+        store.su.reshape(-1)[fc] = b[:, 3]
+        store.tsm.reshape(-1)[fm] = tv
+    # the latest message of every sender (the first of its latest step) and the events not applied yet
+    lt, sn = store.lt.tolist(), store.sn.tolist()
+    late: dict = {}                         # (receiver row, column) -> the delivery: the latest
+    new = []
+    for i, m in enumerate(msgs):
+        r = Rl[i]
+        c = pos[r][Sl[i]]
+        t = TSl[i]
+        if t > lt[r][c]:
+            lt[r][c] = t
+            late[r, c] = i
+        if len(m.events) > sn[r][c]:
+            new.append(i)
+    if late:
+        K = store.K
+        lc = np.array([r * K + c for r, c in late], np.int64)
+        store.lt.reshape(-1)[lc] = [TSl[i] for i in late.values()]
+        store.lm.reshape(-1)[lc] = messages if len(late) == len(msgs) else messages[list(late.values())]
+    for i in new:
+        knows[Rl[i]].merge_events(msgs[i])
+    return True
+
+
+__all__ = ["MIN_DELIVERIES", "BUDGET", "SMALL_ENTRIES", "SMALL_CELLS", "use", "merge", "merge_small", "message_index",
+           "scan", "scan_fill", "insert_mark", "insert_write", "apply", "latest"]
