@@ -241,6 +241,9 @@ def rows_pass(t: int, R, uid, C, ts, fz, sa, sb, su, shape, delta: float, reach:
         A, c, ages, off = kernels_pass.rows_select(
             t, R, C, ts, fz, uid, kernels_pass.full_counts(ts.shape) if cnt is None else cnt,
             float(delta), float(reach + delta), keep, order)
+        if np.ndim(alpha_min) == 0 and R.ndim == 2 and len(R) == len(ts):      # the rows compiled too
+            G, g, N, Q = kernels_pass.certify(shape, t, R, (C, sa, sb, su), A, c, ages, alpha_min, delta)
+            return Rows(A, c, uid[A, c], ages, G, g, N, Q, keep, off)
     elif cells <= SMALL_CELLS and np.ndim(delta) == 0 and np.ndim(reach) == 0:    # entry by entry, Python floats
         return _rows_small(t, R, uid, C, ts, fz, sa, sb, su, shape, delta, reach, alpha_min, work)
     else:

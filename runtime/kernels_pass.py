@@ -4,21 +4,27 @@ The numpy passes (:func:`~.batch.rows_pass`, :func:`~.batch.evidence_pass`,
 :func:`~.batch.relay_pass`) sweep whole (n, K) tables several times: the ages, the distance (d
 sweeps), the filter, ``np.nonzero`` of it, then a sort of the selection by id
 (:func:`~.knowledge.by_id`). The kernels here sweep each agent row's ``cnt[a]`` explicit columns
-(a pad is never selected: its centre is :data:`~.knowledge.PAD`) in column (memory) order. The rows'
-few selected cells (~3 per agent) are then sorted by id; the evidence's and relay's cells are
-taken in the order of their ids by a second, light sweep of the row (:class:`Order`, a per-row
-permutation kept up to date from step to step: the columns of a row only ever get appended) over
-one byte of flags per column, the relay-eligible as a bit set over the places in id order, so
-that the relay window (``rmax`` of m eligible) is found by counting bits, and the cells come
-out in the logical table's order — by agent, then by id. The far evidence's bounds and the
-relay's packed rows are computed in the same call.
+(a pad is never selected: its centre is :data:`~.knowledge.PAD`) in column (memory) order, in loops
+without branches that numba (LLVM) vectorises — the squared distances, then every cell's ages and
+tests, written to per-row buffers — and only then pick the few selected cells (session 10: a
+branch per cell, its outcome not predictable, cost more than the arithmetic). The rows' few
+selected cells (~3 per agent) are then sorted by id; the evidence's and relay's cells are taken in
+the order of their ids by a second, light sweep of the row (:class:`Order`, a per-row permutation
+kept up to date from step to step: the columns of a row only ever get appended): a gather of one
+byte of flags and the id per place in id order (the check that the order holds), then the far
+cells compacted and the relay-eligible as a bit set over the places in id order, so that the
+relay window (``rmax`` of m eligible) is found by counting bits, and the cells come out in the
+logical table's order — by agent, then by id. The far evidence's bounds and the relay's packed
+rows are computed in the same call. The rows (C) of the selected cells are compiled too
+(:func:`certify`: :func:`~.separation.certify_rows`' operations row by row).
 
-Squared-distance screens: a test ``‖c − r‖ <= ρ`` (or ``‖c − r‖ − δ a <= ρ``) is decided without
-the square root when the squared distance is beyond ``ρ² (1 + SCREEN)`` (fails) or, for the relay,
-within ``ρ² (1 − SCREEN)`` (passes), ``SCREEN = 1e-12``: far above the few units of 2⁻⁵³ by which the
-computed ``ρ²`` and the rounded root can be off, so such a cell provably gets the exact test's
-answer; every other cell takes the exact test (``tests/test_passes_fast.py``: cells within ulps of
-every radius). The screens are used for radii from 1e-100 to 1e100 (squares normal and finite).
+Squared-distance screens (the rows' kernel): a test ``‖c − r‖ − δ a <= ρ`` is decided without the
+square root when the squared distance is beyond ``(ρ + δ a)² (1 + SCREEN)`` (fails), ``SCREEN =
+1e-12``: far above the few units of 2⁻⁵³ by which the computed square and the rounded root can be
+off, so such a cell provably gets the exact test's answer; every other cell takes the exact test
+(``tests/test_passes_fast.py``: cells within ulps of every radius). The screen is used for radii
+from 1e-100 to 1e100 (squares normal and finite). The evidence and relay kernel takes every cell's
+root (a vectorised root costs less than the branch a screen needs) and has no screen.
 
 Every floating-point value is computed by the same IEEE operations as the numpy code, in the same
 order: the age ``max(t − max(ts, fz), 0)`` in integers, its product with δ as a double, the
@@ -30,8 +36,8 @@ bits: ``c − r`` and ``r − c`` have the same squares), ``q = E·c + δ a`` an
 index order; a max and a min are exact in any order). numba's defaults (no ``fastmath``: no
 reassociation, no contraction into an FMA) keep those operations, so the selections and the
 values are the numpy path's bits; ``tests/test_pass_kernels.py`` compares both paths on random
-tables with ties on every radius. The rows' ``certify_rows`` and their evidence bounds stay numpy
-(on the few selected rows: ~4 per agent).
+tables with ties on every radius, ``tests/test_pass_fast5.py`` the kernels with those of main
+81465ed. The rows' evidence bounds stay numpy (on the few selected rows: ~4 per agent).
 
 When (:func:`use`): numba importable and not disabled (``SETSYNTH_JIT=0``, :mod:`~.kernels`), and
 either a kernel has already run in this process (numba's import and the load of the cached
@@ -197,39 +203,51 @@ def _rows_select(t, R, C, ts, fz, uid, cnt, perm, pc, delta, rhs, keep):
     c = np.empty(cap, np.int64)
     ag = np.empty(cap, np.int64)
     off = np.zeros(n + 1, np.int64)
-    # the screen (SCREEN below): a cell whose squared distance exceeds (rhs + δ a)² (1 + SCREEN)
-    # fails the exact test, whatever the rounding; the others take the exact test
-    scr = rhs >= 1e-100 and rhs < 1e100 and delta >= 0.0
+    acc_ = np.empty(K)                    # one row's squared distances and ages, by column
+    age_ = np.empty(K, np.int64)
+    # the screen (SCREEN below): a cell whose squared distance exceeds (rhs + δ a)² (1 + SCREEN) fails
+    # the exact test, whatever the rounding; the others (candidates) take the exact test
+    noscr = not (rhs >= 1e-100 and rhs < 1e100 and delta >= 0.0)
     m = 0
     for a in range(n):
         lo = m
         k = cnt[a]
         for j in range(k, K):
             keep[a, j] = False
-        for j in range(k):                # in column (memory) order; the few selected sorted by id below
+        # in column (memory) order, in loops without branches (vectorised): the squared distances, then
+        # the ages and the screen (keep: the candidates), then the exact test of the few candidates
+        if d == 2:
+            p0, p1 = R[a, 0], R[a, 1]
+            for j in range(k):
+                x = C[a, j, 0] - p0
+                y = C[a, j, 1] - p1
+                acc_[j] = x * x + y * y   # ((x·x) + (y·y): the generic loop's sum)
+        else:
+            for j in range(k):
+                x = C[a, j, 0] - R[a, 0]
+                s2 = x * x
+                for i in range(1, d):
+                    x = C[a, j, i] - R[a, i]
+                    s2 = s2 + x * x
+                acc_[j] = s2
+        for j in range(k):
             s = ts[a, j]
-            f = fz[a, j]
+            f = np.int64(fz[a, j])
             age = t - (s if s >= f else f)
-            if age < 0:
-                age = 0
-            x = C[a, j, 0] - R[a, 0]
-            acc = x * x
-            for i in range(1, d):
-                x = C[a, j, i] - R[a, i]
-                acc = acc + x * x
-            u = delta * age
-            if scr:
-                w = rhs + u
-                if acc > w * w * SCREEN1:
-                    keep[a, j] = False
-                    continue
-            ok = np.sqrt(acc) - u <= rhs
-            keep[a, j] = ok
-            if ok:
-                A[m] = a
-                c[m] = j
-                ag[m] = age
-                m += 1
+            age = age if age >= 0 else 0
+            age_[j] = age
+            w = rhs + delta * age
+            keep[a, j] = noscr | (acc_[j] <= w * w * SCREEN1)
+        for j in range(k):                # the selected, in column order; sorted by id below
+            if keep[a, j]:
+                age = age_[j]
+                ok = np.sqrt(acc_[j]) - delta * age <= rhs
+                keep[a, j] = ok
+                if ok:
+                    A[m] = a
+                    c[m] = j
+                    ag[m] = age
+                    m += 1
         if m - lo > 24:
             _sort_by_uid(c, ag, lo, m, uid[a])
         else:                             # insertion sort by id (ids are unique within a row)
@@ -285,81 +303,73 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
     bnd = np.empty(capf)
     ag = np.empty(capf, np.int64)
     AA = np.empty(capf, np.int64)
-    cf = np.empty(K if do_far else 0, np.int64)      # one row's far cells (columns, in id order)
-    dcol = np.empty(K if do_far else 0)              # one row's far distances and ages, by column
-    acol = np.empty(K if do_far else 0, np.int64)
+    cf = np.empty(K, np.int64)                       # one row's far cells (columns, in id order)
+    acc_ = np.empty(K)                               # one row's distances and ages, by column
+    age_ = np.empty(K, np.int64)
     flag = np.zeros(K, np.uint8)                     # one row's cells: 1 far, 2 relay-eligible, by column
+    FL = np.zeros(K, np.uint8)                       # the same, and the ids, by place in id order
+    U = np.zeros(K, np.int64)
     cr = np.empty(min(cap, n * rmax) if do_relay else 0, np.int64)
     br = np.zeros((K + 31) // 32, np.int64)          # one row's relay-eligible places (in id order), as bits
     foff = np.zeros(n + 1, np.int64)
     roff = np.zeros(n + 1, np.int64)
     D = np.empty(d)
-    # the screens on the squared distance (SCREEN): far, a cell beyond (lim + δ a)² (1 + SCREEN) fails;
-    # relay, a cell within radius² (1 − SCREEN) passes, one beyond radius² (1 + SCREEN) fails; the
-    # exact test decides every other cell
-    scr = lim >= 1e-100 and lim < 1e100 and delta >= 0.0
-    r2lo, r2hi = -1.0, np.inf
-    if radius >= 1e-100 and radius < 1e100:
-        r2lo = radius * radius * SCREEN0
-        r2hi = radius * radius * SCREEN1
     mf = 0
     mr = 0
     for a in range(n):
         k = cnt[a]
         w1 = (k + 31) // 32
-        for j in range(k):                # the tests, in column (memory) order
-            x = C[a, j, 0] - Rn[a, 0]
-            acc = x * x
-            for i in range(1, d):
-                x = C[a, j, i] - Rn[a, i]
-                acc = acc + x * x
-            fl = 0
-            if do_far and not keep[a, j]:
+        # sweep 1, in column (memory) order, in loops without branches (vectorised): the squared
+        # distances, then every cell's distance (its root), age and tests (no screens: the roots of a
+        # vectorised loop cost less than a branch per cell)
+        if d == 2:
+            p0, p1 = Rn[a, 0], Rn[a, 1]
+            for j in range(k):
+                x = C[a, j, 0] - p0
+                y = C[a, j, 1] - p1
+                acc_[j] = x * x + y * y   # ((x·x) + (y·y): the generic loop's sum)
+        else:
+            for j in range(k):
+                x = C[a, j, 0] - Rn[a, 0]
+                s2 = x * x
+                for i in range(1, d):
+                    x = C[a, j, i] - Rn[a, i]
+                    s2 = s2 + x * x
+                acc_[j] = s2
+        rl = np.uint8(do_relay)
+        if do_far:                        # (keep is read only then: relay_select passes none)
+            for j in range(k):
+                dist = np.sqrt(acc_[j])
+                acc_[j] = dist
                 s = ts[a, j]
-                f = fz[a, j]
+                f = np.int64(fz[a, j])
                 age = t - (s if s >= f else f)
-                if age < 0:
-                    age = 0
-                w = lim + delta * age
-                if not (scr and acc > w * w * SCREEN1):
-                    dist = np.sqrt(acc)
-                    if dist <= w:
-                        fl = 1
-                        dcol[j] = dist
-                        acol[j] = age
-            if do_relay and ts[a, j] >= lo_ts and acc <= r2hi:
-                if acc <= r2lo or np.sqrt(acc) <= radius:
-                    fl |= 2
-            flag[j] = fl
+                age = age if age >= 0 else 0
+                age_[j] = age
+                c1 = (np.uint8(1) ^ np.uint8(keep[a, j])) & np.uint8(dist <= lim + delta * age)
+                flag[j] = c1 | ((rl & np.uint8(s >= lo_ts) & np.uint8(dist <= radius)) << np.uint8(1))
+        else:
+            for j in range(k):
+                dist = np.sqrt(acc_[j])
+                flag[j] = (rl & np.uint8(ts[a, j] >= lo_ts) & np.uint8(dist <= radius)) << np.uint8(1)
         fixed = False
-        while True:                       # the selections in id order (the Order); twice if it was stale
-            nf = 0
-            m = 0
+        while True:                       # sweep 2, in id order (the Order); twice if it was stale
             chk = 0
-            prev = -1 << 62
-            srt = True
-            for wd in range(w1):          # 32 places a word of relay bits
-                bits = 0
-                for e in range(wd * 32, min(k, wd * 32 + 32)):
-                    j = perm[a, e]
-                    chk += j
-                    u = uid[a, j]
-                    if u >= 0:            # (pads, id −1, swept when cnt is not known: never selected)
-                        if u <= prev:
-                            srt = False
-                        prev = u
-                    fl = flag[j]
-                    if fl & 1:
-                        cf[nf] = j
-                        nf += 1
-                    el = np.int64(fl >> 1)    # (int64: a uint8 shifted by up to 31 would wrap, NEP 50)
-                    bits |= el << (e & 31)
-                    m += el
-                br[wd] = bits
+            for e in range(k):            # the flags and ids by place (gathers, vectorised)
+                j = perm[a, e]
+                chk += j
+                U[e] = uid[a, j]
+                FL[e] = flag[j]
             if chk != k * (k - 1) // 2:
                 raise RuntimeError("kernels_pass.Order is not a permutation of a row's columns (a Store "
                                    "row changed other than by appending columns)")
-            if srt or fixed:
+            # in id order: every id after a real one (>= 0) larger than it (pads, id −1, swept when cnt is
+            # not known, are never selected: they sort first; a pad after a real id also re-sorts the
+            # row, which gives the same selection)
+            bad = False
+            for e in range(1, k):
+                bad |= (U[e - 1] >= 0) & (U[e] <= U[e - 1])
+            if not bad or fixed:
                 break
             keys = np.empty(k, np.int64)  # a stale order: the row's sorted by id again
             for e in range(k):
@@ -369,12 +379,24 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
             for e in range(k):
                 perm[a, e] = old[o[e]]
             fixed = True
+        nf = 0                            # the far cells in id order (without a branch)
+        m = 0
+        for e in range(k):
+            cf[nf] = perm[a, e]
+            nf += FL[e] & 1
+        for wd in range(w1):              # the relay-eligible places, 32 a word of bits
+            bits = 0
+            for e in range(wd * 32, min(k, wd * 32 + 32)):
+                el = np.int64(FL[e] >> 1)
+                bits |= el << (e & 31)
+                m += el
+            br[wd] = bits
         if do_far:
             for e in range(nf):                           # the bound along the Euclidean direction
                 j = cf[e]
                 for i in range(d):
                     D[i] = Rn[a, i] - C[a, j, i]
-                nn = dcol[j]                              # (‖D‖: the distance above, the same bits)
+                nn = acc_[j]                                # (‖D‖: the distance above, the same bits)
                 den = nn if nn >= 1e-12 else 1e-12
                 for i in range(d):
                     D[i] = D[i] / den
@@ -383,7 +405,7 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
                 for i in range(1, d):
                     q = q + D[i] * C[a, j, i]
                     er = er + D[i] * Rn[a, i]
-                q = q + delta * acol[j]
+                q = q + delta * age_[j]
                 hi = D[0] * V[0, 0]
                 for i in range(1, d):
                     hi = hi + D[i] * V[0, i]
@@ -399,12 +421,10 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
                 w = rows_off[a + 1] + mf                  # after agent a's rows and its earlier far cells
                 ids[w] = uid[a, j]
                 bnd[w] = er - q - (hi - lo)
-                ag[w] = acol[j]
+                ag[w] = age_[j]
                 AA[w] = a
                 mf += 1
         if do_relay:
-            # the m eligible, by id; when more than rmax, the rotating window over them staggered by
-            # the relayer's own id: places o, ..., o + rmax − 1 (mod m) among them, in increasing order
             a0, a1, b0, b1 = 0, m, 0, 0
             if m > rmax:
                 o = ((t + own[a]) * rmax) % m
@@ -431,7 +451,6 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
                 c0 = c1
         foff[a + 1] = mf
         roff[a + 1] = mr
-    # the relayed cells packed (messages.Relay's columns: uid, ts, fz, su, ref, sa, sb)
     M = np.empty((mr, 5 + 2 * d))
     for a in range(n):
         for e in range(roff[a], roff[a + 1]):
@@ -492,6 +511,143 @@ def after_select(t, Rn, tables, cnt, keep, rows_off, V, delta, lim, radius, lo_t
                          lo_ts, rmax, do_far, do_relay, own)
 
 
+@kernels.kernel
+def _certify(t, R, C, sa, sb, su, A, c, ages, W, sigW, V, alpha_min, delta, margin):
+    P = len(A)
+    d = C.shape[2]
+    nW, nV = W.shape[0], V.shape[0]
+    N = np.empty((P, d))
+    Q = np.empty(P)
+    rhs = np.empty(P)
+    odd = np.zeros(P, np.bool_)
+    D = np.empty(d)
+    E = np.empty(d)
+    S = np.empty(d)
+    for e in range(P):
+        a, j = A[e], c[e]
+        reg = True                        # (a regular row: every value finite, every width > 0)
+        for i in range(d):
+            D[i] = R[a, i] - C[a, j, i]
+        nrm = D[0] * D[0]
+        for i in range(1, d):
+            nrm = nrm + D[i] * D[i]
+        nrm = np.sqrt(nrm)
+        if nrm > 1e-12:
+            for i in range(d):
+                E[i] = D[i] / nrm
+        else:
+            for i in range(d):
+                E[i] = W[0, i]
+        best, gb = 0, 0.0                 # the candidates' gaps D·w − σ(w): the first largest
+        for w in range(nW):
+            g = D[0] * W[w, 0]
+            for i in range(1, d):
+                g = g + D[i] * W[w, i]
+            g = g - sigW[w]
+            if w == 0 or g > gb:
+                best, gb = w, g
+            reg = reg and g - g == 0.0
+        ge = D[0] * E[0]                  # the Euclidean direction's gap D·E − σ(E)
+        for i in range(1, d):
+            ge = ge + D[i] * E[i]
+        hi = E[0] * V[0, 0]
+        for i in range(1, d):
+            hi = hi + E[i] * V[0, i]
+        lo = hi
+        for v in range(1, nV):
+            p = E[0] * V[v, 0]
+            for i in range(1, d):
+                p = p + E[i] * V[v, i]
+            hi = p if p > hi else hi
+            lo = p if p < lo else lo
+        wE = hi - lo
+        reg = reg and wE > 0.0 and ge - ge == 0.0 and wE - wE == 0.0
+        ge = ge - wE
+        useE = ge >= gb
+        for i in range(d):
+            N[e, i] = E[i] if useE else W[best, i]
+        q = N[e, 0] * C[a, j, 0]          # the disk's q = n·c + δ a and n's width
+        for i in range(1, d):
+            q = q + N[e, i] * C[a, j, i]
+        q = q + delta * np.float64(ages[e])
+        hi = N[e, 0] * V[0, 0]
+        for i in range(1, d):
+            hi = hi + N[e, i] * V[0, i]
+        lo = hi
+        for v in range(1, nV):
+            p = N[e, 0] * V[v, 0]
+            for i in range(1, d):
+                p = p + N[e, i] * V[v, i]
+            hi = p if p > hi else hi
+            lo = p if p < lo else lo
+        wn = hi - lo
+        reg = reg and wn > 0.0 and q - q == 0.0 and wn - wn == 0.0
+        if su[a, j] >= t:                 # a valid side promise: its row if its gap at r0 is larger
+            for i in range(d):
+                S[i] = -sa[a, j, i]
+            qs = -sb[a, j]
+            hi = S[0] * V[0, 0]
+            for i in range(1, d):
+                hi = hi + S[i] * V[0, i]
+            lo = hi
+            for v in range(1, nV):
+                p = S[0] * V[v, 0]
+                for i in range(1, d):
+                    p = p + S[i] * V[v, i]
+                hi = p if p > hi else hi
+                lo = p if p < lo else lo
+            ws = hi - lo
+            gd = N[e, 0] * R[a, 0]
+            gs = S[0] * R[a, 0]
+            for i in range(1, d):
+                gd = gd + N[e, i] * R[a, i]
+                gs = gs + S[i] * R[a, i]
+            gd = gd - q - wn
+            gs = gs - qs - ws
+            reg = reg and ws > 0.0 and gd - gd == 0.0 and gs - gs == 0.0
+            if gs > gd:
+                for i in range(d):
+                    N[e, i] = S[i]
+                q, wn = qs, ws
+        Q[e] = q
+        rhs[e] = q + wn + alpha_min + margin
+        odd[e] = not reg
+    return N, Q, rhs, odd
+
+
+def certify(shape, t, R, tables, A, c, ages, alpha_min, delta):
+    """:func:`~.separation.certify_rows` of the selected cells ``(A, c)`` of the tables, directions
+    chosen at ``R[A]``, side promises valid while ``su >= t``, compiled: the numpy code's IEEE operations
+    in its order, row by row (the same bits). A row whose values are not all finite or one of whose
+    widths is not > 0 (a flat tube: the sign of a zero width, or a NaN, is numpy's) is taken from the
+    numpy code (on those rows alone: row by row, the same bits as with every row).
+
+    Parameters
+    ----------
+    shape : Shape; t : int; R : ndarray (n, d)   references r(t−1)
+    tables : (C (n, K, d), sa (n, K, d), sb (n, K), su (n, K))
+    A, c : ndarray (P,) int   agent and column of every row; ages : ndarray (P,) int
+    alpha_min, delta : float
+
+    Returns
+    -------
+    G (P, d), g (P,), N (P, d), Q (P,)   as :func:`~.separation.certify_rows`
+    """
+    from .separation import MARGIN, certify_rows
+    C, sa, sb, su = tables
+    _link()
+    N, Q, rhs, odd = _certify(t, R, C, sa, sb, su, A, c, ages, shape.W, shape.sigW, shape.hull_vertices,
+                              float(alpha_min), float(delta), MARGIN)
+    if odd.any():
+        o = np.flatnonzero(odd)
+        Ao, co = A[o], c[o]
+        _, go, No, Qo = certify_rows(shape, R[Ao], C[Ao, co], ages[o], alpha_min, delta,
+                                     (sa[Ao, co], sb[Ao, co], su[Ao, co] >= t))
+        N[o], Q[o], rhs[o] = No, Qo, -go
+    return -N, -rhs, N, Q
+
+
+
 def warm(tables, cnt, V) -> None:
     """Load the kernels now (the set-up of a run that will use them: ``batch.Step``), for tables of
     these dtypes and layouts (``tables`` as in :func:`after_select`, ``cnt`` (n,), ``V`` (k, d)), so that
@@ -501,6 +657,9 @@ def warm(tables, cnt, V) -> None:
     R = np.zeros((1, C.shape[2]))
     rows_select(0, R, C, ts, fz, uid, cnt[:1], 0.0, 0.0, keep)
     after_select(0, R, (uid, C, ts, fz, sa, sb, su), cnt[:1], keep, np.zeros(2, np.int64), V, 0.0, 0.0, 0.0, 0, 1)
+    none = np.zeros(0, np.int64)               # (no rows: the kernel loaded, for the shape's C-ordered W)
+    _certify(0, R, C, sa, sb, su, none, none, none, np.ascontiguousarray(V, float), np.zeros(len(V)), V, 0.0, 0.0,
+             0.0)
 
 
 def full_counts(shape) -> np.ndarray:
@@ -509,4 +668,4 @@ def full_counts(shape) -> np.ndarray:
     return np.full(shape[0], shape[1], np.int64)
 
 
-__all__ = ["use", "Order", "rows_select", "after_select", "warm", "full_counts", "MIN_CELLS", "BUDGET"]
+__all__ = ["use", "Order", "rows_select", "after_select", "certify", "warm", "full_counts", "MIN_CELLS", "BUDGET"]
