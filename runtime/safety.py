@@ -277,6 +277,20 @@ def _pair_memory(pk, moved, L, ck, cb, cby, cage, key, mb, mby, mage):
     return bound, by, age, nk[:w], nb[:w], nby[:w], nage[:w]
 
 
+def _memory(name: str) -> property:
+    """A property of :class:`Evidence` over its array ``name`` of the pair memory, made from the small
+    path's dict when that is newer (``Evidence._sync``); setting it drops the dict."""
+    def get(self):
+        self._sync()
+        return getattr(self, name)
+
+    def put(self, v):
+        self._sync()
+        setattr(self, name, v)
+        self._mem = None
+    return property(get, put)
+
+
 class Evidence:
     """Builds the /safety rows step by step (vectorised: per step O(pairs log pairs)).
 
@@ -290,7 +304,10 @@ class Evidence:
         self.ids = np.asarray(list(ids), int)
         self.L = len(self.ids)
         self.radius, self.enabled, self.shape = radius, enabled, shape
-        self.rows: list = []
+        self._rows: list = []           # the /safety blocks (``rows``), and the small path's rows not yet one
+        self._pend: list = []
+        self._mem: dict | None = None   # the small path's pair memory as a dict (None: the arrays hold it)
+        self._dirty = False             # (the dict newer than the arrays)
         self._rowof = np.full(int(self.ids.max()) + 2 if self.L else 2, -1, np.int64)   # id -> row
         self._rowof[self.ids] = np.arange(self.L)
         S = np.array([starts[i] for i in self.ids.tolist()], float).reshape(self.L, -1)
@@ -318,6 +335,29 @@ class Evidence:
                                                            and int(self.ids.max()) < 2 ** 31))
         self._row_of = {u: k for k, u in enumerate(self.ids.tolist())}
         self._idl = self.ids.tolist()
+
+    # the pair memory: sorted arrays, or (after a step of the small path) the dict that path keeps from
+    # step to step; either is made from the other only when read (the same values and dtypes)
+    def _sync(self) -> None:
+        mem = self._mem
+        if self._dirty and mem is not None:
+            keys = sorted(mem)
+            v = [mem[q] for q in keys]
+            self._key = np.array(keys, np.int64)
+            self._bound = np.array([x[0] for x in v], float)
+            self._by = np.array([x[1] for x in v], np.int64)
+            self._age = np.array([x[2] for x in v], np.int64)
+            self._dirty = False
+
+    key, bound, by, age = _memory("_key"), _memory("_bound"), _memory("_by"), _memory("_age")
+
+    @property
+    def rows(self) -> list:
+        """The /safety blocks so far (structured arrays, :data:`DTYPE`), in step order."""
+        if self._pend:
+            self._rows.append(np.array(self._pend, dtype=_DTYPE))
+            self._pend = []
+        return self._rows
 
     @property
     def last(self) -> dict:
@@ -379,7 +419,7 @@ class Evidence:
             blk = np.empty(len(pk), dtype=_DTYPE)
             blk["t"], blk["uav_i"], blk["uav_j"] = t, self.ids[i], self.ids[j]
             blk["bound"], blk["by"], blk["age"] = bound, by, age
-            self.rows.append(blk)
+            self.rows.append(blk)           # (after the small path's pending rows: the property)
 
     def _step_small(self, t: int, P, records, flat, pairs) -> bool:
         """:meth:`step` on Python values for a few UAVs (the numpy path's rows and pair memory, bit
@@ -412,7 +452,9 @@ class Evidence:
             pairs = cKDTree(P).query_pairs(self.radius, output_type="ndarray") if L > 1 else np.zeros((0, 2), int)
         pr = np.asarray(pairs, np.int64).reshape(-1, 2).tolist()
         pk = sorted((i if i < j else j) * L + (j if i < j else i) for i, j in pr)
-        mem = dict(zip(self.key.tolist(), zip(self.bound.tolist(), self.by.tolist(), self.age.tolist())))
+        mem = self._mem
+        if mem is None:                            # (kept as a dict from step to step on this path)
+            mem = dict(zip(self.key.tolist(), zip(self.bound.tolist(), self.by.tolist(), self.age.tolist())))
         rows, nocert = [], []
         ninf = -np.inf
         ids = self._idl
@@ -433,14 +475,9 @@ class Evidence:
             mem.update(best)
             for q in nocert:
                 mem[q] = (ninf, -1, -1)
-            keys = sorted(mem)
-            v = [mem[q] for q in keys]
-            self.key = np.array(keys, np.int64)
-            self.bound = np.array([x[0] for x in v], float)
-            self.by = np.array([x[1] for x in v], np.int64)
-            self.age = np.array([x[2] for x in v], np.int64)
-        if rows:
-            self.rows.append(np.array(rows, dtype=_DTYPE))
+            self._dirty = True                     # (the arrays made from it when read: _sync)
+        self._mem = mem
+        self._pend += rows                         # (one block of them when read: rows)
         return True
 
     def _numpy_pairs(self, pk, i, j, moved, ck, b, me, ag):
@@ -477,4 +514,5 @@ class Evidence:
         return bound, by, age
 
     def table(self) -> np.ndarray:
-        return np.concatenate(self.rows) if self.rows else np.zeros(0, dtype=DTYPE)
+        rows = self.rows
+        return np.concatenate(rows) if rows else np.zeros(0, dtype=DTYPE)
