@@ -197,3 +197,38 @@ def test_certify_on_a_team_selection(monkeypatch):
     got = rows_pass(9, R, *tab, sh, DELTA, REACH, 0.5, cnt=cnt, compiled=True, order=kernels_pass.Order())
     _rows_equal(ref, got)
     assert not calls and len(ref.A) > 20
+
+
+def test_evidence_memory_and_rows_across_paths():
+    """safety.Evidence's small path keeps its pair memory as a dict and its rows as tuples between
+    steps; the arrays are made when read. Steps alternating between the small and the numpy path,
+    the memory and rows read at some steps and not others: the all-numpy run's rows and memory."""
+    from setsynth.runtime import safety
+    sh = Shape(np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]))
+    L = 6
+    rng = np.random.default_rng(80)
+    ids = sorted(rng.choice(np.arange(1, 40), L, replace=False).tolist())
+    starts = {u: rng.uniform(0, 5, 2) for u in ids}
+    mixed, ref = safety.Evidence(ids, starts, sh, 2.0), safety.Evidence(ids, starts, sh, 2.0)
+    ref._py = False
+    allp = np.array([(a, b) for a in range(L) for b in range(a + 1, L)], np.int64)
+    small = 0
+    for t in range(30):
+        E = int(rng.integers(0, 4 * L))
+        A = np.sort(rng.integers(0, L, E))
+        other = (A + rng.integers(1, L, E)) % L
+        flat = (A, np.asarray(ids)[other], np.round(rng.uniform(-1, 2, E), 1), rng.integers(0, 4, E))
+        recs = [{"action": "dmpc" if m else "hold"} for m in rng.random(L) < 0.7]
+        pairs = allp[rng.random(len(allp)) < 0.6]
+        mixed._py = t % 5 not in (2, 3)                      # the numpy path at some steps
+        small += mixed._py
+        for ev in (mixed, ref):
+            ev.step(t, None, recs, flat, pairs=pairs)
+        if t % 4 == 0:                                       # read now (made from the dict), or later
+            assert _same(mixed.key, ref.key) and _same(mixed.bound, ref.bound)
+        if t % 7 == 0:
+            assert sum(map(len, mixed.rows)) == sum(map(len, ref.rows))
+    assert _same(mixed.table(), ref.table()) and small > 15
+    for f in ("key", "bound", "by", "age"):
+        assert _same(getattr(mixed, f), getattr(ref, f)), f
+    assert mixed.last == ref.last
