@@ -236,7 +236,7 @@ def test_evidence_fails_when_the_age_margin_is_dropped(reference, monkeypatch):
     """Break (C) — forget the disk's growth δa — and the run's own evidence shows it: some recorded
     bound falls below α_min (the check of check_run_file would fail)."""
     import setsynth.runtime.agent as agent
-    from setsynth.runtime import batch, separation
+    from setsynth.runtime import batch, kernels_pass, separation
     ok = _short_run(reference, delay=2)
     assert ok.metrics["safety_bound_min"] >= reference.scenario.alpha_min
 
@@ -244,6 +244,12 @@ def test_evidence_fails_when_the_age_margin_is_dropped(reference, monkeypatch):
         return separation.certify_rows(shape, r0, C, np.zeros_like(ages), alpha_min, delta, sides)
     monkeypatch.setattr(agent, "certify_rows", broken)
     monkeypatch.setattr(batch, "certify_rows", broken)          # the rows pass (homogeneous teams)
+    # (and its small path and compiled rows, whichever this process takes)
+    monkeypatch.setattr(batch, "certify_list", lambda sh, r, C, ages, *a: separation.certify_list(sh, r, C,
+                        [0] * len(ages), *a))
+    cert = kernels_pass.certify
+    monkeypatch.setattr(kernels_pass, "certify", lambda sh, t, R, tab, A, c, ages, *a: cert(sh, t, R, tab, A, c,
+                        np.zeros_like(ages), *a))
     bad = _short_run(reference, delay=2)
     assert bad.metrics["safety_bound_min"] < reference.scenario.alpha_min
 
