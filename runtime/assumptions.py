@@ -125,8 +125,10 @@ def check_mission(sc, team) -> None:
         if np.any(R < lo - 1e-9) or np.any(R > hi + 1e-9):
             fail(f"corridor {c.name}: its region leaves the arena", "corridors")
         Ar, br = _hrep(R)
+        rlo, rhi = R.min(axis=0), R.max(axis=0)
         for k, (A, b) in enumerate(obs):
-            if overlap_depth(Ar, br, A, b) > OVERLAP:
+            # (the LP only where the boxes allow an overlap deeper than OVERLAP: the same verdict)
+            if may_overlap(rlo, rhi, *ob_box[k]) and overlap_depth(Ar, br, A, b) > OVERLAP:
                 fail(f"corridor {c.name}: its region overlaps obstacles[{k}]", "corridors")
     check_start_pairs(sc, team)
 
