@@ -92,6 +92,11 @@ def segment_clear_2d(poly: np.ndarray, P: np.ndarray, rho: float) -> bool:
 
 _PROBE: dict = {}
 
+#: :meth:`Modes.visible` probes a polygon of at most this many edges only: its 1 + k probes cost
+#: k (1 + k) edge tests in Python floats, wasted when the segment is clear (measured, 49 samples:
+#: 8 µs at k = 4 against 29 µs for ``segment_clear_2d``; 195 µs at k = 32 against 43 µs)
+PROBE_EDGES = 8
+
 
 def _probe_data(poly: np.ndarray):
     """A polygon's :func:`edges` rows, its vertex mean (c0, c1) and whether :func:`blocked_sample`
@@ -523,7 +528,7 @@ class Modes:
                 n = len(S)
                 for k in d2:
                     pd = _probe_data(T.obstacles[k])
-                    if pd is not None and pd[3]:
+                    if pd is not None and pd[3] and len(pd[0]) <= PROBE_EDGES:
                         rows, c0, c1, _ = pd
                         if blocked_sample(rows, al, Dl, float(S[_probe_index(c0, c1, al, Dl, n)]), rho):
                             return False

@@ -362,3 +362,40 @@ def test_probe_index_is_a_sample_index():
         j = modes_mod._probe_index(*rng.normal(size=2).tolist(), al, Dl, n)
         assert 0 <= j < n
     assert math.isfinite(modes_mod._probe_index(1.0, 1.0, [0.0, 0.0], [0.0, 0.0], 5))
+
+
+def test_visible_probes_only_polygons_of_few_edges(reference, monkeypatch):
+    """A polygon of more than ``PROBE_EDGES`` edges is not probed (its 1 + k probes would cost more
+    than the sampled test they may spare), and ``visible`` gives the answer of the code before the
+    probes for it and for the reference's 4-gons (probed) in the same team."""
+    import dataclasses
+
+    from setsynth.runtime.families import load_runtime_families
+    sc = reference.scenario
+    ang = np.linspace(0.0, 2 * np.pi, 33)[:-1]
+    gon = np.column_stack([30.0 + 2.0 * np.cos(ang), 3.0 + 2.0 * np.sin(ang)])   # 32 edges
+    sc2 = dataclasses.replace(sc, obstacles=list(sc.obstacles) + [gon])
+    cors, grid, _ = load_runtime_families(reference.path, sc)
+    T = Team(sc2, cors, grid)
+    big = len(T.obstacles) - 1
+    assert len(T.obstacles[big]) > modes_mod.PROBE_EDGES >= len(T.obstacles[0])
+    probed = []
+    real = modes_mod._probe_data
+    monkeypatch.setattr(modes_mod, "_probe_data", lambda P: probed.append(len(P)) or real(P))
+    calls = []
+    real_bs = modes_mod.blocked_sample
+    monkeypatch.setattr(modes_mod, "blocked_sample", lambda rows, *a: calls.append(len(rows)) or real_bs(rows, *a))
+    md = Modes(min(T.starts), T)
+    rng = np.random.default_rng(57)
+    seen = set()
+    for ob in (T.obstacles[big], T.obstacles[0]):
+        c = ob.mean(axis=0)
+        for _ in range(120):
+            a = _ro(c + rng.normal(size=2) * rng.uniform(0.5, 8.0))
+            b = _ro(c + rng.normal(size=2) * rng.uniform(0.5, 8.0))
+            want = _visible_old(md, a, b)
+            assert md.visible(a, b) is want
+            seen.add(want)
+    assert seen == {True, False}
+    assert len(T.obstacles[big]) in probed                  # the 32-gon was near a segment...
+    assert calls and all(n <= modes_mod.PROBE_EDGES for n in calls)   # ...and never probed
