@@ -162,9 +162,10 @@ def test_the_default_path_takes_merge_small(monkeypatch):
     assert calls == [len(x[0])]
 
 
-def _crowd(rng, L, d, t, ids):
+def _crowd(rng, L, d, t, ids, growing=False):
     """Deliveries from every other UAV to every receiver, each message relaying ~half the team: in a
-    fresh Store several hundred entries a receiver's run defers (implicit cells)."""
+    fresh Store several hundred entries a receiver's run defers (implicit cells). ``growing``:
+    receiver r hears from r + 1 senders only (the first run the shortest, the last the longest)."""
     blocks, sent = [], {}
     for s in range(L):
         k = L // 2
@@ -177,6 +178,8 @@ def _crowd(rng, L, d, t, ids):
         sent[s] = len(blocks)
         blocks.append(rows)
     due = [(r, s) for r in range(L) for s in range(L) if r != s]
+    if growing:
+        due = [(r, s) for r, s in due if s <= r + 1]
     R, S = (np.array([x[i] for x in due], np.int64) for i in range(2))
     inv = np.array([sent[s] for _, s in due], np.int64)
     boff = np.concatenate([[0], np.cumsum([len(b) for b in blocks])]).astype(np.int64)
@@ -223,6 +226,22 @@ def test_scan_fill_in_python_gives_the_former_passes():
         _old_py(so, R, S, inv, boff, B)
         _scan_fill(kernels_merge.scan_fill.py, sn, R, S, inv, boff, B)
         assert store_differ(so, sn) == [], t
+
+
+def test_scan_fill_buffer_holds_a_run_longer_than_the_first():
+    """The deferred-entry buffer is sized for the longest receiver run, not the first: receivers
+    hearing from more and more senders (the plain Python scan_fill, whose indices are checked)."""
+    rng = np.random.default_rng(58)
+    L, d = 40, 2
+    so, sn = _pair(L, d, rng)
+    R, S, inv, boff, B = _crowd(rng, L, d, 5, so.ids, growing=True)
+    deferred = kernels_merge.scan.py(R, S, inv, boff, B, so.row_of_uid, so.pos.copy(), so.tsm.copy(), so.C.copy(),
+                                     so.ts.copy(), so.fz.copy(), so.sa.copy(), so.sb.copy(), so.su.copy())[0]
+    per = np.bincount(deferred[:, 0], minlength=L)
+    assert per[0] < per.max() / 4                            # (the first run is far shorter)
+    _old_py(so, R, S, inv, boff, B)
+    _scan_fill(kernels_merge.scan_fill.py, sn, R, S, inv, boff, B)
+    assert store_differ(so, sn) == []
 
 
 def _old_py(s, R, S, inv, boff, B):
