@@ -399,3 +399,21 @@ def test_visible_probes_only_polygons_of_few_edges(reference, monkeypatch):
     assert seen == {True, False}
     assert len(T.obstacles[big]) in probed                  # the 32-gon was near a segment...
     assert calls and all(n <= modes_mod.PROBE_EDGES for n in calls)   # ...and never probed
+
+
+@pytest.mark.parametrize("case", ["zero_edge", "huge", "fine"])
+def test_probe_data_refuses_what_blocked_sample_cannot_compute(case):
+    """``_probe_data`` clears a polygon for the probes only when every edge has positive length and
+    every coordinate is below 1e100 (no division by zero, no overflow to inf or NaN in
+    ``blocked_sample``); writable arrays and views are not cached at all."""
+    P = {"zero_edge": [[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [0.0, 1.0]],
+         "huge": [[0.0, 0.0], [1e100, 0.0], [0.0, 1.0]],
+         "fine": [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]}[case]
+    poly = _ro(P)
+    rows, c0, c1, ok = modes_mod._probe_data(poly)
+    assert ok is (case == "fine")
+    if case == "zero_edge":                       # what the guard spares the probe
+        with pytest.raises(ZeroDivisionError):
+            blocked_sample(rows, [5.0, 5.0], [0.0, 1.0], 0.5, 0.1)
+    w = np.array(P)
+    assert modes_mod._probe_data(w) is None and modes_mod._probe_data(_ro(P + [[0.0, 0.0]])[:-1]) is None
