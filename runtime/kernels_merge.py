@@ -269,7 +269,7 @@ def scan_fill(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su, c
     # run before the merge, so that the entry loop allocates nothing: a growth inside the loop, however
     # rare, costs the loop ~20 % (numba's code for it is slower; L = 1000, the grid's scan_fill alone,
     # CPU, best of 5: 15.2 -> 12.6 ms at step 10, 11.6 -> 9.0 ms at step 18, 25.1 -> 20.2 at step 3)
-    top = 0
+    longest = 0
     i = 0
     while i < k:
         r = R[i]
@@ -277,8 +277,8 @@ def scan_fill(R, S, inv, boff, B, row_of_uid, pos, tsm, C, ts, fz, sa, sb, su, c
         while i < k and R[i] == r:
             e += boff[inv[i] + 1] - boff[inv[i]]
             i += 1
-        top = max(top, e)
-    ld = np.empty((top, 2), np.int64)
+        longest = max(longest, e)
+    ld = np.empty((longest, 2), np.int64)
     i = 0
     while i < k:
         r = R[i]
@@ -618,7 +618,6 @@ def merge(store, knows, R, S, TS, messages) -> None:
         store.lm.reshape(-1)[cell] = messages if len(sel) == len(messages) else messages[sel]
     for k in new.tolist():
         knows[int(R[k])].merge_events(messages[k])
-
 
 
 #: :func:`merge_small` takes a step of at most this many packed entries (every delivery's, repeats

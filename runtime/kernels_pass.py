@@ -647,7 +647,6 @@ def certify(shape, t, R, tables, A, c, ages, alpha_min, delta):
     return -N, -rhs, N, Q
 
 
-
 def warm(tables, cnt, V) -> None:
     """Load the kernels now (the set-up of a run that will use them: ``batch.Step``), for tables of
     these dtypes and layouts (``tables`` as in :func:`after_select`, ``cnt`` (n,), ``V`` (k, d)), so that
