@@ -394,6 +394,27 @@ def test_dmpc_check_same_answer_as_before(ctl):
         assert results == {True, False}
 
 
+def test_dmpc_negated_rows_give_the_negated_product(ctl):
+    """The check's premise: ``(−HS).dot(p)`` equals ``−(HS.dot(p))`` entry by entry (negation is
+    exact and the same BLAS kernel sums both in the same order) — on the stored arrays and on
+    copies at other memory offsets (a kernel choosing its blocking by alignment would show here)."""
+    rng = np.random.default_rng(12)
+    for N in (1, 2, 3):
+        st = ctl.dmpc(N)
+        HS, mHS = st._HS, st._mHS
+        d = HS.shape[1]
+        for off in range(4):                                   # 8-byte shifts of a copy
+            buf = np.empty(HS.size + off)
+            H2 = buf[off:].reshape(HS.shape)
+            H2[...] = HS
+            M2 = -H2
+            for _ in range(250):
+                p = rng.normal(size=d) * rng.choice([1e-8, 1.0, 1e8])
+                want = -(HS.dot(p))
+                assert np.array_equal(mHS.dot(p), want) and np.array_equal(M2.dot(p), want)
+                assert np.array_equal(H2.dot(p), HS.dot(p))
+
+
 # ------------------------------------------------------------------ index_of
 @pytest.mark.filterwarnings("ignore:invalid value encountered", "ignore:overflow encountered")
 def test_index_of_same_answer_as_before(team):
