@@ -193,7 +193,7 @@ class Rows:
     off : ndarray (n + 1,) int
     """
 
-    __slots__ = ("A", "c", "ids", "ages", "G", "g", "N", "Q", "keep", "off", "_ol", "small")
+    __slots__ = ("A", "c", "ids", "ages", "G", "g", "N", "Q", "keep", "off", "_ol", "small", "_tl")
 
     def __init__(self, A, c, ids, ages, G, g, N, Q, keep, off=None):
         self.A, self.c, self.ids, self.ages, self.G, self.g, self.N, self.Q, self.keep = \
@@ -201,6 +201,7 @@ class Rows:
         self.off = offsets(np.bincount(A, minlength=len(keep))) if off is None else off
         self._ol: list | None = None
         self.small = False              # True: computed by the small path (the work arrays' ages not written)
+        self._tl: list | None = None     # the small path's tables as lists and every row's ages (Step.after)
 
     def of(self, k: int):
         """Agent k's part: ``(ids, ages, table columns, G, g, N, Q)``, views."""
@@ -289,9 +290,10 @@ def _rows_small(t, R, uid, C, ts, fz, sa, sb, su, shape, delta, reach, alpha_min
     Rl, Cl, tsl, fzl, uidl = R.tolist(), C.tolist(), ts.tolist(), fz.tolist(), uid.tolist()
     rhs = reach + delta
     delta = float(delta)
-    keep, A, cs, ids, ages, off = [], [], [], [], [], [0]
+    keep, A, cs, ids, ages, off, akl = [], [], [], [], [], [0], []
     for k in range(n):
         ak = _ages(t, tsl[k], fzl[k])
+        akl.append(ak)
         kk = [x - delta * a <= rhs for x, a in zip(_dists(Cl[k], Rl[k]), ak)]
         keep.append(kk)
         if True in kk:
@@ -305,6 +307,7 @@ def _rows_small(t, R, uid, C, ts, fz, sa, sb, su, shape, delta, reach, alpha_min
                 ids.append(u)
                 ages.append(ak[j])
         off.append(len(A))
+    sal = sbl = sul = None
     if A:
         sal, sbl, sul = sa.tolist(), sb.tolist(), su.tolist()
         kj = list(zip(A, cs))
@@ -320,6 +323,9 @@ def _rows_small(t, R, uid, C, ts, fz, sa, sb, su, shape, delta, reach, alpha_min
                 np.array(off, np.int64))
     rows._ol = off
     rows.small = True
+    # the tables listed and every row's ages, for Step.after's small evidence and relay (the same
+    # tables and t: the agents' steps between do not touch the Store; the numpy path reuses work.a so)
+    rows._tl = [uidl, Cl, tsl, fzl, sal, sbl, sul, akl] if A else [uidl, Cl, tsl, fzl, None, None, None, akl]
     return rows
 
 
@@ -413,10 +419,11 @@ def _evidence_numpy(t, Rn, uid, C, ts, fz, sa, sb, su, rows, shape, delta, radiu
     return ids[o], bb[o], ag[o], offsets(np.bincount(AA, minlength=n)), AA[o]
 
 
-def _evidence_small(t, Rl, tl, rows: Rows, shape, delta, lim, dtypes):
+def _evidence_small(t, Rl, tl, rows: Rows, shape, delta, lim, dtypes, akl=None):
     """:func:`evidence_pass`'s numpy path entry by entry on Python floats (the same bits), on the
     tables as lists ``tl`` (uid, C, ts, fz, sa, sb, su) and the new references ``Rl`` (n,) of d floats;
-    ``dtypes``: the ids' and ages' dtypes of the numpy path.
+    ``dtypes``: the ids' and ages' dtypes of the numpy path; ``akl`` (n,) lists (K,), optional: every
+    row's ages ``_ages(t, ts[k], fz[k])`` if known (``_rows_small``'s, the same t and tables).
 
     Returns
     -------
@@ -449,7 +456,7 @@ def _evidence_small(t, Rl, tl, rows: Rows, shape, delta, lim, dtypes):
             AA.append(k)
         dk = _dists(row, r)
         dist.append(dk)
-        ak = _ages(t, tsl[k], fzl[k])
+        ak = _ages(t, tsl[k], fzl[k]) if akl is None else akl[k]
         kk, uk = keep[k], uidl[k]
         sel = [(uk[j], j) for j in range(len(dk)) if not kk[j] and dk[j] <= lim + delta * ak[j]]
         if len(sel) > 1:
@@ -495,20 +502,23 @@ def _far_bounds(sel, row, r, dk, ak, V, delta) -> list:
     return out
 
 
-def _relay_small(t, tl, dist, radius, max_age, own, rmax, d):
-    """:func:`relay_pass` (:func:`~.knowledge.relay_select` and :func:`~.knowledge.pack_relays`) entry
-    by entry on Python values (the same bits), on the tables as lists ``tl`` and the distances
-    ``dist`` (n,) of lists (K,) (``table_dist(C, Rn)``); ``own`` (n,) ints or None; d: the dimension.
-    Returns ``(M (k, 5 + 2d), off (n + 1,))``."""
-    uidl, Cl, tsl, fzl, sal, sbl, sul = tl
-    out, off = [], [0]
+def _relay_small(t, uidl, tsl, dist, radius, max_age, own, rmax, tab):
+    """:func:`relay_pass` (:func:`~.knowledge.relay_select` and :func:`~.knowledge.pack_relays`) on
+    Python values (the same bits): the selection entry by entry on the ids ``uidl`` and steps ``tsl``
+    as lists (n,) of lists (K,) and the distances ``dist`` (n,) of lists (K,) (``table_dist(C, Rn)``),
+    ``own`` (n,) ints or None; the packing one gather of the tables ``tab`` (uid, C, ts, fz, sa, sb, su)
+    (pack_relays' row: uid, ts, fz, su, c, side axis, side b; the integers' conversion to float64 is
+    exact or rounded to nearest either way). Returns ``(M (k, 5 + 2d), off (n + 1,))``."""
+    uid, C, ts, fz, sa, sb, su = tab
+    K = ts.shape[1]
+    fl, off = [], [0]
     for k, cols in enumerate(_relay_cols(t, dist, tsl, uidl, radius, max(t - max_age, 0), own, rmax)):
-        Ck, sak, tk, fk, suk, sbk, uk = Cl[k], sal[k], tsl[k], fzl[k], sul[k], sbl[k], uidl[k]
-        for j in cols:                               # (pack_relays' row: uid, ts, fz, su, c, side axis, side b)
-            out.append([float(uk[j]), float(tk[j]), float(fk[j]), float(suk[j])] + Ck[j] + sak[j] + [sbk[j]])
-        off.append(len(out))
-    M = np.array(out, float) if out else np.empty((0, 5 + 2 * d))
-    return M, np.array(off, np.int64)
+        b = k * K
+        fl += [b + j for j in cols]
+        off.append(len(fl))
+    P = np.concatenate([uid[..., None], ts[..., None], fz[..., None], su[..., None], C, sa, sb[..., None]], axis=2,
+                       dtype=float)
+    return P.reshape(-1, P.shape[2])[fl], np.array(off, np.int64)
 
 
 def offsets(counts) -> np.ndarray:
@@ -536,8 +546,8 @@ def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: i
         Rl = np.asarray(Rn, float).tolist()
         tl = (uid.tolist(), C.tolist(), ts.tolist(), fz.tolist(), sa.tolist(), sb.tolist(), su.tolist())
         dl = [_dists(row, r) for row, r in zip(tl[1], Rl)] if dist is None else dist.tolist()
-        return _relay_small(t, tl, dl, radius, max_age, None if own is None else np.asarray(own, np.int64).tolist(),
-                            rmax, C.shape[2])
+        return _relay_small(t, tl[0], tl[2], dl, radius, max_age,
+                            None if own is None else np.asarray(own, np.int64).tolist(), rmax, (uid, C, ts, fz, sa, sb, su))
     A, c, cnt = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid, counts=True, own=own, rmax=rmax,
                              compiled=compiled)
     M = pack_relays(uid, C, ts, fz, sa, sb, su, A, c)
@@ -623,13 +633,15 @@ class Step:
             kernels_pass.use(s.n * s.K)          # (the size rule's count of the numpy path's two calls)
             kernels_pass.use(s.n * s.K)
             tab = self._tab()
-            tl = tuple(x.tolist() for x in tab)
+            # the tables as the rows pass listed them, and its ages (the same tables and t), else listed now
+            tl = tuple(x.tolist() for x in tab) + (None,) if rows._tl is None else rows._tl
             (ids, b, ag, off, A), dist = _evidence_small(
-                t, np.asarray(Rn, float).tolist(), tl, rows, T.shape, T.delta,
-                evidence_limit(T.shape, T.shape.radius, T.comm), (tab[0].dtype, rows.ages.dtype))
+                t, np.asarray(Rn, float).tolist(), tl[:7], rows, T.shape, T.delta,
+                evidence_limit(T.shape, T.shape.radius, T.comm), (tab[0].dtype, rows.ages.dtype), tl[7])
             if self._ownl is None or self._ownl[0] is not own:
                 self._ownl = (own, own.tolist())
-            M, roff = _relay_small(t, tl, dist, T.relay_radius, T.relay_age, self._ownl[1], T.relay_max, s.d)
+            M, roff = _relay_small(t, tl[0], tl[2], dist, T.relay_radius, T.relay_age, self._ownl[1], T.relay_max,
+                                   tab)
         else:
             ids, b, ag, off, A = evidence_pass(t, Rn, *self._tab(), rows, T.shape, T.delta, T.shape.radius,
                                                T.comm, self.work)
