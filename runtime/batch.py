@@ -544,10 +544,9 @@ def relay_pass(t: int, Rn, uid, C, ts, fz, sa, sb, su, radius: float, max_age: i
     compiled = kernels_pass.use(ts.size)
     if not compiled and ts.size <= SMALL_CELLS:                 # entry by entry, Python values
         Rl = np.asarray(Rn, float).tolist()
-        tl = (uid.tolist(), C.tolist(), ts.tolist(), fz.tolist(), sa.tolist(), sb.tolist(), su.tolist())
-        dl = [_dists(row, r) for row, r in zip(tl[1], Rl)] if dist is None else dist.tolist()
-        return _relay_small(t, tl[0], tl[2], dl, radius, max_age,
-                            None if own is None else np.asarray(own, np.int64).tolist(), rmax, (uid, C, ts, fz, sa, sb, su))
+        dl = [_dists(row, r) for row, r in zip(C.tolist(), Rl)] if dist is None else dist.tolist()
+        ol = None if own is None else np.asarray(own, np.int64).tolist()
+        return _relay_small(t, uid.tolist(), ts.tolist(), dl, radius, max_age, ol, rmax, (uid, C, ts, fz, sa, sb, su))
     A, c, cnt = relay_select(t, Rn, C, ts, radius, max_age, work, dist, uid, counts=True, own=own, rmax=rmax,
                              compiled=compiled)
     M = pack_relays(uid, C, ts, fz, sa, sb, su, A, c)

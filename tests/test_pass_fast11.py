@@ -8,12 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_small_passes import AMIN, COMM, DELTA, RADIUS, REACH, _same, _shape, _tables
 
 from setsynth.runtime import batch, kernels_pass
 from setsynth.runtime.batch import _ages, _evidence_small, _relay_small, evidence_limit, rows_pass
 from setsynth.runtime.knowledge import _dists, _relay_cols
-
-from test_small_passes import AMIN, COMM, DELTA, RADIUS, REACH, _same, _shape, _tables
 
 
 def _relay_small_lists(t, tl, dist, radius, max_age, own, rmax, d):
