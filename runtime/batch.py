@@ -308,6 +308,7 @@ def _rows_small(t, R, uid, C, ts, fz, sa, sb, su, shape, delta, reach, alpha_min
                 ages.append(ak[j])
         off.append(len(A))
     sal = sbl = sul = None
+    Nl: list = []
     if A:
         sal, sbl, sul = sa.tolist(), sb.tolist(), su.tolist()
         kj = list(zip(A, cs))
@@ -325,7 +326,7 @@ def _rows_small(t, R, uid, C, ts, fz, sa, sb, su, shape, delta, reach, alpha_min
     rows.small = True
     # the tables listed and every row's ages, for Step.after's small evidence and relay (the same
     # tables and t: the agents' steps between do not touch the Store; the numpy path reuses work.a so)
-    rows._tl = [uidl, Cl, tsl, fzl, sal, sbl, sul, akl] if A else [uidl, Cl, tsl, fzl, None, None, None, akl]
+    rows._tl = [uidl, Cl, tsl, fzl, sal, sbl, sul, akl, (cs, Nl, ids, ages, keep)]
     return rows
 
 
@@ -419,11 +420,12 @@ def _evidence_numpy(t, Rn, uid, C, ts, fz, sa, sb, su, rows, shape, delta, radiu
     return ids[o], bb[o], ag[o], offsets(np.bincount(AA, minlength=n)), AA[o]
 
 
-def _evidence_small(t, Rl, tl, rows: Rows, shape, delta, lim, dtypes, akl=None):
+def _evidence_small(t, Rl, tl, rows: Rows, shape, delta, lim, dtypes, akl=None, rl=None):
     """:func:`evidence_pass`'s numpy path entry by entry on Python floats (the same bits), on the
     tables as lists ``tl`` (uid, C, ts, fz, sa, sb, su) and the new references ``Rl`` (n,) of d floats;
     ``dtypes``: the ids' and ages' dtypes of the numpy path; ``akl`` (n,) lists (K,), optional: every
-    row's ages ``_ages(t, ts[k], fz[k])`` if known (``_rows_small``'s, the same t and tables).
+    row's ages ``_ages(t, ts[k], fz[k])`` if known (``_rows_small``'s, the same t and tables); ``rl``,
+    optional: ``rows``' columns, directions, ids, ages and near filter as lists, if known (``_rows_small``'s).
 
     Returns
     -------
@@ -433,9 +435,11 @@ def _evidence_small(t, Rl, tl, rows: Rows, shape, delta, lim, dtypes, akl=None):
     uidl, Cl, tsl, fzl, sal, sbl, sul = tl
     V = _lists(shape)[0]
     delta = float(delta)
-    cs, Nl = rows.c.tolist(), rows.N.tolist()
-    rid, rag = rows.ids.tolist(), rows.ages.tolist()
-    keep = rows.keep.tolist()
+    if rl is None:
+        cs, Nl, rid, rag, keep = rows.c.tolist(), rows.N.tolist(), rows.ids.tolist(), rows.ages.tolist(), \
+            rows.keep.tolist()
+    else:
+        cs, Nl, rid, rag, keep = rl
     ol = rows._ol if rows._ol is not None else rows.off.tolist()
     ids, bb, ag, AA, off, dist = [], [], [], [], [0], []
     d = len(Rl[0]) if Rl else 0
@@ -633,10 +637,10 @@ class Step:
             kernels_pass.use(s.n * s.K)
             tab = self._tab()
             # the tables as the rows pass listed them, and its ages (the same tables and t), else listed now
-            tl = tuple(x.tolist() for x in tab) + (None,) if rows._tl is None else rows._tl
+            tl = tuple(x.tolist() for x in tab) + (None, None) if rows._tl is None else rows._tl
             (ids, b, ag, off, A), dist = _evidence_small(
                 t, np.asarray(Rn, float).tolist(), tl[:7], rows, T.shape, T.delta,
-                evidence_limit(T.shape, T.shape.radius, T.comm), (tab[0].dtype, rows.ages.dtype), tl[7])
+                evidence_limit(T.shape, T.shape.radius, T.comm), (tab[0].dtype, rows.ages.dtype), *tl[7:])
             if self._ownl is None or self._ownl[0] is not own:
                 self._ownl = (own, own.tolist())
             M, roff = _relay_small(t, tl[0], tl[2], dist, T.relay_radius, T.relay_age, self._ownl[1], T.relay_max,

@@ -124,12 +124,19 @@ SMALL = 16
 def _lists(shape: Shape):
     """``shape``'s hull vertices, candidate directions and their widths as Python floats (tuples),
     made once per shape (again if its arrays were replaced)."""
+    return _cache(shape)[2:5]
+
+
+def _cache(shape: Shape) -> tuple:
+    """``(V, W, V as tuples, W as tuples, σ(W) list, the tuples (w_0, ..., w_{d-1}, σ(w)))`` of
+    ``shape``, made once per shape (again if its vertex or direction array or σ(W) was replaced)."""
     c = shape.__dict__.get("_py")
-    if c is None or c[0] is not shape.hull_vertices or c[1] is not shape.W:
-        V, W = shape.hull_vertices, shape.W
-        c = (V, W, [tuple(v) for v in V.tolist()], [tuple(w) for w in W.tolist()], shape.sigW.tolist())
+    if c is None or c[0] is not shape.hull_vertices or c[1] is not shape.W or c[6] is not shape.sigW:
+        V, W, sW = shape.hull_vertices, shape.W, shape.sigW
+        Wl, sl = [tuple(w) for w in W.tolist()], sW.tolist()
+        c = (V, W, [tuple(v) for v in V.tolist()], Wl, sl, [w + (sw,) for w, sw in zip(Wl, sl)], sW)
         shape.__dict__["_py"] = c
-    return c[2], c[3], c[4]
+    return c
 
 
 def _dot(x, y) -> float:
@@ -169,11 +176,10 @@ def certify_list(shape: Shape, r0s, Cs, ages, alpha_min: float, delta: float, si
     sequences of d floats (one reference per row), ``ages`` (k,) ints or floats, ``sides`` None or
     ``(S, b, valid)`` (k,) lists. Returns ``(N, Q, rhs)``: lists (k,) of d-tuples and floats; row k
     is ``−N[k]·r <= −rhs[k]``."""
-    V, W, sigW = _lists(shape)
+    _, _, V, W, _, WS, _ = _cache(shape)             # WS: (w_0, ..., w_{d-1}, σ(w)) of every candidate
     W0 = W[0]
     d = len(W0)
     dot = DOTS.get(d, _dot)
-    WS = [w + (sw,) for w, sw in zip(W, sigW)]      # (w_0, ..., w_{d-1}, σ(w))
     alpha_min, delta = float(alpha_min), float(delta)
     sqrt = math.sqrt
     Ns, Qs, rhs = [], [], []

@@ -1,8 +1,10 @@
 """Round 11's small-pass shortcuts (issue 9) against the code they replace, kept here.
 
-``batch.Step.after``'s small path reuses the tables ``_rows_small`` listed and its ages (instead of
-listing the tables again and recomputing the ages), and ``_relay_small`` packs the relayed rows with
-one gather of the tables (instead of a Python row per entry). Both must give the same bits.
+``batch.Step.after``'s small path reuses the tables ``_rows_small`` listed, its ages and its rows'
+fields as lists (instead of listing the tables and the rows again and recomputing the ages), and
+``_relay_small`` packs the relayed rows with one gather of the tables (instead of a Python row per
+entry). Both must give the same bits. (``separation.certify_list``'s cached (w, σ(w)) tuples:
+test_small_passes.py's certify tests against the numpy code.)
 """
 from __future__ import annotations
 
@@ -51,11 +53,14 @@ def test_relay_gather_and_listed_tables_equal_the_replaced_code(d, n, K, scale, 
         for i, x in enumerate(rows._tl[:7]):
             assert x is None or x == fresh[i], i
         assert rows._tl[7] == [_ages(t, fresh[2][k], fresh[3][k]) for k in range(n)]
+        cs, Nl, ids, ages, keep = rows._tl[8]          # the rows' own fields as lists (N: tuples)
+        assert (cs, ids, ages, keep) == (rows.c.tolist(), rows.ids.tolist(), rows.ages.tolist(), rows.keep.tolist())
+        assert [list(x) for x in Nl] == rows.N.tolist()
         Rl = Rn.tolist()
         lim = evidence_limit(sh, RADIUS * scale, COMM * scale)
         dt = (tab[0].dtype, rows.ages.dtype)
         want, dist = _evidence_small(t, Rl, fresh, rows, sh, DELTA * scale, lim, dt)
-        got, dist2 = _evidence_small(t, Rl, tuple(rows._tl[:7]), rows, sh, DELTA * scale, lim, dt, rows._tl[7])
+        got, dist2 = _evidence_small(t, Rl, tuple(rows._tl[:7]), rows, sh, DELTA * scale, lim, dt, *rows._tl[7:])
         assert dist == dist2 == [_dists(fresh[1][k], Rl[k]) for k in range(n)]
         for x, y in zip(got, want):
             _same(x, y, "evidence")
