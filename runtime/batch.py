@@ -618,7 +618,7 @@ class Step:
         if rows is None:
             raise RuntimeError("batch.Step.after before before")
         Rn = np.array([a.r for a in agents], float) if Rn is None else Rn
-        if not self.s.covers(self._all, Rn, self.need.after(t)).all():      # the motion bound (M) broken
+        if not self.s.covers_all(self._all, Rn, self.need.after(t)):        # the motion bound (M) broken
             raise RuntimeError(f"step {t}: a reference r(t) left the ball its knowledge table was made explicit "
                                "in around r(t−1) (a move beyond the motion bound δ)")
         s = self.s

@@ -626,6 +626,24 @@ class Store:
             return np.ones(len(rows), bool)
         return rownorm(p - self.mc[rows]) + _widen(need) <= self.mr[rows]
 
+    def covers_all(self, rows, p, need) -> bool:
+        """``covers(rows, p, need).all()``: whether every row's ball contains its ``B(p[k], need)``.
+        When every row's ball is everything and ``p`` an (m, d) float array, the answer without the
+        (m,) array (``Step.after``'s check of every step).
+
+        Parameters
+        ----------
+        rows : ndarray (m,) int; p : ndarray (m, d); need : float or ndarray (m,)
+
+        Returns
+        -------
+        bool
+        """
+        if self._full and type(p) is np.ndarray and p.dtype == np.float64 and p.shape == (len(rows), self.d) \
+                and _finite(p, need):
+            return True
+        return bool(self.covers(rows, p, need).all())
+
     def materialise(self, rows, p, need) -> int:
         """Make explicit, in every row ``rows[k]``, each implicit UAV whose start lies within
         ``need`` of ``p[k]`` (docs §7.3, Proposition "compact tables"): rows whose last ball does not

@@ -73,3 +73,29 @@ def test_relay_gather_and_listed_tables_equal_the_replaced_code(d, n, K, scale, 
                     _same(x, y, "relay")
                 packed += len(a[0])
     assert packed > 0
+
+
+def test_covers_all_equals_covers_all_reduced():
+    """``Store.covers_all`` (Step.after's check) against ``covers(...).all()``, the code it replaces:
+    stores whose balls are all everything and not, finite, infinite and NaN references and needs."""
+    from setsynth.runtime.knowledge import Store
+    rng = np.random.default_rng(11)
+    for L, d in ((5, 2), (7, 3)):
+        ids = np.arange(1, L + 1)
+        store = Store(ids, rng.uniform(-20, 20, (L, d)))
+        rows = np.arange(L)
+        full_seen = {True: 0, False: 0}
+        for it in range(60):
+            if it == 30:
+                store.materialise(rows, np.zeros((L, d)), np.inf)      # every ball everything
+            p = rng.uniform(-30, 30, (L, d))
+            if it % 5 == 1:
+                p[rng.integers(0, L), rng.integers(0, d)] = rng.choice([np.nan, np.inf, -np.inf])
+            need = [float(rng.uniform(0, 50)), np.nan, -np.inf, np.inf, rng.uniform(0, 50, L)][it % 5]
+            if it % 7 == 3 and isinstance(need, float) and need == need:
+                store.materialise(rows, p if np.isfinite(p).all() else np.zeros((L, d)), need)
+            full_seen[store._full] += 1
+            for q in (p, p.astype(np.float32), p.tolist()):
+                want = bool(store.covers(rows, q, need).all())
+                assert store.covers_all(rows, q, need) is want, (it, need)
+        assert min(full_seen.values()) > 0, full_seen
