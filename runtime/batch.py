@@ -24,6 +24,8 @@ by entry on Python floats, with the numpy code's IEEE operations in its order (t
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import kernels, kernels_merge, kernels_pass
@@ -290,11 +292,17 @@ def _rows_small(t, R, uid, C, ts, fz, sa, sb, su, shape, delta, reach, alpha_min
     Rl, Cl, tsl, fzl, uidl = R.tolist(), C.tolist(), ts.tolist(), fz.tolist(), uid.tolist()
     rhs = reach + delta
     delta = float(delta)
+    sqrt = math.sqrt
     keep, A, cs, ids, ages, off, akl = [], [], [], [], [], [0], []
     for k in range(n):
         ak = _ages(t, tsl[k], fzl[k])
         akl.append(ak)
-        kk = [x - delta * a <= rhs for x, a in zip(_dists(Cl[k], Rl[k]), ak)]
+        if d == 2:                  # _dists written into the filter (the same operations, one sweep)
+            r0, r1 = Rl[k]
+            kk = [sqrt((c0 - r0) * (c0 - r0) + (c1 - r1) * (c1 - r1)) - delta * a <= rhs
+                  for (c0, c1), a in zip(Cl[k], ak)]
+        else:
+            kk = [x - delta * a <= rhs for x, a in zip(_dists(Cl[k], Rl[k]), ak)]
         keep.append(kk)
         if True in kk:
             uk = uidl[k]
