@@ -146,6 +146,7 @@ class Agent:
         self._regions = None             # per corridor: its region's rows on r and free-space piece
         self._hold: tuple | None = None  # (tube, its HoldBatch): its messages' assumed trajectories
         self._fb: dict = {}                      # _fallback's pieces, by corridor
+        self._sblock: tuple | None = None        # _side_block's (Gm, the axes' bytes, the block)
 
     # ------------------------------------------------------------------ rows
     def _rows(self, pre=None):
@@ -193,9 +194,23 @@ class Agent:
         if not sides:
             return (np.concatenate([Gs, Gm]), np.array(gs.tolist() + gm, float)), (ids, N, Q, a)
         # keep my own side promises (P): rows −axis·r <= −b (negations: exact)
-        Gp = np.array([p[0] for p in sides], float).reshape(len(sides), -1)
         g = np.array(gs.tolist() + gm + [-p[1] for p in sides], float)
-        return (np.concatenate([Gs, Gm, -Gp]), g), (ids, N, Q, a)
+        return (np.concatenate([Gs, self._side_block(Gm, sides)]), g), (ids, N, Q, a)
+
+    def _side_block(self, Gm, sides):
+        """The rows (M) and (P) of :meth:`_rows` stacked, ``(Gm; −Gp)`` with ``Gp`` the promises' axes
+        (rows), read-only; kept while the motion rows are the same array and the axes have the same
+        bits (a platoon member renews its promise every step, on the same corridor axis, with another
+        bound ``b``: the bounds are not in this block)."""
+        key = tuple(p[0].tobytes() for p in sides)
+        hit = self._sblock
+        if hit is not None and hit[0] is Gm and hit[1] == key:
+            return hit[2]
+        Gp = np.array([p[0] for p in sides], float).reshape(len(sides), -1)
+        B = np.concatenate([Gm, -Gp])
+        B.setflags(write=False)
+        self._sblock = (Gm, key, B)
+        return B
 
     def _certify(self, C, a, rows, sides):
         """(C) against the UAVs of the given knowledge-table rows, one call per type of the others:
