@@ -264,6 +264,28 @@ def _half_width(shape) -> float:
     return hit[1]
 
 
+#: :func:`known_pairs` walks a table of at most this many columns in Python (beyond it: ``known``)
+KNOWN_SMALL = 32
+
+
+def known_pairs(know, t: int, max_age: int) -> list:
+    """The ``(uid, message)`` pairs of ``know.known(t, max_age)`` (latest messages not older than
+    ``max_age`` steps), in the table's column order instead of by id: for callers whose answer does
+    not depend on the order (a count). A table of at most :data:`KNOWN_SMALL` columns is walked in
+    Python (the same integer tests on its ``lt``: received at, −1 never; columns are distinct ids),
+    without ``known``'s arrays, sort and dictionary.
+
+    Returns
+    -------
+    list of (int, Message)
+    """
+    lt = know.lt
+    if len(lt) > KNOWN_SMALL:
+        return list(know.known(t, max_age).items())
+    lm, cols = know.lm, know.cols
+    return [(int(cols[i]), lm[i]) for i, ti in enumerate(lt.tolist()) if ti >= 0 and t - ti <= max_age]
+
+
 class Modes:
     """The mode state of one agent and its transitions."""
 
@@ -568,7 +590,7 @@ class Modes:
             e0, e1 = p0 - x0, p1 - x1
             mine = sqrt(e0 * e0 + e1 * e1)
             rank, me = 0, self.id
-            for uid, msg in know.known(t, 2 + T.max_delay).items():
+            for uid, msg in known_pairs(know, t, 2 + T.max_delay):      # (a count: in any order)
                 if msg.mode == "approach" and msg.corridor == c:
                     p0, p1 = msg.x[:2].tolist()
                     e0, e1 = p0 - x0, p1 - x1

@@ -96,3 +96,79 @@ def test_rows_with_promises_same_as_before(team):
             want, wg = np.concatenate([Gs, Gm]), np.array(gs.tolist() + gm, float)
         _same(G, want)
         _same(g, wg)
+
+
+# ------------------------------------------------------------------ the queue's known messages
+def _queue_before(md, x, t, know):
+    """``queue_target``'s one-lane 2-D rule as before ``known_pairs``: over ``know.known``'s dict."""
+    import math
+    T = md.T
+    cor = T.corridors[md.corridor]
+    slots, straight = md._queue[md.corridor]
+    assert straight and T.model.dim == 2
+    x0, x1 = cor.entrance[:2].tolist()
+    p0, p1 = x[:2].tolist()
+    e0, e1 = p0 - x0, p1 - x1
+    mine = math.sqrt(e0 * e0 + e1 * e1)
+    rank = 0
+    for uid, msg in know.known(t, 2 + T.max_delay).items():
+        if msg.mode == "approach" and msg.corridor == md.corridor:
+            p0, p1 = msg.x[:2].tolist()
+            e0, e1 = p0 - x0, p1 - x1
+            q = math.sqrt(e0 * e0 + e1 * e1)
+            if q < mine or (q == mine and uid < md.id):
+                rank += 1
+    rank = min(rank, len(slots) - 1)
+    return cor.entrance[:2].copy() if rank == 0 else slots[rank].copy()
+
+
+def test_known_pairs_and_queue_of_the_reference_mission(reference, monkeypatch):
+    """Every queue target of the reference mission against the rule over ``known`` (kept above); and
+    at each of those calls ``known_pairs`` is ``known``'s pairs (sorted by id: the same list) for
+    ages 0 to 40 and later steps (entries too old, never heard of), and so with the Python walk off."""
+    from setsynth.runtime import modes
+    real = modes.Modes.queue_target
+    seen = {"calls": 0, "dropped": 0}
+
+    def rec(self, x, t, know):
+        got = real(self, x, t, know)
+        assert got.tobytes() == _queue_before(self, x, t, know).tobytes()
+        for ma in (0, 1, 2, 5, 40):
+            for tt in (t, t + 3, t + 30):
+                want = list(know.known(tt, ma).items())
+                pairs = modes.known_pairs(know, tt, ma)
+                assert sorted(pairs, key=lambda p: p[0]) == want
+                assert all(type(u) is int for u, _ in pairs)
+                seen["dropped"] += len(want) < int((know.lt >= 0).sum())
+        seen["calls"] += 1
+        return got
+    monkeypatch.setattr(modes.Modes, "queue_target", rec)
+    simulate(reference.scenario, reference, seed=0, steps=300, batched=True)
+    assert seen["calls"] > 100 and seen["dropped"] > 100
+    monkeypatch.setattr(modes, "KNOWN_SMALL", 0)                # every table: through known itself
+    seen["calls"] = 0
+    simulate(reference.scenario, reference, seed=0, steps=150, batched=True)
+    assert seen["calls"] > 10
+
+
+def test_known_pairs_random_tables():
+    """Random tables (never-heard columns, pads, entries of any age, the last column heard, steps
+    before the entries) against ``Knowledge.known`` on the same arrays; beyond KNOWN_SMALL columns
+    through ``known`` itself."""
+    from types import SimpleNamespace
+
+    from setsynth.runtime.knowledge import Knowledge
+    from setsynth.runtime.modes import KNOWN_SMALL, known_pairs
+    rng = np.random.default_rng(113)
+    for _ in range(3000):
+        K = int(rng.integers(0, KNOWN_SMALL + 6))
+        cols = rng.permutation(100)[:K].astype(np.int64)
+        lt = rng.integers(-1, 12, size=K).astype(np.int64)
+        lm = np.empty(K, object)
+        lm[:] = [object() for _ in range(K)]
+        kn = SimpleNamespace(lt=lt, lm=lm, cols=cols)
+        kn.known = lambda t, ma, kn=kn: Knowledge.known(kn, t, ma)
+        t, ma = int(rng.integers(0, 14)), int(rng.integers(0, 8))
+        got = known_pairs(kn, t, ma)
+        assert sorted(got, key=lambda p: p[0]) == list(Knowledge.known(kn, t, ma).items())
+        assert all(type(u) is int for u, _ in got)
