@@ -273,14 +273,14 @@ def known_pairs(know, t: int, max_age: int) -> list:
     ``max_age`` steps), in the table's column order instead of by id: for callers whose answer does
     not depend on the order (a count). A table of at most :data:`KNOWN_SMALL` columns is walked in
     Python (the same integer tests on its ``lt``: received at, −1 never; columns are distinct ids),
-    without ``known``'s arrays, sort and dictionary.
+    without ``known``'s arrays, sort and dictionary; a table without ``lt`` arrays: through ``known``.
 
     Returns
     -------
     list of (int, Message)
     """
-    lt = know.lt
-    if len(lt) > KNOWN_SMALL:
+    lt = getattr(know, "lt", None)
+    if lt is None or len(lt) > KNOWN_SMALL:         # (another table type: its known itself)
         return list(know.known(t, max_age).items())
     lm, cols = know.lm, know.cols
     return [(int(cols[i]), lm[i]) for i, ti in enumerate(lt.tolist()) if ti >= 0 and t - ti <= max_age]
