@@ -10,11 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .separation import rowdot
-
 #: teams up to this size find their pairs by comparing all of them (:meth:`Network.near_pairs`)
 SMALL = 16
-_TRIU = {n: np.triu_indices(n, 1) for n in range(2, SMALL + 1)}
 
 
 class Network:
@@ -53,14 +50,31 @@ class Network:
         if L < 2:
             return np.zeros((0, 2), dtype=np.intp)
         if L <= SMALL:
-            P = np.asarray(P, float)
-            i, j = _TRIU[L]
-            D = P[i] - P[j]
-            keep = rowdot(D, D) <= self.radius * self.radius     # (squares summed in axis order)
-            out = np.empty((np.count_nonzero(keep), 2), np.intp)  # (np.column_stack's array)
-            out[:, 0], out[:, 1] = i[keep], j[keep]
-            return out
+            return np.array(self._near_small(P), np.intp).reshape(-1, 2)
         return cKDTree(P).query_pairs(self.radius, output_type="ndarray")
+
+    def _near_small(self, P) -> list:
+        """:meth:`near_pairs` of a team of at most :data:`SMALL` UAVs on Python floats: the pairs
+        ``(i, j)``, i < j, in row order, whose squared difference summed in axis order is at most
+        ``radius * radius`` (each step one IEEE double operation, as numpy's: the pairs of the numpy
+        code this replaced, kept in ``tests/test_loop_fast11.py`` and compared there).
+
+        Parameters
+        ----------
+        P : ndarray (L, d)   true positions, L <= SMALL
+        """
+        pl = np.asarray(P, float).tolist()
+        r2 = self.radius * self.radius
+        out = []
+        for i, p in enumerate(pl):
+            for j in range(i + 1, len(pl)):
+                q = pl[j]
+                s = 0.0
+                for a, b in zip(p, q):
+                    s += (a - b) * (a - b)
+                if s <= r2:
+                    out.append((i, j))
+        return out
 
     def keys(self, P, near=None) -> np.ndarray:
         """The directed pairs within range as sorted keys ``sender · L + receiver`` (k,): the order
@@ -84,6 +98,9 @@ class Network:
         The losses, then the delays, are drawn in the order of :meth:`pairs`; every queued chunk
         (one per delay drawn) is kept sorted by (receiver, sender), the order of :meth:`due`."""
         L = len(self.ids)
+        if L <= SMALL and self.drop == 0 and self.delay == 0:     # a few UAVs, no faults: Python ints
+            self._send_small(t, outbox, self._near_small(P) if pairs is None else pairs)
+            return
         key = self.keys(P, pairs)
         n = len(key)
         keep = ~(self.rng.random(n) < self.drop) if self.drop > 0 else None
@@ -104,6 +121,30 @@ class Network:
             else:
                 r, s = np.divmod(np.sort((kk % L) * L + kk // L), L)
             self.pending.setdefault(t + 1 + k, []).append((t, s, r))
+
+    def _send_small(self, t: int, outbox: list, pairs) -> None:
+        """:meth:`send` of a team of at most :data:`SMALL` UAVs without losses or delays (no draw
+        from the fault stream): the directed keys ``sender · L + receiver`` sorted as Python ints,
+        queued as one chunk of int64 rows (the general path's arrays, bit for bit:
+        ``tests/test_loop_fast11.py``).
+
+        Parameters
+        ----------
+        t : int          sending step
+        outbox : list    row k's message at k (L,)
+        pairs : (k, 2)   :meth:`near_pairs` of the positions (array or list of row pairs)
+        """
+        L = len(self.ids)
+        pl = pairs.tolist() if isinstance(pairs, np.ndarray) else list(pairs)
+        key = sorted([a * L + b for a, b in pl] + [b * L + a for a, b in pl])
+        box = np.empty(len(outbox), object)
+        for i, o in enumerate(outbox):           # element by element: a message may be a tuple
+            box[i] = o
+        self.sent[t] = box
+        if key:                                  # every pair both ways: the same listing read the
+            r = np.array([k // L for k in key], np.int64)    # other way round is sorted by
+            s = np.array([k % L for k in key], np.int64)     # (receiver, sender)
+            self.pending.setdefault(t + 1, []).append((t, s, r))
 
     def due(self, t: int):
         """Deliveries due at step t as arrays (removed from the queue): receiver rows, sender rows and
