@@ -34,7 +34,7 @@ class Network:
         self.sent: dict = {}               # sending step -> outbox (object array, row k: row k's message)
         self.delivered = 0                 # deliveries made (for the benchmarks)
 
-    def near_pairs(self, P) -> np.ndarray:
+    def near_pairs(self, P, listed: bool = False) -> np.ndarray:
         """The unordered pairs of rows within range (k, 2), i < j, in no particular order: what
         :meth:`pairs` and ``Evidence.step`` (the same radius) derive theirs from.
 
@@ -45,12 +45,16 @@ class Network:
         Parameters
         ----------
         P : ndarray (L, d)   true positions
+        listed : bool        a team of at most :data:`SMALL` UAVs: the pairs as a list of tuples
+                             ``(i, j)`` in the same order (what :meth:`send` and ``Evidence.step``
+                             take as well, without a round trip through an array)
         """
         L = len(P)
         if L < 2:
-            return np.zeros((0, 2), dtype=np.intp)
+            return [] if listed else np.zeros((0, 2), dtype=np.intp)
         if L <= SMALL:
-            return np.array(self._near_small(P), np.intp).reshape(-1, 2)
+            pl = self._near_small(P)
+            return pl if listed else np.array(pl, np.intp).reshape(-1, 2)
         return cKDTree(P).query_pairs(self.radius, output_type="ndarray")
 
     def _near_small(self, P) -> list:
@@ -80,7 +84,7 @@ class Network:
         """The directed pairs within range as sorted keys ``sender · L + receiver`` (k,): the order
         of :meth:`pairs` (keys are distinct, so one value sort is the lexicographic order).
         ``near``: :meth:`near_pairs` of the same positions, if known."""
-        pr = self.near_pairs(P) if near is None else near
+        pr = self.near_pairs(P) if near is None else np.asarray(near, np.intp).reshape(-1, 2)
         L = len(self.ids)
         a, b = pr[:, 0].astype(np.int64), pr[:, 1].astype(np.int64)
         return np.sort(np.concatenate([a * L + b, b * L + a]))
@@ -175,7 +179,11 @@ class Network:
         """The messages of deliveries (sender rows S, sending steps TS): object array (k,)."""
         if not len(S):
             return np.empty(0, object)
-        lo, hi = int(TS.min()), int(TS.max())
+        if len(TS) <= 64:                        # (a few: Python's min and max of the same ints)
+            tl = TS.tolist()
+            lo, hi = min(tl), max(tl)
+        else:
+            lo, hi = int(TS.min()), int(TS.max())
         if lo == hi:
             return self.sent[lo][S]
         out = np.empty(len(S), object)

@@ -373,7 +373,7 @@ class Evidence:
         row — ``(A (E,) agent rows, ids (E,), bound (E,), ages (E,))`` (``batch.Step.after``); the
         records then give only the action. The rows are those the records would give.
         ``pairs``: the unordered pairs of rows of ``P`` within the radius (``Network.near_pairs``,
-        the same radius), if known."""
+        the same radius; an array (k, 2) or a list of pairs), if known."""
         if not self.enabled:
             return
         if self._py and self.L <= SMALL_TEAM and -2 ** 31 <= t < 2 ** 31:
@@ -450,7 +450,7 @@ class Evidence:
                 best[key] = (b, self._idl[me], a)
         if pairs is None:
             pairs = cKDTree(P).query_pairs(self.radius, output_type="ndarray") if L > 1 else np.zeros((0, 2), int)
-        pr = np.asarray(pairs, np.int64).reshape(-1, 2).tolist()
+        pr = pairs if type(pairs) is list else np.asarray(pairs, np.int64).reshape(-1, 2).tolist()
         pk = sorted((i if i < j else j) * L + (j if i < j else i) for i, j in pr)
         mem = self._mem
         if mem is None:                            # (kept as a dict from step to step on this path)

@@ -225,7 +225,7 @@ def _simulate(scenario, families, seed, steps, disturbance, drop, delay, progres
                         events.append((e[0] * sc.model.Ts, ids[k], e[1], corridors[e[2]].name if e[2] >= 0 else ""))
                     nlog[k] = len(a.log)
             P = x[:, :d]
-            pairs = net.near_pairs(P)                    # one k-d tree query for the network and /safety
+            pairs = net.near_pairs(P, listed=True)       # one k-d tree query for the network and /safety
             ev.step(t, P, [a.last for a in agents], None if passes is None else passes.evidence,
                     pairs=pairs if ev.radius == net.radius else None)     # (the same radius: team.comm)
             net.send(t, P, out, pairs=pairs)

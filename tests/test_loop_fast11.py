@@ -11,8 +11,9 @@ from setsynth.runtime.simulator import simulate
 _TRIU = {n: np.triu_indices(n, 1) for n in range(2, SMALL + 1)}
 
 
-def _near_numpy(self, P):
-    """``Network.near_pairs`` as it was (a93accb): numpy's pairs for a small team, else the tree."""
+def _near_numpy(self, P, listed=False):
+    """``Network.near_pairs`` as it was (a93accb): numpy's pairs for a small team, else the tree
+    (always an array: ``listed`` is ignored)."""
     from scipy.spatial import cKDTree
     L = len(P)
     if L < 2:
@@ -88,6 +89,11 @@ def test_near_pairs_small_teams_as_numpy(d):
                 if 3 <= L <= SMALL and rng.random() < 0.2:
                     P[2, 0] = np.nan               # a blown-up run: never in range
                 new, old = net.near_pairs(P), _near_numpy(net, P)
+                pl = net.near_pairs(P, listed=True)
+                if L <= SMALL:
+                    assert isinstance(pl, list) and [list(q) for q in pl] == old.tolist()
+                else:
+                    assert isinstance(pl, np.ndarray) and np.array_equal(pl, old)
                 assert new.dtype == old.dtype and new.shape == old.shape and np.array_equal(new, old)
                 if 2 <= L <= SMALL and (P[1, 0] - P[0, 0]) ** 2 == radius * radius:
                     assert [0, 1] in new.tolist()          # exactly at the radius: in range
@@ -113,13 +119,58 @@ def test_send_small_queues_as_numpy(drop, delay):
             if t % 3 == 0:
                 a.send(t, P, out)
             else:
-                a.send(t, P, out, pairs=a.near_pairs(P))
+                a.send(t, P, out, pairs=a.near_pairs(P, listed=t % 3 == 1))
             _send_numpy(b, t, P, out, pairs=None if t % 3 == 0 else _near_numpy(b, P))
             _same_queue(a, b)
             for u in (a, b):
                 u.due(t + 1)
             assert np.array_equal(a.rng.random(3), b.rng.random(3))
             _same_queue(a, b)
+
+
+@pytest.mark.parametrize("L", [5, 12])
+def test_evidence_takes_listed_pairs_as_arrays(L):
+    """``Evidence.step`` on the pairs as a list (the simulator's, small teams) and as an array: the
+    same rows and pair memory (the small path at L = 5, the numpy path at L = 12 > SMALL_TEAM)."""
+    from test_batch import _shape
+
+    from setsynth.runtime.safety import SMALL_TEAM, Evidence
+    assert (L <= SMALL_TEAM) == (L == 5)
+    rng = np.random.default_rng(L)
+    ids = [3 * k + 1 for k in range(L)]
+    starts = {u: rng.uniform(0, 12, 2) for u in ids}
+    a, b = Evidence(ids, starts, _shape(2), 6.0), Evidence(ids, starts, _shape(2), 6.0)
+    net = Network(ids, 6.0)
+    for t in range(25):
+        P = rng.uniform(0, 12, size=(L, 2))
+        recs = []
+        for k in range(L):
+            o = rng.choice([u for u in ids if u != ids[k]], int(rng.integers(0, 4)), replace=False)
+            recs.append({"action": "hold" if rng.random() < 0.3 else "dmpc", "ids": list(o),
+                         "bound": list(np.round(rng.uniform(0, 3, len(o)), 1)),
+                         "ages": list(rng.integers(0, 4, len(o)))})
+        pl = net.near_pairs(P, listed=True)
+        assert isinstance(pl, list)
+        a.step(t, P, recs, pairs=pl)
+        b.step(t, P, recs, pairs=np.array(pl, np.intp).reshape(-1, 2))
+    ta, tb = a.table(), b.table()
+    assert len(ta) and ta.tobytes() == tb.tobytes()
+    for f in ("key", "bound", "by", "age"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)) and getattr(a, f).dtype == getattr(b, f).dtype
+
+
+def test_messages_of_several_sending_steps():
+    """``Network.messages`` (a few deliveries: Python's min and max) against the sent outboxes."""
+    net = Network(range(4), 5.0, 0.0, 2, np.random.default_rng(1))
+    for t in range(6):
+        net.send(t, np.zeros((4, 2)) + t, [(t, k) for k in range(4)])
+    most = 0
+    for t in range(1, 7):
+        R, S, TS = net.due(t)
+        M = net.messages(S, TS)
+        assert len(M) == len(S) and [m for m in M] == [(int(ts), int(s)) for s, ts in zip(S, TS)]
+        most = max(most, len(set(TS.tolist())))
+    assert most > 1                                    # deliveries of several sending steps at once
 
 
 def _run_equal(a, b):
