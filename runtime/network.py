@@ -34,7 +34,7 @@ class Network:
         self.sent: dict = {}               # sending step -> outbox (object array, row k: row k's message)
         self.delivered = 0                 # deliveries made (for the benchmarks)
 
-    def near_pairs(self, P, listed: bool = False) -> np.ndarray:
+    def near_pairs(self, P, listed: bool = False) -> np.ndarray | list:
         """The unordered pairs of rows within range (k, 2), i < j, in no particular order: what
         :meth:`pairs` and ``Evidence.step`` (the same radius) derive theirs from.
 
@@ -84,7 +84,7 @@ class Network:
         """The directed pairs within range as sorted keys ``sender · L + receiver`` (k,): the order
         of :meth:`pairs` (keys are distinct, so one value sort is the lexicographic order).
         ``near``: :meth:`near_pairs` of the same positions, if known."""
-        pr = self.near_pairs(P) if near is None else np.asarray(near, np.intp).reshape(-1, 2)
+        pr = np.asarray(self.near_pairs(P) if near is None else near, np.intp).reshape(-1, 2)
         L = len(self.ids)
         a, b = pr[:, 0].astype(np.int64), pr[:, 1].astype(np.int64)
         return np.sort(np.concatenate([a * L + b, b * L + a]))
