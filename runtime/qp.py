@@ -139,13 +139,9 @@ def _qp2_walk(Q, q, G, g, tol):
             _walked += 1
             return _qp2_walk_py(Q, q, G, g, tol)
     if (type(G) is np.ndarray and type(g) is np.ndarray and G.dtype == _F8 and g.dtype == _F8
-            and G.ndim == 2 and G.shape[1] == 2 and g.shape == (G.shape[0],) and _use_kernel()):
-        a, b, c, ia, ib, ic = _qconst(Q)
-        q0, q1 = _floats2(q)
-        code, x, y = (_WALK._c or _WALK)(G, g, a, b, c, ia, ib, ic, q0, q1, float(tol))   # (compiled: called directly)
-        if code < 3:
-            COUNTS[_PATHS[code]] += 1
-            return (x, y)
+            and G.ndim == 2 and G.shape[1] == 2 and g.shape == (G.shape[0],)):
+        q0, q1 = _floats2(q)            # (past the budget's count: _walk2 asks _use_kernel, as here before)
+        return _walk2(_qconst(Q), Q, q0, q1, G, g, tol)
     return _qp2_walk_py(Q, q, G, g, tol)
 
 
