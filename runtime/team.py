@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from .controllers import Governor, Model, PlatoonStep, Tube
+from .modes import _readonly
 from .separation import Shape
 
 
@@ -116,7 +117,7 @@ class Team:
         self.starts = {int(k): np.asarray(v, float)[: m.dim] for k, v in sc.team.start.items()}
         # own read-only copies (the same values): caches keyed by the object (modes._probe_data) may
         # then rely on them never changing
-        self.obstacles = [_frozen(np.array(o, float)) for o in sc.obstacles]
+        self.obstacles = [_readonly(np.array(o, float)) for o in sc.obstacles]
         self.ob_normals = [_edge_normals(o) for o in self.obstacles]
         last = corridors[-1].exit[: m.dim] if corridors else np.asarray(sc.team.start[min(sc.team.start)])[: m.dim]
         v = sc.team.goal[: m.dim] - last
@@ -360,15 +361,16 @@ class Team:
                         if 0.0 > g1:
                             g1 = 0.0
                         gaps.append(sqrt(g0 * g0 + g1 * g1))
-                for lo, hi in (self._ob_boxes if len(pl) != 2 else ()):
-                    s = 0.0
-                    for pk, lk, hk in zip(pl, lo, hi):
-                        a, b = lk - pk, pk - hk
-                        gk = b if b > a else a            # max(max(a, b), 0.0), as the builtin picks
-                        if 0.0 > gk:
-                            gk = 0.0
-                        s += gk * gk
-                    gaps.append(sqrt(s))
+                else:
+                    for lo, hi in self._ob_boxes:
+                        s = 0.0
+                        for pk, lk, hk in zip(pl, lo, hi):
+                            a, b = lk - pk, pk - hk
+                            gk = b if b > a else a        # max(max(a, b), 0.0), as the builtin picks
+                            if 0.0 > gk:
+                                gk = 0.0
+                            s += gk * gk
+                        gaps.append(sqrt(s))
                 if type(p) is np.ndarray and not p.flags.writeable and p.base is None:
                     self._near_last = (p, gaps)
             return [k for k, g in enumerate(gaps) if g <= radius]
@@ -395,11 +397,6 @@ def _box_gap(pl, lo, hi) -> float:
         gk = max(max(lk - pk, pk - hk), 0.0)
         s += gk * gk
     return math.sqrt(s)
-
-
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)
-    return a
 
 
 _NO_OBSTACLES = np.zeros(0, np.intp)
