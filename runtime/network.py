@@ -112,10 +112,7 @@ class Network:
         if keep is not None:
             key = key[keep]
             lag = lag[keep] if lag is not None else None
-        box = np.empty(len(outbox), object)
-        for i, o in enumerate(outbox):           # element by element: a message may be a tuple
-            box[i] = o
-        self.sent[t] = box
+        self.sent[t] = _boxed(outbox)
         groups = [(0, key)] if lag is None else [(k, key[lag == k]) for k in range(self.delay + 1)]
         for k, kk in groups:
             if not len(kk):
@@ -141,10 +138,7 @@ class Network:
         L = len(self.ids)
         pl = pairs.tolist() if isinstance(pairs, np.ndarray) else list(pairs)
         key = sorted([a * L + b for a, b in pl] + [b * L + a for a, b in pl])
-        box = np.empty(len(outbox), object)
-        for i, o in enumerate(outbox):           # element by element: a message may be a tuple
-            box[i] = o
-        self.sent[t] = box
+        self.sent[t] = _boxed(outbox)
         if key:                                  # every pair both ways: the same listing read the
             r = np.array([k // L for k in key], np.int64)    # other way round is sorted by
             s = np.array([k % L for k in key], np.int64)     # (receiver, sender)
@@ -209,3 +203,11 @@ def brute_force_pairs(P, radius: float) -> np.ndarray:
     L = len(P)
     out = [(i, j) for i in range(L) for j in range(L) if i != j and np.linalg.norm(P[i] - P[j]) <= radius]
     return np.array(out, dtype=int).reshape(-1, 2)
+
+
+def _boxed(outbox) -> np.ndarray:
+    """The outbox as an object array (L,), element by element: a message may be a tuple."""
+    box = np.empty(len(outbox), object)
+    for i, o in enumerate(outbox):
+        box[i] = o
+    return box
