@@ -55,7 +55,7 @@ class StackedRows:
     delta : float     δ
     """
 
-    __slots__ = ("rows", "G", "g", "_ol", "_pl")
+    __slots__ = ("rows", "G", "g", "_ol", "_pl", "R", "_clear")
 
     #: below this many agents, each agent stacks its own rows (fewer calls: measured, the stacking of
     #: the whole step costs about as much as 8 agents' own)
@@ -80,9 +80,10 @@ class StackedRows:
         g[mv] = np.concatenate([R + s, -(R - s)], axis=1)
         G.setflags(write=False)
         g.setflags(write=False)
-        self.rows, self.G, self.g = rows, G, g
+        self.rows, self.G, self.g, self.R = rows, G, g, R
         self._ol = np.concatenate([[0], end]).tolist()
         self._pl = np.asarray(rows.off, np.int64).tolist()
+        self._clear: tuple | None = None          # (team, tube, per agent: clear_of's answer)
 
     def of(self, k: int):
         """Agent k's part of the pass (:meth:`~.batch.Rows.of`) with its stacked rows ``(G, g)`` in
@@ -91,7 +92,54 @@ class StackedRows:
         i, j = self._pl[k], self._pl[k + 1]
         a, b = self._ol[k], self._ol[k + 1]
         r = self.rows
-        return r.ids[i:j], r.ages[i:j], r.c[i:j], None, None, r.N[i:j], r.Q[i:j], (self.G[a:b], self.g[a:b])
+        return (r.ids[i:j], r.ages[i:j], r.c[i:j], None, None, r.N[i:j], r.Q[i:j], (self.G[a:b], self.g[a:b]),
+                (self, k))
+
+    def clear(self, k: int, T) -> bool:
+        """Whether agent k's r(t−1) is provably far from every obstacle and outside every corridor
+        region of team ``T`` (:func:`clear_of` for every agent of the step at once, on the first
+        call; kept for the step)."""
+        hit = self._clear
+        if hit is None or hit[0] is not T or hit[1] is not T.tube:
+            hit = self._clear = (T, T.tube, clear_of(T, self.R).tolist())
+        return hit[2][k]
+
+
+def clear_of(T, R) -> np.ndarray:
+    """A screen of :meth:`Agent._free_options` for references R (L, d) of team ``T``, (L,) bool:
+    True where (a) the Euclidean distance from r to the bounding box of all obstacles' points is
+    more than ``T.R`` by a relative 10⁻¹² (and finite), so that ``T.obstacles_near_list(r, T.R)`` —
+    the gap of r to that box, or to each obstacle's own box inside it, each operation correctly
+    rounded (a relative error of a few units of 2⁻⁵³ of the gap) — is empty; and (b) every corridor
+    region ``(A, b)`` (:meth:`~.controllers.Tube.region_rows`) has a row with ``A_i r`` above ``b_i``
+    by more than :data:`~.families.SCREEN` of ``Σ_k |A_ik r_k| + |b_i|`` — the margin of
+    ``_free_options``' own screen: ``A.dot(r)`` in any order of summation is then above ``b_i`` too,
+    so the exact test fails. Where True, ``_free_options`` finds no obstacle row and no region: its
+    answer is the arena's piece and the exit rows alone. NaN or infinite data: False (the full
+    computation decides). Nothing here is the answer itself: a False only means "compute"."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        return _clear_of(T, np.asarray(R, float))
+
+
+def _clear_of(T, R) -> np.ndarray:
+    L, d = R.shape
+    ok = np.ones(L, bool)
+    if T.obstacles:
+        P = np.concatenate([np.asarray(o, float).reshape(-1, d) for o in T.obstacles])
+        lo, hi = P.min(axis=0), P.max(axis=0)
+        G = np.maximum(np.maximum(lo - R, R - hi), 0.0)
+        D = np.sqrt(np.einsum("ij,ij->i", G, G))
+        rad = float(T.R)
+        ok &= (D > rad + 1e-12 * abs(rad) + 1e-150) & (D < 1e150)
+    tb = T.tube
+    AR = np.abs(R)
+    for cor in T.corridors:
+        A, b = tb.region_rows(cor.region)
+        A, b = np.asarray(A, float), np.asarray(b, float)
+        V = R.dot(A.T) - b
+        M = AR.dot(np.abs(A).T) + np.abs(b)
+        ok &= (V > SCREEN * M).any(axis=1)
+    return ok
 
 
 class Agent:
@@ -163,7 +211,7 @@ class Agent:
             sides, t = self.sides, self.t
             if sides and any(p[2] < t for p in sides):
                 sides = self.sides = [p for p in sides if p[2] >= t]
-            ids, a, rows, _, _, N, Q, stacked = pre
+            ids, a, rows, _, _, N, Q, stacked = pre[:8]
             if not sides:
                 self._disk_rows = (rows, None)
                 return stacked, (ids, N, Q, a)
@@ -251,13 +299,16 @@ class Agent:
             hit = self._fb[id(cor)] = (cor, tb, cor.region, (A, g), target)
         return hit[3], hit[4]
 
-    def _free_options(self):
-        """Convex pieces of the free space, as rows on r (already tightened by P Ξ_0)."""
+    def _free_options(self, clear: bool = False):
+        """Convex pieces of the free space, as rows on r (already tightened by P Ξ_0).
+
+        ``clear``: :func:`clear_of`'s True for r (no obstacle near, outside every region): the
+        obstacle query and the regions' tests are then skipped (their answer: none)."""
         T, tb = self.T, self.T.tube
         Ga, ga = tb.arena_piece()                      # the arena's rows, tightened by 1e-6 (cached)
         r = self.r
         rows = rhs = None
-        near = T.obstacles_near_list(r, T.R)
+        near = None if clear else T.obstacles_near_list(r, T.R)
         if near:
             rows, rhs = [Ga], []
             for k in near:
@@ -294,6 +345,8 @@ class Agent:
         # the arena alone: its cached (read-only) piece, the same values as stacked
         options = [(Ga, ga) if rows is None or len(rows) == 1 else
                    (np.concatenate(rows), np.concatenate([ga, np.array(rhs, float)]))]
+        if clear:
+            return options
         regions = self._regions
         if regions is None:            # the corridors' region rows and pieces (the tube's cached arrays)
             regions = self._regions = []
@@ -476,7 +529,7 @@ class Agent:
                     move, kind = (T.tube.hold(x, r), r), "governor"
         else:
             md.j = -1
-            options = self._free_options()
+            options = self._free_options(batch is not None and len(batch) > 8 and batch[8][0].clear(batch[8][1], T))
             if md.mode == "approach":
                 target = md.queue_target(x, self.t, self.know)
             elif md.mode == "depart":

@@ -1,0 +1,262 @@
+"""Issue 9, the agents' own step (round 12): each shortcut checked bit for bit against the code it
+replaces (kept here), on edge cases (distances at the perception radius to the ulp, references on
+region facets, NaN and infinite ones) and on the reference mission's calls (the runs themselves: the
+run hashes, tests/test_batch.py)."""
+import math
+
+import numpy as np
+import pytest
+
+from setsynth.runtime import agent as agent_mod
+from setsynth.runtime import simulate
+from setsynth.runtime.agent import Agent, StackedRows, clear_of
+from setsynth.runtime.families import SCREEN
+from setsynth.runtime.modes import closest_point
+from setsynth.runtime.obstacles import obstacle_row
+
+
+def _agent(team):
+    uid = min(team.starts)
+    return Agent(uid, team, np.r_[team.starts[uid], np.zeros(team.model.A.shape[0] - team.model.dim)])
+
+
+def _ro(r):
+    r = np.array(r, float)
+    r.setflags(write=False)
+    return r
+
+
+def _free_options_before(self):
+    """``Agent._free_options`` before this round (main ebf4124), verbatim but for ``self``'s screen
+    state kept under other names (``_o_regions``, ``_o_last``)."""
+    T, tb = self.T, self.T.tube
+    Ga, ga = tb.arena_piece()
+    r = self.r
+    rows = rhs = None
+    near = T.obstacles_near_list(r, T.R)
+    if near:
+        rows, rhs = [Ga], []
+        for k in near:
+            ob = T.obstacles[k]
+            q, inside = closest_point(ob, r)
+            v = r - q
+            nv = math.sqrt(v.dot(v))
+            if inside or nv < 1e-9:
+                raise RuntimeError(f"UAV {self.id}: reference {r} inside obstacles[{k}]")
+            if nv > T.R:
+                continue
+            n, off = obstacle_row(ob, T.ob_normals[k], T.shape, r, v / nv)
+            rows.append(-n[None, :])
+            rhs.append(-off)
+    agg = self.know.aggregated
+    if agg and self.modes.mode in ("grid", "depart", "done"):
+        know = self.know
+        for c, cor in enumerate(T.corridors):
+            if c not in agg or len(know.exited.get(c, {})) >= T.n_uav:
+                continue
+            d = T.model.dim
+            e = cor.exit[:d]
+            v = r - e
+            nv = math.sqrt(v.dot(v))
+            n = v / nv if nv > 1e-9 else cor.axis
+            rr = cor.R_fin + T.shape.radius + T.alpha_min
+            if n.dot(v) >= rr:
+                if rows is None:
+                    rows, rhs = [Ga], []
+                rows.append(-n[None, :])
+                rhs.append(-(n.dot(e) + rr))
+    options = [(Ga, ga) if rows is None or len(rows) == 1 else
+               (np.concatenate(rows), np.concatenate([ga, np.array(rhs, float)]))]
+    regions = getattr(self, "_o_regions", None)
+    if regions is None:
+        regions = self._o_regions = []
+        for cor in T.corridors:
+            A, b = tb.region_rows(cor.region)
+            regions.append((A, b) + tb.region_piece(cor.region) + (A.tolist(), b.tolist()))
+        self._o_last = [0] * len(regions)
+    if regions:
+        last = self._o_last
+        rl = r.tolist()
+        d2 = len(rl) == 2
+        if d2:
+            r0, r1 = rl
+        for j, (A, b, G, g, Al, bl) in enumerate(regions):
+            i = last[j]
+            if d2:
+                a0, a1 = Al[i]
+                v, w = a0 * r0, a1 * r1
+                s, sa = v + w, abs(v) + abs(w)
+            else:
+                s = sa = 0.0
+                for ak, rk in zip(Al[i], rl):
+                    v = ak * rk
+                    s += v
+                    sa += abs(v)
+            bi = bl[i]
+            if s > bi + SCREEN * (sa + abs(bi)):
+                continue
+            for i, (v, bi) in enumerate(zip(A.dot(r).tolist(), bl)):
+                if not v <= bi:
+                    last[j] = i
+                    break
+            else:
+                options.append((G, g))
+    return options
+
+
+def _same_options(got, want):
+    assert len(got) == len(want)
+    for (G1, g1), (G2, g2) in zip(got, want):
+        assert G1.shape == G2.shape and G1.tobytes() == G2.tobytes()
+        assert g1.shape == g2.shape and g1.tobytes() == g2.tobytes()
+
+
+def _edge_points(team, rng):
+    """References that reach the screen's edges: at the perception radius from the obstacles' box
+    (to the ulp, along an axis and a diagonal), on and beside each region's facets, inside regions,
+    random ones, and NaN / infinite ones."""
+    d = team.model.dim
+    P = np.concatenate([np.asarray(o, float) for o in team.obstacles])
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    R = float(team.R)
+    pts = []
+    mid = 0.5 * (lo + hi)
+    for ax in range(d):
+        for side, base in ((1.0, hi), (-1.0, lo)):
+            p = mid.copy()
+            p[ax] = base[ax] + side * R
+            for k in range(-3, 4):                   # k ulps either side of the radius
+                q = p.copy()
+                for _ in range(abs(k)):
+                    q[ax] = np.nextafter(q[ax], np.inf * side * np.sign(k))
+                pts.append(q)
+    c = hi + R / math.sqrt(d)                        # a corner: the diagonal distance about R
+    for s in np.linspace(-1e-12, 1e-12, 9):
+        pts.append(c + s)
+    for cor in team.corridors:
+        A, b = team.tube.region_rows(cor.region)
+        inside = []
+        for _ in range(2000):
+            r = rng.uniform(team.model.arena_lo[:d], team.model.arena_hi[:d])
+            r = rng.uniform(lo - 20, hi + 20) if rng.random() < 0.5 else r
+            if np.all(A @ r <= b):
+                inside.append(r)
+        inside += [np.linalg.lstsq(A[:d], b[:d], rcond=None)[0]]
+        for r in inside[:40]:
+            pts.append(r)
+            for i in range(len(b)):                   # onto facet i, then a few ulps and 1e-9 out
+                f = r + (b[i] - A[i] @ r) * A[i] / (A[i] @ A[i])
+                pts.append(f)
+                for e in (1e-15, 1e-12, 1e-9, 1e-6):
+                    pts.append(f + e * A[i])
+                    pts.append(f - e * A[i])
+    pts += list(rng.uniform(team.model.arena_lo[:d], team.model.arena_hi[:d], size=(300, d)))
+    pts += list(rng.uniform(lo - 3 * R, hi + 3 * R, size=(300, d)))
+    nan = mid.copy()
+    nan[0] = np.nan
+    pts += [nan, mid + np.inf, mid - np.inf, np.full(d, 1e200), np.full(d, -1e200)]
+    return np.array(pts, float)
+
+
+@pytest.mark.parametrize("exits", [False, True])
+def test_clear_screen_same_options_as_before(team, exits):
+    """Where :func:`clear_of` is True, ``_free_options(clear=True)`` is the old computation's answer
+    bit for bit (no obstacle row, no region); where it is False the full path runs (and is that
+    answer too). With the corridor-exit rows (an aggregated corridor) and without. Both sides are
+    reached, and the screen is True right beyond the radius's ulps (it is nearly exact)."""
+    rng = np.random.default_rng(1207)
+    ag = _agent(team)
+    if exits:
+        ag.know.aggregated = {c: {1: 1} for c in range(len(team.corridors))}
+        assert ag.modes.mode in ("grid", "depart", "done")
+    pts = _edge_points(team, rng)
+    ok = clear_of(team, pts)
+    assert ok.dtype == bool and ok.shape == (len(pts),)
+    seen = {True: 0, False: 0}
+    regions = 0
+    for p, c in zip(pts, ok.tolist()):
+        ag.r = _ro(p)
+        try:
+            with np.errstate(invalid="ignore", over="ignore"):
+                want = _free_options_before(ag)
+        except RuntimeError:
+            assert not c
+            with pytest.raises(RuntimeError), np.errstate(invalid="ignore", over="ignore"):
+                ag._free_options(c)
+            continue
+        if c:                                          # the screen: no obstacle row, no region
+            assert not team.obstacles_near_list(ag.r, team.R)
+        with np.errstate(invalid="ignore", over="ignore"):
+            got = ag._free_options(c)
+        _same_options(got, want)
+        seen[c] += 1
+        regions += len(want) > 1
+    assert seen[True] > 150 and seen[False] > 100 and regions > 20
+    assert not clear_of(team, pts[-5:-2]).any()       # NaN and ±inf: compute
+
+
+def test_clear_screen_at_the_radius():
+    """The obstacle part of the screen against ``obstacles_near_list`` on a line through the radius:
+    True only where the list is empty; False within a relative 1e-11 beyond the radius (a screen),
+    True from there on."""
+    class T:                                           # what clear_of and obstacles_near_list read
+        pass
+    from setsynth.runtime.team import Team
+    ob = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 2.0], [0.0, 2.0]])
+    team = object.__new__(Team)
+    team.obstacles = [ob]
+    team.ob_lo, team.ob_hi = ob.min(axis=0)[None], ob.max(axis=0)[None]
+    team._ob_box = (team.ob_lo.min(axis=0).tolist(), team.ob_hi.max(axis=0).tolist())
+    team._ob_boxes = list(zip(team.ob_lo.tolist(), team.ob_hi.tolist()))
+    team._gap_last = team._near_last = None
+    team.R = 6.5
+    team.corridors = []
+    team.tube = None
+    xs = [3.0 + 6.5]
+    for _ in range(40):
+        xs.append(np.nextafter(xs[-1], np.inf))
+    xs += [3.0 + 6.5 * (1 + e) for e in (1e-12, 1e-11, 1e-10, -1e-12)]
+    R = np.array([[x, 1.0] for x in xs])
+    ok = clear_of(team, R).tolist()
+    for x, c in zip(xs, ok):
+        empty = not team.obstacles_near_list(np.array([x, 1.0]), team.R)
+        assert not c or empty
+        if x >= 3.0 + 6.5 * (1 + 1e-11):
+            assert c
+    assert not ok[0] and ok[-2]
+
+
+def _stacked_min(monkeypatch):
+    monkeypatch.setattr(agent_mod.StackedRows, "MIN", 1)
+
+
+def test_reference_mission_screen_wiring(reference, monkeypatch):
+    """The reference mission batched with every step's rows stacked (``StackedRows.MIN`` = 1): at every
+    call the screen's row is the agent's r(t−1) bit for bit, and the options the step uses are the old
+    computation's; the run is the one of the agent path (no screen)."""
+    _stacked_min(monkeypatch)
+    real_free, real_clear = Agent._free_options, StackedRows.clear
+    calls = {True: 0, False: 0}
+    box = {}
+
+    def clear(self, k, T):
+        box["k"], box["R"] = k, self.R[k].tobytes()
+        return real_clear(self, k, T)
+
+    def free(self, clear=False):
+        if box:
+            assert self.r.tobytes() == box.pop("R")
+        want = _free_options_before(self)
+        got = real_free(self, clear)
+        _same_options(got, want)
+        calls[bool(clear)] += 1
+        return got
+    monkeypatch.setattr(StackedRows, "clear", clear)
+    monkeypatch.setattr(Agent, "_free_options", free)
+    sc = reference.scenario
+    a = simulate(sc, reference, seed=0, steps=160, batched=True)
+    monkeypatch.undo()
+    b = simulate(sc, reference, seed=0, steps=160, batched=False)
+    assert calls[True] > 100 and calls[False] > 100
+    for name in ("state", "input", "mode", "action", "reference"):
+        assert getattr(a, name).tobytes() == getattr(b, name).tobytes()
