@@ -2,6 +2,7 @@
 replaces (kept here), on edge cases (distances at the perception radius to the ulp, references on
 region facets, NaN and infinite ones) and on the reference mission's calls (the runs themselves: the
 run hashes, tests/test_batch.py)."""
+import copy
 import math
 
 import numpy as np
@@ -80,7 +81,7 @@ def _free_options_before(self):
         d2 = len(rl) == 2
         if d2:
             r0, r1 = rl
-        for j, (A, b, G, g, Al, bl) in enumerate(regions):
+        for j, (A, _b, G, g, Al, bl) in enumerate(regions):
             i = last[j]
             if d2:
                 a0, a1 = Al[i]
@@ -158,13 +159,18 @@ def _edge_points(team, rng):
     return np.array(pts, float)
 
 
-@pytest.mark.parametrize("exits", [False, True])
-def test_clear_screen_same_options_as_before(team, exits):
+@pytest.mark.parametrize("exits, radius", [(False, None), (True, None), (False, 0.05)])
+def test_clear_screen_same_options_as_before(team, exits, radius):
     """Where :func:`clear_of` is True, ``_free_options(clear=True)`` is the old computation's answer
     bit for bit (no obstacle row, no region); where it is False the full path runs (and is that
-    answer too). With the corridor-exit rows (an aggregated corridor) and without. Both sides are
-    reached, and the screen is True right beyond the radius's ulps (it is nearly exact)."""
+    answer too). With the corridor-exit rows (an aggregated corridor) and without; with a perception
+    radius of 0.05 m (a copy of the team), so that references inside a corridor region are far from
+    the walls and only the region part of the screen keeps them from being clear."""
     rng = np.random.default_rng(1207)
+    if radius is not None:
+        team = copy.copy(team)
+        team.R = radius
+        team._gap_last = team._near_last = None
     ag = _agent(team)
     if exits:
         ag.know.aggregated = {c: {1: 1} for c in range(len(team.corridors))}
