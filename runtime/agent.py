@@ -17,7 +17,7 @@ import numpy as np
 from .batch import evidence_pass, rows_pass
 from .families import SCREEN
 from .knowledge import Knowledge, Need, ages_of
-from .messages import Assumed, HoldBatch, Relay, message
+from .messages import Assumed, HoldBatch, Message, Relay
 from .modes import Modes, closest_point
 from .obstacles import obstacle_row
 from .separation import bounds, certify_rows, isclose, motion_bounds, rowdot, rownorm
@@ -583,7 +583,7 @@ class Agent:
             relay = Relay(None)
         self._pass = None
         self.r = r_new
-        out = message(self.id, self.t, x.copy(), r_new, md.mode, md.corridor, md.chain, md.j, md.level,
+        out = Message(self.id, self.t, x.copy(), r_new, md.mode, md.corridor, md.chain, md.j, md.level,
                       md.heading, self.know.events(), self._assumed(preds, r_new), relay, self.frozen,
                       self.sides[-1] if self.sides else None)
         self.t += 1

@@ -81,21 +81,6 @@ class Message:
         return np.concatenate([self._own.M, rl.M]) if len(rl) else self._own.M
 
 
-_new, _set = object.__new__, object.__setattr__
-
-
-def message(sender, t, x, ref, mode, corridor, chain, j, level, heading, events, assumed, relay, frozen,
-            side) -> Message:
-    """``Message(sender, …, side)`` with every field given (positional, in the fields' order), made
-    without the call of ``__init__``: the same fields in the same order in the same ``__dict__`` (a
-    frozen dataclass's: set once through ``object.__setattr__``), for the sender of every step."""
-    m = _new(Message)
-    _set(m, "__dict__", {"sender": sender, "t": t, "x": x, "ref": ref, "mode": mode, "corridor": corridor,
-                         "chain": chain, "j": j, "level": level, "heading": heading, "events": events,
-                         "assumed": assumed, "relay": relay, "frozen": frozen, "side": side})
-    return m
-
-
 class Assumed:
     """A message's assumed trajectory (16), (n, d), computed on first use by ``make()`` (a function of
     what the sender fixed when it sent the message: its plan and its reference — so the value does

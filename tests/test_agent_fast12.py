@@ -266,27 +266,3 @@ def test_reference_mission_screen_wiring(reference, monkeypatch):
     assert calls[True] > 100 and calls[False] > 100
     for name in ("state", "input", "mode", "action", "reference"):
         assert getattr(a, name).tobytes() == getattr(b, name).tobytes()
-
-
-# ------------------------------------------------------------------ the message, without __init__
-def test_message_made_as_by_init():
-    """``messages.message(...)`` against ``Message(...)``: the same type, fields (by identity), field
-    order of ``__dict__`` (and nothing else in it), equality, repr, frozen, and the cached packed
-    block of both; with a side promise and without."""
-    import dataclasses
-
-    from setsynth.runtime.messages import Message, Relay, message
-    x, r, h = np.arange(4.0), _ro([1.5, -2.0]), _ro([0.0, 1.0])
-    for side in (None, (np.array([0.0, 1.0]), -3.0, 7)):
-        args = (4, 9, x, r, "grid", -1, 0, -1, 3, h, (("detect", 0),), None, Relay(None), 11, side)
-        a, b = Message(*args), message(*args)
-        assert type(b) is Message and list(vars(a)) == list(vars(b))
-        assert all(vars(a)[k] is vars(b)[k] for k in vars(a))
-        assert [f.name for f in dataclasses.fields(Message)] == list(vars(b))
-        assert a == b and repr(a) == repr(b)
-        with pytest.raises(dataclasses.FrozenInstanceError):
-            b.t = 3
-        rel = Relay.pack(np.array([2]), np.array([[0.5, 0.25]]), np.array([8]), np.array([-1]),
-                         np.zeros((1, 2)), np.zeros(1), np.array([-1]))
-        a2, b2 = Message(*args[:12], rel, *args[13:]), message(*args[:12], rel, *args[13:])
-        assert a2._block.tobytes() == b2._block.tobytes() and a2._block.shape == b2._block.shape
