@@ -70,7 +70,14 @@ class StackedRows:
         g = np.empty(n)
         A = np.asarray(rows.A, np.int64)
         at = np.arange(P) + m * A                      # entry e of agent A[e]: after A[e] motion blocks
-        G[at] = rows.G
+        Gs = rows.G
+        if type(Gs) is np.ndarray and Gs.dtype == np.float64 and Gs.shape == (P, d) and Gs.flags.c_contiguous:
+            # each row as one d·8-byte item: a 1-D gather of raw copies (``G[at] = Gs``'s bytes), ~10x
+            # faster than numpy's 2-D fancy assignment
+            V = np.dtype((np.void, 8 * d))
+            G.view(V).reshape(n)[at] = Gs.view(V).reshape(P)
+        else:
+            G[at] = Gs
         g[at] = rows.g
         end = np.asarray(rows.off[1:], np.int64) + m * np.arange(1, L + 1)     # agent k's block ends here
         mv = (end - m)[:, None] + np.arange(m)          # (L, 2d): its motion rows

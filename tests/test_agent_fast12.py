@@ -294,3 +294,81 @@ def test_reference_mission_screen_wiring(reference, monkeypatch):
     assert calls[True] > 100 and calls[False] > 40
     for name in ("state", "input", "mode", "action", "reference"):
         assert getattr(a, name).tobytes() == getattr(b, name).tobytes()
+
+
+# ------------------------------------------------------------------ the stacked rows' gather
+class _Rows:
+    """The attributes of :class:`~setsynth.runtime.batch.Rows` that StackedRows reads."""
+
+    def __init__(self, rng, L, d, G=None):
+        cnt = rng.integers(0, 6, size=L)
+        cnt[rng.random(L) < 0.2] = 0                       # agents without any row (C)
+        self.off = np.concatenate([[0], np.cumsum(cnt)])
+        P = int(self.off[-1])
+        self.A = np.repeat(np.arange(L), cnt)
+        self.ids, self.ages, self.c = rng.integers(1, 99, P), rng.integers(0, 4, P), rng.integers(0, 9, P)
+        B = rng.normal(size=(P, d))
+        if P:                                              # signed zeros, NaN payloads, infinities, subnormals
+            f = B.reshape(-1)
+            f[rng.random(f.size) < 0.1] = -0.0
+            raw = f.view(np.uint64)
+            nan = rng.random(f.size) < 0.05
+            raw[nan] = np.uint64(0x7FF0000000000001) + rng.integers(0, 1000, size=int(nan.sum()), dtype=np.uint64)
+            f[rng.random(f.size) < 0.03] = -np.inf
+            f[rng.random(f.size) < 0.03] = 5e-324
+        self.G = B if G is None else G(B)
+        self.g = rng.normal(size=P)
+        self.N, self.Q = rng.normal(size=(P, d)), rng.normal(size=P)
+
+
+def _stacked_before(rows, R, delta):
+    """``StackedRows.__init__``'s G and g before this round (main ebf4124): the 2-D fancy assignment."""
+    L, d = R.shape
+    m = 2 * d
+    P = len(rows.g)
+    n = P + m * L
+    G = np.empty((n, d))
+    g = np.empty(n)
+    A = np.asarray(rows.A, np.int64)
+    at = np.arange(P) + m * A
+    G[at] = rows.G
+    g[at] = rows.g
+    end = np.asarray(rows.off[1:], np.int64) + m * np.arange(1, L + 1)
+    mv = (end - m)[:, None] + np.arange(m)
+    E = np.vstack([np.eye(d), -np.eye(d)])
+    G[mv] = E
+    s = agent_mod.motion_step(delta, d)
+    g[mv] = np.concatenate([R + s, -(R - s)], axis=1)
+    return G, g
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_stacked_rows_gather_same_bytes(d):
+    """The gather of rows as d·8-byte items against numpy's 2-D fancy assignment: every byte (NaN
+    payloads, −0.0, ±inf, subnormals), empty steps and agents without rows; rows given as a
+    non-contiguous view, as float32 or as a list take the fancy assignment (the same bytes too)."""
+    rng = np.random.default_rng(1212 + d)
+    def strided(B):
+        W = np.zeros((len(B), 2 * d))
+        W[:, ::2] = B
+        return W[:, ::2]
+    def f32(B):
+        with np.errstate(invalid="ignore", over="ignore"):
+            return B.astype(np.float32)
+    kinds = [None, strided, f32]
+    for L in (1, 2, 5, 60, 300):
+        for kind in kinds:
+            rows = _Rows(rng, L, d, kind)
+            if kind is kinds[1]:
+                assert not rows.G.flags.c_contiguous or len(rows.g) == 0
+            R = rng.normal(size=(L, d)) * 10.0 ** rng.integers(-3, 4, size=(L, 1))
+            delta = float(rng.uniform(0.01, 2.0))
+            G0, g0 = _stacked_before(rows, R, delta)
+            st = StackedRows(rows, R, delta)
+            assert st.G.shape == G0.shape and st.G.dtype == G0.dtype and st.G.tobytes() == G0.tobytes()
+            assert st.g.tobytes() == g0.tobytes()
+    rows = _Rows(rng, 4, d)
+    rows.G = rows.G.tolist()                               # a list: the fancy assignment
+    R = rng.normal(size=(4, d))
+    G0, g0 = _stacked_before(rows, R, 0.3)
+    assert StackedRows(rows, R, 0.3).G.tobytes() == G0.tobytes()
