@@ -82,7 +82,7 @@ class StackedRows:
         end = np.asarray(rows.off[1:], np.int64) + m * np.arange(1, L + 1)     # agent k's block ends here
         mv = (end - m)[:, None] + np.arange(m)          # (L, 2d): its motion rows
         E = np.vstack([np.eye(d), -np.eye(d)])
-        G[mv] = E
+        G.view(np.dtype((np.void, 8 * d))).reshape(n)[mv] = E.view(np.dtype((np.void, 8 * d))).reshape(m)
         s = motion_step(delta, d)
         g[mv] = np.concatenate([R + s, -(R - s)], axis=1)
         G.setflags(write=False)

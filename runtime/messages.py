@@ -292,11 +292,22 @@ def pack_blocks(msgs, M, off) -> None:
         return
     off = np.asarray(off, np.int64)
     own = off[:-1] + np.arange(n)                  # the row of message k's own entry
-    B = np.empty((len(M) + n, M.shape[1]))
-    rel = np.ones(len(B), bool)                    # the relayed rows: all but the own ones, in order
+    N, c = len(M) + n, M.shape[1]
+    B = np.empty((N, c))
+    rel = np.ones(N, bool)                         # the relayed rows: all but the own ones, in order
     rel[own] = False
-    B[rel] = M
-    B[own] = own_rows(msgs)
+    O = own_rows(msgs)
+    if all(type(X) is np.ndarray and X.dtype == np.float64 and X.ndim == 2 and X.shape[1] == c
+           and X.flags.c_contiguous for X in (M, O)):
+        # each row as one c·8-byte item: 1-D assignments of raw copies (the bytes of B[rel] = M and
+        # B[own] = O), several times faster than numpy's 2-D masked and fancy assignments
+        V = np.dtype((np.void, 8 * c))
+        Bv = B.view(V).reshape(N)
+        Bv[rel] = M.view(V).reshape(len(M))
+        Bv[own] = O.view(V).reshape(n)
+    else:
+        B[rel] = M
+        B[own] = O
     a, b = own.tolist(), (off[1:] + np.arange(1, n + 1)).tolist()
     for m, i, j in zip(msgs, a, b):                # a frozen dataclass: the cache is its __dict__
         m.__dict__["_block"] = B[i:j]

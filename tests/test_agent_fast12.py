@@ -372,3 +372,60 @@ def test_stacked_rows_gather_same_bytes(d):
     R = rng.normal(size=(4, d))
     G0, g0 = _stacked_before(rows, R, 0.3)
     assert StackedRows(rows, R, 0.3).G.tobytes() == G0.tobytes()
+
+
+# ------------------------------------------------------------------ the messages' packed blocks
+def _pack_blocks_before(msgs, M, off):
+    """``messages.pack_blocks`` before this round (main ebf4124), returning the blocks."""
+    from setsynth.runtime.messages import own_rows
+    n = len(msgs)
+    off = np.asarray(off, np.int64)
+    own = off[:-1] + np.arange(n)
+    B = np.empty((len(M) + n, M.shape[1]))
+    rel = np.ones(len(B), bool)
+    rel[own] = False
+    B[rel] = M
+    B[own] = own_rows(msgs)
+    a, b = own.tolist(), (off[1:] + np.arange(1, n + 1)).tolist()
+    return [B[i:j] for i, j in zip(a, b)]
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_pack_blocks_same_bytes_as_before(d):
+    """Every message's cached block against the masked/fancy assignment's: NaN payloads, −0.0, ±inf
+    in the relayed rows, side promises or none, messages without relayed rows, one message; the
+    relayed rows as a strided view or float32 (the old assignment: the same bytes too)."""
+    from setsynth.runtime.messages import Message, Relay, pack_blocks
+    rng = np.random.default_rng(1221 + d)
+    c = 5 + 2 * d
+    for n in (1, 2, 9, 200):
+        for kind in ("plain", "strided", "f32"):
+            cnt = rng.integers(0, 6, n)
+            cnt[rng.random(n) < 0.3] = 0
+            off = np.concatenate([[0], np.cumsum(cnt)])
+            M = rng.normal(size=(int(off[-1]), c))
+            f = M.reshape(-1)
+            f[rng.random(f.size) < 0.1] = -0.0
+            nan = rng.random(f.size) < 0.05
+            pay = rng.integers(0, 99, int(nan.sum()), dtype=np.uint64)
+            f.view(np.uint64)[nan] = np.uint64(0x7FF8000000000001) + pay
+            f[rng.random(f.size) < 0.03] = np.inf
+            if kind == "strided":
+                W = np.zeros((len(M), 2 * c))
+                W[:, ::2] = M
+                M = W[:, ::2]
+            elif kind == "f32":
+                with np.errstate(invalid="ignore", over="ignore"):
+                    M = M.astype(np.float32)
+            msgs = []
+            for k in range(n):
+                side = (rng.normal(size=d), float(rng.normal()), int(rng.integers(0, 50)))
+                side = None if rng.random() < 0.5 else side
+                ref = _ro(rng.normal(size=d) * 10.0 ** rng.integers(-3, 4))
+                msgs.append(Message(k + 1, int(rng.integers(0, 99)), np.zeros(2 * d), ref, "grid", -1, 0, -1, 2, ref,
+                                    (), None, Relay(None), int(rng.integers(-1, 60)), side))
+            want = _pack_blocks_before(msgs, M, off)
+            pack_blocks(msgs, M, off)
+            for m, w in zip(msgs, want):
+                got = m.__dict__["_block"]
+                assert got.shape == w.shape and got.dtype == w.dtype and got.tobytes() == w.tobytes()
