@@ -198,7 +198,7 @@ class Agent:
         self._homog = not getattr(team, "heterogeneous", False)
         self._pass = None
         self._disk_rows = (np.zeros(0, int), np.zeros(0, int))     # table columns, logical rows (ids)
-        self._regions = None             # per corridor: its region's rows on r and free-space piece
+        self._regions: list | None = None     # per corridor: its region's rows on r and free-space piece
         self._hold: tuple | None = None  # (tube, its HoldBatch): its messages' assumed trajectories
         self._fb: dict = {}                      # _fallback's pieces, by corridor
         self._sblock: tuple | None = None        # _side_block's (Gm, the axes' bytes, the block)
