@@ -202,7 +202,6 @@ class Agent:
         self._hold: tuple | None = None  # (tube, its HoldBatch): its messages' assumed trajectories
         self._fb: dict = {}                      # _fallback's pieces, by corridor
         self._sblock: tuple | None = None        # _side_block's (Gm, the axes' bytes, the block)
-        self._arena_l: tuple | None = None       # (Ga, ga, both as lists)
 
     # ------------------------------------------------------------------ rows
     def _rows(self, pre=None):
@@ -315,10 +314,10 @@ class Agent:
         T, tb = self.T, self.T.tube
         Ga, ga = tb.arena_piece()                      # the arena's rows, tightened by 1e-6 (cached)
         r = self.r
-        rows = rhs = None               # the rows beyond the arena's, as lists of floats (negated n)
+        rows = rhs = None
         near = None if clear else T.obstacles_near_list(r, T.R)
         if near:
-            rows, rhs = [], []
+            rows, rhs = [Ga], []
             for k in near:
                 ob = T.obstacles[k]
                 q, inside = closest_point(ob, r)
@@ -329,7 +328,7 @@ class Agent:
                 if nv > T.R:
                     continue
                 n, off = obstacle_row(ob, T.ob_normals[k], T.shape, r, v / nv)
-                rows.append([-a for a in n.tolist()])   # −n (a sign flip: numpy's negative's bits)
+                rows.append(-n[None, :])
                 rhs.append(-off)
         agg = self.know.aggregated
         if agg and self.modes.mode in ("grid", "depart", "done"):
@@ -347,18 +346,12 @@ class Agent:
                 rr = cor.R_fin + T.shape.radius + T.alpha_min
                 if n.dot(v) >= rr:
                     if rows is None:
-                        rows, rhs = [], []
-                    rows.append([-a for a in np.asarray(n).tolist()])
+                        rows, rhs = [Ga], []
+                    rows.append(-n[None, :])
                     rhs.append(-(n.dot(e) + rr))
-        # the arena alone: its cached (read-only) piece, the same values as stacked; else the arena's
-        # rows then the others, in one array from the lists (np.concatenate's values: copies)
-        if not rows:
-            options = [(Ga, ga)]
-        else:
-            al = self._arena_l
-            if al is None or al[0] is not Ga or al[1] is not ga:
-                al = self._arena_l = (Ga, ga, Ga.tolist(), ga.tolist())
-            options = [(np.array(al[2] + rows, float), np.array(al[3] + rhs, float))]
+        # the arena alone: its cached (read-only) piece, the same values as stacked
+        options = [(Ga, ga) if rows is None or len(rows) == 1 else
+                   (np.concatenate(rows), np.concatenate([ga, np.array(rhs, float)]))]
         if clear:
             return options
         regions = self._regions
