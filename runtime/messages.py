@@ -275,6 +275,10 @@ def own_rows(msgs) -> np.ndarray:
     return M
 
 
+#: pack_blocks writes rows as raw items from this many rows on (below: the 2-D assignments, fewer calls)
+PACK_ITEMS = 256
+
+
 def pack_blocks(msgs, M, off) -> None:
     """Build the packed entries (``Message._block``) of many messages at once: message k's block is
     its own entry, then the relayed rows ``M[off[k]:off[k+1]]`` (its ``relay.M``), the same values
@@ -297,10 +301,10 @@ def pack_blocks(msgs, M, off) -> None:
     rel = np.ones(N, bool)                         # the relayed rows: all but the own ones, in order
     rel[own] = False
     O = own_rows(msgs)
-    if all(type(X) is np.ndarray and X.dtype == np.float64 and X.ndim == 2 and X.shape[1] == c
-           and X.flags.c_contiguous for X in (M, O)):
+    if N >= PACK_ITEMS and all(type(X) is np.ndarray and X.dtype == np.float64 and X.ndim == 2 and X.shape[1] == c
+                               and X.flags.c_contiguous for X in (M, O)):
         # each row as one c·8-byte item: 1-D assignments of raw copies (the bytes of B[rel] = M and
-        # B[own] = O), several times faster than numpy's 2-D masked and fancy assignments
+        # B[own] = O), several times faster than numpy's 2-D masked and fancy assignments on many rows
         V = np.dtype((np.void, 8 * c))
         Bv = B.view(V).reshape(N)
         Bv[rel] = M.view(V).reshape(len(M))

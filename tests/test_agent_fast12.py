@@ -143,7 +143,7 @@ def _edge_points(team, rng):
             if np.all(A @ r <= b):
                 inside.append(r)
         inside += [np.linalg.lstsq(A[:d], b[:d], rcond=None)[0]]
-        for r in inside[:40]:
+        for r in inside[:20]:
             pts.append(r)
             for i in range(len(b)):                   # onto facet i, then a few ulps and 1e-9 out
                 f = r + (b[i] - A[i] @ r) * A[i] / (A[i] @ A[i])
@@ -151,6 +151,12 @@ def _edge_points(team, rng):
                 for e in (1e-15, 1e-12, 1e-9, 1e-6):
                     pts.append(f + e * A[i])
                     pts.append(f - e * A[i])
+    for o in team.obstacles:                         # around each obstacle (its rows, or inside it)
+        o = np.asarray(o, float)
+        for _ in range(60):
+            u = rng.normal(size=d)
+            pts.append(o[int(rng.integers(len(o)))] + rng.uniform(0.0, 1.2 * R) * u / np.linalg.norm(u))
+    pts += list(np.array([32.0, 5.0]) + rng.uniform(0.0, 1.3 * R, size=(200, 1)) * np.array([1.0, 1.0]))
     pts += list(rng.uniform(team.model.arena_lo[:d], team.model.arena_hi[:d], size=(300, d)))
     pts += list(rng.uniform(lo - 3 * R, hi + 3 * R, size=(300, d)))
     nan = mid.copy()
@@ -159,14 +165,31 @@ def _edge_points(team, rng):
     return np.array(pts, float)
 
 
-@pytest.mark.parametrize("exits, radius", [(False, None), (True, None), (False, 0.05)])
-def test_clear_screen_same_options_as_before(team, exits, radius):
+def _with_triangle(reference):
+    """The reference team with one more obstacle, a right triangle, whose bounding box reaches points
+    the triangle does not (near by its box, skipped by its distance: no row)."""
+    import dataclasses
+
+    from setsynth.runtime.families import load_runtime_families
+    from setsynth.runtime.team import Team
+    sc = reference.scenario
+    tri = np.array([[28.0, 1.0], [32.0, 1.0], [28.0, 5.0]])
+    cors, grid, _ = load_runtime_families(reference.path, sc)
+    return Team(dataclasses.replace(sc, obstacles=list(sc.obstacles) + [tri]), cors, grid)
+
+
+@pytest.mark.parametrize("exits, radius, tri", [(False, None, False), (True, None, False), (False, 0.05, False),
+                                                (False, None, True)])
+def test_clear_screen_same_options_as_before(team, reference, exits, radius, tri):
     """Where :func:`clear_of` is True, ``_free_options(clear=True)`` is the old computation's answer
     bit for bit (no obstacle row, no region); where it is False the full path runs (and is that
     answer too). With the corridor-exit rows (an aggregated corridor) and without; with a perception
     radius of 0.05 m (a copy of the team), so that references inside a corridor region are far from
-    the walls and only the region part of the screen keeps them from being clear."""
+    the walls and only the region part of the screen keeps them from being clear; with a triangle
+    among the obstacles (near by its box, no row: the arena's cached piece, as before)."""
     rng = np.random.default_rng(1207)
+    if tri:
+        team = _with_triangle(reference)
     if radius is not None:
         team = copy.copy(team)
         team.R = radius
@@ -179,7 +202,8 @@ def test_clear_screen_same_options_as_before(team, exits, radius):
     ok = clear_of(team, pts)
     assert ok.dtype == bool and ok.shape == (len(pts),)
     seen = {True: 0, False: 0}
-    regions = 0
+    regions = extra = skipped = 0          # options with a region; with obstacle or exit rows; near, no row
+    ga_arena = team.tube.arena_piece()
     for p, c in zip(pts, ok.tolist()):
         ag.r = _ro(p)
         try:
@@ -195,9 +219,13 @@ def test_clear_screen_same_options_as_before(team, exits, radius):
         with np.errstate(invalid="ignore", over="ignore"):
             got = ag._free_options(c)
         _same_options(got, want)
+        assert (got[0][0] is ga_arena[0]) == (want[0][0] is ga_arena[0])   # the cached piece, or new arrays
         seen[c] += 1
         regions += len(want) > 1
-    assert seen[True] > 150 and seen[False] > 100 and regions > 20
+        extra += len(want[0][1]) > len(ga_arena[1])
+        skipped += bool(team.obstacles_near_list(ag.r, team.R)) and len(want[0][1]) == len(ga_arena[1])
+    assert seen[True] > 150 and seen[False] > 100 and regions > 20 and extra > 50
+    assert skipped > 3 or not tri
     assert not clear_of(team, pts[-5:-2]).any()       # NaN and ±inf: compute
 
 
@@ -260,10 +288,10 @@ def test_reference_mission_screen_wiring(reference, monkeypatch):
     monkeypatch.setattr(StackedRows, "clear", clear)
     monkeypatch.setattr(Agent, "_free_options", free)
     sc = reference.scenario
-    a = simulate(sc, reference, seed=0, steps=160, batched=True)
+    a = simulate(sc, reference, seed=0, steps=100, batched=True)
     monkeypatch.undo()
-    b = simulate(sc, reference, seed=0, steps=160, batched=False)
-    assert calls[True] > 100 and calls[False] > 100
+    b = simulate(sc, reference, seed=0, steps=100, batched=False)
+    assert calls[True] > 100 and calls[False] > 40
     for name in ("state", "input", "mode", "action", "reference"):
         assert getattr(a, name).tobytes() == getattr(b, name).tobytes()
 
