@@ -95,12 +95,13 @@ class StackedRows:
     def of(self, k: int):
         """Agent k's part of the pass (:meth:`~.batch.Rows.of`) with its stacked rows ``(G, g)`` in
         place of its rows (C) (they are its first rows): ``(ids, ages, table columns, None, None, N,
-        Q, (G, g))`` (views), what :meth:`Agent.step` takes as ``batch``."""
+        Q, (G, g), self, k)`` (views; the last two for :meth:`clear`), what :meth:`Agent.step` takes as
+        ``batch``."""
         i, j = self._pl[k], self._pl[k + 1]
         a, b = self._ol[k], self._ol[k + 1]
         r = self.rows
         return (r.ids[i:j], r.ages[i:j], r.c[i:j], None, None, r.N[i:j], r.Q[i:j], (self.G[a:b], self.g[a:b]),
-                (self, k))
+                self, k)
 
     def clear(self, k: int, T) -> bool:
         """Whether agent k's r(t−1) is provably far from every obstacle and outside every corridor
@@ -536,7 +537,7 @@ class Agent:
                     move, kind = (T.tube.hold(x, r), r), "governor"
         else:
             md.j = -1
-            options = self._free_options(batch is not None and len(batch) > 8 and batch[8][0].clear(batch[8][1], T))
+            options = self._free_options(batch is not None and len(batch) > 9 and batch[8].clear(batch[9], T))
             if md.mode == "approach":
                 target = md.queue_target(x, self.t, self.know)
             elif md.mode == "depart":
