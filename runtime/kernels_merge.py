@@ -638,6 +638,11 @@ def merge_small(store, knows, R, S, TS, messages) -> bool:
     about a UAV without a team row, or a cell to make explicit (an implicit sender, or a live entry
     about an implicit UAV): the caller's numpy path merges those.
 
+    One loop over the deliveries does both the entries' merge and the latest-message test (the
+    sender's cell is explicit, checked first, and neither part reads what the other writes: ``lt``
+    and ``sn`` against ``ts`` and ``tsm``); the winners are written with ``ndarray.put`` on flat
+    cells (the same values, cast as an assignment casts them, each cell once).
+
     Parameters
     ----------
     store, knows, R, S, TS, messages : as :func:`~.batch.merge_inboxes` (R, S, TS (k,) int, k >= 1)
@@ -659,12 +664,16 @@ def merge_small(store, knows, R, S, TS, messages) -> bool:
     ut = Bd[:, :2].astype(np.int64).tolist()    # every entry's uid and step (integers, exact in float64)
     Rl, Sl, TSl = R.tolist(), S.tolist(), TS.tolist()
     pos, tsm, ts = store.pos.tolist(), store.tsm.tolist(), store.ts.tolist()
+    lt, sn = store.lt.tolist(), store.sn.tolist()
     win: dict = {}                          # (receiver row, column) -> (row of Bd, team row): the last win
+    late: dict = {}                         # (receiver row, column) -> the delivery: the latest
+    new = []                                # the deliveries whose events are to be applied
     j = 0
     for i, blk in enumerate(blocks):        # the deliveries in merge order, each message's entries in order
         r = Rl[i]
         pr, mr, tr = pos[r], tsm[r], ts[r]
-        if pr[Sl[i]] < 0:
+        cs = pr[Sl[i]]
+        if cs < 0:
             return False                    # (an implicit sender: made explicit on the numpy path)
         j1 = j + len(blk)
         for q, (uid, t) in enumerate(ut[j:j1], j):
@@ -680,40 +689,34 @@ def merge_small(store, knows, R, S, TS, messages) -> bool:
                     mr[u] = t
                     win[r, c] = (q, u)
         j = j1
+        t = TSl[i]                          # the latest message of the sender (the first of its latest step)
+        lr = lt[r]
+        if t > lr[cs]:
+            lr[cs] = t
+            late[r, cs] = i
+        if len(msgs[i].events) > sn[r][cs]:
+            new.append(i)
+    K = store.K
     if win:
-        K, d = store.K, store.d
+        d = store.d
         fl, e, fm, tv = [], [], [], []      # flat cells of the (n, K) tables, rows of Bd, map cells, steps
         for (r, c), (k, u) in win.items():
             fl.append(r * K + c)
             e.append(k)
             fm.append(r * L1 + u)
             tv.append(ts[r][c])
-        b = Bd[e]
+        b = Bd.take(e, 0)
         fc = np.array(fl, np.int64)
         store.C.reshape(-1, d)[fc] = b[:, 4:4 + d]
-        store.ts.reshape(-1)[fc] = tv
-        store.fz.reshape(-1)[fc] = b[:, 2]
+        store.ts.put(fc, tv)
+        store.fz.put(fc, b[:, 2])
         store.sa.reshape(-1, d)[fc] = b[:, 4 + d:4 + 2 * d]
-        store.sb.reshape(-1)[fc] = b[:, -1]
-        store.su.reshape(-1)[fc] = b[:, 3]
-        store.tsm.reshape(-1)[fm] = tv
-    # the latest message of every sender (the first of its latest step) and the events not applied yet
-    lt, sn = store.lt.tolist(), store.sn.tolist()
-    late: dict = {}                         # (receiver row, column) -> the delivery: the latest
-    new = []
-    for i, m in enumerate(msgs):
-        r = Rl[i]
-        c = pos[r][Sl[i]]
-        t = TSl[i]
-        if t > lt[r][c]:
-            lt[r][c] = t
-            late[r, c] = i
-        if len(m.events) > sn[r][c]:
-            new.append(i)
+        store.sb.put(fc, b[:, -1])
+        store.su.put(fc, b[:, 3])
+        store.tsm.put(fm, tv)
     if late:
-        K = store.K
         lc = np.array([r * K + c for r, c in late], np.int64)
-        store.lt.reshape(-1)[lc] = [TSl[i] for i in late.values()]
+        store.lt.put(lc, [TSl[i] for i in late.values()])
         store.lm.reshape(-1)[lc] = messages if len(late) == len(msgs) else messages[list(late.values())]
     for i in new:
         knows[Rl[i]].merge_events(msgs[i])
