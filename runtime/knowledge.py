@@ -676,7 +676,9 @@ class Store:
                 return 0
         r, q = rows[todo], p[todo]
         rad = _widen(need[todo]) + SLACK
-        hits = self._sh.tree().query_ball_point(q, rad, return_sorted=True)     # by team row: by id
+        # (unsorted: Store.insert puts every row's new cells in id order itself, on both of its paths,
+        # so the order of a row's hits changes nothing; sorting them cost ~45 % of the query)
+        hits = self._sh.tree().query_ball_point(q, rad, return_sorted=False)
         lens = np.fromiter((len(h) for h in hits), np.int64, len(hits))
         u = np.fromiter(itertools.chain.from_iterable(hits), np.int64, int(lens.sum()))
         a = np.repeat(r, lens)

@@ -1,4 +1,5 @@
-"""The inbox merge made cheaper (issue 9, round 12) against the code it replaces, bit for bit.
+"""The inbox merge and the tables' growth made cheaper (issue 9, round 12) against the code they
+replace, bit for bit.
 
 :func:`~.kernels_merge.merge_small` now tests each delivery's latest message in the same loop as its
 entries and writes the winners with ``ndarray.put``; ``_merge_small_old`` below is the function it
@@ -8,8 +9,15 @@ latest message: the first of its latest step), deliveries in a random order, sid
 logs, a step mirror lowered below the table's steps, Stores that still make cells explicit (steps
 declined part-way through the loop: nothing may be written) and entries about a UAV without a
 team row — and every Store array, the events learned and the answer must be the same.
+
+:meth:`~.knowledge.Store.materialise` asks the k-d tree for unsorted hits (``Store.insert`` sorts
+every row's new cells by id itself); ``_materialise_old`` (sorted hits) is the oracle, on random
+rows, points and radii (scalar and per row, balls from a few UAVs to the whole team, rows already
+partly explicit, the Store growing, rows that become full), through both of ``Store.insert``'s paths.
 """
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 import pytest
@@ -17,9 +25,10 @@ from test_merge_fast5 import _small_step, _snapshot, _unchanged
 from test_merge_kernel import _messages
 
 from conftest import store_differ, store_team
-from setsynth.runtime import kernels_merge
+from setsynth.runtime import kernels, kernels_merge, knowledge
 from setsynth.runtime.batch import merge_inboxes
 from setsynth.runtime.kernels_merge import SMALL_CELLS, SMALL_ENTRIES
+from setsynth.runtime.knowledge import SLACK, Store, _finite, _widen
 
 
 def _merge_small_old(store, knows, R, S, TS, messages) -> bool:
@@ -182,3 +191,74 @@ def test_merge_small_foreign_uid_in_the_last_delivery():
     (s1, t1, y), (s2, t2, _) = _small_step(), _small_step()
     assert _merge_small_old(s1, t1, *y) and kernels_merge.merge_small(s2, t2, *y)
     assert store_differ(s1, s2) == [] and _events(t1) == _events(t2)
+
+
+def _materialise_old(self, rows, p, need) -> int:
+    """``Store.materialise`` as of session 10 (ebf4124), verbatim but for ``self``: the oracle."""
+    rows = np.asarray(rows, np.int64)
+    p = np.asarray(p, float).reshape(len(rows), self.d)
+    if self._full and _finite(p, need):     # (covers: every row's ball is everything)
+        return 0
+    need = np.broadcast_to(np.asarray(need, float), rows.shape)
+    todo = np.flatnonzero(~self.covers(rows, p, need))
+    if not len(todo):
+        return 0
+    full = self.cnt[rows[todo]] >= self.L - (self.owner[rows[todo]] >= 0)     # every other UAV explicit
+    if full.any():                  # (the tree's answer would make nothing explicit: its ball, the plane)
+        r = rows[todo[full]]
+        self.mc[r], self.mr[r] = p[todo[full]], np.inf
+        todo = todo[~full]
+        self._full = bool(np.all(self.mr == np.inf)) and bool(np.isfinite(self.mc).all())
+        if not len(todo):
+            return 0
+    r, q = rows[todo], p[todo]
+    rad = _widen(need[todo]) + SLACK
+    hits = self._sh.tree().query_ball_point(q, rad, return_sorted=True)     # by team row: by id
+    lens = np.fromiter((len(h) for h in hits), np.int64, len(hits))
+    u = np.fromiter(itertools.chain.from_iterable(hits), np.int64, int(lens.sum()))
+    a = np.repeat(r, lens)
+    keep = u != self.owner[a]
+    self.insert(a[keep], u[keep])
+    self.mc[r], self.mr[r] = q, rad
+    full = self.cnt[r] >= self.L - (self.owner[r] >= 0)         # every other UAV explicit
+    self.mr[r[full]] = np.inf
+    # (Knowledge.attach only raises a row's radius: it never undoes this)
+    self._full = bool(np.all(self.mr == np.inf)) and bool(np.isfinite(self.mc).all())
+    self.requeries += len(todo)
+    return len(todo)
+
+
+@pytest.mark.parametrize("d, seed, compiled", [(2, 0, False), (3, 1, False), (2, 2, True), (3, 3, True)])
+def test_materialise_unsorted_hits(monkeypatch, d, seed, compiled):
+    """The same Store after every call (and the same count of rows that asked the tree), with the
+    rows' hits in the tree's own order: the cells each row makes explicit, and their columns, do
+    not depend on it. ``compiled``: Store.insert's compiled passes (numba), else its numpy code."""
+    if compiled:
+        if not kernels.enabled():
+            pytest.skip("numba not installed (extra 'fast') or SETSYNTH_JIT=0")
+        kernels_merge.message_index(np.zeros(1, np.int64), np.zeros(1, np.int64), 1)   # (a kernel ran)
+        monkeypatch.setattr(knowledge, "INSERT_COMPILED", 1)
+    else:
+        monkeypatch.setattr(knowledge, "INSERT_COMPILED", 1 << 40)
+    rng = np.random.default_rng([12, d, seed])
+    L = 150
+    ids = np.sort(rng.choice(np.arange(1, 4 * L), L, replace=False))
+    P = rng.uniform(-60, 60, (L, d))
+    so, sn = Store(ids, P), Store(ids, P)
+    unsorted = 0
+    for t in range(30):
+        rows = np.sort(rng.choice(L, int(rng.integers(1, L + 1)), replace=False))
+        p = P[rows] + rng.normal(0, 3 * (t % 4), (len(rows), d))
+        need = float(rng.uniform(0, 40)) if t % 2 else rng.uniform(0, 25 + 5 * t, len(rows))
+        if t == 25:
+            need = 1e3                       # (every UAV within the ball: rows become full)
+        if t % 5 == 4:                       # rows partly explicit already (a merge's insertions)
+            a, u = rng.integers(0, L, 200), rng.integers(0, L, 200)
+            for st in (so, sn):
+                st.insert(a[a != u], u[a != u])
+        q = sn._sh.tree().query_ball_point(p, _widen(np.broadcast_to(need, rows.shape)) + SLACK, return_sorted=False)
+        unsorted += sum(list(h) != sorted(h) for h in q)
+        assert _materialise_old(so, rows, p, need) == sn.materialise(rows, p, need), t
+        assert store_differ(so, sn) == [] and so.requeries == sn.requeries, t
+    assert unsorted > 50                     # (the tree's order differs from the ids' order)
+    assert so.K == L and so._full is False and (so.mr == np.inf).any() and so.cnt.min() > 0
