@@ -27,9 +27,40 @@ from typing import Any
 _NUMBA: Any = None     # the module once imported; False: not available or disabled
 _USED = False
 
+# :func:`enabled`'s last answer, kept with what it was read from: the ``os.environ`` object, the
+# value object that its own mapping (``os.environ._data``, CPython's) holds for SETSYNTH_JIT (None:
+# unset) and ``_NUMBA``. Setting the variable through ``os.environ`` (``monkeypatch.setenv`` too)
+# stores the new value's object there, deleting it removes it: a value object that is still the
+# one kept holds the value read then (the same object; a new value is a new object), and anything
+# else reads the environment afresh. Without that mapping (another Python), every call reads it.
+_ENV_DATA = getattr(os.environ, "_data", None)
+try:
+    _ENV_KEY: Any = os.environ.encodekey("SETSYNTH_JIT")     # type: ignore[attr-defined]
+except AttributeError:                                        # pragma: no cover - not CPython
+    _ENV_DATA = None
+_ENV_OWNER = os.environ                      # the mapping object that _ENV_DATA belongs to
+_LAST: tuple = (None, None, None, False)     # (os.environ, value object, _NUMBA, answer); none kept yet
+
 
 def enabled() -> bool:
-    """Is numba importable and not disabled (``SETSYNTH_JIT=0``)? Imports it on the first call."""
+    """Is numba importable and not disabled (``SETSYNTH_JIT=0``)? Imports it on the first call.
+
+    The answer is kept while ``os.environ``, the variable's value object in it and ``_NUMBA`` are
+    the objects it was read with (``_LAST``): the answer of reading the variable on every call."""
+    global _LAST
+    last = _LAST
+    if os.environ is last[0] and _NUMBA is last[2] and _ENV_DATA.get(_ENV_KEY) is last[1]:
+        return last[3]
+    if _ENV_DATA is None or os.environ is not _ENV_OWNER:
+        return _enabled()
+    v = _ENV_DATA.get(_ENV_KEY)                 # read before the answer: a change in between is seen next call
+    ok = _enabled()
+    _LAST = (_ENV_OWNER, v, _NUMBA, ok)
+    return ok
+
+
+def _enabled() -> bool:
+    """:func:`enabled` read afresh (the environment variable, then the import)."""
     global _NUMBA
     if os.environ.get("SETSYNTH_JIT", "1") == "0":
         return False
