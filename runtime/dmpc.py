@@ -188,34 +188,34 @@ class FollowerDMPC:
         sep : (ndarray (k, d), ndarray (k,))
             Separation and motion rows on p̄.
         """
-        nm, nf = self._nm, self.n_fixed
+        nm = self._nm
         slots = np.asarray(slots, float)
         lin = self._Lx.dot(x) - self._Ls.dot(slots[: self.N].ravel())
         lin[nm:] -= self._2w * slots[-1]            # the last slot given (s_{level−1} when N is capped)
         hsp = self._HS.dot(pbar_prev)               # (13): in the solver's rows and in the check
-        uf = np.concatenate([self._ub, self._hfix - self._H0Phi.dot(x), self._h13 - hsp])
+        Hx = self._H0Phi.dot(x)                     # the moving sets' rows: hfix − H0 Φ x
         Phx = self._PhiS.dot(x)                     # the check's Φ x, the same for every piece
         h13 = self._h0 - hsp
-        lf = self._lf
         Gs, gs = sep
         best = None
         for Gf, gf in free_options:
             Ge = np.concatenate([Gf, Gs])
             ge = np.concatenate([gf, gs])
-
-            def daqp_once(Ge=Ge, ge=ge):
-                k = len(ge)
-                A, bu = self._work(k)               # the fixed rows and zeros stay as set up
-                A[nf:, nm:] = Ge
-                bu[:nf] = uf
-                np.subtract(ge, 1e-7, out=bu[nf:])
-                return daqp_solve(self.Pq, lin, A, bu, self._lower(k))
+            # this solver's DAQP arrays for these rows: the fixed rows' bounds (u_box, the moving
+            # sets, (13)) and the extra rows written in place, the same values as one concatenation
+            A, bu, Ae, bx, b13, be, lo = self._parts(len(ge))
+            np.subtract(self._hfix, Hx, out=bx)
+            np.subtract(self._h13, hsp, out=b13)
+            Ae[...] = Ge
+            np.subtract(ge, 1e-7, out=be)
 
             def check(z, Ge=Ge, ge=ge):
                 X = self._check(x, z, Ge, ge, pbar_prev, h13, Phx)
                 return None if X is None else (z, X)
 
-            out = solve_paths(daqp_once, lambda Ge=Ge, ge=ge: self._osqp(lin, lf, uf, Ge, ge), check)
+            out = solve_paths(lambda A=A, bu=bu, lo=lo: daqp_solve(self.Pq, lin, A, bu, lo),
+                              lambda bu=bu, Ge=Ge, ge=ge: self._osqp(lin, self._lf, bu[: self.n_fixed].copy(), Ge, ge),
+                              check)
             if out is None:
                 continue
             z, X = out
@@ -231,12 +231,21 @@ class FollowerDMPC:
     def _work(self, k):
         """This solver's DAQP arrays for k extra rows: A (n_fixed + k, nz) with the fixed rows and
         the zero block of the extra rows set once (a solve writes only the extra rows' p̄ columns;
-        DAQP does not write its inputs), and bu (n_fixed + k,)."""
+        DAQP does not write its inputs), and bu (n_fixed + k,) (those of :meth:`_parts`)."""
+        return self._parts(k)[:2]
+
+    def _parts(self, k):
+        """:meth:`_work`'s ``(A, bu)`` with bu's input bounds (``u_box − 1e-9``, constant) set once,
+        then the views a solve writes (the extra rows' p̄ block of A; bu's moving-set, (13) and
+        extra parts) and the lower bounds (:meth:`_lower`), cached per k."""
         w = self._works.get(k)
         if w is None:
-            A = np.zeros((self.n_fixed + k, self.nz))
-            A[: self.n_fixed] = self.fixed
-            w = self._works[k] = (A, np.empty(self.n_fixed + k))
+            nf, nm, nh = self.n_fixed, self._nm, self.N * len(self._h0)
+            A = np.zeros((nf + k, self.nz))
+            A[:nf] = self.fixed
+            bu = np.empty(nf + k)
+            bu[:nm] = self._ub
+            w = self._works[k] = (A, bu, A[nf:, nm:], bu[nm:nm + nh], bu[nm + nh:nf], bu[nf:], self._lower(k))
         return w
 
     def _lower(self, k):

@@ -6,7 +6,11 @@ cases. The run hashes themselves are checked by tests/test_batch.py and benchmar
 """
 import os
 
-from setsynth.runtime import kernels
+import numpy as np
+import pytest
+
+from setsynth.runtime import dmpc as _dmpc
+from setsynth.runtime import kernels, smallqp
 
 
 # ------------------------------------------------------------------ the code replaced (main ebf4124)
@@ -20,6 +24,177 @@ def _ref_enabled():
         except ImportError:
             kernels._NUMBA = False
     return kernels._NUMBA is not False
+
+
+def _ref_work(self, k):
+    w = self.__dict__.setdefault("_ref_works", {}).get(k)
+    if w is None:
+        A = np.zeros((self.n_fixed + k, self.nz))
+        A[: self.n_fixed] = self.fixed
+        w = self._ref_works[k] = (A, np.empty(self.n_fixed + k))
+    return w
+
+
+def _ref_dmpc_solve(self, x, pbar_prev, slots, free_options, sep):
+    nm, nf = self._nm, self.n_fixed
+    slots = np.asarray(slots, float)
+    lin = self._Lx.dot(x) - self._Ls.dot(slots[: self.N].ravel())
+    lin[nm:] -= self._2w * slots[-1]
+    hsp = self._HS.dot(pbar_prev)
+    uf = np.concatenate([self._ub, self._hfix - self._H0Phi.dot(x), self._h13 - hsp])
+    Phx = self._PhiS.dot(x)
+    h13 = self._h0 - hsp
+    lf = self._lf
+    Gs, gs = sep
+    best = None
+    for Gf, gf in free_options:
+        Ge = np.concatenate([Gf, Gs])
+        ge = np.concatenate([gf, gs])
+
+        def daqp_once(Ge=Ge, ge=ge):
+            k = len(ge)
+            A, bu = _ref_work(self, k)
+            A[nf:, nm:] = Ge
+            bu[:nf] = uf
+            np.subtract(ge, 1e-7, out=bu[nf:])
+            return _dmpc.daqp_solve(self.Pq, lin, A, bu, self._lower(k))
+
+        def check(z, Ge=Ge, ge=ge):
+            X = self._check(x, z, Ge, ge, pbar_prev, h13, Phx)
+            return None if X is None else (z, X)
+
+        out = smallqp.solve_paths(daqp_once, lambda Ge=Ge, ge=ge: self._osqp(lin, lf, uf, Ge, ge), check)
+        if out is None:
+            continue
+        z, X = out
+        if len(free_options) > 1:
+            cost = (0.5 * z).dot(self.Pq).dot(z) + lin.dot(z)
+            if best is not None and not cost < best[0]:
+                continue
+        else:
+            cost = None
+        best = (cost, z[: self._nu].copy(), z[nm:].copy(), X)
+    return None if best is None else best[1:]
+
+
+# ------------------------------------------------------------------ helpers and fixtures
+from test_ctl_fast import _problems, perturbed, team3d  # noqa: E402,F401  (the fixtures, re-used)
+
+
+@pytest.fixture(params=["team", "perturbed", "team3d"])
+def ctl(request):
+    return request.getfixturevalue(request.param)
+
+
+def _bits(v):
+    """Everything about a value that a run could see: dtype, shape and bytes of arrays, floats' bytes."""
+    if v is None:
+        return None
+    if isinstance(v, np.ndarray):
+        return ("a", v.dtype.str, v.shape, v.tobytes())
+    if isinstance(v, (tuple, list)):
+        return tuple(_bits(e) for e in v)
+    if isinstance(v, float):
+        return ("f", np.float64(v).tobytes())
+    return v
+
+
+def _dmpc_inputs(team, seed, n):
+    """test_ctl_fast's random DMPC inputs, varied: one or two pieces (the same row count, or not),
+    the tube's cached read-only pieces, no separation rows, far states and slots (infeasible
+    problems), the slots given as a list."""
+    rng = np.random.default_rng(seed)
+    tb = team.tube
+    for s, (x, r, _, options, rows, slots) in enumerate(_problems(team, seed, n)):
+        kind = s % 5
+        if kind == 1:
+            options = [tb.arena_piece()] + [tb.region_piece(c.region) for c in team.corridors[:1]]
+        elif kind == 2:
+            d = len(r)
+            rows = (np.array(rows[0][-2 * d:]), np.array(rows[1][-2 * d:]))
+            if rng.random() < 0.5:
+                rows = (np.zeros((0, d)), np.zeros(0))
+        elif kind == 3:
+            x = x + rng.normal(size=x.shape) * rng.choice([0.3, 3.0])
+            slots = slots + rng.normal(size=slots.shape) * 5.0
+        elif kind == 4:
+            options = options + [(np.array(options[0][0]), np.array(options[0][1]) - 0.01)]   # same k
+            slots = slots.tolist()
+        yield x, r, slots, options, rows
+
+
+def _spy(monkeypatch):
+    """Every DAQP call of the DMPC: the bits of its inputs (all of bu and A: a value left over in a
+    kept array would show)."""
+    seen = []
+    real = _dmpc.daqp_solve
+
+    def spy(*a):
+        seen.append(tuple(_bits(np.array(v)) for v in a))
+        return real(*a)
+    monkeypatch.setattr(_dmpc, "daqp_solve", spy)
+    return seen
+
+
+# ------------------------------------------------------------------ the DMPC's arrays kept per solver
+@pytest.mark.parametrize("N", [1, 2, 3])
+def test_dmpc_same_bits_as_before(ctl, N, monkeypatch):
+    """The DMPC with its bounds written in place against ebf4124's solve: the same DAQP inputs (every
+    entry of A, bu and the bounds), the same answer, the same paths counted; one solver object
+    through all the problems (its kept arrays re-used across row counts)."""
+    st = ctl.dmpc(N)
+    seen = _spy(monkeypatch)
+    got_paths = {}
+    for x, r, slots, options, rows in _dmpc_inputs(ctl, 70 + N, 120):
+        seen.clear()
+        c0 = smallqp.qp_counts()
+        want = _ref_dmpc_solve(st, x, r, slots, options, rows)
+        c1 = smallqp.qp_counts()
+        n_ref = len(seen)
+        got = st.solve(x, r, slots, options, rows)
+        c2 = smallqp.qp_counts()
+        assert seen[:n_ref] == seen[n_ref:]
+        assert _bits(got) == _bits(want)
+        for k in set(c0) | set(c1) | set(c2):
+            d1, d2 = c1.get(k, 0) - c0.get(k, 0), c2.get(k, 0) - c1.get(k, 0)
+            assert d1 == d2
+            got_paths[k] = got_paths.get(k, 0) + d1
+    assert got_paths.get("daqp", 0) > 20 and got_paths.get("daqp_infeasible", 0) > 0
+
+
+@pytest.mark.parametrize("how", ["failed", "garbage", "osqp"])
+def test_dmpc_fallback_and_osqp_paths_same_bits(team, how, monkeypatch):
+    """The OSQP paths see the same fixed bounds as before (a copy of the kept array): DAQP failing,
+    DAQP answering a point that fails the check, and OSQP as the primary solver."""
+    from setsynth.runtime.smallqp import use_solver
+    st_new, st_ref = team.dmpc(2), team.dmpc(2)         # own OSQP workspaces (they keep state)
+    real = _dmpc.daqp_solve
+    if how == "failed":
+        monkeypatch.setattr(_dmpc, "daqp_solve", lambda *a: (None, "failed"))
+    elif how == "garbage":
+        def off(*a):                                     # an "optimum" that fails the exact check
+            z, status = real(*a)
+            return (None, status) if z is None else (z + 5.0, "optimal")
+        monkeypatch.setattr(_dmpc, "daqp_solve", off)
+    seen = 0
+    with use_solver("osqp" if how == "osqp" else "daqp"):
+        for x, r, slots, options, rows in _dmpc_inputs(team, 90, 40):
+            want = _ref_dmpc_solve(st_ref, x, r, slots, options, rows)
+            got = st_new.solve(x, r, slots, options, rows)
+            assert _bits(got) == _bits(want)
+            seen += want is not None
+    assert seen > 5
+
+
+def test_dmpc_kept_bounds_stay(team):
+    """The input bounds written once into a solver's kept bu (u_box − 1e-9) are still there after
+    solves (DAQP does not write its inputs)."""
+    st = team.dmpc(3)
+    for x, r, slots, options, rows in _dmpc_inputs(team, 91, 30):
+        st.solve(x, r, slots, options, rows)
+    for w in st._works.values():
+        assert w[1][: st._nm].tobytes() == st._ub.tobytes()
+        assert w[0][: st.n_fixed].tobytes() == st.fixed.tobytes()
 
 
 # ------------------------------------------------------------------ kernels.enabled, kept
