@@ -130,6 +130,22 @@ class Governor:
         self._mHS = -tube.HS                            # the tube's rows on r (read-only)
         self._mHS.setflags(write=False)
         self._qc = _qconst(self._Q2)                    # (the walk's constants of Q)
+        self._tpl: dict = {}        # (id of a read-only piece G, rows before it) -> (G, [−HS; 0; G])
+
+    def _template(self, G, nb):
+        """The read-only template ``[−HS; 0; G]`` of a piece ``G`` that cannot change (read-only,
+        owning its data: the tube's cached pieces), with nb rows before G's, kept per (G, nb); None
+        for any other G (its rows are written into a new array)."""
+        if type(G) is not np.ndarray or G.flags.writeable or G.base is not None:
+            return None
+        t = np.zeros((nb + len(G), G.shape[1]))
+        t[: len(self._mHS)] = self._mHS
+        t[nb:] = G
+        t.setflags(write=False)
+        if len(self._tpl) > 256:
+            self._tpl.clear()
+        self._tpl[(id(G), nb)] = (G, t)                # G kept with it: its id is not reused
+        return t
 
     def move(self, x, r_prev, target, free_options, rows):
         """Return the new reference (d,) or None.
@@ -153,10 +169,20 @@ class Governor:
             q2 = (-2 * (t0 - p0), -2 * (t1 - p1))
         for G, g in free_options:
             # rows on r: x ∈ r̄ ⊕ Ξ_0 (−H0 S r <= h0 − H0 x), the separation and motion rows, the piece
-            GG = np.empty((nb + len(g), d))
-            GG[:nh] = self._mHS
-            GG[nh:nb] = Gr
-            GG[nb:] = G
+            # [−HS; Gr; G]: a copy of the piece's kept template [−HS; 0; G] with Gr written, or the
+            # three blocks written into a new array (the same values either way)
+            t = None
+            if not G.flags.writeable:
+                hit = self._tpl.get((id(G), nb))
+                t = hit[1] if hit is not None and hit[0] is G else self._template(G, nb)
+            if t is not None:
+                GG = t.copy()
+                GG[nh:nb] = Gr
+            else:
+                GG = np.empty((nb + len(g), d))
+                GG[:nh] = self._mHS
+                GG[nh:nb] = Gr
+                GG[nb:] = G
             gg = np.concatenate([hx, gr, g])
             if d == 2:
                 # in z = r − r_prev the problem is centred: exact 2-variable QP

@@ -11,6 +11,8 @@ import pytest
 
 from setsynth.runtime import dmpc as _dmpc
 from setsynth.runtime import kernels, smallqp
+from setsynth.runtime.qp import FEAS_TOL, SMALL, _walk2, le_all, qp2
+from setsynth.runtime.smallqp import TIGHTEN, solve_qp
 
 
 # ------------------------------------------------------------------ the code replaced (main ebf4124)
@@ -75,6 +77,61 @@ def _ref_dmpc_solve(self, x, pbar_prev, slots, free_options, sep):
             cost = None
         best = (cost, z[: self._nu].copy(), z[nm:].copy(), X)
     return None if best is None else best[1:]
+
+
+def _ref_governor_move(self, x, r_prev, target, free_options, rows):
+    tb = self.tube
+    d = len(r_prev)
+    Gr, gr = rows
+    nh = len(tb.h0)
+    nb = nh + len(gr)
+    best, best_cost = None, np.inf
+    hx = tb.h0 - tb.H0.dot(x)                       # the same for every piece
+    one = len(free_options) == 1                    # then no cost to compare
+    target = np.asarray(target, float)
+    if d == 2:
+        # in z = r − r_prev the problem is centred: q = −2 (target − r_prev), in Python floats
+        # (the same two IEEE operations per entry as on arrays)
+        (t0, t1), (p0, p1) = target.tolist(), r_prev.tolist()
+        q2 = (-2 * (t0 - p0), -2 * (t1 - p1))
+    for G, g in free_options:
+        # rows on r: x ∈ r̄ ⊕ Ξ_0 (−H0 S r <= h0 − H0 x), the separation and motion rows, the piece
+        GG = np.empty((nb + len(g), d))
+        GG[:nh] = self._mHS
+        GG[nh:nb] = Gr
+        GG[nb:] = G
+        gg = np.concatenate([hx, gr, g])
+        if d == 2:
+            # in z = r − r_prev the problem is centred: exact 2-variable QP
+            gz = gg - GG.dot(r_prev)
+            gz -= TIGHTEN
+            if len(gz) <= SMALL:                    # qp2's own path, without its wrapper (G, g: float64)
+                z = _walk2(self._qc, self._Q2, q2[0], q2[1], GG, gz, FEAS_TOL)
+                if z is None:
+                    continue
+                r = np.array([p0 + z[0], p1 + z[1]])     # r_prev + z, entry by entry
+            else:
+                z = qp2(self._Q2, q2, GG, gz)
+                if z is None:
+                    continue
+                r = r_prev + z
+            if not le_all(GG.dot(r), gg):
+                continue
+            if one:
+                return r
+            e = r - target
+            cost = float(e.dot(e))
+        else:
+            r = solve_qp(self._Qd, -2 * target, GG, gg)
+            if r is None:
+                continue
+            if one:
+                return r
+            e = r - target
+            cost = float(e @ e)
+        if cost < best_cost:
+            best, best_cost = r, cost
+    return best
 
 
 # ------------------------------------------------------------------ helpers and fixtures
@@ -195,6 +252,92 @@ def test_dmpc_kept_bounds_stay(team):
     for w in st._works.values():
         assert w[1][: st._nm].tobytes() == st._ub.tobytes()
         assert w[0][: st.n_fixed].tobytes() == st.fixed.tobytes()
+
+
+# ------------------------------------------------------------------ the governor's kept row templates
+def _ro(a):
+    """A read-only copy owning its data (as the tube's cached pieces are)."""
+    a = np.array(a, float)
+    a.setflags(write=False)
+    return a
+
+
+def _gov_inputs(team, seed, n):
+    """Governor inputs with pieces of every kind: writable, read-only owning their data (new ones
+    and the tube's cached ones, met again with other numbers of rows before them), read-only views
+    (not kept), one and several pieces; no separation rows, or the motion rows alone."""
+    rng = np.random.default_rng(seed)
+    tb = team.tube
+    kept = [_ro(tb.arena_piece()[0]), _ro(tb.arena_piece()[1])]
+    for s, (x, r, target, options, rows, _) in enumerate(_problems(team, seed, n)):
+        kind = s % 6
+        if kind == 1:
+            options = [(_ro(G), _ro(g)) for G, g in options]
+        elif kind == 2:
+            options = [tb.arena_piece()] + [tb.region_piece(c.region) for c in team.corridors[:2]]
+        elif kind == 3:
+            d = len(r)
+            rows = (np.array(rows[0][-2 * d:]), np.array(rows[1][-2 * d:]))
+            if rng.random() < 0.3:
+                rows = (np.zeros((0, d)), np.zeros(0))
+        elif kind == 4:
+            big = np.vstack([tb.arena_piece()[0]] * 2)
+            big.setflags(write=False)
+            options = [(big[: len(big) // 2], tb.arena_piece()[1])]    # a read-only view
+        elif kind == 5:
+            options = [tuple(kept)] + options
+        yield x, r, target, options, rows
+
+
+def test_governor_same_bits_as_before(ctl):
+    """The governor with its kept templates against ebf4124's move: the same answer and the same
+    walk paths counted, over pieces of every kind; the templates read-only, keyed by the piece
+    object itself (kept with them) and bounded in number."""
+    from collections import Counter
+
+    from setsynth.runtime import qp
+    seen: Counter = Counter()
+    gov = ctl.governor
+    for seed in (3, 4):
+        for x, r, target, options, rows in _gov_inputs(ctl, seed, 240):
+            c0 = qp.COUNTS.copy()
+            want = _ref_governor_move(gov, x, r, target, options, rows)
+            c1 = qp.COUNTS.copy()
+            got = gov.move(x, r, target, options, rows)
+            assert _bits(got) == _bits(want)
+            assert qp.COUNTS - c1 == c1 - c0
+            seen[(want is None, len(options) > 1)] += 1
+    assert seen[(False, False)] > 50 and seen[(False, True)] > 50 and seen[(True, False)] + seen[(True, True)] > 0
+    assert gov._tpl and len(gov._tpl) <= 257
+    for (i, nb), (G, t) in gov._tpl.items():
+        assert id(G) == i and not t.flags.writeable and not G.flags.writeable and G.base is None
+        assert t[nb:].tobytes() == G.tobytes() and not t[len(gov._mHS):nb].any()
+
+
+def test_governor_templates_bounded(team):
+    """More than 256 kept pieces: the templates are dropped and built again, with the same answers."""
+    gov = team.governor
+    rng = np.random.default_rng(5)
+    probs = list(_problems(team, 6, 300))
+    for x, r, target, options, rows, _ in probs:
+        G, g = options[0]
+        piece = (_ro(G + rng.normal(size=G.shape) * 1e-3), _ro(g))
+        want = _ref_governor_move(gov, x, r, target, [piece], rows)
+        assert _bits(gov.move(x, r, target, [piece], rows)) == _bits(want)
+        assert len(gov._tpl) <= 257
+    # one writable piece (and a view of one) changed in place between calls: never a template
+    d = team.model.dim
+    G = np.zeros((3, d))
+    ro = np.zeros((3, d))
+    for x, r, target, _o, rows, _ in probs[:80]:
+        G[...] = rng.normal(size=G.shape)                     # rows through the neighbourhood
+        g = G @ r + rng.uniform(-0.2, 1.0, size=len(G))
+        ro.setflags(write=True)
+        ro[...] = G
+        ro.setflags(write=False)                              # owning its data, read-only now
+        for piece in ((G, g), (ro[:], g)):
+            want = _ref_governor_move(gov, x, r, target, [piece], rows)
+            assert _bits(gov.move(x, r, target, [piece], rows)) == _bits(want)
 
 
 # ------------------------------------------------------------------ kernels.enabled, kept
