@@ -33,7 +33,7 @@ _USED = False
 # stores the new value's object there, deleting it removes it: a value object that is still the
 # one kept holds the value read then (the same object; a new value is a new object), and anything
 # else reads the environment afresh. Without that mapping (another Python), every call reads it.
-_ENV_DATA = getattr(os.environ, "_data", None)
+_ENV_DATA: Any = getattr(os.environ, "_data", None)
 try:
     _ENV_KEY: Any = os.environ.encodekey("SETSYNTH_JIT")     # type: ignore[attr-defined]
 except AttributeError:                                        # pragma: no cover - not CPython
