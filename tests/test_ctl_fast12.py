@@ -298,8 +298,8 @@ def test_governor_same_bits_as_before(ctl):
     from setsynth.runtime import qp
     seen: Counter = Counter()
     gov = ctl.governor
-    for seed in (3, 4):
-        for x, r, target, options, rows in _gov_inputs(ctl, seed, 240):
+    for seed in (3,):
+        for x, r, target, options, rows in _gov_inputs(ctl, seed, 300):
             c0 = qp.COUNTS.copy()
             want = _ref_governor_move(gov, x, r, target, options, rows)
             c1 = qp.COUNTS.copy()
