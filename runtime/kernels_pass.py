@@ -314,6 +314,7 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
     foff = np.zeros(n + 1, np.int64)
     roff = np.zeros(n + 1, np.int64)
     D = np.empty(d)
+    nV = V.shape[0]
     mf = 0
     mr = 0
     for a in range(n):
@@ -391,7 +392,31 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
                 bits |= el << (e & 31)
                 m += el
             br[wd] = bits
-        if do_far:
+        if do_far and d == 2:             # (the loop below written out for d = 2, on scalars: the same
+            r0, r1 = Rn[a, 0], Rn[a, 1]   # operations in the same order)
+            w = rows_off[a + 1] + mf
+            for e in range(nf):
+                j = cf[e]
+                c0, c1 = C[a, j, 0], C[a, j, 1]
+                nn = acc_[j]
+                den = nn if nn >= 1e-12 else 1e-12
+                e0 = (r0 - c0) / den
+                e1 = (r1 - c1) / den
+                q = e0 * c0 + e1 * c1 + delta * age_[j]
+                er = e0 * r0 + e1 * r1
+                hi = e0 * V[0, 0] + e1 * V[0, 1]
+                lo = hi
+                for v in range(1, nV):
+                    p = e0 * V[v, 0] + e1 * V[v, 1]
+                    hi = p if p > hi else hi
+                    lo = p if p < lo else lo
+                ids[w] = uid[a, j]
+                bnd[w] = er - q - (hi - lo)
+                ag[w] = age_[j]
+                AA[w] = a
+                w += 1
+            mf += nf
+        elif do_far:
             for e in range(nf):                           # the bound along the Euclidean direction
                 j = cf[e]
                 for i in range(d):

@@ -1,0 +1,272 @@
+"""Round 12's passes (runtime/kernels_pass.py, runtime/safety.py, runtime/batch.py) against the code
+they replace, kept here verbatim as oracles, bit for bit.
+
+* ``kernels_pass._after_select``'s far bounds written out for d = 2 on scalars, against the kernel
+  of main ebf4124 (``_after_select_v11`` below, run as Python; the new kernel run both compiled and
+  as Python), on random compact tables with ties on every radius (``test_pass_kernels._tables``),
+  cells on the new reference (‖D‖ = 0: the 1e-12 floor) and within 1e-13 of it, a box, a flat tube
+  (zero widths), one vertex, a NaN vertex, and 3-D (the generic loop);
+
+Bits are compared as int64 views (a zero's sign and a NaN's payload count).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_pass_kernels import COMM, DELTA, RELAY_AGE, RELAY_R, _tables
+
+from setsynth.runtime import kernels, kernels_pass
+from setsynth.runtime.batch import evidence_limit
+from setsynth.runtime.knowledge import RELAY_MAX
+
+_order_update = kernels_pass._order_update_py     # (the oracle's helpers, run as Python)
+_pop32 = kernels_pass._pop32_py
+
+
+def _bits(x):
+    x = np.ascontiguousarray(x)
+    return x.view(np.int64) if x.dtype == np.float64 else x
+
+
+def _same(x, y):
+    return x.shape == y.shape and x.dtype == y.dtype and np.array_equal(_bits(x), _bits(y))
+
+
+# ------------------------------------------------------------------ the oracle: main ebf4124's kernel
+def _after_select_v11(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_off, V, delta, lim, radius, lo_ts,
+                  rmax, do_far, do_relay, own):
+    n, K, d = C.shape
+    _order_update(uid, cnt, perm, pc)
+    cap = 0
+    for a in range(n):
+        cap += cnt[a]
+    P = rows_off[n]
+    capf = P + cap if do_far else 0
+    ids = np.empty(capf, np.int64)          # the evidence, by agent: its P rows' slots (left), then far
+    bnd = np.empty(capf)
+    ag = np.empty(capf, np.int64)
+    AA = np.empty(capf, np.int64)
+    cf = np.empty(K, np.int64)                       # one row's far cells (columns, in id order)
+    acc_ = np.empty(K)                               # one row's distances and ages, by column
+    age_ = np.empty(K, np.int64)
+    flag = np.zeros(K, np.uint8)                     # one row's cells: 1 far, 2 relay-eligible, by column
+    FL = np.zeros(K, np.uint8)                       # the same, and the ids, by place in id order
+    U = np.zeros(K, np.int64)
+    cr = np.empty(min(cap, n * rmax) if do_relay else 0, np.int64)
+    br = np.zeros((K + 31) // 32, np.int64)          # one row's relay-eligible places (in id order), as bits
+    foff = np.zeros(n + 1, np.int64)
+    roff = np.zeros(n + 1, np.int64)
+    D = np.empty(d)
+    mf = 0
+    mr = 0
+    for a in range(n):
+        k = cnt[a]
+        w1 = (k + 31) // 32
+        # sweep 1, in column (memory) order, in loops without branches (vectorised): the squared
+        # distances, then every cell's distance (its root), age and tests (no screens: the roots of a
+        # vectorised loop cost less than a branch per cell)
+        if d == 2:
+            p0, p1 = Rn[a, 0], Rn[a, 1]
+            for j in range(k):
+                x = C[a, j, 0] - p0
+                y = C[a, j, 1] - p1
+                acc_[j] = x * x + y * y   # ((x·x) + (y·y): the generic loop's sum)
+        else:
+            for j in range(k):
+                x = C[a, j, 0] - Rn[a, 0]
+                s2 = x * x
+                for i in range(1, d):
+                    x = C[a, j, i] - Rn[a, i]
+                    s2 = s2 + x * x
+                acc_[j] = s2
+        rl = np.uint8(do_relay)
+        if do_far:                        # (keep is read only then: relay_select passes none)
+            for j in range(k):
+                dist = np.sqrt(acc_[j])
+                acc_[j] = dist
+                s = ts[a, j]
+                f = np.int64(fz[a, j])
+                age = t - (s if s >= f else f)
+                age = age if age >= 0 else 0
+                age_[j] = age
+                c1 = (np.uint8(1) ^ np.uint8(keep[a, j])) & np.uint8(dist <= lim + delta * age)
+                flag[j] = c1 | ((rl & np.uint8(s >= lo_ts) & np.uint8(dist <= radius)) << np.uint8(1))
+        else:
+            for j in range(k):
+                dist = np.sqrt(acc_[j])
+                flag[j] = (rl & np.uint8(ts[a, j] >= lo_ts) & np.uint8(dist <= radius)) << np.uint8(1)
+        fixed = False
+        while True:                       # sweep 2, in id order (the Order); twice if it was stale
+            chk = 0
+            for e in range(k):            # the flags and ids by place (gathers, vectorised)
+                j = perm[a, e]
+                chk += j
+                U[e] = uid[a, j]
+                FL[e] = flag[j]
+            if chk != k * (k - 1) // 2:
+                raise RuntimeError("kernels_pass.Order is not a permutation of a row's columns (a Store "
+                                   "row changed other than by appending columns)")
+            # in id order: every id after a real one (>= 0) larger than it (pads, id −1, swept when cnt is
+            # not known, are never selected: they sort first; a pad after a real id also re-sorts the
+            # row, which gives the same selection)
+            bad = False
+            for e in range(1, k):
+                bad |= (U[e - 1] >= 0) & (U[e] <= U[e - 1])
+            if not bad or fixed:
+                break
+            keys = np.empty(k, np.int64)  # a stale order: the row's sorted by id again
+            for e in range(k):
+                keys[e] = uid[a, perm[a, e]]
+            o = np.argsort(keys, kind="mergesort")
+            old = perm[a, :k].copy()
+            for e in range(k):
+                perm[a, e] = old[o[e]]
+            fixed = True
+        nf = 0                            # the far cells in id order (without a branch)
+        m = 0
+        for e in range(k):
+            cf[nf] = perm[a, e]
+            nf += FL[e] & 1
+        for wd in range(w1):              # the relay-eligible places, 32 a word of bits
+            bits = 0
+            for e in range(wd * 32, min(k, wd * 32 + 32)):
+                el = np.int64(FL[e] >> 1)
+                bits |= el << (e & 31)
+                m += el
+            br[wd] = bits
+        if do_far:
+            for e in range(nf):                           # the bound along the Euclidean direction
+                j = cf[e]
+                for i in range(d):
+                    D[i] = Rn[a, i] - C[a, j, i]
+                nn = acc_[j]                                # (‖D‖: the distance above, the same bits)
+                den = nn if nn >= 1e-12 else 1e-12
+                for i in range(d):
+                    D[i] = D[i] / den
+                q = D[0] * C[a, j, 0]
+                er = D[0] * Rn[a, 0]
+                for i in range(1, d):
+                    q = q + D[i] * C[a, j, i]
+                    er = er + D[i] * Rn[a, i]
+                q = q + delta * age_[j]
+                hi = D[0] * V[0, 0]
+                for i in range(1, d):
+                    hi = hi + D[i] * V[0, i]
+                lo = hi
+                for v in range(1, V.shape[0]):
+                    p = D[0] * V[v, 0]
+                    for i in range(1, d):
+                        p = p + D[i] * V[v, i]
+                    if p > hi:
+                        hi = p
+                    if p < lo:
+                        lo = p
+                w = rows_off[a + 1] + mf                  # after agent a's rows and its earlier far cells
+                ids[w] = uid[a, j]
+                bnd[w] = er - q - (hi - lo)
+                ag[w] = age_[j]
+                AA[w] = a
+                mf += 1
+        if do_relay:
+            a0, a1, b0, b1 = 0, m, 0, 0
+            if m > rmax:
+                o = ((t + own[a]) * rmax) % m
+                ex = o + rmax - m
+                if ex > 0:
+                    a0, a1, b0, b1 = 0, ex, o, m
+                else:
+                    a0, a1 = o, o + rmax
+            c0 = 0                                        # eligible places before this word
+            for wd in range(w1):
+                bits = br[wd]
+                if bits == 0:
+                    continue
+                c1 = c0 + _pop32(bits)
+                if (c0 < a1 and c1 > a0) or (c0 < b1 and c1 > b0):
+                    p = c0
+                    while bits:
+                        low = bits & -bits
+                        bits ^= low
+                        if (a0 <= p and p < a1) or (b0 <= p and p < b1):
+                            cr[mr] = perm[a, wd * 32 + _pop32(low - 1)]
+                            mr += 1
+                        p += 1
+                c0 = c1
+        foff[a + 1] = mf
+        roff[a + 1] = mr
+    M = np.empty((mr, 5 + 2 * d))
+    for a in range(n):
+        for e in range(roff[a], roff[a + 1]):
+            j = cr[e]
+            M[e, 0] = uid[a, j]
+            M[e, 1] = ts[a, j]
+            M[e, 2] = fz[a, j]
+            M[e, 3] = su[a, j]
+            for i in range(d):
+                M[e, 4 + i] = C[a, j, i]
+                M[e, 4 + d + i] = sa[a, j, i]
+            M[e, 4 + 2 * d] = sb[a, j]
+    E = P + mf if do_far else 0
+    return ids[:E], bnd[:E], ag[:E], AA[:E], foff, cr[:mr], roff, M
+
+
+
+def _vertices(kind, d):
+    if kind == "flat":                                        # all vertices on one point: zero widths
+        return np.full((4, d), 0.25)
+    if kind == "one":
+        return np.full((1, d), -0.5)
+    V = np.array(np.meshgrid(*[[-0.75, 0.75]] * d)).reshape(d, -1).T
+    V = np.vstack([V, np.zeros((1, d))])
+    if kind == "nan":
+        V[2, 1] = np.nan
+    if kind == "nan0":
+        V[0, 0] = np.nan
+    return V
+
+
+@pytest.mark.parametrize("d,kind,seed", [(2, "box", 0), (2, "flat", 1), (2, "one", 2), (2, "nan", 3), (2, "nan0", 4),
+                                         (3, "box", 5), (2, "box", 6)])
+def test_far_bounds_written_out_equal_the_old_kernel(d, kind, seed):
+    rng = np.random.default_rng(1200 + seed)
+    n, K, t = 10, 48, 9
+    tab, cnt, R, Rn, sh = _tables(rng, n, K, d, t)
+    uid, C, ts, fz, sa, sb, su = tab
+    for a in range(1, n - 1):                                 # cells on the new reference, and just off it
+        if cnt[a] > 3:
+            C[a, 0] = Rn[a]
+            C[a, 1] = Rn[a] + 1e-13
+            C[a, 2] = Rn[a] - np.array([3e-13] + [0.0] * (d - 1))
+    if seed == 6:                                             # large and tiny scales
+        C *= 1e150
+        Rn = Rn * 1e150
+    V = _vertices(kind, d)
+    keep = rng.random((n, K)) < 0.25
+    rows_off = np.concatenate([[0], np.cumsum(rng.integers(0, 4, n))]).astype(np.int64)
+    lim = evidence_limit(sh, sh.radius, COMM) * (1e150 if seed == 6 else 1.0)
+    own = rng.integers(0, 3 * K, n)
+    lo = max(t - RELAY_AGE, 0)
+    kernels_pass._link()
+    nfar = 0
+    for do_far, do_relay, rmax in ((True, True, RELAY_MAX), (True, True, 4), (True, False, 1), (False, True, 3)):
+        outs = []
+        for f in (_after_select_v11, kernels_pass._after_select.py) + ((kernels_pass._after_select,)
+                                                                         if kernels.enabled() else ()):
+            perm, pc = np.zeros((n, K), np.int32), np.zeros(n, np.int64)
+            with np.errstate(all="ignore"):
+                outs.append(f(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_off, V, DELTA, lim,
+                              RELAY_R, lo, rmax, do_far, do_relay, own))
+        old = outs[0]
+        foff = old[4]
+        far = np.array([e for a in range(n) for e in range(rows_off[a + 1] + foff[a], rows_off[a + 1] + foff[a + 1])],
+                       np.int64)
+        for new in outs[1:]:
+            for x, y in zip(old[:4], new[:4]):                # (the rows' slots are left unset: not compared)
+                assert len(x) == len(y) and _same(x[far], y[far])
+            assert all(_same(x, y) for x, y in zip(old[4:], new[4:]))
+        if do_far:
+            nfar = max(nfar, len(far))
+            b = old[1][far]
+            # the guard's power: far cells, among them cells on the reference (the floor of ‖D‖)
+            assert len(far) > 20 and (kind not in ("nan", "nan0") or np.isnan(b).any() == (kind == "nan0"))
+    assert nfar > 20
