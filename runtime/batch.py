@@ -488,6 +488,35 @@ def _far_bounds(sel, row, r, dk, ak, V, delta) -> list:
     ``E·r − (E·c + δ a) − σ(E)``, ``E = (r − c) / max(‖r − c‖, 1e-12)`` (``dk[j]``: ‖c − r‖, the same
     bits), on Python floats (written out for d = 2 and 3: the same operations in the same order)."""
     out = []
+    if len(r) == 2 and len(V) == 4:     # (four vertices: max and min written out, the same comparisons)
+        r0, r1 = r
+        (a0, a1), (b0, b1), (g0, g1), (h0, h1) = V
+        for _, j in sel:
+            c0, c1 = row[j]
+            x = dk[j]
+            if not x > 1e-12:
+                x = 1e-12
+            e0, e1 = (r0 - c0) / x, (r1 - c1) / x
+            p0, p1, p2, p3 = e0 * a0 + e1 * a1, e0 * b0 + e1 * b1, e0 * g0 + e1 * g1, e0 * h0 + e1 * h1
+            hi = p0
+            if p1 > hi:
+                hi = p1
+            if p2 > hi:
+                hi = p2
+            if p3 > hi:
+                hi = p3
+            lo = p0
+            if p1 < lo:
+                lo = p1
+            if p2 < lo:
+                lo = p2
+            if p3 < lo:
+                lo = p3
+            w = hi - lo
+            if not w > 0.0:
+                w = _width(V, (e0, e1))
+            out.append(e0 * r0 + e1 * r1 - (e0 * c0 + e1 * c1 + delta * ak[j]) - w)
+        return out
     if len(r) == 2:
         r0, r1 = r
         for _, j in sel:

@@ -157,6 +157,28 @@ def _width(V, n) -> float:
     not 0: a max and a min are exact; only their zero's sign could differ, for a flat shape)."""
     if len(n) == 2:
         n0, n1 = n
+        if len(V) == 4:             # (four vertices, a box: max, min and sum written out, the same
+            (a0, a1), (b0, b1), (c0, c1), (d0, d1) = V      # comparisons in the same order)
+            p0, p1, p2, p3 = n0 * a0 + n1 * a1, n0 * b0 + n1 * b1, n0 * c0 + n1 * c1, n0 * d0 + n1 * d1
+            hi = p0
+            if p1 > hi:
+                hi = p1
+            if p2 > hi:
+                hi = p2
+            if p3 > hi:
+                hi = p3
+            lo = p0
+            if p1 < lo:
+                lo = p1
+            if p2 < lo:
+                lo = p2
+            if p3 < lo:
+                lo = p3
+            t = p0 + p1 + p2 + p3
+            if hi - lo > 0.0 and t - t == 0.0:
+                return hi - lo
+            p = np.array([p0, p1, p2, p3])      # (numpy's own max and min, as below)
+            return float(p.max() - p.min())
         P = [n0 * v0 + n1 * v1 for v0, v1 in V]
     elif len(n) == 3:
         n0, n1, n2 = n

@@ -6,6 +6,9 @@ they replace, kept here verbatim as oracles, bit for bit.
   as Python), on random compact tables with ties on every radius (``test_pass_kernels._tables``),
   cells on the new reference (‖D‖ = 0: the 1e-12 floor) and within 1e-13 of it, a box, a flat tube
   (zero widths), one vertex, a NaN vertex, and 3-D (the generic loop);
+* the small paths' 2-D box written out (``separation._width`` and ``batch._far_bounds`` for four
+  vertices: max, min and the finiteness sum without lists) against ebf4124's code, on vertex sets
+  and directions with ties, ±0, flat shapes, huge, infinite and NaN values;
 
 Bits are compared as int64 views (a zero's sign and a NaN's payload count).
 """
@@ -15,9 +18,10 @@ import numpy as np
 import pytest
 from test_pass_kernels import COMM, DELTA, RELAY_AGE, RELAY_R, _tables
 
-from setsynth.runtime import kernels, kernels_pass
-from setsynth.runtime.batch import evidence_limit
+from setsynth.runtime import kernels, kernels_pass, separation
+from setsynth.runtime.batch import _far_bounds, evidence_limit
 from setsynth.runtime.knowledge import RELAY_MAX
+from setsynth.runtime.separation import DOTS, _dot
 
 _order_update = kernels_pass._order_update_py     # (the oracle's helpers, run as Python)
 _pop32 = kernels_pass._pop32_py
@@ -270,3 +274,117 @@ def test_far_bounds_written_out_equal_the_old_kernel(d, kind, seed):
             # the guard's power: far cells, among them cells on the reference (the floor of ‖D‖)
             assert len(far) > 20 and (kind not in ("nan", "nan0") or np.isnan(b).any() == (kind == "nan0"))
     assert nfar > 20
+
+
+# ------------------------------------------------------------------ the small paths' oracles (ebf4124)
+def _width_v11(V, n) -> float:
+    if len(n) == 2:
+        n0, n1 = n
+        P = [n0 * v0 + n1 * v1 for v0, v1 in V]
+    elif len(n) == 3:
+        n0, n1, n2 = n
+        P = [n0 * v0 + n1 * v1 + n2 * v2 for v0, v1, v2 in V]
+    else:
+        P = [_dot(n, v) for v in V]
+    hi, lo = max(P), min(P)
+    t = sum(P)
+    if hi - lo > 0.0 and t - t == 0.0:
+        return hi - lo
+    p = np.array(P)
+    return float(p.max() - p.min())
+
+
+def _far_bounds_v11(sel, row, r, dk, ak, V, delta) -> list:
+    out = []
+    if len(r) == 2:
+        r0, r1 = r
+        for _, j in sel:
+            c0, c1 = row[j]
+            x = dk[j]
+            if not x > 1e-12:
+                x = 1e-12
+            e0, e1 = (r0 - c0) / x, (r1 - c1) / x
+            P = [e0 * v0 + e1 * v1 for v0, v1 in V]
+            w = max(P) - min(P)
+            if not w > 0.0:
+                w = _width_v11(V, (e0, e1))
+            out.append(e0 * r0 + e1 * r1 - (e0 * c0 + e1 * c1 + delta * ak[j]) - w)
+        return out
+    d = len(r)
+    dot = DOTS.get(d, _dot)
+    for _, j in sel:
+        c = row[j]
+        x = dk[j]
+        if not x > 1e-12:
+            x = 1e-12
+        E = [(r[i] - c[i]) / x for i in range(d)]
+        out.append(dot(E, r) - (dot(E, c) + delta * ak[j]) - _width_v11(V, E))
+    return out
+
+
+def _fbits(xs) -> list:
+    return np.array(xs, float).view(np.int64).tolist()
+
+
+SPECIAL = [0.0, -0.0, 1.0, -1.0, 0.5, 1e-300, -1e-300, 1e300, -1e300, np.inf, -np.inf, np.nan, 0.6000000000000001, 0.6]
+
+
+def _vertex_sets(rng):
+    """Lists of vertex tuples (2-D): boxes, with ties, flat (a segment, a point), ±0, huge, infinite
+    and NaN coordinates, and sizes other than 4 (the written-out code takes exactly 4)."""
+    out = [[(-0.6000000000000001, -0.6), (0.6, -0.6), (0.6, 0.6000000000000001), (-0.6, 0.6)],
+           [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)],
+           [(0.0, 0.0), (-0.0, 0.0), (0.0, -0.0), (-0.0, -0.0)],          # a point: zero widths (±0)
+           [(-1.0, 0.0), (1.0, 0.0), (1.0, 0.0), (-1.0, 0.0)],            # a segment
+           [(1e300, 1e300), (-1e300, 1e300), (1e300, -1e300), (-1e300, -1e300)],
+           [(np.inf, 0.0), (0.0, 1.0), (1.0, 0.0), (0.0, 0.0)],
+           [(np.nan, 0.0), (0.0, 1.0), (1.0, 0.0), (0.0, 0.0)],
+           [(0.0, 1.0), (1.0, 0.0), (0.0, 0.0), (np.nan, 0.0)],
+           [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0)],
+           [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0), (0.0, 0.0)]]
+    for _ in range(20):
+        out.append([tuple(float(x) for x in rng.choice(SPECIAL, 2)) if rng.random() < 0.3 else
+                    tuple(rng.normal(size=2).tolist()) for _ in range(4)])
+    return out
+
+
+def _directions(rng, k):
+    n = [tuple(x) for x in rng.normal(size=(k, 2)).tolist()]
+    n += [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -0.0), (0.0, 0.0), (np.nan, 1.0), (np.inf, 0.0), (1e300, 1e300),
+          (2 ** -0.5, 2 ** -0.5), (-(2 ** -0.5), 2 ** -0.5)]
+    n += [tuple(float(x) for x in rng.choice(SPECIAL, 2)) for _ in range(40)]
+    return n
+
+
+def test_width_written_out_equals_the_old_code():
+    rng = np.random.default_rng(1210)
+    for V in _vertex_sets(rng):
+        for n in _directions(rng, 60):
+            with np.errstate(all="ignore"):
+                assert _fbits([separation._width(V, n)]) == _fbits([_width_v11(V, n)]), (V, n)
+    # the guard's power: widths > 0, zero widths, NaN and ∞ all met on the written-out path
+    with np.errstate(all="ignore"):
+        got = {_fbits([separation._width(V, n)])[0] for V in _vertex_sets(rng)[:8] for n in _directions(rng, 5)}
+    assert {_fbits([0.0])[0], _fbits([np.inf])[0]} <= got and any(
+        np.isnan(np.array([x]).view(float))[0] for x in got)
+
+
+def test_far_bounds_written_out_equal_the_old_code():
+    rng = np.random.default_rng(1211)
+    delta = 0.3219820145537252
+    for V in _vertex_sets(rng):
+        for _ in range(6):
+            K = 12
+            r = rng.normal(size=2) * rng.choice([1.0, 1e-200, 1e200])
+            row = (r + rng.normal(size=(K, 2)) * rng.choice([1e-14, 1.0, 10.0], (K, 1))).tolist()
+            row[0] = r.tolist()                                       # on the reference: the 1e-12 floor
+            row[1] = [r[0] + 1e-13, r[1]]
+            if rng.random() < 0.3:
+                row[2] = [np.nan, 0.0]
+            rl = r.tolist()
+            dk = [float(np.sqrt((c[0] - rl[0]) * (c[0] - rl[0]) + (c[1] - rl[1]) * (c[1] - rl[1]))) for c in row]
+            ak = rng.integers(0, 30, K).tolist()
+            sel = [(int(u), j) for u, j in zip(rng.permutation(K), range(K))]
+            with np.errstate(all="ignore"):
+                assert _fbits(_far_bounds(sel, row, rl, dk, ak, V, delta)) == \
+                    _fbits(_far_bounds_v11(sel, row, rl, dk, ak, V, delta))
