@@ -309,8 +309,7 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
     flag = np.zeros(K, np.uint8)                     # one row's cells: 1 far, 2 relay-eligible, by column
     FL = np.zeros(K, np.uint8)                       # the same, and the ids, by place in id order
     U = np.zeros(K, np.int64)
-    cr = np.empty(min(cap, n * rmax) if do_relay else 0, np.int64)
-    br = np.zeros((K + 31) // 32, np.int64)          # one row's relay-eligible places (in id order), as bits
+    cr = np.empty(min(cap, n * rmax) + 1 if do_relay else 0, np.int64)     # (one slot to spare: below)
     foff = np.zeros(n + 1, np.int64)
     roff = np.zeros(n + 1, np.int64)
     D = np.empty(d)
@@ -319,7 +318,6 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
     mr = 0
     for a in range(n):
         k = cnt[a]
-        w1 = (k + 31) // 32
         # sweep 1, in column (memory) order, in loops without branches (vectorised): the squared
         # distances, then every cell's distance (its root), age and tests (no screens: the roots of a
         # vectorised loop cost less than a branch per cell)
@@ -385,13 +383,9 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
         for e in range(k):
             cf[nf] = perm[a, e]
             nf += FL[e] & 1
-        for wd in range(w1):              # the relay-eligible places, 32 a word of bits
-            bits = 0
-            for e in range(wd * 32, min(k, wd * 32 + 32)):
-                el = np.int64(FL[e] >> 1)
-                bits |= el << (e & 31)
-                m += el
-            br[wd] = bits
+        if do_relay:                      # the relay-eligible places: their count (vectorised)
+            for e in range(k):
+                m += np.int64(FL[e] >> 1)
         if do_far and d == 2:             # (the loop below written out for d = 2, on scalars: the same
             r0, r1 = Rn[a, 0], Rn[a, 1]   # operations in the same order)
             w = rows_off[a + 1] + mf
@@ -458,22 +452,27 @@ def _after_select(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_o
                     a0, a1, b0, b1 = 0, ex, o, m
                 else:
                     a0, a1 = o, o + rmax
-            c0 = 0                                        # eligible places before this word
-            for wd in range(w1):
-                bits = br[wd]
-                if bits == 0:
-                    continue
-                c1 = c0 + _pop32(bits)
-                if (c0 < a1 and c1 > a0) or (c0 < b1 and c1 > b0):
-                    p = c0
-                    while bits:
-                        low = bits & -bits
-                        bits ^= low
-                        if (a0 <= p and p < a1) or (b0 <= p and p < b1):
-                            cr[mr] = perm[a, wd * 32 + _pop32(low - 1)]
-                            mr += 1
-                        p += 1
-                c0 = c1
+            # the eligible places whose rank (among the eligible, in id order) is in the window, in
+            # place order: every place eligible (m = k), a place's rank is the place itself; else the
+            # ranks counted along the places, up to the window's end (the writes without a branch
+            # stay below the row's last selected slot: cr has one slot to spare)
+            if m == k:
+                for e in range(a0, a1):
+                    cr[mr] = perm[a, e]
+                    mr += 1
+                for e in range(b0, b1):
+                    cr[mr] = perm[a, e]
+                    mr += 1
+            else:
+                end = b1 if b1 > 0 else a1
+                p = 0
+                for e in range(k):
+                    if p >= end:
+                        break
+                    el = np.int64(FL[e] >> 1)
+                    cr[mr] = perm[a, e]
+                    mr += el & np.int64(((a0 <= p) & (p < a1)) | ((b0 <= p) & (p < b1)))
+                    p += el
         foff[a + 1] = mf
         roff[a + 1] = mr
     M = np.empty((mr, 5 + 2 * d))

@@ -5,7 +5,10 @@ they replace, kept here verbatim as oracles, bit for bit.
   of main ebf4124 (``_after_select_v11`` below, run as Python; the new kernel run both compiled and
   as Python), on random compact tables with ties on every radius (``test_pass_kernels._tables``),
   cells on the new reference (‖D‖ = 0: the 1e-12 floor) and within 1e-13 of it, a box, a flat tube
-  (zero widths), one vertex, a NaN vertex, and 3-D (the generic loop);
+  (zero widths), one vertex, a NaN vertex, and 3-D (the generic loop); and its relay window taken
+  without the bit set (every place eligible: the window's places directly; else the ranks counted
+  along the places), against the same kernel, with some and with every cell eligible, windows that
+  wrap around, and windows longer than a row;
 * the small paths' 2-D box written out (``separation._width`` and ``batch._far_bounds`` for four
   vertices: max, min and the finiteness sum without lists) against ebf4124's code, on vertex sets
   and directions with ties, ±0, flat shapes, huge, infinite and NaN values;
@@ -252,14 +255,19 @@ def test_far_bounds_written_out_equal_the_old_kernel(d, kind, seed):
     lo = max(t - RELAY_AGE, 0)
     kernels_pass._link()
     nfar = 0
-    for do_far, do_relay, rmax in ((True, True, RELAY_MAX), (True, True, 4), (True, False, 1), (False, True, 3)):
+    nall = 0
+    for do_far, do_relay, rmax, every in ((True, True, RELAY_MAX, False), (True, True, 4, False), (True, False, 1, False),
+                                          (False, True, 3, False), (True, True, 4, True), (False, True, 7, True),
+                                          (True, True, K, True)):
+        # every: every cell relay-eligible (the radius spans the table, the oldest step −1): m = k
+        radius, lo_ts = (1e300, -1) if every else (RELAY_R, lo)
         outs = []
         for f in (_after_select_v11, kernels_pass._after_select.py) + ((kernels_pass._after_select,)
                                                                          if kernels.enabled() else ()):
             perm, pc = np.zeros((n, K), np.int32), np.zeros(n, np.int64)
             with np.errstate(all="ignore"):
                 outs.append(f(t, Rn, C, ts, fz, sa, sb, su, uid, cnt, perm, pc, keep, rows_off, V, DELTA, lim,
-                              RELAY_R, lo, rmax, do_far, do_relay, own))
+                              radius, lo_ts, rmax, do_far, do_relay, own))
         old = outs[0]
         foff = old[4]
         far = np.array([e for a in range(n) for e in range(rows_off[a + 1] + foff[a], rows_off[a + 1] + foff[a + 1])],
@@ -268,12 +276,17 @@ def test_far_bounds_written_out_equal_the_old_kernel(d, kind, seed):
             for x, y in zip(old[:4], new[:4]):                # (the rows' slots are left unset: not compared)
                 assert len(x) == len(y) and _same(x[far], y[far])
             assert all(_same(x, y) for x, y in zip(old[4:], new[4:]))
+        if do_relay:                                          # the guard's power: windows, wrapped ones too
+            per = np.diff(old[6])
+            if every:
+                assert (per == np.minimum(rmax, cnt)).all() and (per == rmax).any()
+                nall += 1
         if do_far:
             nfar = max(nfar, len(far))
             b = old[1][far]
             # the guard's power: far cells, among them cells on the reference (the floor of ‖D‖)
             assert len(far) > 20 and (kind not in ("nan", "nan0") or np.isnan(b).any() == (kind == "nan0"))
-    assert nfar > 20
+    assert nfar > 20 and nall == 3
 
 
 # ------------------------------------------------------------------ the small paths' oracles (ebf4124)
