@@ -256,9 +256,9 @@ def test_far_bounds_written_out_equal_the_old_kernel(d, kind, seed):
     kernels_pass._link()
     nfar = 0
     nall = 0
-    for do_far, do_relay, rmax, every in ((True, True, RELAY_MAX, False), (True, True, 4, False), (True, False, 1, False),
-                                          (False, True, 3, False), (True, True, 4, True), (False, True, 7, True),
-                                          (True, True, K, True)):
+    for do_far, do_relay, rmax, every in ((True, True, RELAY_MAX, False), (True, True, 4, False),
+                                          (True, False, 1, False), (False, True, 3, False), (True, True, 4, True),
+                                          (False, True, 7, True), (True, True, K, True)):
         # every: every cell relay-eligible (the radius spans the table, the oldest step −1): m = k
         radius, lo_ts = (1e300, -1) if every else (RELAY_R, lo)
         outs = []
