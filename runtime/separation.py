@@ -226,9 +226,10 @@ def certify_list(shape: Shape, r0s, Cs, ages, alpha_min: float, delta: float, si
             nan = [i for i, x in enumerate(gW) if x != x]
             j = nan[0] if nan else int(np.argmax(gW))
             gb = gW[j]
-        n = E if dot(D, E) - _width(V, E) >= gb else W[j]
+        wE = _width(V, E)
+        n = E if dot(D, E) - wE >= gb else W[j]
         q = dot(n, c) + delta * float(ages[k])
-        wn = _width(V, n)
+        wn = wE if n is E else _width(V, n)           # (E's width, computed once)
         if sides is not None and sides[2][k]:
             sn = tuple([-x for x in sides[0][k]])
             qs = -float(sides[1][k])

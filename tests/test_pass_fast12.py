@@ -11,20 +11,24 @@ they replace, kept here verbatim as oracles, bit for bit.
   wrap around, and windows longer than a row;
 * the small paths' 2-D box written out (``separation._width`` and ``batch._far_bounds`` for four
   vertices: max, min and the finiteness sum without lists) against ebf4124's code, on vertex sets
-  and directions with ties, ±0, flat shapes, huge, infinite and NaN values;
+  and directions with ties, ±0, flat shapes, huge, infinite and NaN values; ``certify_list`` with the
+  Euclidean direction's width computed once, against ebf4124's (``test_pass_fast5._certify_case``);
 
 Bits are compared as int64 views (a zero's sign and a NaN's payload count).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from test_pass_fast5 import _certify_case
 from test_pass_kernels import COMM, DELTA, RELAY_AGE, RELAY_R, _tables
 
 from setsynth.runtime import kernels, kernels_pass, separation
 from setsynth.runtime.batch import _far_bounds, evidence_limit
 from setsynth.runtime.knowledge import RELAY_MAX
-from setsynth.runtime.separation import DOTS, _dot
+from setsynth.runtime.separation import DOTS, Shape, _dot
 
 _order_update = kernels_pass._order_update_py     # (the oracle's helpers, run as Python)
 _pop32 = kernels_pass._pop32_py
@@ -401,3 +405,72 @@ def test_far_bounds_written_out_equal_the_old_code():
             with np.errstate(all="ignore"):
                 assert _fbits(_far_bounds(sel, row, rl, dk, ak, V, delta)) == \
                     _fbits(_far_bounds_v11(sel, row, rl, dk, ak, V, delta))
+
+
+def _certify_list_v11(shape: Shape, r0s, Cs, ages, alpha_min: float, delta: float, sides=None):
+    """:func:`certify_rows` row by row on Python floats (the same bits): ``r0s``, ``Cs`` (k,) of
+    sequences of d floats (one reference per row), ``ages`` (k,) ints or floats, ``sides`` None or
+    ``(S, b, valid)`` (k,) lists. Returns ``(N, Q, rhs)``: lists (k,) of d-tuples and floats; row k
+    is ``−N[k]·r <= −rhs[k]``."""
+    _, _, V, W, _, WS, _ = separation._cache(shape)
+    W0 = W[0]
+    d = len(W0)
+    dot = DOTS.get(d, _dot)
+    alpha_min, delta = float(alpha_min), float(delta)
+    sqrt = math.sqrt
+    Ns, Qs, rhs = [], [], []
+    for k in range(len(Cs)):
+        r, c = r0s[k], Cs[k]
+        D = [r[i] - c[i] for i in range(d)]
+        nrm = sqrt(dot(D, D))
+        E = tuple([x / nrm for x in D]) if nrm > 1e-12 else W0      # (D / max(nrm, 1e-12))
+        if d == 2:                                  # the candidates' gaps D·w − σ(w), written out
+            D0, D1 = D
+            gW = [D0 * w0 + D1 * w1 - sw for w0, w1, sw in WS]
+        elif d == 3:
+            D0, D1, D2 = D
+            gW = [D0 * w0 + D1 * w1 + D2 * w2 - sw for w0, w1, w2, sw in WS]
+        else:
+            gW = [dot(D, w[:d]) - w[d] for w in WS]
+        gb = max(gW)                                # the first of the largest: argmax's
+        sg = sum(gW)
+        if sg == sg:                                # (no NaN)
+            j = gW.index(gb)
+        else:                                       # a NaN (or ±inf): argmax's first NaN, else its first max
+            nan = [i for i, x in enumerate(gW) if x != x]
+            j = nan[0] if nan else int(np.argmax(gW))
+            gb = gW[j]
+        n = E if dot(D, E) - _width_v11(V, E) >= gb else W[j]
+        q = dot(n, c) + delta * float(ages[k])
+        wn = _width_v11(V, n)
+        if sides is not None and sides[2][k]:
+            sn = tuple([-x for x in sides[0][k]])
+            qs = -float(sides[1][k])
+            ws = _width_v11(V, sn)
+            if dot(sn, r) - qs - ws > dot(n, r) - q - wn:
+                n, q, wn = sn, qs, ws
+        Ns.append(n)
+        Qs.append(q)
+        rhs.append(q + wn + alpha_min + separation.MARGIN)
+    return Ns, Qs, rhs
+
+
+
+@pytest.mark.parametrize("d,seed,flat", [(2, 0, False), (3, 1, False), (2, 2, True), (2, 3, False)])
+def test_certify_list_equals_the_old_code(d, seed, flat):
+    """E's width computed once (certify_list's chosen direction E), against ebf4124's code: rows with
+    the Euclidean direction chosen (ties with the best candidate too), a candidate, a side promise,
+    centres on the reference (E = W[0]), a flat tube, and non-finite centres."""
+    rng = np.random.default_rng(1220 + seed)
+    sh, r0, C, ages, S, b, valid, kind = _certify_case(rng, d, 300, flat)
+    if seed == 3:
+        C[5, 0], C[6, 1], S[7] = np.inf, np.nan, np.nan
+        valid[7] = True
+    args = (sh, r0.tolist(), C.tolist(), ages.tolist(), 0.5, 0.3219820145537252, (S.tolist(), b.tolist(),
+                                                                                     valid.tolist()))
+    with np.errstate(all="ignore"):
+        new, old = separation.certify_list(*args), _certify_list_v11(*args)
+    for x, y in zip(new, old):
+        assert _fbits(np.array(x, float).ravel()) == _fbits(np.array(y, float).ravel())
+    E = [n for n, (r, c) in zip(new[0], zip(r0.tolist(), C.tolist())) if not any(n == tuple(w) for w in sh.W.tolist())]
+    assert len(E) > 20 or flat                                # (the guard's power: E chosen, its width reused)
