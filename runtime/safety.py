@@ -147,6 +147,49 @@ def _first_max_per_key(key, val) -> np.ndarray:
 
 
 @kernels.kernel
+def _packed_keys(A, fid, rowof, moved, L):
+    """The certificates of the rows that moved as :func:`_sort_by_key`'s packed values, in one sweep:
+    ``(min(a, o) · L + max(a, o)) · 2^sh + e`` for every entry e with ``moved[a]`` (``a = A[e]``,
+    ``o = rowof[fid[e]]``), in entry order, ``2^sh > len(A)``. ``ok`` False (nothing packed: the caller
+    takes the numpy code, which raises or packs as before) when an index is out of range or a key
+    is negative or too large to pack.
+
+    Parameters
+    ----------
+    A, fid : ndarray (E,) int64   every entry's agent row and the other UAV's id
+    rowof : ndarray (m,) int64    id -> row (−1: none; a negative index counts from the end, as numpy's)
+    moved : ndarray (L,) bool; L : int
+
+    Returns
+    -------
+    ok : bool; packed : ndarray (k,) int64; sh : int
+    """
+    E = len(A)
+    sh = 0
+    while (1 << sh) <= E:
+        sh += 1
+    lim = np.int64(1) << (62 - sh)
+    out = np.empty(E, np.int64)
+    nm, nr = len(moved), len(rowof)
+    m = 0
+    for e in range(E):
+        a = A[e]
+        u = fid[e]
+        if a < 0 or a >= nm or u < -nr or u >= nr:
+            return False, out[:0], sh
+        if not moved[a]:
+            continue
+        o = rowof[u + nr if u < 0 else u]
+        lo, hi = (a, o) if a < o else (o, a)
+        key = lo * L + hi
+        if key < 0 or key >= lim:
+            return False, out[:0], sh
+        out[m] = (key << sh) | e
+        m += 1
+    return True, out[:m], sh
+
+
+@kernels.kernel
 def _first_max_sorted(ko, o, val, me, ag, ids):
     """:func:`_first_max_per_key` after its sort, with the gathers of the winners: for every run of
     equal keys of ``ko`` (sorted; ``o`` the stable order, so a run is in entry order) the entry with
@@ -381,6 +424,9 @@ class Evidence:
                 return
         L, rowof = self.L, self._rowof
         moved = np.fromiter((rec.get("action") != "hold" for rec in records), bool, len(records))
+        if flat is not None and len(flat[0]) >= COMPILED and kernels.path() == "numba" and self._packed(
+                t, P, moved, flat, pairs):
+            return                                 # (the compiled sweeps from packed keys: the same rows)
         if flat is not None:
             A, fid, fb, fa = flat
             me, other = np.asarray(A, np.int64), rowof[np.asarray(fid, np.int64)]
@@ -400,13 +446,7 @@ class Evidence:
                 me = other = ag = np.zeros(0, np.int64)
                 b = np.zeros(0)
         ck = np.minimum(me, other) * L + np.maximum(me, other)
-        if pairs is not None:
-            pr = pairs
-        else:
-            pr = cKDTree(P).query_pairs(self.radius, output_type="ndarray") if L > 1 else np.zeros((0, 2), int)
-        pr = np.asarray(pr, np.int64).reshape(-1, 2)
-        pk = np.sort(np.minimum(pr[:, 0], pr[:, 1]) * L + np.maximum(pr[:, 0], pr[:, 1]))
-        i, j = np.divmod(pk, L)
+        pk, i, j = self._pair_keys(P, pairs)
         if len(ck) >= COMPILED and kernels.path() == "numba":
             # the same choices and memory in two compiled sweeps over sorted keys
             ko, o = _sort_by_key(ck)
@@ -415,6 +455,43 @@ class Evidence:
                 pk, moved, L, ck, cb, cby, cage, self.key, self.bound, self.by, self.age)
         else:
             bound, by, age = self._numpy_pairs(pk, i, j, moved, ck, b, me, ag)
+        self._block(t, pk, i, j, bound, by, age)
+
+    def _packed(self, t: int, P, moved, flat, pairs) -> bool:
+        """:meth:`step`'s compiled branch with the certificates packed in one sweep
+        (:func:`_packed_keys`: no gathers, filters and key arrays before the sort): the same sorted keys
+        and the same entries (by their index among all entries: the kept ones' order), so the same
+        choices, rows and memory. False (nothing done): fewer than :data:`COMPILED` certificates
+        moved, or the keys do not pack (the numpy code decides those)."""
+        L = self.L
+        A, fid, fb, fa = flat
+        me = np.asarray(A, np.int64)
+        ok, c, sh = _packed_keys(me, np.asarray(fid, np.int64), self._rowof, moved, L)
+        if not ok or len(c) < COMPILED:
+            return False
+        c.sort()
+        ko, o = c >> sh, c & ((1 << sh) - 1)
+        ck, cb, cby, cage = _first_max_sorted(ko, o, np.asarray(fb, float), me, np.asarray(fa, np.int64), self.ids)
+        pk, i, j = self._pair_keys(P, pairs)
+        bound, by, age, self.key, self.bound, self.by, self.age = _pair_memory(
+            pk, moved, L, ck, cb, cby, cage, self.key, self.bound, self.by, self.age)
+        self._block(t, pk, i, j, bound, by, age)
+        return True
+
+    def _pair_keys(self, P, pairs):
+        """The pairs in range as sorted keys ``a·L + b`` (a < b) and their rows ``(pk, a, b)``."""
+        L = self.L
+        if pairs is not None:
+            pr = pairs
+        else:
+            pr = cKDTree(P).query_pairs(self.radius, output_type="ndarray") if L > 1 else np.zeros((0, 2), int)
+        pr = np.asarray(pr, np.int64).reshape(-1, 2)
+        pk = np.sort(np.minimum(pr[:, 0], pr[:, 1]) * L + np.maximum(pr[:, 0], pr[:, 1]))
+        i, j = np.divmod(pk, L)
+        return pk, i, j
+
+    def _block(self, t, pk, i, j, bound, by, age) -> None:
+        """The /safety block of step t: the pairs ``pk`` (rows i, j) and their bound, by, age."""
         if len(pk):
             blk = np.empty(len(pk), dtype=_DTYPE)
             blk["t"], blk["uav_i"], blk["uav_j"] = t, self.ids[i], self.ids[j]

@@ -13,6 +13,8 @@ they replace, kept here verbatim as oracles, bit for bit.
   vertices: max, min and the finiteness sum without lists) against ebf4124's code, on vertex sets
   and directions with ties, ±0, flat shapes, huge, infinite and NaN values; ``certify_list`` with the
   Euclidean direction's width computed once, against ebf4124's (``test_pass_fast5._certify_case``);
+* ``safety.Evidence.step`` with its certificates packed in one compiled sweep, against ebf4124's
+  ``step`` (kept here as ``_step_v11``), step after step on random certificates.
 
 Bits are compared as int64 views (a zero's sign and a NaN's payload count).
 """
@@ -25,7 +27,7 @@ import pytest
 from test_pass_fast5 import _certify_case
 from test_pass_kernels import COMM, DELTA, RELAY_AGE, RELAY_R, _tables
 
-from setsynth.runtime import kernels, kernels_pass, separation
+from setsynth.runtime import kernels, kernels_pass, safety, separation
 from setsynth.runtime.batch import _far_bounds, evidence_limit
 from setsynth.runtime.knowledge import RELAY_MAX
 from setsynth.runtime.separation import DOTS, Shape, _dot
@@ -474,3 +476,109 @@ def test_certify_list_equals_the_old_code(d, seed, flat):
         assert _fbits(np.array(x, float).ravel()) == _fbits(np.array(y, float).ravel())
     E = [n for n, (r, c) in zip(new[0], zip(r0.tolist(), C.tolist())) if not any(n == tuple(w) for w in sh.W.tolist())]
     assert len(E) > 20 or flat                                # (the guard's power: E chosen, its width reused)
+
+
+# ------------------------------------------------------------------ Evidence.step (oracle: ebf4124's step)
+def _step_v11(self, t: int, P, records, flat=None, pairs=None) -> None:
+    """``records[k]`` is agent row k's ``last`` dict (action, ids, bound, ages).
+
+    ``flat`` (the batched path): the same evidence as one array per field, grouped by agent
+    row — ``(A (E,) agent rows, ids (E,), bound (E,), ages (E,))`` (``batch.Step.after``); the
+    records then give only the action. The rows are those the records would give.
+    ``pairs``: the unordered pairs of rows of ``P`` within the radius (``Network.near_pairs``,
+    the same radius; an array (k, 2) or a list of pairs), if known."""
+    if not self.enabled:
+        return
+    if self._py and self.L <= safety.SMALL_TEAM and -2 ** 31 <= t < 2 ** 31:
+        if self._step_small(t, P, records, flat, pairs):
+            return
+    L, rowof = self.L, self._rowof
+    moved = np.fromiter((rec.get("action") != "hold" for rec in records), bool, len(records))
+    if flat is not None:
+        A, fid, fb, fa = flat
+        me, other = np.asarray(A, np.int64), rowof[np.asarray(fid, np.int64)]
+        b, ag = np.asarray(fb, float), np.asarray(fa, np.int64)
+        m = moved[me]
+        if np.count_nonzero(m) < len(m):   # (count_nonzero: no Python-level wrapper)
+            me, other, b, ag = me[m], other[m], b[m], ag[m]
+    else:
+        mk = np.flatnonzero(moved).tolist()
+        if mk:
+            lens = np.array([len(records[k]["ids"]) for k in mk], np.int64)
+            me = np.repeat(np.asarray(mk, np.int64), lens)
+            other = rowof[np.concatenate([np.asarray(records[k]["ids"], np.int64) for k in mk])]
+            b = np.concatenate([np.asarray(records[k]["bound"], float) for k in mk])
+            ag = np.concatenate([np.asarray(records[k]["ages"], np.int64) for k in mk])
+        else:
+            me = other = ag = np.zeros(0, np.int64)
+            b = np.zeros(0)
+    ck = np.minimum(me, other) * L + np.maximum(me, other)
+    if pairs is not None:
+        pr = pairs
+    else:
+        pr = safety.cKDTree(P).query_pairs(self.radius, output_type="ndarray") if L > 1 else np.zeros((0, 2), int)
+    pr = np.asarray(pr, np.int64).reshape(-1, 2)
+    pk = np.sort(np.minimum(pr[:, 0], pr[:, 1]) * L + np.maximum(pr[:, 0], pr[:, 1]))
+    i, j = np.divmod(pk, L)
+    if len(ck) >= safety.COMPILED and safety.kernels.path() == "numba":
+        # the same choices and memory in two compiled sweeps over sorted keys
+        ko, o = safety._sort_by_key(ck)
+        ck, cb, cby, cage = safety._first_max_sorted(ko, o, b, me, ag, self.ids)
+        bound, by, age, self.key, self.bound, self.by, self.age = safety._pair_memory(
+            pk, moved, L, ck, cb, cby, cage, self.key, self.bound, self.by, self.age)
+    else:
+        bound, by, age = self._numpy_pairs(pk, i, j, moved, ck, b, me, ag)
+    if len(pk):
+        blk = np.empty(len(pk), dtype=safety._DTYPE)
+        blk["t"], blk["uav_i"], blk["uav_j"] = t, self.ids[i], self.ids[j]
+        blk["bound"], blk["by"], blk["age"] = bound, by, age
+        self.rows.append(blk)           # (after the small path's pending rows: the property)
+
+
+def _evidence_pair(rng, L):
+    sh = Shape(np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]))
+    ids = sorted(rng.choice(np.arange(1, 5 * L), L, replace=False).tolist())
+    starts = {u: rng.uniform(0, 3 * L ** 0.5, 2) for u in ids}
+    return ids, safety.Evidence(ids, starts, sh, 4.0), safety.Evidence(ids, starts, sh, 4.0)
+
+
+@pytest.mark.skipif(not kernels.enabled(), reason="numba not installed (extra 'fast') or SETSYNTH_JIT=0")
+@pytest.mark.parametrize("L,compiled", [(40, 0), (200, 0), (200, 900)])
+def test_packed_certificates_equal_the_old_step(L, compiled, monkeypatch):
+    """Evidence.step with its certificates packed in one sweep (safety._packed_keys) against ebf4124's
+    step, step after step: the /safety rows and the pair memory bit for bit, with held agents,
+    every pair certified any number of times, NaN, −inf and tied bounds, unknown ids (no row: the
+    keys do not pack, the numpy code decides), steps where nobody moved, and COMPILED's threshold
+    met and not met by the moved certificates."""
+    monkeypatch.setattr(safety, "COMPILED", compiled)
+    monkeypatch.setattr(safety.kernels, "path", lambda: "numba")
+    calls = []
+    kern = safety._packed_keys
+    monkeypatch.setattr(safety, "_packed_keys", lambda *a: calls.append(kern(*a)) or calls[-1])
+    rng = np.random.default_rng([1230, L, compiled])
+    ids, new, old = _evidence_pair(rng, L)
+    allp = np.array([(a, b) for a in range(L) for b in range(a + 1, L)], np.int64).reshape(-1, 2)
+    for t in range(10):
+        moved = rng.random(L) < (0.0 if t == 3 else 0.3 if t == 5 else 0.8)
+        E = int(rng.integers(0, 12 * L))
+        A = np.sort(rng.integers(0, L, E))
+        other = (A + rng.integers(1, L, E)) % L
+        fid = np.asarray(ids)[other]
+        if t in (4, 7):                                          # an id without a row (rowof: −1)
+            fid[rng.integers(0, E, 3)] = next(u for u in range(1, 5 * L) if u not in set(ids))
+        bound = np.round(rng.uniform(-1, 2, E), 1)
+        bound[rng.random(E) < 0.05] = np.nan
+        bound[rng.random(E) < 0.05] = -np.inf
+        ages = rng.integers(0, 4, E)
+        pairs = allp[rng.random(len(allp)) < 0.4]
+        pairs = pairs[rng.permutation(len(pairs))][:, ::(1 if t % 2 else -1)]
+        recs = [{"action": "dmpc" if m else "hold"} for m in moved]
+        new.step(t, None, recs, (A, fid, bound, ages), pairs=pairs)
+        _step_v11(old, t, None, recs, (A, fid, bound, ages), pairs=pairs)
+        a, b = new.table(), old.table()
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), t
+        for x, y in zip((new.key, new.bound, new.by, new.age), (old.key, old.bound, old.by, old.age)):
+            assert x.dtype == y.dtype and _same(x, y), t
+    # the guard's power: the packed branch taken, and declined (unknown ids; too few certificates)
+    took = [ok and len(c) >= compiled for ok, c, _ in calls]
+    assert sum(took) >= 4 and not all(ok for ok, _, _ in calls) and (compiled == 0 or not all(took))
