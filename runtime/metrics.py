@@ -5,7 +5,7 @@ import numpy as np
 
 from setsynth.formation import right_of
 
-from .separation import rowdot, rownorm
+from .separation import rowdot
 
 
 def polygon_depth(poly, P):
@@ -118,6 +118,35 @@ def _rows_of(ids, u) -> np.ndarray:
     return r
 
 
+def realised_distances(X, d: int, ti, a, b) -> np.ndarray:
+    """``‖p_a(t) − p_b(t)‖`` of the rows ``a``, ``b`` at the steps ``ti``: (k,), the bits of
+    ``rownorm(P[ti, a] − P[ti, b])`` with ``P = X[:, :, :d]`` (and of ``np.linalg.norm(·, axis=1)``).
+
+    One flat index per entry and one 1-D gather per axis (``take`` of a contiguous copy of the
+    axis) instead of two-array fancy indexing into (T, L, d): the same operands, then the same
+    squared differences summed in axis order and the root (docs/method.md §7.8; test).
+
+    Parameters
+    ----------
+    X : ndarray (T, L, n)   logged states (positions first)
+    d : int                 position dimension
+    ti, a, b : ndarray (k,) integer steps and rows, inside the array
+    """
+    X = np.asarray(X)
+    T, L = X.shape[:2]
+    base = np.asarray(ti, np.int64) * L
+    ia, ib = base + np.asarray(a, np.int64), base + np.asarray(b, np.int64)
+    s = None
+    for c in range(d):
+        xc = np.ascontiguousarray(X[:, :, c]).reshape(-1)
+        dc = np.asarray(xc.take(ia) - xc.take(ib), float)     # (the difference in X's type, as before)
+        if s is None:
+            s = dc * dc
+        else:
+            s += dc * dc
+    return np.sqrt(s) if s is not None else np.zeros(len(ia))
+
+
 def compute_metrics(run, corridors=None) -> dict:
     sc = run.scenario
     X, U = run.state, run.input
@@ -190,7 +219,7 @@ def compute_metrics(run, corridors=None) -> dict:
         ti = sf["t"] + 1
         ok = ti < T
         a, b = _rows_of(ids, sf["uav_i"]), _rows_of(ids, sf["uav_j"])
-        real = rownorm(P[ti[ok], a[ok]] - P[ti[ok], b[ok]])     # (np.linalg.norm(·, axis=1)'s bits)
+        real = realised_distances(X, d, ti[ok], a[ok], b[ok])     # (np.linalg.norm(·, axis=1)'s bits)
         m["safety_bound_slack_min"] = float(np.min(real - sf["bound"][ok])) if ok.any() else np.inf
     else:
         m["safety_bound_min"], m["safety_bound_slack_min"] = np.inf, np.inf
