@@ -101,7 +101,7 @@ def check_mission(sc, team) -> None:
     obs = [_hrep(np.asarray(o, float)) for o in sc.obstacles]
     ob_box = [(np.min(o, axis=0), np.max(o, axis=0)) for o in (np.asarray(o, float) for o in sc.obstacles)]
     ids = sorted(sc.team.start)
-    for u in ids:
+    for u in _start_suspects(sc, team, ids, lo, hi, ob_box):     # (the others pass every test below)
         s = np.asarray(sc.team.start[u], float)
         if len(s) > d and np.any(s[d:] != 0):
             fail(f"UAV {u} must start at rest (velocity {s[d:].tolist()}): the protocol's first reference is "
@@ -131,6 +131,46 @@ def check_mission(sc, team) -> None:
             if may_overlap(rlo, rhi, *ob_box[k]) and overlap_depth(Ar, br, A, b) > OVERLAP:
                 fail(f"corridor {c.name}: its region overlaps obstacles[{k}]", "corridors")
     check_start_pairs(sc, team)
+
+
+def _start_suspects(sc, team, ids, lo, hi, ob_box) -> list:
+    """The UAVs (ids, in order) for which one of :func:`check_mission`'s per-UAV start tests can
+    fire: a start not at rest, a hold set leaving the arena, or an obstacle whose box allows an
+    overlap (``may_overlap``). Every other UAV passes them all, so the per-UAV tests need to run
+    only on these: the same verdict and the same first error.
+
+    Team-wide arrays with the same elementwise operations (``s[:d] + V``, the arena comparisons,
+    the hold boxes' minima and maxima, ``may_overlap``'s slab test), one batch per tube shape;
+    a start of another length than the position's or the state's is always a suspect.
+
+    Parameters
+    ----------
+    sc : Scenario     the mission (``team.start``: id -> start (d,) or (n,))
+    team : Team       the shapes (``team.kind(u).shape``, else ``team.shape``)
+    ids : list[int]   the sorted UAV ids
+    lo, hi : (d,)     the arena's bounds
+    ob_box : list     every obstacle's (min (d,), max (d,)) box
+    """
+    d, n = sc.model.dim, sc.model.n
+    starts = [np.asarray(sc.team.start[u], float) for u in ids]
+    bad = np.array([len(s) not in (d, n) for s in starts], bool)
+    long = [k for k, s in enumerate(starts) if len(s) == n and n > d]
+    if long:                                        # not at rest: a velocity part that is not 0
+        bad[long] |= np.any(np.array([starts[k][d:] for k in long]) != 0, axis=1)
+    groups: dict = {}                               # one batch per tube shape (object)
+    for k, u in enumerate(ids):
+        if not bad[k]:
+            sh = team.kind(u).shape if hasattr(team, "kind") else team.shape
+            groups.setdefault(id(sh), (sh, []))[1].append(k)
+    for sh, rows in groups.values():
+        S = np.array([starts[k][:d] for k in rows], float).reshape(len(rows), d)
+        H = S[:, None, :] + np.asarray(sh.V)[None]          # (UAVs, vertices, d): each s[:d] + V
+        flag = np.any(H < lo - 1e-12, axis=(1, 2)) | np.any(H > hi + 1e-12, axis=(1, 2))
+        hlo, hhi = H.min(axis=1), H.max(axis=1)
+        for olo, ohi in ob_box:
+            flag |= np.all(np.minimum(hhi, ohi) - np.maximum(hlo, olo) > 2 * OVERLAP, axis=1)
+        bad[np.asarray(rows)[flag]] = True
+    return [ids[k] for k in np.flatnonzero(bad).tolist()]
 
 
 def check_start_pairs(sc, team) -> None:

@@ -43,3 +43,95 @@ def test_realised_distances_empty():
     X = np.zeros((3, 4, 4))
     z = np.zeros(0, np.int64)
     assert metrics.realised_distances(X, 2, z, z, z).shape == (0,)
+
+
+def _suspect_oracle(sc, team, ids, lo, hi, ob_box):
+    """The UAVs on which ``check_mission``'s per-UAV start body (ebf4124) does anything but
+    ``continue``: not at rest, the hold set leaving the arena, or a candidate obstacle."""
+    from setsynth.runtime.assumptions import may_overlap
+    d = sc.model.dim
+    out = []
+    for u in ids:
+        s = np.asarray(sc.team.start[u], float)
+        if len(s) > d and np.any(s[d:] != 0):
+            out.append(u)
+            continue
+        sh = team.kind(u).shape if hasattr(team, "kind") else team.shape
+        H = s[:d] + sh.V
+        if np.any(H < lo - 1e-12) or np.any(H > hi + 1e-12):
+            out.append(u)
+            continue
+        hlo, hhi = H.min(axis=0), H.max(axis=0)
+        if [k for k, (olo, ohi) in enumerate(ob_box) if may_overlap(hlo, hhi, olo, ohi)]:
+            out.append(u)
+    return out
+
+
+def _fake_mission(rng, d, L, hetero):
+    from types import SimpleNamespace as NS
+
+    from setsynth.runtime.assumptions import OVERLAP
+    n = 2 * d
+    lo, hi = np.zeros(d), np.full(d, 100.0)
+    V1 = rng.uniform(-0.6, 0.6, size=(6, d))
+    V2 = rng.uniform(-1.1, 1.1, size=(5, d))
+    start = {}
+    for u in range(1, L + 1):
+        p = rng.uniform(0, 100, d)
+        start[u] = p if u % 3 else np.concatenate([p, np.zeros(d)])
+    ob_box = [(np.full(d, 40.0), np.full(d, 60.0)), (np.full(d, 10.0), np.array([20.0] * (d - 1) + [12.0]))]
+    start[2] = np.concatenate([start[2], [0.0] * (d - 1) + [1e-300]])      # moving, barely
+    start[4] = np.concatenate([start[4], [np.nan] * d])                      # a NaN velocity
+    start[5] = np.full(d, np.nan)                                            # a NaN position
+    start[7] = -V1.min(axis=0) - 1e-12                                      # at the arena's edge
+    start[8] = hi - V1.max(axis=0) + 2e-12                                   # just past it
+    start[10] = np.full(d, 40.0) - V1.max(axis=0) + 2 * OVERLAP             # at the slab test's edge
+    start[11] = np.full(d, 40.0) - V1.max(axis=0) + 2 * OVERLAP + 1e-9      # overlapping it
+    start[13] = np.array([1.0] * d + [0.0] * (d - 1))                       # another length: a suspect
+    sh1, sh2 = NS(V=V1), NS(V=V2)
+    if hetero:
+        kinds = {u: NS(shape=sh2 if u % 2 else sh1) for u in start}
+        team = NS(kind=lambda u: kinds[u], shape=sh1)
+    else:
+        team = NS(shape=sh1)
+    sc = NS(model=NS(dim=d, n=n), team=NS(start=start))
+    return sc, team, sorted(start), lo, hi, ob_box
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("hetero", [False, True])
+def test_start_suspects_are_the_oracles(d, hetero):
+    from setsynth.runtime.assumptions import _start_suspects
+    rng = np.random.default_rng(d + 7 * hetero)
+    sc, team, ids, lo, hi, ob_box = _fake_mission(rng, d, 300, hetero)
+    want = _suspect_oracle(sc, team, [u for u in ids if u != 13], lo, hi, ob_box)
+    got = _start_suspects(sc, team, ids, lo, hi, ob_box)
+    assert [u for u in got if u != 13] == want and 13 in got
+    assert {2, 4, 8, 11} <= set(want) and 5 not in want and len(want) < len(ids) // 2   # (NaN: no test fires)
+
+
+def test_check_mission_same_first_error(tmp_path):
+    """A whole mission with two bad starts: the first one (in id order) is the one reported."""
+    import setsynth
+    from setsynth.errors import ScenarioError
+    from setsynth.runtime.assumptions import check_mission
+    from setsynth.runtime.families import load_runtime_families, load_runtime_types
+    from setsynth.runtime.team import Team
+    fams = setsynth.build("data/paper_fig3.yaml", progress=None)
+    sc = fams.scenario
+    corridors, grid, _ = load_runtime_families(fams.path, sc)
+    team = Team(sc, corridors, grid, load_runtime_types(fams.path, sc))
+    check_mission(sc, team)
+    ids = sorted(sc.team.start)
+    keep = {u: sc.team.start[u] for u in ids}
+    try:
+        sc.team.start[ids[3]] = np.array([sc.constraints.arena_upper[0] + 5.0, keep[ids[3]][1]])
+        sc.team.start[ids[1]] = np.concatenate([keep[ids[1]][:2], [0.1, 0.0]])
+        with pytest.raises(ScenarioError, match=f"UAV {ids[1]} must start at rest"):
+            check_mission(sc, team)
+        sc.team.start[ids[1]] = keep[ids[1]]
+        with pytest.raises(ScenarioError, match=f"UAV {ids[3]}'s hold set around its start leaves the arena"):
+            check_mission(sc, team)
+    finally:
+        sc.team.start.update(keep)
