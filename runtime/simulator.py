@@ -172,16 +172,14 @@ def _simulate(scenario, families, seed, steps, disturbance, drop, delay, progres
     events = []
     nlog = [0] * L
 
-    def snapshot(row):
-        mds = [a.modes for a in agents]
-        ilog[row] = [(MODES[md.mode], md.j if md.mode == "platoon" else -1, md.level, md.chain, md.corridor,
-                      md.pre or 0) for md in mds]
-        lat[row] = [md.lateral for md in mds]
-        head[row] = [md.heading for md in mds]
+    def snapshot(row) -> bool:
+        """Log row ``row`` of the modes; True if every agent has crossed every corridor."""
+        return mlog.row(row, agents, ncor)
 
+    ncor = len(corridors)
+    mlog = ModeLog(ilog, lat, head)
     snapshot(0)
     box = tube_box(sc, team.shape.V)
-    ncor = len(corridors)
     Rt = R[0].copy()                                 # every agent's r(t−1)
     T1 = 1
     # every object of the set-up (agents, tables, families) lives for the whole run: kept out of the
@@ -216,17 +214,25 @@ def _simulate(scenario, families, seed, steps, disturbance, drop, delay, progres
                     t0 = clock()
                     u[k], out[k] = agents[k].step(x[k], boxes.get(k, []))
                     times[k] = clock() - t0
-            Rt = np.array([a.r for a in agents], float)
+            # one pass over the agents after their steps: r(t), the records (``last``: the same dicts,
+            # which passes.after fills in place), the action codes and the new events
+            rl, lasts, codes = [], [], []
+            for k, a in enumerate(agents):
+                rl.append(a.r)
+                rec = a.last
+                lasts.append(rec)
+                codes.append(ACTIONS[rec["action"]])
+                lg = a.log
+                if len(lg) > nlog[k]:
+                    for e in lg[nlog[k]:]:
+                        events.append((e[0] * sc.model.Ts, ids[k], e[1], corridors[e[2]].name if e[2] >= 0 else ""))
+                    nlog[k] = len(lg)
+            Rt = np.array(rl, float)
             if passes is not None:
                 passes.after(t, agents, out, Rt)
-            for k, a in enumerate(agents):
-                if len(a.log) > nlog[k]:
-                    for e in a.log[nlog[k]:]:
-                        events.append((e[0] * sc.model.Ts, ids[k], e[1], corridors[e[2]].name if e[2] >= 0 else ""))
-                    nlog[k] = len(a.log)
             P = x[:, :d]
             pairs = net.near_pairs(P, listed=True)       # one k-d tree query for the network and /safety
-            ev.step(t, P, [a.last for a in agents], None if passes is None else passes.evidence,
+            ev.step(t, P, lasts, None if passes is None else passes.evidence,
                     pairs=pairs if ev.radius == net.radius else None)     # (the same radius: team.comm)
             net.send(t, P, out, pairs=pairs)
             if disturbance == "worst":
@@ -238,12 +244,12 @@ def _simulate(scenario, families, seed, steps, disturbance, drop, delay, progres
             else:
                 x = x @ A.T + u @ B.T + D[t] @ Bd.T
             S[t + 1], R[t + 1] = x, Rt
-            act[t] = [ACTIONS[a.last["action"]] for a in agents]
-            snapshot(t + 1)
+            act[t] = codes
+            crossed = snapshot(t + 1)
             T1 = t + 2
             if progress:                                 # every step: the caller throttles (cli: 0.5 s)
                 progress(f"step {t}/{steps}")
-            if all(len(a.modes.crossed) == ncor for a in agents) and \
+            if crossed and \
                     formation_ok(x, ilog[t + 1, :, 2], ilog[t + 1, :, 5], lat[t + 1], head[t + 1], ids, sc,
                                  team.spacing, box):
                 break
@@ -275,6 +281,65 @@ def _simulate(scenario, families, seed, steps, disturbance, drop, delay, progres
         res.protocol["uav_types"] = [team.type_of(i) or "" for i in ids]
     res.metrics = compute_metrics(res, corridors)
     return res
+
+
+class ModeLog:
+    """The per-step log of the agents' modes: rows of ``ilog`` (T, L, 6) int64 — mode code, j,
+    level, chain, corridor, predecessor —, ``lat`` (T, L) and ``head`` (T, L, d).
+
+    :meth:`row` reads every agent's modes in one pass. A row of ``ilog`` starts as a copy of the
+    row before when the agents' integer tuples are those of the row before, and only the agents
+    whose tuple differs are converted (tuples of equal values convert to the same int64s); a
+    heading that is the same (read-only) array object as the row before is copied the same way
+    (``modes`` never writes into a heading: a new one is a new array, see ``modes._readonly``).
+    ``lat`` is converted in full (a float equality would not tell −0.0 from 0.0). The same rows
+    as converting every list (docs/method.md §7.8; ``tests/test_loop_fast12.py``).
+
+    Parameters
+    ----------
+    ilog : ndarray (T, L, 6) int64
+    lat : ndarray (T, L)
+    head : ndarray (T, L, d)
+    """
+
+    def __init__(self, ilog, lat, head):
+        self.ilog, self.lat, self.head = ilog, lat, head
+        self._il: list | None = None     # the last row's integer tuples and heading objects
+        self._he: list | None = None
+        self._row = -1
+
+    def row(self, row: int, agents, ncor: int) -> bool:
+        """Fill row ``row`` from ``agents`` (their ``modes``); True if every agent has crossed
+        every one of the ``ncor`` corridors (the end test's first part)."""
+        il, la, he = [], [], []
+        every = True
+        for a in agents:
+            md = a.modes
+            mode = md.mode
+            il.append((MODES[mode], md.j if mode == "platoon" else -1, md.level, md.chain, md.corridor, md.pre or 0))
+            la.append(md.lateral)
+            he.append(md.heading)
+            if every and len(md.crossed) != ncor:
+                every = False
+        ilog, head = self.ilog, self.head
+        prev, prevh = (self._il, self._he) if self._row == row - 1 else (None, None)
+        if prev is not None and len(prev) == len(il):
+            ks = [k for k, (p, q) in enumerate(zip(il, prev)) if p != q]
+            ilog[row] = ilog[row - 1]
+            if ks:
+                ilog[row, ks] = [il[k] for k in ks]
+        else:
+            ilog[row] = il
+        self.lat[row] = la
+        if prevh is not None and len(prevh) == len(he):
+            ks = [k for k, (p, q) in enumerate(zip(he, prevh)) if p is not q]
+            head[row] = head[row - 1]
+            if ks:
+                head[row, ks] = [he[k] for k in ks]
+        else:
+            head[row] = he
+        self._il, self._he, self._row = il, he, row
+        return every
 
 
 def fit(a, dtype):

@@ -111,14 +111,13 @@ def test_start_suspects_are_the_oracles(d, hetero):
     assert {2, 4, 8, 11} <= set(want) and 5 not in want and len(want) < len(ids) // 2   # (NaN: no test fires)
 
 
-def test_check_mission_same_first_error(tmp_path):
+def test_check_mission_same_first_error(reference):
     """A whole mission with two bad starts: the first one (in id order) is the one reported."""
-    import setsynth
     from setsynth.errors import ScenarioError
     from setsynth.runtime.assumptions import check_mission
     from setsynth.runtime.families import load_runtime_families, load_runtime_types
     from setsynth.runtime.team import Team
-    fams = setsynth.build("data/paper_fig3.yaml", progress=None)
+    fams = reference
     sc = fams.scenario
     corridors, grid, _ = load_runtime_families(fams.path, sc)
     team = Team(sc, corridors, grid, load_runtime_types(fams.path, sc))
@@ -135,3 +134,83 @@ def test_check_mission_same_first_error(tmp_path):
             check_mission(sc, team)
     finally:
         sc.team.start.update(keep)
+
+
+class _OracleLog:
+    """The simulator's ``snapshot`` as it was (ebf4124): every list converted, every row."""
+
+    def __init__(self, ilog, lat, head):
+        self.ilog, self.lat, self.head = ilog, lat, head
+
+    def row(self, row, agents, ncor):
+        from setsynth.runtime.messages import MODES
+        mds = [a.modes for a in agents]
+        self.ilog[row] = [(MODES[md.mode], md.j if md.mode == "platoon" else -1, md.level, md.chain, md.corridor,
+                           md.pre or 0) for md in mds]
+        self.lat[row] = [md.lateral for md in mds]
+        self.head[row] = [md.heading for md in mds]
+        return all(len(a.modes.crossed) == ncor for a in agents)
+
+
+def _ro(*v):
+    a = np.array(v, float)
+    a.setflags(write=False)
+    return a
+
+
+def test_mode_log_rows_against_the_oracle():
+    from types import SimpleNamespace as NS
+
+    from setsynth.runtime.simulator import ModeLog
+    rng = np.random.default_rng(3)
+    L, T, d = 9, 12, 2
+    h0 = _ro(0.0, 1.0)
+    agents = [NS(modes=NS(mode="grid", j=-1, level=2 + k // 3, chain=0, corridor=-1, pre=k or None,
+                          lateral=float(k % 3) - 1.0, heading=h0, crossed=set())) for k in range(L)]
+    logs = []
+    for cls in (ModeLog, _OracleLog):
+        logs.append((np.zeros((T, L, 6), np.int64), np.zeros((T, L)), np.zeros((T, L, d)), cls))
+    rows = [0, 1, 2, 3, 5, 6, 7, 8, 9, 10, 11]               # (row 4 skipped: the next row in full)
+    outs = {0: [], 1: []}
+    for r in rows:
+        m = agents[r % L].modes
+        if r == 2:
+            m.mode, m.j, m.corridor, m.chain, m.level = "platoon", 3, 0, 2, 0    # a change of one agent
+        if r == 3:
+            m.heading = _ro(*m.heading)                                          # equal values, a new object
+        if r == 5:
+            m.heading = _ro(*rng.normal(size=d))
+            m.lateral = -0.0                                                     # −0.0 and 0.0 told apart
+        if r == 6:
+            agents[0].modes.lateral = 0.0 if agents[0].modes.lateral else -0.0
+            agents[1].modes.lateral = float("nan")
+        if r == 7:
+            m.pre = None
+            m.level = True                                                       # a bool converts as 1
+        if r == 9:
+            for a in agents:
+                a.modes.crossed = {0}
+        if r == 10:
+            agents[2].modes.crossed = set()
+        for i, (il, la, he, cls) in enumerate(logs):
+            if r == 0:
+                logs[i] = (il, la, he, cls(il, la, he))
+            outs[i].append(logs[i][3].row(r, agents, 1))
+    assert outs[0] == outs[1] and outs[0][-3:] == [True, False, False]
+    for new, old in zip(logs[0][:3], logs[1][:3]):
+        assert new.tobytes() == old.tobytes()
+    assert np.any(logs[0][0][1] != logs[0][0][3]) and np.signbit(logs[0][1][5, 5 % L])
+
+
+def test_mode_log_whole_run(reference, monkeypatch):
+    """The reference mission with the oracle log: every logged array the same bits."""
+    from setsynth.runtime import simulator
+    fams = reference
+    new = simulator.simulate(fams.scenario, fams, seed=0, steps=250)
+    monkeypatch.setattr(simulator, "ModeLog", _OracleLog)
+    old = simulator.simulate(fams.scenario, fams, seed=0, steps=250)
+    for k in ("state", "reference", "input", "mode", "set_index", "level", "chain", "corridor", "predecessor",
+              "lateral", "heading", "action", "safety"):
+        a, b = getattr(new, k), getattr(old, k)
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), k
+    assert new.events == old.events and len(set(new.mode.ravel().tolist())) > 1
