@@ -31,7 +31,7 @@ def write_run(path, run) -> None:
         proto_data = dict(getattr(run, "protocol", None) or {})
         if "uav_types" in proto_data:         # heterogeneous teams: every UAV's type ("" = top level)
             g.attrs["types"] = [str(t) for t in proto_data.pop("uav_types")]
-        gz = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+        gz = {"compression": "gzip", "compression_opts": 1, "shuffle": True}      # (level 1: docs §7.8)
         g.create_dataset("state", data=run.state, **gz).attrs.update(
             {"units": "m, m, m/s, m/s", "description": "row k is UAV k+1: [p_x, p_y, v_x, v_y]"})
         g.create_dataset("input", data=run.input, **gz).attrs.update(

@@ -214,3 +214,25 @@ def test_mode_log_whole_run(reference, monkeypatch):
         a, b = getattr(new, k), getattr(old, k)
         assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), k
     assert new.events == old.events and len(set(new.mode.ravel().tolist())) > 1
+
+
+def test_run_file_level_one_reads_back_the_same(reference, tmp_path):
+    """The run file at gzip level 1 (with shuffle, h5py's chunks): every array reads back bit for
+    bit, every compressed dataset is plain gzip (deflate) + shuffle, readable by any HDF5 reader."""
+    import h5py
+
+    from setsynth.runtime.runfile import read_run
+    from setsynth.runtime.simulator import simulate
+    run = simulate(reference.scenario, reference, seed=0, steps=40)
+    run.write(tmp_path / "r.h5")
+    back = read_run(tmp_path / "r.h5")
+    for k, f in (("state", "state"), ("input", "input"), ("mode", "mode"), ("set_index", "set_index"),
+                 ("level", "level"), ("chain", "chain_position"), ("reference", "reference"), ("action", "action"),
+                 ("predecessor", "predecessor"), ("lateral", "lateral"), ("heading", "heading"),
+                 ("safety", "safety")):
+        a, b = getattr(run, k), back[f]
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), k
+    with h5py.File(tmp_path / "r.h5") as f:
+        for name in ("uav/state", "uav/input", "uav/heading", "safety"):
+            ds = f[name]
+            assert ds.compression == "gzip" and ds.compression_opts == 1 and ds.shuffle, name
