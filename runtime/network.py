@@ -89,6 +89,15 @@ class Network:
         a, b = pr[:, 0].astype(np.int64), pr[:, 1].astype(np.int64)
         return np.sort(np.concatenate([a * L + b, b * L + a]))
 
+    def _keys32(self, P, near=None) -> np.ndarray:
+        """:meth:`keys` as int32 (k,), for teams with ``L * L < 2**31`` (every key fits): the same
+        values, so the same sorted order (the keys are distinct), by a value sort of half the
+        width (:meth:`send`; the rows it queues are int64 as before)."""
+        pr = np.asarray(self.near_pairs(P) if near is None else near, np.intp).reshape(-1, 2)
+        L = len(self.ids)
+        a, b = pr[:, 0].astype(np.int32), pr[:, 1].astype(np.int32)
+        return np.sort(np.concatenate([a * np.int32(L) + b, b * np.int32(L) + a]))
+
     def pairs(self, P, near=None) -> np.ndarray:
         """All (sender row, receiver row) pairs within range, both directions, sorted: (k, 2).
         ``near``: :meth:`near_pairs` of the same positions, if known."""
@@ -105,7 +114,7 @@ class Network:
         if L <= SMALL and self.drop == 0 and self.delay == 0:     # a few UAVs, no faults: Python ints
             self._send_small(t, outbox, self._near_small(P) if pairs is None else pairs)
             return
-        key = self.keys(P, pairs)
+        key = self._keys32(P, pairs) if L * L < 2 ** 31 else self.keys(P, pairs)
         n = len(key)
         keep = ~(self.rng.random(n) < self.drop) if self.drop > 0 else None
         lag = self.rng.integers(0, self.delay + 1, n) if self.delay > 0 else None
@@ -121,7 +130,7 @@ class Network:
                 r, s = np.divmod(kk, L)          # other way round is sorted by (receiver, sender)
             else:
                 r, s = np.divmod(np.sort((kk % L) * L + kk // L), L)
-            self.pending.setdefault(t + 1 + k, []).append((t, s, r))
+            self.pending.setdefault(t + 1 + k, []).append((t, s.astype(np.int64), r.astype(np.int64)))
 
     def _send_small(self, t: int, outbox: list, pairs) -> None:
         """:meth:`send` of a team of at most :data:`SMALL` UAVs without losses or delays (no draw

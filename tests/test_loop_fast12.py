@@ -236,3 +236,71 @@ def test_run_file_level_one_reads_back_the_same(reference, tmp_path):
         for name in ("uav/state", "uav/input", "uav/heading", "safety"):
             ds = f[name]
             assert ds.compression == "gzip" and ds.compression_opts == 1 and ds.shuffle, name
+
+
+def _send_oracle(self, t, P, outbox, pairs=None):
+    """``Network.send``'s general path as it was (ebf4124): int64 keys, faults drawn when asked for."""
+    from setsynth.runtime.network import _boxed
+    L = len(self.ids)
+    key = self.keys(P, pairs)
+    n = len(key)
+    keep = ~(self.rng.random(n) < self.drop) if self.drop > 0 else None
+    lag = self.rng.integers(0, self.delay + 1, n) if self.delay > 0 else None
+    if keep is not None:
+        key = key[keep]
+        lag = lag[keep] if lag is not None else None
+    self.sent[t] = _boxed(outbox)
+    groups = [(0, key)] if lag is None else [(k, key[lag == k]) for k in range(self.delay + 1)]
+    for k, kk in groups:
+        if not len(kk):
+            continue
+        if keep is None and lag is None:
+            r, s = np.divmod(kk, L)
+        else:
+            r, s = np.divmod(np.sort((kk % L) * L + kk // L), L)
+        self.pending.setdefault(t + 1 + k, []).append((t, s, r))
+
+
+def _same_queue(a, b):
+    assert sorted(a.pending) == sorted(b.pending)
+    for due in a.pending:
+        assert len(a.pending[due]) == len(b.pending[due])
+        for (ta, sa, ra), (tb, sb, rb) in zip(a.pending[due], b.pending[due]):
+            assert ta == tb and sa.dtype == sb.dtype == np.int64 and ra.dtype == rb.dtype == np.int64
+            assert sa.tobytes() == sb.tobytes() and ra.tobytes() == rb.tobytes()
+    assert a.rng.bit_generator.state == b.rng.bit_generator.state
+
+
+@pytest.mark.parametrize("drop,delay", [(0.0, 0), (0.3, 0), (0.0, 2), (0.25, 3)])
+@pytest.mark.parametrize("L", [17, 60])
+def test_send_int32_keys_as_int64(L, drop, delay):
+    from setsynth.runtime.network import Network
+    rng = np.random.default_rng(L + 100 * delay)
+    a = Network(list(range(1, L + 1)), 20.0, drop, delay, np.random.default_rng(5))
+    b = Network(list(range(1, L + 1)), 20.0, drop, delay, np.random.default_rng(5))
+    for t in range(4):
+        P = rng.uniform(0, 60, size=(L, 2 + t % 2))
+        P[1] = P[0] + np.array([20.0] + [0.0] * (P.shape[1] - 1))       # exactly at the radius
+        out = [("m", t, k) for k in range(L)]
+        a.send(t, P, out, pairs=a.near_pairs(P) if t % 2 else None)
+        _send_oracle(b, t, P, out)
+        _same_queue(a, b)
+        assert [m for m in a.sent[t]] == [m for m in b.sent[t]]
+        for due in range(t + 1):
+            ra, rb = a.due(due), b.due(due)
+            assert all(x.tobytes() == y.tobytes() for x, y in zip(ra, rb))
+
+
+def test_send_keys_past_int32_stay_int64():
+    """A team with L * L >= 2**31 (int32 keys would overflow) takes the int64 keys."""
+    from setsynth.runtime.network import Network
+    L = 46341
+    P = np.zeros((L, 2))
+    P[:, 0] = np.arange(L) * 10.0
+    P[L - 1, 0] = P[L - 2, 0] + 5.0                    # one pair, the largest rows
+    a = Network(list(range(L)), 6.0)
+    b = Network(list(range(L)), 6.0)
+    a.send(0, P, [None] * L)
+    _send_oracle(b, 0, P, [None] * L)
+    _same_queue(a, b)
+    assert a.pending[1][0][1].tolist() == [L - 1, L - 2]
