@@ -302,7 +302,7 @@ class ModeLog:
     head : ndarray (T, L, d)
     """
 
-    def __init__(self, ilog, lat, head):
+    def __init__(self, ilog, lat, head) -> None:
         self.ilog, self.lat, self.head = ilog, lat, head
         self._il: list | None = None     # the last row's integer tuples and heading objects
         self._he: list | None = None
