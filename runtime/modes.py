@@ -251,6 +251,10 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 _HALF: dict = {}
 
+#: :func:`_far_l`'s first threshold ``dist · (1 + 1e-9)`` for the breadcrumb distance 0.5 (the same
+#: product: Python folds ``1.0 + 1e-9`` as it adds at run time, and 0.5 · c is exact)
+_FAR_HI = 0.5 * (1.0 + 1e-9)
+
 #: slot offsets of headings that cannot change, for the whole process: (id(heading), Δlateral,
 #: Δlevel, spacing) -> (heading, the Modes._off entry) (Modes._slot_offset)
 _OFFSETS: dict = {}
@@ -462,7 +466,15 @@ class Modes:
         """(target, slots for DMPC or None): the predecessor's reference plus the slot offset, and
         its assumed trajectory shifted by the message's age (16). When an obstacle hides the slot
         from the reference ``r``, the target is the latest visible point of the predecessor's trail
-        (it flew round the obstacle) and there are no DMPC slots."""
+        (it flew round the obstacle) and there are no DMPC slots.
+
+        In 2-D the helpers' first tests run inline, in the same operations (no call when they
+        decide): the breadcrumb test's screens of :func:`_far_l` (dist 0.5), the remembered slot
+        offset of the same heading object (:meth:`_slot_offset`'s first test), the clip of
+        :meth:`Team.clip_slot_l` in the box it last used for this model and shape, and
+        :meth:`visible`'s no-obstacle-near screen (:meth:`Team.obstacles_far` of the length bound
+        plus ρ, the team's remembered gap of ``r`` when it is that object); the helpers decide
+        every other case (``tests/test_modes_fast12.py``)."""
         pre = self.pre
         pm = know.message(pre)
         if pm is None or pm.mode not in ("grid", "done"):
@@ -470,32 +482,78 @@ class Modes:
         ref = know.reference(pre)                # the freshest, relayed if need be (a copy)
         rl = ref.tolist()
         trail = self.trail
+        two = len(rl) == 2
         if trail:                                               # ‖trail[-1] − ref‖ >= 0.5
             q = trail[-1]
-            tl = self._trail_l
-            if tl is None or tl[0] is not q:                    # (a breadcrumb is read-only: its floats kept)
-                tl = self._trail_l = (q, q.tolist())
-            far = _far_l(tl[1], rl, q, ref, 0.5)
+            tq = self._trail_l
+            if tq is None or tq[0] is not q:                    # (a breadcrumb is read-only: its floats kept)
+                tq = self._trail_l = (q, q.tolist())
+            ql = tq[1]
+            far = None
+            if two and len(ql) == 2:                            # _far_l's first two screens, inline
+                v0, v1 = abs(ql[0] - rl[0]), abs(ql[1] - rl[1])
+                m = v0 if v0 > 0.0 else 0.0
+                if v1 > m:
+                    m = v1
+                if m >= _FAR_HI:
+                    far = True
+                elif (v0 + v1) * (1.0 + 1e-9) + 1e-150 < 0.5:
+                    far = False
+            if far is None:
+                far = _far_l(ql, rl, q, ref, 0.5)
         if not trail or far:
             ref.setflags(write=False)           # (a copy of the table's: the trail's own, never changed)
             trail.append(ref)
             if len(trail) > 200:
                 del trail[:-200]
         h = self.heading = pm.heading
-        off, ol = self._slot_offset(h)
         T = self.T
-        tl = T.clip_slot_l(rl, ol)                              # clip(ref + off), as floats
-        target = np.array(tl)
-        if T.obstacles:                                         # (visible without obstacles: True)
-            vis = self.visible(r, target, r.tolist(), tl)
+        hit = self._off                                         # _slot_offset's first test, inline
+        if hit is not None and hit[5] is h and hit[1] == self.lateral - self.pre_lateral \
+                and hit[2] == self.pre_rise and hit[3] == T.spacing:
+            off, ol = hit[4], hit[6]
         else:
+            off, ol = self._slot_offset(h)
+        box = T._slot_last
+        if two and len(ol) == 2 and box is not None and box[0] is T.model and box[1] is T.shape:
+            # clip_slot_l's 2-D form, inline (its remembered box of this model and shape)
+            lo, hi = box[4], box[5]
+            q0, q1 = rl[0] + ol[0], rl[1] + ol[1]
+            if lo[0] > q0:
+                q0 = lo[0]
+            if hi[0] < q0:
+                q0 = hi[0]
+            if lo[1] > q1:
+                q1 = lo[1]
+            if hi[1] < q1:
+                q1 = hi[1]
+            tl = [q0, q1]
+        else:
+            tl = T.clip_slot_l(rl, ol)                          # clip(ref + off), as floats
+        target = np.array(tl)
+        if not T.obstacles:                                     # (visible without obstacles: True)
             vis = True
+        else:
+            al = r.tolist()
+            vis = None
+            box = T._ob_box
+            if two and len(al) == 2 and box is not None:
+                # visible's first test: obstacles_far(r, _length_bound(r, target) + ρ)
+                hw = self._rho
+                if hw is None or hw[0] is not T.shape:
+                    hw = self._rho = (T.shape, _half_width(T.shape))
+                gl = T._gap_last
+                g = gl[1] if gl is not None and gl[0] is r else T._gap_all(r)
+                if g > (abs(tl[0] - al[0]) + abs(tl[1] - al[1])) * (1.0 + 1e-9) + 1e-150 + hw[1]:
+                    vis = True
+            if vis is None:
+                vis = self.visible(r, target, al, tl)
         if not vis:
             # follow the trail: from the trail point nearest to r, the farthest one in sight
             E = np.array(self.trail) - r
             k0 = int(np.argmin(np.sqrt(np.add.reduce(E * E, axis=1))))
             for q in reversed(self.trail[k0 + 1:]):
-                if self.visible(r, q):
+                if self.visible(r, q, al):
                     return q, None
             return self.trail[min(k0 + 1, len(self.trail) - 1)], None
         shift = t - pm.t
