@@ -313,6 +313,7 @@ class Modes:
         #                                  the heading if it cannot change (else None), the offset as floats)
         self._trail_l = None             # (trail[-1], its floats): the last breadcrumb (read-only) as floats
         self._rho = None                 # visible's (shape, half width) of the agent's own shape
+        self._probe_last = None          # _visible_2d's last blocking probe: (obstacle, probe point x, y)
 
     def set_topology(self, order):
         self.trail: list = []            # the predecessor's references, as heard (breadcrumbs)
@@ -575,9 +576,15 @@ class Modes:
         if hw is None or hw[0] is not T.shape:
             hw = self._rho = (T.shape, _half_width(T.shape))
         rho = hw[1]                                      # the hold set's smallest half-width
+        if al is None:
+            al = a.tolist()
+        if bl is None:
+            bl = b.tolist()
         if T.obstacles_far(a, _length_bound(a, b, al, bl) + rho):
             return True                                  # no obstacle near (see _length_bound)
         D = b - a
+        if len(al) == 2 and T._ob_boxes is not None:
+            return self._visible_2d(T, a, D, al, bl, rho)
         L = np.sqrt(D @ D)
         near = T.obstacles_near_list(a, L + rho)
         if not near:
@@ -617,6 +624,73 @@ class Modes:
                                 return False
         for k in near:
             ob = T.obstacles[k]
+            if ob.shape[1] == 2:                        # every sample at once
+                if not segment_clear_2d(ob, a + S[:, None] * D, rho):
+                    return False
+                continue
+            for s in S:
+                p = a + s * D
+                q, inside = closest_point(ob, p)
+                if inside or np.linalg.norm(q - p) < rho:
+                    return False
+        return True
+
+    def _visible_2d(self, T, a, D, al, bl, rho) -> bool:
+        """:meth:`visible` past its first screen, in 2-D with a few obstacles (the team's Python-float
+        boxes): the same tests in the same operations, unrolled — the length ``sqrt(D·D)`` (``math``'s
+        root of numpy's dot: the same correctly rounded value as ``np.sqrt``), the near obstacles,
+        the box filter with the builtins' min/max picks, the coordinates' 1e100 check, the probes and
+        the full sampled test. One probe more is tried first: the one (obstacle, probe point) that
+        last found a blocked sample for this agent, if that obstacle passed the box filter — a
+        blocked probe means the full test fails (:func:`blocked_sample`), so the answer is the same
+        whichever probe is tried first; only fewer are tried (consecutive segments from one point,
+        a trail walked back, are blocked by the same corner)."""
+        L = math.sqrt(D @ D)
+        near = T.obstacles_near_list(a, L + rho)
+        if not near:
+            return True
+        a0, a1 = al
+        b0, b1 = bl
+        lo0 = b0 if b0 < a0 else a0                      # min(a_k, b_k), max(a_k, b_k) as the builtins pick
+        lo1 = b1 if b1 < a1 else a1
+        hi0 = b0 if b0 > a0 else a0
+        hi1 = b1 if b1 > a1 else a1
+        boxes = T._ob_boxes
+        keep = []
+        for k in near:                                   # obstacles whose box (grown by rho) meets the segment's
+            (l0, l1), (h0, h1) = boxes[k]
+            if not (hi0 < l0 - rho or hi1 < l1 - rho or lo0 > h0 + rho or lo1 > h1 + rho):
+                keep.append(k)
+        if not keep:
+            return True
+        S = _samples(max(2, int(L / 0.25) + 1))
+        obs = T.obstacles
+        d0, d1 = b0 - a0, b1 - a1                       # D.tolist(): the same subtractions
+        if abs(a0) < 1e100 and abs(a1) < 1e100 and abs(d0) < 1e100 and abs(d1) < 1e100:
+            Dl = [d0, d1]
+            n = len(S)
+            last = self._probe_last
+            if last is not None and last[0] in keep:
+                pd = _probe_data(obs[last[0]])
+                if pd is not None and pd[3] and len(pd[0]) <= PROBE_EDGES and obs[last[0]].shape[1] == 2:
+                    if blocked_sample(pd[0], al, Dl, float(S[_probe_index(last[1], last[2], al, Dl, n)]), rho):
+                        return False
+            for k in keep:
+                ob = obs[k]
+                if ob.shape[1] != 2:
+                    continue
+                pd = _probe_data(ob)
+                if pd is not None and pd[3] and len(pd[0]) <= PROBE_EDGES:
+                    rows, c0, c1, _ = pd
+                    if blocked_sample(rows, al, Dl, float(S[_probe_index(c0, c1, al, Dl, n)]), rho):
+                        self._probe_last = (k, c0, c1)
+                        return False
+                    for r in rows:                      # then the samples nearest its vertices
+                        if blocked_sample(rows, al, Dl, float(S[_probe_index(r[0], r[1], al, Dl, n)]), rho):
+                            self._probe_last = (k, r[0], r[1])
+                            return False
+        for k in keep:
+            ob = obs[k]
             if ob.shape[1] == 2:                        # every sample at once
                 if not segment_clear_2d(ob, a + S[:, None] * D, rho):
                     return False

@@ -37,14 +37,14 @@ def _follower_slots_old(self, t, know, r):
     tl = T.clip_slot_l(rl, ol)
     target = np.array(tl)
     if T.obstacles:
-        vis = self.visible(r, target, r.tolist(), tl)
+        vis = _visible_old(self, r, target, r.tolist(), tl)
     else:
         vis = True
     if not vis:
         E = np.array(self.trail) - r
         k0 = int(np.argmin(np.sqrt(np.add.reduce(E * E, axis=1))))
         for q in reversed(self.trail[k0 + 1:]):
-            if self.visible(r, q):
+            if _visible_old(self, r, q):
                 return q, None
         return self.trail[min(k0 + 1, len(self.trail) - 1)], None
     shift = t - pm.t
@@ -54,6 +54,70 @@ def _follower_slots_old(self, t, know, r):
         if len(A) >= b:
             return target, A[shift: b] + off
     return target, None
+
+
+def _visible_old(self, a, b, al=None, bl=None) -> bool:
+    """Modes.visible of main ebf4124 (the oracle)."""
+    T = self.T
+    if not T.obstacles:
+        return True
+    hw = self._rho
+    if hw is None or hw[0] is not T.shape:
+        hw = self._rho = (T.shape, modes_mod._half_width(T.shape))
+    rho = hw[1]                                      # the hold set's smallest half-width
+    if T.obstacles_far(a, modes_mod._length_bound(a, b, al, bl) + rho):
+        return True                                  # no obstacle near (see _length_bound)
+    D = b - a
+    L = np.sqrt(D @ D)
+    near = T.obstacles_near_list(a, L + rho)
+    if not near:
+        return True
+    # obstacles whose box (grown by rho) meets the segment's box
+    boxes = T._ob_boxes
+    if boxes is not None:           # a few obstacles: the same comparisons in Python floats
+        al, bl = a.tolist(), b.tolist()
+        lo_s = [min(u, v) for u, v in zip(al, bl)]      # np.minimum / np.maximum: exact
+        hi_s = [max(u, v) for u, v in zip(al, bl)]
+        near = [k for k in near
+                if not (any(h < lo - rho for h, lo in zip(hi_s, boxes[k][0]))
+                        or any(lo2 > hi + rho for lo2, hi in zip(lo_s, boxes[k][1])))]
+    else:
+        seg_lo, seg_hi = np.minimum(a, b), np.maximum(a, b)
+        near = np.asarray(near, np.intp)
+        near = near[~(np.any(seg_hi < T.ob_lo[near] - rho, axis=1)
+                      | np.any(seg_lo > T.ob_hi[near] + rho, axis=1))].tolist()
+    if not len(near):
+        return True
+    S = modes_mod._samples(max(2, int(L / 0.25) + 1))
+    # first one sample per 2-D obstacle, in Python floats (the one nearest the obstacle's middle):
+    # a sample blocked there is blocked in segment_clear_2d too (blocked_sample), and the answer
+    # (False when any obstacle blocks) does not depend on the order the obstacles are tested in
+    if d2 := [k for k in near if T.obstacles[k].shape[1] == 2]:
+        al, Dl = a.tolist(), D.tolist()
+        if all(abs(v) < 1e100 for v in al + Dl):
+            n = len(S)
+            for k in d2:
+                pd = modes_mod._probe_data(T.obstacles[k])
+                if pd is not None and pd[3] and len(pd[0]) <= modes_mod.PROBE_EDGES:
+                    rows, c0, c1, _ = pd
+                    if modes_mod.blocked_sample(rows, al, Dl, float(S[modes_mod._probe_index(c0, c1, al, Dl, n)]), rho):
+                        return False
+                    for r in rows:                  # then the samples nearest its vertices
+                        i = modes_mod._probe_index(r[0], r[1], al, Dl, n)
+                        if modes_mod.blocked_sample(rows, al, Dl, float(S[i]), rho):
+                            return False
+    for k in near:
+        ob = T.obstacles[k]
+        if ob.shape[1] == 2:                        # every sample at once
+            if not modes_mod.segment_clear_2d(ob, a + S[:, None] * D, rho):
+                return False
+            continue
+        for s in S:
+            p = a + s * D
+            q, inside = modes_mod.closest_point(ob, p)
+            if inside or np.linalg.norm(q - p) < rho:
+                return False
+    return True
 
 
 class _Msg:
@@ -309,8 +373,76 @@ def test_reference_run_same_with_the_old_follower_slots(reference, monkeypatch):
     new = simulator.simulate(reference.scenario, reference, seed=0, steps=590, batched=True)
     assert len(seen) > 20                                  # the trail was followed
     monkeypatch.setattr(Modes, "follower_slots", _follower_slots_old)
+    monkeypatch.setattr(Modes, "visible", _visible_old)
     old = simulator.simulate(reference.scenario, reference, seed=0, steps=590, batched=True)
     for a, b in ((old.state, new.state), (old.reference, new.reference), (old.input, new.input),
                  (old.safety, new.safety)):
         assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
     assert repr(old.events) == repr(new.events)
+
+
+def _segments(rng, team, n):
+    """Segments round the team's obstacles: from one point to many (a trail walked back), ends on
+    vertices, at ρ from edges, inside, far; coordinates beyond 1e100 and non-finite ones."""
+    rho = modes_mod._half_width(team.shape)
+    out = []
+    for _ in range(n):
+        k = int(rng.integers(len(team.obstacles)))
+        ob = team.obstacles[k]
+        c, nrm = ob.mean(axis=0), team.ob_normals[k]
+        u = rng.random()
+        if u < 0.15:
+            a = ob[int(rng.integers(len(ob)))] + 0.0
+        elif u < 0.3:
+            i = int(rng.integers(len(ob)))
+            a = 0.5 * (ob[i] + ob[(i + 1) % len(ob)]) + rho * nrm[i]
+        elif u < 0.33:
+            a = c + np.array([1e100, 0.0]) if rng.random() < 0.5 else c + np.array([np.nan, 0.0])
+        else:
+            a = c + rng.normal(size=2) * rng.uniform(0.5, 12.0)
+        a = _ro(a)
+        for _ in range(int(rng.integers(1, 8))):
+            w = rng.random()
+            if w < 0.1:
+                b = ob[int(rng.integers(len(ob)))] + 0.0
+            elif w < 0.15:
+                b = a + np.array([0.0, 0.0])
+            else:
+                b = c + rng.normal(size=2) * rng.uniform(0.5, 12.0)
+            out.append((a, _ro(b)))
+    return out
+
+
+@pytest.mark.parametrize("probe_edges", [modes_mod.PROBE_EDGES, 0])
+def test_visible_same_answer_as_before(team, monkeypatch, probe_edges):
+    """Modes.visible (its 2-D path of few obstacles, with the remembered probe) against the code of
+    ebf4124, on segments from one point to many; the remembered probe set to any obstacle and point
+    first (it may only spare probes); with the array path of many obstacles too; without probes
+    (``PROBE_EDGES`` 0: the full sampled test decides every case)."""
+    monkeypatch.setattr(modes_mod, "PROBE_EDGES", probe_edges)
+    rng = np.random.default_rng(12)
+    md = Modes(min(team.starts), team)
+    ref = Modes(min(team.starts), team)
+    big = copy.copy(team)
+    big._ob_boxes = None
+    mb = Modes(min(team.starts), big)
+    seen = set()
+    for a, b in _segments(rng, team, 300):
+        want = _call_v(_visible_old, ref, a, b)
+        if rng.random() < 0.2:                                 # any remembered probe
+            k = int(rng.integers(len(team.obstacles)))
+            md._probe_last = (k, *rng.normal(size=2).tolist()) if probe_edges else None
+        got = _call_v(Modes.visible, md, a, b)
+        assert got == want
+        assert _call_v(Modes.visible, md, a, b, a.tolist(), b.tolist()) == want
+        assert _call_v(Modes.visible, mb, a, b) == want
+        seen.add(want)
+    assert seen >= {True, False}
+    assert (md._probe_last is not None) == (probe_edges > 0)
+
+
+def _call_v(f, md, a, b, al=None, bl=None):
+    try:
+        return f(md, a, b, al, bl)
+    except (OverflowError, ValueError) as e:
+        return type(e).__name__
