@@ -308,11 +308,25 @@ class Team:
     def _gap_all(self, p) -> float:
         """:func:`_box_gap` of p to the box of all obstacles; remembered for the last point given that
         cannot change (a read-only array owning its data, kept so that its id is not reused): an
-        agent asks for its reference twice in a step (free space, visibility)."""
+        agent asks for its reference twice in a step (free space, visibility). In 2-D
+        :func:`_box_gap`'s unrolled form inline (``tests/test_modes_fast12.py``)."""
         hit = self._gap_last
         if hit is not None and hit[0] is p:
             return hit[1]
-        g = _box_gap(p.tolist(), *self._ob_box)
+        pl = p.tolist()
+        lo, hi = self._ob_box
+        if len(pl) == 2:                 # _box_gap's 2-D form, inline (the same operations)
+            a, b = lo[0] - pl[0], pl[0] - hi[0]
+            g0 = b if b > a else a
+            if 0.0 > g0:
+                g0 = 0.0
+            a, b = lo[1] - pl[1], pl[1] - hi[1]
+            g1 = b if b > a else a
+            if 0.0 > g1:
+                g1 = 0.0
+            g = math.sqrt(g0 * g0 + g1 * g1)
+        else:
+            g = _box_gap(pl, lo, hi)
         if type(p) is np.ndarray and not p.flags.writeable and p.base is None:
             self._gap_last = (p, g)
         return g

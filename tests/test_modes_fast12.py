@@ -446,3 +446,54 @@ def _call_v(f, md, a, b, al=None, bl=None):
         return f(md, a, b, al, bl)
     except (OverflowError, ValueError) as e:
         return type(e).__name__
+
+
+def _fake_team(obstacles, d):
+    """A Team with just the obstacle boxes (what _gap_all and obstacles_near read)."""
+    from setsynth.runtime.team import Team
+    T = object.__new__(Team)
+    T.obstacles = obstacles
+    T.ob_lo = np.array([o.min(axis=0) for o in obstacles]).reshape(-1, d)
+    T.ob_hi = np.array([o.max(axis=0) for o in obstacles]).reshape(-1, d)
+    T._ob_box = (T.ob_lo.min(axis=0).tolist(), T.ob_hi.max(axis=0).tolist())
+    T._ob_boxes = list(zip(T.ob_lo.tolist(), T.ob_hi.tolist())) if len(obstacles) <= 16 else None
+    T._gap_last = T._near_last = None
+    return T
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_gap_all_same_bits_as_box_gap(d):
+    """Team._gap_all (2-D inline) against ``_box_gap`` of the box of all obstacles (the code it
+    replaces): points inside, on faces and corners, outside along one axis and diagonally, tiny and
+    huge gaps (underflow and overflow of the squares), signed zeros, NaN and infinities; read-only
+    points remembered, writable ones not."""
+    from setsynth.runtime.team import _box_gap
+    rng = np.random.default_rng(70 + d)
+    obs = [c + rng.uniform(0.2, 2.0, size=(5, d)) for c in rng.uniform(-10, 10, size=(4, d))]
+    T = _fake_team(obs, d)
+    lo, hi = (np.array(v) for v in T._ob_box)
+    pts = []
+    for _ in range(400):
+        u = rng.random()
+        p = lo + rng.random(d) * (hi - lo)
+        if u < 0.3:
+            k = int(rng.integers(d))
+            p[k] = [lo[k], hi[k]][int(rng.integers(2))]            # on a face
+            if rng.random() < 0.5:
+                p[k] += rng.choice([-1.0, 1.0]) * 10.0 ** rng.uniform(-200, 200)
+        elif u < 0.5:
+            p = np.where(rng.random(d) < 0.5, lo, hi)             # a corner, then out of it
+            p = p + rng.normal(size=d) * 10.0 ** rng.uniform(-170, 160)
+        elif u < 0.55:
+            p[int(rng.integers(d))] = [np.nan, np.inf, -np.inf, -0.0][int(rng.integers(4))]
+        elif u < 0.8:
+            p = p + rng.normal(size=d) * 30.0
+        pts.append(p)
+    for p in pts:
+        want = _box_gap(p.tolist(), *T._ob_box)
+        for q in (_ro(p), np.array(p)):
+            T._gap_last = None
+            g = T._gap_all(q)
+            assert np.float64(g).tobytes() == np.float64(want).tobytes(), (p, g, want)
+            assert (T._gap_last is not None) == (not q.flags.writeable)
+            assert T._gap_all(q) == g or (g != g)
