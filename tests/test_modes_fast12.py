@@ -290,6 +290,8 @@ def _drive(team, seed, steps=120, obstacle_free=False):
     return seen
 
 
+# (NaN and infinite references among the inputs: numpy warns on their differences, as on the old code)
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
 def test_follower_slots_same_bits_as_before(team):
     """The reference team (obstacles, 2-D): every branch, screens at their ties, NaN and infinite
     references, writable r, changed topology, forgotten boxes."""
