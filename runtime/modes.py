@@ -251,6 +251,10 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 _HALF: dict = {}
 
+#: :func:`_far_l`'s first threshold ``dist · (1 + 1e-9)`` for the breadcrumb distance 0.5 (the same
+#: product: Python folds ``1.0 + 1e-9`` as it adds at run time, and 0.5 · c is exact)
+_FAR_HI = 0.5 * (1.0 + 1e-9)
+
 #: slot offsets of headings that cannot change, for the whole process: (id(heading), Δlateral,
 #: Δlevel, spacing) -> (heading, the Modes._off entry) (Modes._slot_offset)
 _OFFSETS: dict = {}
@@ -309,6 +313,7 @@ class Modes:
         #                                  the heading if it cannot change (else None), the offset as floats)
         self._trail_l = None             # (trail[-1], its floats): the last breadcrumb (read-only) as floats
         self._rho = None                 # visible's (shape, half width) of the agent's own shape
+        self._probe_last = None          # _visible_2d's last blocking probe: (obstacle, probe point x, y)
 
     def set_topology(self, order):
         self.trail: list = []            # the predecessor's references, as heard (breadcrumbs)
@@ -462,7 +467,15 @@ class Modes:
         """(target, slots for DMPC or None): the predecessor's reference plus the slot offset, and
         its assumed trajectory shifted by the message's age (16). When an obstacle hides the slot
         from the reference ``r``, the target is the latest visible point of the predecessor's trail
-        (it flew round the obstacle) and there are no DMPC slots."""
+        (it flew round the obstacle) and there are no DMPC slots.
+
+        In 2-D the helpers' first tests run inline, in the same operations (no call when they
+        decide): the breadcrumb test's screens of :func:`_far_l` (dist 0.5), the remembered slot
+        offset of the same heading object (:meth:`_slot_offset`'s first test), the clip of
+        :meth:`Team.clip_slot_l` in the box it last used for this model and shape, and
+        :meth:`visible`'s no-obstacle-near screen (:meth:`Team.obstacles_far` of the length bound
+        plus ρ, the team's remembered gap of ``r`` when it is that object); the helpers decide
+        every other case (``tests/test_modes_fast12.py``)."""
         pre = self.pre
         pm = know.message(pre)
         if pm is None or pm.mode not in ("grid", "done"):
@@ -470,32 +483,78 @@ class Modes:
         ref = know.reference(pre)                # the freshest, relayed if need be (a copy)
         rl = ref.tolist()
         trail = self.trail
+        two = len(rl) == 2
         if trail:                                               # ‖trail[-1] − ref‖ >= 0.5
             q = trail[-1]
-            tl = self._trail_l
-            if tl is None or tl[0] is not q:                    # (a breadcrumb is read-only: its floats kept)
-                tl = self._trail_l = (q, q.tolist())
-            far = _far_l(tl[1], rl, q, ref, 0.5)
+            tq = self._trail_l
+            if tq is None or tq[0] is not q:                    # (a breadcrumb is read-only: its floats kept)
+                tq = self._trail_l = (q, q.tolist())
+            ql = tq[1]
+            far = None
+            if two and len(ql) == 2:                            # _far_l's first two screens, inline
+                v0, v1 = abs(ql[0] - rl[0]), abs(ql[1] - rl[1])
+                m = v0 if v0 > 0.0 else 0.0
+                if v1 > m:
+                    m = v1
+                if m >= _FAR_HI:
+                    far = True
+                elif (v0 + v1) * (1.0 + 1e-9) + 1e-150 < 0.5:
+                    far = False
+            if far is None:
+                far = _far_l(ql, rl, q, ref, 0.5)
         if not trail or far:
             ref.setflags(write=False)           # (a copy of the table's: the trail's own, never changed)
             trail.append(ref)
             if len(trail) > 200:
                 del trail[:-200]
         h = self.heading = pm.heading
-        off, ol = self._slot_offset(h)
         T = self.T
-        tl = T.clip_slot_l(rl, ol)                              # clip(ref + off), as floats
-        target = np.array(tl)
-        if T.obstacles:                                         # (visible without obstacles: True)
-            vis = self.visible(r, target, r.tolist(), tl)
+        hit = self._off                                         # _slot_offset's first test, inline
+        if hit is not None and hit[5] is h and hit[1] == self.lateral - self.pre_lateral \
+                and hit[2] == self.pre_rise and hit[3] == T.spacing:
+            off, ol = hit[4], hit[6]
         else:
+            off, ol = self._slot_offset(h)
+        box = T._slot_last
+        if two and len(ol) == 2 and box is not None and box[0] is T.model and box[1] is T.shape:
+            # clip_slot_l's 2-D form, inline (its remembered box of this model and shape)
+            lo, hi = box[4], box[5]
+            q0, q1 = rl[0] + ol[0], rl[1] + ol[1]
+            if lo[0] > q0:
+                q0 = lo[0]
+            if hi[0] < q0:
+                q0 = hi[0]
+            if lo[1] > q1:
+                q1 = lo[1]
+            if hi[1] < q1:
+                q1 = hi[1]
+            tl = [q0, q1]
+        else:
+            tl = T.clip_slot_l(rl, ol)                          # clip(ref + off), as floats
+        target = np.array(tl)
+        if not T.obstacles:                                     # (visible without obstacles: True)
             vis = True
+        else:
+            al = r.tolist()
+            vis = None
+            box = T._ob_box
+            if two and len(al) == 2 and box is not None:
+                # visible's first test: obstacles_far(r, _length_bound(r, target) + ρ)
+                hw = self._rho
+                if hw is None or hw[0] is not T.shape:
+                    hw = self._rho = (T.shape, _half_width(T.shape))
+                gl = T._gap_last
+                g = gl[1] if gl is not None and gl[0] is r else T._gap_all(r)
+                if g > (abs(tl[0] - al[0]) + abs(tl[1] - al[1])) * (1.0 + 1e-9) + 1e-150 + hw[1]:
+                    vis = True
+            if vis is None:
+                vis = self.visible(r, target, al, tl)
         if not vis:
             # follow the trail: from the trail point nearest to r, the farthest one in sight
             E = np.array(self.trail) - r
             k0 = int(np.argmin(np.sqrt(np.add.reduce(E * E, axis=1))))
             for q in reversed(self.trail[k0 + 1:]):
-                if self.visible(r, q):
+                if self.visible(r, q, al):
                     return q, None
             return self.trail[min(k0 + 1, len(self.trail) - 1)], None
         shift = t - pm.t
@@ -517,9 +576,15 @@ class Modes:
         if hw is None or hw[0] is not T.shape:
             hw = self._rho = (T.shape, _half_width(T.shape))
         rho = hw[1]                                      # the hold set's smallest half-width
+        if al is None:
+            al = a.tolist()
+        if bl is None:
+            bl = b.tolist()
         if T.obstacles_far(a, _length_bound(a, b, al, bl) + rho):
             return True                                  # no obstacle near (see _length_bound)
         D = b - a
+        if len(al) == 2 and T._ob_boxes is not None:
+            return self._visible_2d(T, a, D, al, bl, rho)
         L = np.sqrt(D @ D)
         near = T.obstacles_near_list(a, L + rho)
         if not near:
@@ -559,6 +624,73 @@ class Modes:
                                 return False
         for k in near:
             ob = T.obstacles[k]
+            if ob.shape[1] == 2:                        # every sample at once
+                if not segment_clear_2d(ob, a + S[:, None] * D, rho):
+                    return False
+                continue
+            for s in S:
+                p = a + s * D
+                q, inside = closest_point(ob, p)
+                if inside or np.linalg.norm(q - p) < rho:
+                    return False
+        return True
+
+    def _visible_2d(self, T, a, D, al, bl, rho) -> bool:
+        """:meth:`visible` past its first screen, in 2-D with a few obstacles (the team's Python-float
+        boxes): the same tests in the same operations, unrolled — the length ``sqrt(D·D)`` (``math``'s
+        root of numpy's dot: the same correctly rounded value as ``np.sqrt``), the near obstacles,
+        the box filter with the builtins' min/max picks, the coordinates' 1e100 check, the probes and
+        the full sampled test. One probe more is tried first: the one (obstacle, probe point) that
+        last found a blocked sample for this agent, if that obstacle passed the box filter — a
+        blocked probe means the full test fails (:func:`blocked_sample`), so the answer is the same
+        whichever probe is tried first; only fewer are tried (consecutive segments from one point,
+        a trail walked back, are blocked by the same corner)."""
+        L = math.sqrt(D @ D)
+        near = T.obstacles_near_list(a, L + rho)
+        if not near:
+            return True
+        a0, a1 = al
+        b0, b1 = bl
+        lo0 = b0 if b0 < a0 else a0                      # min(a_k, b_k), max(a_k, b_k) as the builtins pick
+        lo1 = b1 if b1 < a1 else a1
+        hi0 = b0 if b0 > a0 else a0
+        hi1 = b1 if b1 > a1 else a1
+        boxes = T._ob_boxes
+        keep = []
+        for k in near:                                   # obstacles whose box (grown by rho) meets the segment's
+            (l0, l1), (h0, h1) = boxes[k]
+            if not (hi0 < l0 - rho or hi1 < l1 - rho or lo0 > h0 + rho or lo1 > h1 + rho):
+                keep.append(k)
+        if not keep:
+            return True
+        S = _samples(max(2, int(L / 0.25) + 1))
+        obs = T.obstacles
+        d0, d1 = b0 - a0, b1 - a1                       # D.tolist(): the same subtractions
+        if abs(a0) < 1e100 and abs(a1) < 1e100 and abs(d0) < 1e100 and abs(d1) < 1e100:
+            Dl = [d0, d1]
+            n = len(S)
+            last = self._probe_last
+            if last is not None and last[0] in keep:
+                pd = _probe_data(obs[last[0]])
+                if pd is not None and pd[3] and len(pd[0]) <= PROBE_EDGES and obs[last[0]].shape[1] == 2:
+                    if blocked_sample(pd[0], al, Dl, float(S[_probe_index(last[1], last[2], al, Dl, n)]), rho):
+                        return False
+            for k in keep:
+                ob = obs[k]
+                if ob.shape[1] != 2:
+                    continue
+                pd = _probe_data(ob)
+                if pd is not None and pd[3] and len(pd[0]) <= PROBE_EDGES:
+                    rows, c0, c1, _ = pd
+                    if blocked_sample(rows, al, Dl, float(S[_probe_index(c0, c1, al, Dl, n)]), rho):
+                        self._probe_last = (k, c0, c1)
+                        return False
+                    for r in rows:                      # then the samples nearest its vertices
+                        if blocked_sample(rows, al, Dl, float(S[_probe_index(r[0], r[1], al, Dl, n)]), rho):
+                            self._probe_last = (k, r[0], r[1])
+                            return False
+        for k in keep:
+            ob = obs[k]
             if ob.shape[1] == 2:                        # every sample at once
                 if not segment_clear_2d(ob, a + S[:, None] * D, rho):
                     return False
