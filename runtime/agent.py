@@ -113,6 +113,13 @@ class StackedRows:
         return hit[2][k]
 
 
+#: the region screens' absolute floor (:func:`clear_of`, ``Agent._free_options``): with subnormal rows or
+#: products the relative margin SCREEN·M underflows to 0 while a product's rounding still errs by
+#: 2⁻¹⁰⁷⁴; above the floor every such absolute error is far smaller than the margin (session 11's
+#: review: a region row of 2⁻¹⁰⁷⁴ was screened out where the exact test kept the region)
+SCREEN_FLOOR = 1e-300
+
+
 def clear_of(T, R) -> np.ndarray:
     """A screen of :meth:`Agent._free_options` for references R (L, d) of team ``T``, (L,) bool:
     True where (a) the Euclidean distance from r to the bounding box of all obstacles' points is
@@ -120,7 +127,7 @@ def clear_of(T, R) -> np.ndarray:
     the gap of r to that box, or to each obstacle's own box inside it, each operation correctly
     rounded (a relative error of a few units of 2⁻⁵³ of the gap) — is empty; and (b) every corridor
     region ``(A, b)`` (:meth:`~.controllers.Tube.region_rows`) has a row with ``A_i r`` above ``b_i``
-    by more than :data:`~.families.SCREEN` of ``Σ_k |A_ik r_k| + |b_i|`` — the margin of
+    by more than :data:`~.families.SCREEN` of ``Σ_k |A_ik r_k| + |b_i|`` plus :data:`SCREEN_FLOOR` — the margin of
     ``_free_options``' own screen: ``A.dot(r)`` in any order of summation is then above ``b_i`` too,
     so the exact test fails. Where True, ``_free_options`` finds no obstacle row and no region: its
     answer is the arena's piece and the exit rows alone. NaN or infinite data: False (the full
@@ -146,7 +153,7 @@ def _clear_of(T, R) -> np.ndarray:
         A, b = np.asarray(A, float), np.asarray(b, float)
         V = R.dot(A.T) - b
         M = AR.dot(np.abs(A).T) + np.abs(b)
-        ok &= (V > SCREEN * M).any(axis=1)
+        ok &= (V > SCREEN * M + SCREEN_FLOOR).any(axis=1)
     return ok
 
 
@@ -384,7 +391,7 @@ class Agent:
                         s += v
                         sa += abs(v)
                 bi = bl[i]
-                if s > bi + SCREEN * (sa + abs(bi)):
+                if s > bi + SCREEN * (sa + abs(bi)) + SCREEN_FLOOR:
                     continue
                 for i, (v, bi) in enumerate(zip(A.dot(r).tolist(), bl)):    # le_all(A @ r, b) (.dot: @'s bits)
                     if not v <= bi:

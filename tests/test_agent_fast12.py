@@ -429,3 +429,66 @@ def test_pack_blocks_same_bytes_as_before(d):
             for m, w in zip(msgs, want):
                 got = m.__dict__["_block"]
                 assert got.shape == w.shape and got.dtype == w.dtype and got.tobytes() == w.tobytes()
+
+
+def test_region_screen_has_an_absolute_floor_for_subnormal_rows():
+    """Session 11's review: with a subnormal region row the relative margin SCREEN·M underflows to 0,
+    and ``R.dot(A.T)`` rounds the products otherwise than the exact test's ``A.dot(r)``; the screen
+    must then leave the decision to the exact test (never say "outside" where the test keeps it)."""
+    from setsynth.runtime.agent import clear_of
+    from setsynth.runtime.team import Team
+
+    class _Tube:
+        def region_rows(self, reg):
+            return reg
+
+    class _Cor:
+        def __init__(self, reg):
+            self.region = reg
+
+    t = 2.0 ** -1074
+    cases = [([[t, 3 * 2.0 ** -1000]], [1.0, 2.0 ** -75]), ([[3 * 2.0 ** -1000, t]], [2.0 ** -75, 1.0])]
+    for A0, r0 in cases:
+        A, r, b = np.array(A0), np.array(r0), np.array([2 * t])
+        T = object.__new__(Team)
+        T.obstacles, T.R, T.tube, T.corridors = [], 1.0, _Tube(), [_Cor((A, b))]
+        R = np.vstack([r] * 20)
+        inside = bool((A.dot(r) <= b).all())           # the exact test of _free_options
+        screened = clear_of(T, R)
+        assert not (screened.any() and inside)
+
+
+def test_free_options_region_screen_has_the_same_floor():
+    """``_free_options``' own first-row screen, in the same subnormal case: the region the exact test
+    keeps (``A.dot(r) <= b``) must be among the options."""
+    from setsynth.runtime.agent import Agent
+
+    t = 2.0 ** -1074
+    A, r, b = np.array([[t, 3 * 2.0 ** -1000]]), np.array([1.0, 2.0 ** -75]), np.array([2 * t])
+    Ga, ga = np.array([[1.0, 0.0]]), np.array([10.0])
+    G, g = np.array([[0.0, 1.0]]), np.array([5.0])
+
+    class _Tube:
+        def arena_piece(self):
+            return Ga, ga
+
+        def region_rows(self, reg):
+            return A, b
+
+        def region_piece(self, reg):
+            return G, g
+
+    class _T:
+        tube, R, corridors = _Tube(), 1.0, [type("C", (), {"region": 0})()]
+
+        def obstacles_near_list(self, p, radius):
+            return []
+
+    ag = object.__new__(Agent)
+    ag.T, ag.r, ag._regions = _T(), r, None
+    ag.know = type("K", (), {"aggregated": {}})()
+    ag.modes = type("M", (), {"mode": "grid"})()
+    r.setflags(write=False)
+    opts = ag._free_options()
+    kept = bool((A.dot(r) <= b).all())
+    assert any(o[0] is G for o in opts) == kept
