@@ -17,7 +17,7 @@ import numpy as np
 from .batch import evidence_pass, rows_pass
 from .families import SCREEN
 from .knowledge import Knowledge, Need, ages_of
-from .messages import Assumed, HoldBatch, Message, Relay
+from .messages import Assumed, HoldBatch, Message, Relay, put_rows
 from .modes import Modes, closest_point
 from .obstacles import obstacle_row
 from .separation import bounds, certify_rows, isclose, motion_bounds, rowdot, rownorm
@@ -70,19 +70,12 @@ class StackedRows:
         g = np.empty(n)
         A = np.asarray(rows.A, np.int64)
         at = np.arange(P) + m * A                      # entry e of agent A[e]: after A[e] motion blocks
-        Gs = rows.G
-        if type(Gs) is np.ndarray and Gs.dtype == np.float64 and Gs.shape == (P, d) and Gs.flags.c_contiguous:
-            # each row as one d·8-byte item: a 1-D gather of raw copies (``G[at] = Gs``'s bytes), ~10x
-            # faster than numpy's 2-D fancy assignment
-            V = np.dtype((np.void, 8 * d))
-            G.view(V).reshape(n)[at] = Gs.view(V).reshape(P)
-        else:
-            G[at] = Gs
+        put_rows(G, at, rows.G)                        # (G[at] = rows.G, as raw 8·d-byte items)
         g[at] = rows.g
         end = np.asarray(rows.off[1:], np.int64) + m * np.arange(1, L + 1)     # agent k's block ends here
         mv = (end - m)[:, None] + np.arange(m)          # (L, 2d): its motion rows
         E = np.vstack([np.eye(d), -np.eye(d)])
-        G.view(np.dtype((np.void, 8 * d))).reshape(n)[mv] = E.view(np.dtype((np.void, 8 * d))).reshape(m)
+        put_rows(G, mv, E)
         s = motion_step(delta, d)
         g[mv] = np.concatenate([R + s, -(R - s)], axis=1)
         G.setflags(write=False)
@@ -140,8 +133,7 @@ def _clear_of(T, R) -> np.ndarray:
     L, d = R.shape
     ok = np.ones(L, bool)
     if T.obstacles:
-        P = np.concatenate([np.asarray(o, float).reshape(-1, d) for o in T.obstacles])
-        lo, hi = P.min(axis=0), P.max(axis=0)
+        lo, hi = (np.array(v) for v in T._ob_box)      # the box of all obstacles' points (the team's)
         G = np.maximum(np.maximum(lo - R, R - hi), 0.0)
         D = np.sqrt(np.einsum("ij,ij->i", G, G))
         rad = float(T.R)

@@ -279,6 +279,20 @@ def own_rows(msgs) -> np.ndarray:
 PACK_ITEMS = 256
 
 
+def put_rows(B, at, X) -> None:
+    """``B[at] = X`` for arrays of rows (B (n, c), X (k, c); ``at`` an index or mask of B's rows): when
+    both are C-contiguous float64, each row as one c·8-byte item — a 1-D assignment of raw copies,
+    the bytes of numpy's 2-D fancy or masked one and several times faster on many rows; otherwise
+    that assignment itself."""
+    c = B.shape[1]
+    if (type(X) is np.ndarray and X.dtype == np.float64 and X.ndim == 2 and X.shape[1] == c
+            and X.flags.c_contiguous and B.dtype == np.float64 and B.flags.c_contiguous):
+        V = np.dtype((np.void, 8 * c))
+        B.view(V).reshape(len(B))[at] = X.view(V).reshape(len(X))
+    else:
+        B[at] = X
+
+
 def pack_blocks(msgs, M, off) -> None:
     """Build the packed entries (``Message._block``) of many messages at once: message k's block is
     its own entry, then the relayed rows ``M[off[k]:off[k+1]]`` (its ``relay.M``), the same values
@@ -301,14 +315,9 @@ def pack_blocks(msgs, M, off) -> None:
     rel = np.ones(N, bool)                         # the relayed rows: all but the own ones, in order
     rel[own] = False
     O = own_rows(msgs)
-    if N >= PACK_ITEMS and all(type(X) is np.ndarray and X.dtype == np.float64 and X.ndim == 2 and X.shape[1] == c
-                               and X.flags.c_contiguous for X in (M, O)):
-        # each row as one c·8-byte item: 1-D assignments of raw copies (the bytes of B[rel] = M and
-        # B[own] = O), several times faster than numpy's 2-D masked and fancy assignments on many rows
-        V = np.dtype((np.void, 8 * c))
-        Bv = B.view(V).reshape(N)
-        Bv[rel] = M.view(V).reshape(len(M))
-        Bv[own] = O.view(V).reshape(n)
+    if N >= PACK_ITEMS:             # (the rows as raw items: the bytes of the assignments below)
+        put_rows(B, rel, M)
+        put_rows(B, own, O)
     else:
         B[rel] = M
         B[own] = O
