@@ -80,23 +80,16 @@ class Network:
                     out.append((i, j))
         return out
 
-    def keys(self, P, near=None) -> np.ndarray:
+    def keys(self, P, near=None, dtype=np.int64) -> np.ndarray:
         """The directed pairs within range as sorted keys ``sender · L + receiver`` (k,): the order
         of :meth:`pairs` (keys are distinct, so one value sort is the lexicographic order).
-        ``near``: :meth:`near_pairs` of the same positions, if known."""
+        ``near``: :meth:`near_pairs` of the same positions, if known. ``dtype``: np.int32 for teams
+        with ``L * L < 2**31`` (every key fits): the same values, so the same sorted order, by a value
+        sort of half the width (:meth:`send`; the rows it queues are int64 either way)."""
         pr = np.asarray(self.near_pairs(P) if near is None else near, np.intp).reshape(-1, 2)
-        L = len(self.ids)
-        a, b = pr[:, 0].astype(np.int64), pr[:, 1].astype(np.int64)
+        L = dtype(len(self.ids))
+        a, b = pr[:, 0].astype(dtype), pr[:, 1].astype(dtype)
         return np.sort(np.concatenate([a * L + b, b * L + a]))
-
-    def _keys32(self, P, near=None) -> np.ndarray:
-        """:meth:`keys` as int32 (k,), for teams with ``L * L < 2**31`` (every key fits): the same
-        values, so the same sorted order (the keys are distinct), by a value sort of half the
-        width (:meth:`send`; the rows it queues are int64 as before)."""
-        pr = np.asarray(self.near_pairs(P) if near is None else near, np.intp).reshape(-1, 2)
-        L = len(self.ids)
-        a, b = pr[:, 0].astype(np.int32), pr[:, 1].astype(np.int32)
-        return np.sort(np.concatenate([a * np.int32(L) + b, b * np.int32(L) + a]))
 
     def pairs(self, P, near=None) -> np.ndarray:
         """All (sender row, receiver row) pairs within range, both directions, sorted: (k, 2).
@@ -114,7 +107,7 @@ class Network:
         if L <= SMALL and self.drop == 0 and self.delay == 0:     # a few UAVs, no faults: Python ints
             self._send_small(t, outbox, self._near_small(P) if pairs is None else pairs)
             return
-        key = self._keys32(P, pairs) if L * L < 2 ** 31 else self.keys(P, pairs)
+        key = self.keys(P, pairs, np.int32 if L * L < 2 ** 31 else np.int64)
         n = len(key)
         keep = ~(self.rng.random(n) < self.drop) if self.drop > 0 else None
         lag = self.rng.integers(0, self.delay + 1, n) if self.delay > 0 else None

@@ -172,13 +172,9 @@ def _simulate(scenario, families, seed, steps, disturbance, drop, delay, progres
     events = []
     nlog = [0] * L
 
-    def snapshot(row) -> bool:
-        """Log row ``row`` of the modes; True if every agent has crossed every corridor."""
-        return mlog.row(row, agents, ncor)
-
     ncor = len(corridors)
-    mlog = ModeLog(ilog, lat, head)
-    snapshot(0)
+    mlog = ModeLog(ilog, lat, head)                 # row(t, ...): True if every agent crossed every corridor
+    mlog.row(0, agents, ncor)
     box = tube_box(sc, team.shape.V)
     Rt = R[0].copy()                                 # every agent's r(t−1)
     T1 = 1
@@ -245,7 +241,7 @@ def _simulate(scenario, families, seed, steps, disturbance, drop, delay, progres
                 x = x @ A.T + u @ B.T + D[t] @ Bd.T
             S[t + 1], R[t + 1] = x, Rt
             act[t] = codes
-            crossed = snapshot(t + 1)
+            crossed = mlog.row(t + 1, agents, ncor)
             T1 = t + 2
             if progress:                                 # every step: the caller throttles (cli: 0.5 s)
                 progress(f"step {t}/{steps}")
